@@ -1,0 +1,578 @@
+//! The shared-memory contract: every type that crosses a process boundary, and nothing else.
+//!
+//! All types are `#[repr(C)]`, fixed-size and `ZeroCopySend`, so iceoryx2 can place them in shared memory and the
+//! receiver reads them in place. The motor count `M` is a const parameter: shapes are part of the type, a
+//! subscriber of `Plan<18>` cannot open a service of `Plan<72>` (iceoryx2 checks type name, size and alignment),
+//! and the kernel's loops have compile-time bounds. Matrices are stored column-major (`cols[j][i]` is element
+//! (i, j)) because the kernel's axpy mat-vec reads them that way fastest (NOTES-numerics.md §3).
+//!
+//! There is no padding anywhere: every struct is built of 8-byte fields, or of `[u32; M]` arrays with `M = 6N`
+//! even. The checksum hashes each field's bytes explicitly, so it never reads padding either.
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use xxhash_rust::xxh3::Xxh3;
+
+/// Version of this contract; a plan from a build with another layout is refused.
+pub const ABI_VERSION: u32 = 1;
+
+/// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
+/// commanded zero torque without touching the observers.
+pub const STATUS_SAFE_OUTPUT: u64 = 1 << 0;
+/// Status bit: at least one torque was clipped to its limit in this cycle.
+pub const STATUS_SATURATED: u64 = 1 << 1;
+/// Status bit: the disturbance observer's estimate was not fed back (ablation, `dob_gain` = 0).
+pub const STATUS_DOB_OFF: u64 = 1 << 2;
+
+/// A column-major M×M matrix.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct ColMajor<const M: usize> {
+    /// `cols[j]` is column j.
+    pub cols: [[f64; M]; M],
+}
+
+impl<const M: usize> ColMajor<M> {
+    /// Element (i, j).
+    #[inline]
+    pub fn get(&self, i: usize, j: usize) -> f64 {
+        self.cols[j][i]
+    }
+
+    /// Sets element (i, j).
+    #[inline]
+    pub fn set(&mut self, i: usize, j: usize, v: f64) {
+        self.cols[j][i] = v;
+    }
+
+    /// All elements, column after column.
+    pub fn as_flat(&self) -> &[f64] {
+        self.cols.as_flattened()
+    }
+
+    /// Fills the matrix from `f(i, j)`.
+    pub fn fill_with(&mut self, mut f: impl FnMut(usize, usize) -> f64) {
+        for (j, col) in self.cols.iter_mut().enumerate() {
+            for (i, v) in col.iter_mut().enumerate() {
+                *v = f(i, j);
+            }
+        }
+    }
+}
+
+/// The drives' state at one tick, published by the hardware (hal-sim) and read by rt-core and the supervisor.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct MotorState<const M: usize> {
+    /// Tick counter of the hardware clock.
+    pub tick: u64,
+    /// CLOCK_MONOTONIC time at which the state was sampled [ns].
+    pub stamp_ns: u64,
+    /// Real motor angles x_r [rad].
+    pub theta: [f64; M],
+    /// Real motor speeds ẋ_r [rad/s].
+    pub omega: [f64; M],
+}
+
+impl<const M: usize> MotorState<M> {
+    /// All zeros.
+    pub const fn zeroed() -> Self {
+        MotorState { tick: 0, stamp_ns: 0, theta: [0.0; M], omega: [0.0; M] }
+    }
+}
+
+/// Motor torques for one tick, published by rt-core and applied by the hardware at the next tick.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct TorqueCommand<const M: usize> {
+    /// The tick of the state this command answers.
+    pub tick: u64,
+    /// Version of the plan that produced it.
+    pub plan_version: u64,
+    /// `STATUS_*` bits.
+    pub status: u64,
+    /// Reference torque per real motor [N·m], already saturated.
+    pub tau: [f64; M],
+}
+
+impl<const M: usize> TorqueCommand<M> {
+    /// All zeros: no torque.
+    pub const fn zeroed() -> Self {
+        TorqueCommand { tick: 0, plan_version: 0, status: 0, tau: [0.0; M] }
+    }
+}
+
+/// Everything one cycle computed, for recording, plotting and the supervisor's force latches.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct Telemetry<const M: usize> {
+    /// The tick of the state the cycle used.
+    pub tick: u64,
+    /// Version of the plan the cycle used.
+    pub plan_version: u64,
+    /// `STATUS_*` bits.
+    pub status: u64,
+    /// Time stamp of the state [ns, CLOCK_MONOTONIC].
+    pub state_stamp_ns: u64,
+    /// When the command was published [ns, CLOCK_MONOTONIC]; 0 in the in-process runner.
+    pub command_stamp_ns: u64,
+    /// Time the cycle's arithmetic took [ns]; 0 where not measured.
+    pub compute_ns: u64,
+    /// Function positions x_f = x_f0 + T(θ − θ0).
+    pub x_f: [f64; M],
+    /// Function velocities ẋ_f = T ω (eq. 5).
+    pub v_f: [f64; M],
+    /// Function forces f_f from the RFOB through the plan's force map (eq. 4).
+    pub f_f: [f64; M],
+    /// Function accelerations u_f from the laws.
+    pub u_f: [f64; M],
+    /// Commanded torques τ.
+    pub tau: [f64; M],
+    /// Disturbance estimates τ̂_dis.
+    pub tau_dis: [f64; M],
+    /// Reaction-torque estimates τ̂_reac.
+    pub tau_reac: [f64; M],
+}
+
+impl<const M: usize> Telemetry<M> {
+    /// All zeros.
+    pub const fn zeroed() -> Self {
+        Telemetry {
+            tick: 0,
+            plan_version: 0,
+            status: 0,
+            state_stamp_ns: 0,
+            command_stamp_ns: 0,
+            compute_ns: 0,
+            x_f: [0.0; M],
+            v_f: [0.0; M],
+            f_f: [0.0; M],
+            u_f: [0.0; M],
+            tau: [0.0; M],
+            tau_dis: [0.0; M],
+            tau_reac: [0.0; M],
+        }
+    }
+}
+
+/// The function law of a row, as the supervisor reports it. The kernel does not branch on it: every law is the
+/// affine form of [`FunctionTable`] with its own gains.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Law {
+    /// RC: u = K_p (x_ref − x) − K_v ẋ, x_ref latched at activation.
+    RigidCoupling = 1,
+    /// SC: u = K_f (F − F_0) − K_s (x − x_0) − K_v ẋ, x_0 and F_0 latched at activation.
+    SpringCoupling = 2,
+    /// GR: u = K_f (F − F_cmd) − K_v ẋ.
+    Grasp = 3,
+    /// VC: u = K_v (ω_ref − ṡ).
+    VelocityControl = 4,
+    /// Performance limit on a position: u = K_p (x_lim − x) − K_v ẋ.
+    PositionLimit = 5,
+    /// Performance limit on a velocity: u = K_v (±v_max − ẋ).
+    VelocityLimit = 6,
+}
+
+impl Law {
+    /// The law for an ABI code, if it is one.
+    pub fn from_code(code: u32) -> Option<Law> {
+        Some(match code {
+            1 => Law::RigidCoupling,
+            2 => Law::SpringCoupling,
+            3 => Law::Grasp,
+            4 => Law::VelocityControl,
+            5 => Law::PositionLimit,
+            6 => Law::VelocityLimit,
+            _ => return None,
+        })
+    }
+
+    /// The paper's abbreviation (Table I), PLP/PLV for the performance limits.
+    pub fn abbreviation(self) -> &'static str {
+        match self {
+            Law::RigidCoupling => "RC",
+            Law::SpringCoupling => "SC",
+            Law::Grasp => "GR",
+            Law::VelocityControl => "VC",
+            Law::PositionLimit => "PLP",
+            Law::VelocityLimit => "PLV",
+        }
+    }
+}
+
+/// Plan identity and provenance.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct PlanHeader {
+    /// [`ABI_VERSION`] of the build that wrote it.
+    pub abi_version: u32,
+    /// Number of motors M the plan was built for (equal to the type's `M`).
+    pub motors: u32,
+    /// Strictly increasing per supervisor instance; rt-core refuses a version that is not newer.
+    pub version: u64,
+    /// xxh3-64 of every other field ([`Plan::compute_checksum`]).
+    pub checksum: u64,
+    /// Role step the plan implements.
+    pub step: u32,
+    /// Number of performance-limit functions substituted in.
+    pub substitutions: u32,
+    /// Tick of the motor state at which the plan was linearised.
+    pub linearised_tick: u64,
+    /// CLOCK_MONOTONIC time when the plan was built [ns]; 0 in the in-process runner.
+    pub built_ns: u64,
+}
+
+/// The rank and conditioning certificate of condition (9), from the singular values of T.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct Certificate {
+    /// Numerical rank of T (singular values above eps · M · σ_max).
+    pub rank: u32,
+    /// Number of functions (rows of T).
+    pub functions: u32,
+    /// Largest singular value σ_max.
+    pub sigma_max: f64,
+    /// Smallest singular value σ_min.
+    pub sigma_min: f64,
+    /// σ_max / σ_min.
+    pub condition: f64,
+}
+
+/// Discrete-time observer parameters. The derived coefficients are computed by the supervisor and checked against
+/// their sources by validation, so the cycle does no division.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct ObserverParams {
+    /// Control period T_s [s].
+    pub sample_period_s: f64,
+    /// 1 / T_s.
+    pub inv_sample_period: f64,
+    /// DOB cutoff g_dis [rad/s].
+    pub dob_cutoff: f64,
+    /// RFOB cutoff g_f [rad/s].
+    pub rfob_cutoff: f64,
+    /// g_dis T_s / (1 + g_dis T_s): the backward-Euler low-pass coefficient.
+    pub dob_alpha: f64,
+    /// g_f T_s / (1 + g_f T_s).
+    pub rfob_alpha: f64,
+    /// 1 to feed τ̂_dis back, 0 for the DOB-off ablation.
+    pub dob_gain: f64,
+    /// 1 / ε of the friction model's sign saturation [s/rad].
+    pub friction_inv_epsilon: f64,
+}
+
+/// Per-function law parameters. Every law is u_i = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref),
+/// so the cycle has no branch on the law.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct FunctionTable<const M: usize> {
+    /// [`Law`] code per row (for reporting; the kernel ignores it).
+    pub law: [u32; M],
+    /// Priority per row, 1 the highest.
+    pub priority: [u32; M],
+    /// Feed-forward acceleration a_ff.
+    pub a_ff: [f64; M],
+    /// Position gain K_p (K_s for SC) [1/s²].
+    pub kp: [f64; M],
+    /// Velocity gain K_v [1/s].
+    pub kv: [f64; M],
+    /// Force gain K_f.
+    pub kf: [f64; M],
+    /// Position reference.
+    pub x_ref: [f64; M],
+    /// Velocity reference.
+    pub v_ref: [f64; M],
+    /// Force reference.
+    pub f_ref: [f64; M],
+}
+
+/// Per-motor nominal parameters.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct MotorParams<const M: usize> {
+    /// Nominal inertia J_n, the diagonal of M_n [kg·m²].
+    pub inertia: [f64; M],
+    /// Torque limit |τ| ≤ τ_max [N·m].
+    pub tau_max: [f64; M],
+    /// Modelled Coulomb friction F̂_c [N·m], removed from the RFOB.
+    pub coulomb: [f64; M],
+    /// Modelled viscous friction B̂ [N·m·s/rad], removed from the RFOB.
+    pub viscous: [f64; M],
+    /// Known configuration-dependent torque at the linearisation point (gravity mapped to the motors) [N·m],
+    /// removed from the RFOB.
+    pub known_bias: [f64; M],
+}
+
+/// A plan: everything the hard loop needs to run the current system role, built and certified by the supervisor.
+#[repr(C)]
+#[derive(Clone, Copy, ZeroCopySend)]
+pub struct Plan<const M: usize> {
+    pub header: PlanHeader,
+    pub certificate: Certificate,
+    pub observer: ObserverParams,
+    /// Linearisation point θ0 (real motor angles).
+    pub theta0: [f64; M],
+    /// Exact function coordinates at θ0: x_f0 = fT_a x_a(θ0).
+    pub x_f0: [f64; M],
+    /// The cooperative Jacobian T = fT_r at θ0 (eq. 7).
+    pub jacobian: ColMajor<M>,
+    /// K = M_n T⁺ (eq. 8).
+    pub gain: ColMajor<M>,
+    /// Force map: function forces f_f = F τ̂_reac (eq. 4 with the RFOB's tip forces, SPEC §1).
+    pub force_map: ColMajor<M>,
+    pub functions: FunctionTable<M>,
+    pub motors: MotorParams<M>,
+}
+
+/// Why a plan was refused. The running plan stays in force.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("plan ABI version {found}, this build speaks {expected}")]
+    AbiVersion { found: u32, expected: u32 },
+    #[error("plan is for {found} motors, this system has {expected}")]
+    MotorCount { found: u32, expected: u32 },
+    #[error("plan checksum {stored:#018x} does not match its contents ({computed:#018x}): torn or corrupted")]
+    Checksum { stored: u64, computed: u64 },
+    #[error("plan field {field}[{index}] is not finite ({value})")]
+    NotFinite { field: &'static str, index: usize, value: f64 },
+    #[error("plan field {field}[{index}] = {value} is out of range ({expected})")]
+    OutOfRange { field: &'static str, index: usize, value: f64, expected: &'static str },
+    #[error("plan row {row} has unknown law code {code}")]
+    UnknownLaw { row: usize, code: u32 },
+    #[error("plan certificate says rank {rank} for {motors} motors: condition (9) does not hold")]
+    RankDeficient { rank: u32, motors: u32 },
+    #[error("plan certificate has {functions} functions for {motors} motors")]
+    FunctionCount { functions: u32, motors: u32 },
+    #[error("plan gain K does not match M_n T⁺: |K T r − M_n r| / |M_n r| = {residual:.3e}")]
+    InconsistentGain { residual: f64 },
+    #[error("plan version {version} is not newer than the running plan's {running}")]
+    StaleVersion { version: u64, running: u64 },
+}
+
+/// Largest relative residual of K T r against M_n r that validation accepts. With condition numbers up to 1e6
+/// the honest residual is below 1e-9; garbage is of order one.
+pub const GAIN_RESIDUAL_TOLERANCE: f64 = 1e-6;
+
+fn hash_f64s(h: &mut Xxh3, v: &[f64]) {
+    h.update(bytemuck::cast_slice(v));
+}
+
+fn hash_u32s(h: &mut Xxh3, v: &[u32]) {
+    h.update(bytemuck::cast_slice(v));
+}
+
+impl<const M: usize> Plan<M> {
+    /// A plan of all zeros, on the heap (a `Plan<288>` is about 2 MB: never build one on the stack).
+    pub fn boxed_zeroed() -> Box<Self> {
+        let b = Box::<Self>::new_zeroed();
+        // SAFETY: every field of Plan is, recursively, an f64, u32 or u64 (or an array of them), for which the
+        // all-zero bit pattern is a valid value.
+        unsafe { b.assume_init() }
+    }
+
+    /// xxh3-64 over every field except `header.checksum`, in declaration order.
+    pub fn compute_checksum(&self) -> u64 {
+        let mut h = Xxh3::new();
+        let hd = &self.header;
+        for w in [hd.abi_version as u64, hd.motors as u64, hd.version, hd.step as u64, hd.substitutions as u64] {
+            h.update(&w.to_le_bytes());
+        }
+        h.update(&hd.linearised_tick.to_le_bytes());
+        h.update(&hd.built_ns.to_le_bytes());
+        let c = &self.certificate;
+        h.update(&(c.rank as u64 | (c.functions as u64) << 32).to_le_bytes());
+        hash_f64s(&mut h, &[c.sigma_max, c.sigma_min, c.condition]);
+        let o = &self.observer;
+        hash_f64s(
+            &mut h,
+            &[
+                o.sample_period_s,
+                o.inv_sample_period,
+                o.dob_cutoff,
+                o.rfob_cutoff,
+                o.dob_alpha,
+                o.rfob_alpha,
+                o.dob_gain,
+                o.friction_inv_epsilon,
+            ],
+        );
+        hash_f64s(&mut h, &self.theta0);
+        hash_f64s(&mut h, &self.x_f0);
+        hash_f64s(&mut h, self.jacobian.as_flat());
+        hash_f64s(&mut h, self.gain.as_flat());
+        hash_f64s(&mut h, self.force_map.as_flat());
+        let f = &self.functions;
+        hash_u32s(&mut h, &f.law);
+        hash_u32s(&mut h, &f.priority);
+        for a in [&f.a_ff, &f.kp, &f.kv, &f.kf, &f.x_ref, &f.v_ref, &f.f_ref] {
+            hash_f64s(&mut h, a);
+        }
+        let m = &self.motors;
+        for a in [&m.inertia, &m.tau_max, &m.coulomb, &m.viscous, &m.known_bias] {
+            hash_f64s(&mut h, a);
+        }
+        h.digest()
+    }
+
+    /// Stamps the checksum; the last thing the supervisor does before publishing.
+    pub fn seal(&mut self) {
+        self.header.checksum = self.compute_checksum();
+    }
+
+    /// Everything a plan must satisfy before the kernel may run it: layout, checksum, finite values, parameter
+    /// ranges, the rank certificate, and K consistent with T (a probe K T r = M_n r, O(M²)). Does not allocate.
+    pub fn validate(&self) -> Result<(), PlanError> {
+        let hd = &self.header;
+        if hd.abi_version != ABI_VERSION {
+            return Err(PlanError::AbiVersion { found: hd.abi_version, expected: ABI_VERSION });
+        }
+        if hd.motors as usize != M {
+            return Err(PlanError::MotorCount { found: hd.motors, expected: M as u32 });
+        }
+        let computed = self.compute_checksum();
+        if computed != hd.checksum {
+            return Err(PlanError::Checksum { stored: hd.checksum, computed });
+        }
+        self.check_finite()?;
+        self.check_ranges()?;
+        let c = &self.certificate;
+        if c.functions as usize != M {
+            return Err(PlanError::FunctionCount { functions: c.functions, motors: M as u32 });
+        }
+        if c.rank as usize != M {
+            return Err(PlanError::RankDeficient { rank: c.rank, motors: M as u32 });
+        }
+        let residual = self.gain_residual();
+        if !(residual <= GAIN_RESIDUAL_TOLERANCE) {
+            return Err(PlanError::InconsistentGain { residual });
+        }
+        Ok(())
+    }
+
+    /// [`validate`](Self::validate), and the version must be newer than the running plan's.
+    pub fn validate_successor(&self, running_version: Option<u64>) -> Result<(), PlanError> {
+        self.validate()?;
+        match running_version {
+            Some(running) if self.header.version <= running => {
+                Err(PlanError::StaleVersion { version: self.header.version, running })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn check_finite(&self) -> Result<(), PlanError> {
+        fn finite(field: &'static str, v: &[f64]) -> Result<(), PlanError> {
+            match v.iter().position(|x| !x.is_finite()) {
+                Some(index) => Err(PlanError::NotFinite { field, index, value: v[index] }),
+                None => Ok(()),
+            }
+        }
+        let c = &self.certificate;
+        finite("certificate", &[c.sigma_max, c.sigma_min, c.condition])?;
+        let o = &self.observer;
+        finite(
+            "observer",
+            &[
+                o.sample_period_s,
+                o.inv_sample_period,
+                o.dob_cutoff,
+                o.rfob_cutoff,
+                o.dob_alpha,
+                o.rfob_alpha,
+                o.dob_gain,
+                o.friction_inv_epsilon,
+            ],
+        )?;
+        finite("theta0", &self.theta0)?;
+        finite("x_f0", &self.x_f0)?;
+        finite("jacobian", self.jacobian.as_flat())?;
+        finite("gain", self.gain.as_flat())?;
+        finite("force_map", self.force_map.as_flat())?;
+        let f = &self.functions;
+        for (name, a) in [
+            ("a_ff", &f.a_ff),
+            ("kp", &f.kp),
+            ("kv", &f.kv),
+            ("kf", &f.kf),
+            ("x_ref", &f.x_ref),
+            ("v_ref", &f.v_ref),
+            ("f_ref", &f.f_ref),
+        ] {
+            finite(name, a)?;
+        }
+        let m = &self.motors;
+        for (name, a) in [
+            ("inertia", &m.inertia),
+            ("tau_max", &m.tau_max),
+            ("coulomb", &m.coulomb),
+            ("viscous", &m.viscous),
+            ("known_bias", &m.known_bias),
+        ] {
+            finite(name, a)?;
+        }
+        Ok(())
+    }
+
+    fn check_ranges(&self) -> Result<(), PlanError> {
+        fn each(
+            field: &'static str,
+            v: &[f64],
+            expected: &'static str,
+            ok: impl Fn(f64) -> bool,
+        ) -> Result<(), PlanError> {
+            match v.iter().position(|&x| !ok(x)) {
+                Some(index) => Err(PlanError::OutOfRange { field, index, value: v[index], expected }),
+                None => Ok(()),
+            }
+        }
+        let o = &self.observer;
+        each("observer.sample_period_s", &[o.sample_period_s], "> 0", |x| x > 0.0)?;
+        each("observer.inv_sample_period", &[o.inv_sample_period], "1 / sample_period_s", |x| {
+            (x * o.sample_period_s - 1.0).abs() < 1e-12
+        })?;
+        each("observer.dob_cutoff", &[o.dob_cutoff, o.rfob_cutoff], "> 0", |x| x > 0.0)?;
+        let alpha = |g: f64| g * o.sample_period_s / (1.0 + g * o.sample_period_s);
+        each("observer.dob_alpha", &[o.dob_alpha], "g_dis T_s / (1 + g_dis T_s)", |x| {
+            (x - alpha(o.dob_cutoff)).abs() < 1e-12
+        })?;
+        each("observer.rfob_alpha", &[o.rfob_alpha], "g_f T_s / (1 + g_f T_s)", |x| {
+            (x - alpha(o.rfob_cutoff)).abs() < 1e-12
+        })?;
+        each("observer.dob_gain", &[o.dob_gain], "0 or 1", |x| x == 0.0 || x == 1.0)?;
+        each("observer.friction_inv_epsilon", &[o.friction_inv_epsilon], ">= 0", |x| x >= 0.0)?;
+        let f = &self.functions;
+        each("kp", &f.kp, ">= 0", |x| x >= 0.0)?;
+        each("kv", &f.kv, ">= 0", |x| x >= 0.0)?;
+        each("kf", &f.kf, ">= 0", |x| x >= 0.0)?;
+        if let Some(row) = f.law.iter().position(|&c| Law::from_code(c).is_none()) {
+            return Err(PlanError::UnknownLaw { row, code: f.law[row] });
+        }
+        let m = &self.motors;
+        each("inertia", &m.inertia, "> 0", |x| x > 0.0)?;
+        each("tau_max", &m.tau_max, "> 0", |x| x > 0.0)?;
+        each("coulomb", &m.coulomb, ">= 0", |x| x >= 0.0)?;
+        each("viscous", &m.viscous, ">= 0", |x| x >= 0.0)?;
+        Ok(())
+    }
+
+    /// |K T r − M_n r|∞ / |M_n r|∞ for a fixed probe r with no special alignment.
+    fn gain_residual(&self) -> f64 {
+        let mut r = [0.0; M];
+        for (j, v) in r.iter_mut().enumerate() {
+            *v = 1.0 + (j % 7) as f64 / 7.0 - (j % 3) as f64 / 5.0;
+        }
+        let mut tr = [0.0; M];
+        crate::kernel::linalg::mat_vec(&self.jacobian, &r, &mut tr);
+        let mut ktr = [0.0; M];
+        crate::kernel::linalg::mat_vec(&self.gain, &tr, &mut ktr);
+        let mut num = 0.0f64;
+        let mut den = 0.0f64;
+        for j in 0..M {
+            let target = self.motors.inertia[j] * r[j];
+            num = num.max((ktr[j] - target).abs());
+            den = den.max(target.abs());
+        }
+        num / den
+    }
+}

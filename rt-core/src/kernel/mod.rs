@@ -1,0 +1,172 @@
+//! One control cycle (SPEC §1–2): disturbance observer and reaction-force observer per motor, function-space
+//! position, velocity and force, the function laws, and the torque superposition τ = M_n fT_r⁺ u_f + τ̂_dis
+//! (eq. 8) with K = M_n fT_r⁺ precomputed in the plan.
+//!
+//! [`cycle`] is a pure function of (motor state, plan, observer state) that writes its results in place — into
+//! the torque command and the telemetry record, which in the real-time processes are loaned shared-memory samples.
+//! It allocates nothing, calls no solver, and has no panic path: every loop bound is the type's `M`, and every
+//! value the cycle divides by or relies on was checked once by [`Plan::validate`](crate::abi::Plan::validate).
+
+pub mod linalg;
+
+use crate::abi::{
+    MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry, TorqueCommand,
+};
+
+/// The observers' memory: the only state the kernel keeps between cycles.
+#[derive(Clone, Copy)]
+pub struct ObserverState<const M: usize> {
+    /// τ̂_dis per motor: the lumped disturbance estimate.
+    pub tau_dis: [f64; M],
+    /// τ̂_reac per motor: the disturbance estimate less the modelled friction and gravity, i.e. the load torque.
+    pub tau_reac: [f64; M],
+    omega_prev: [f64; M],
+    tau_prev: [f64; M],
+    primed: bool,
+}
+
+impl<const M: usize> Default for ObserverState<M> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const M: usize> ObserverState<M> {
+    /// Observers not yet started: the first cycle primes them from its state.
+    pub const fn new() -> Self {
+        ObserverState {
+            tau_dis: [0.0; M],
+            tau_reac: [0.0; M],
+            omega_prev: [0.0; M],
+            tau_prev: [0.0; M],
+            primed: false,
+        }
+    }
+
+    /// Starts the observers from a measured state: the speeds become the previous speeds (so the first estimate
+    /// sees no acceleration, rather than the jump from zero to the measured speed), with no torque applied before
+    /// and the estimates at `tau_dis` (zero, or a warm start from modelled gravity and friction).
+    pub fn prime(&mut self, state: &MotorState<M>, tau_dis: &[f64; M]) {
+        self.omega_prev = state.omega;
+        self.tau_prev = [0.0; M];
+        self.tau_dis = *tau_dis;
+        self.tau_reac = [0.0; M];
+        self.primed = true;
+    }
+
+    /// Whether the observers have seen a state.
+    pub fn is_primed(&self) -> bool {
+        self.primed
+    }
+
+    /// The torque applied over the last interval, as the observers will use it at the next cycle.
+    pub fn last_torque(&self) -> &[f64; M] {
+        &self.tau_prev
+    }
+}
+
+/// Runs one control cycle.
+///
+/// Per motor, with e = τ_ref[k−1] − J_n (ω[k] − ω[k−1]) / T_s the disturbance the last interval revealed:
+/// - DOB: τ̂_dis ← τ̂_dis + α (e − τ̂_dis), α = gT_s/(1 + gT_s). This is exactly the velocity-based form of SPEC §1
+///   (w = τ_ref + g J_n ω, backward-Euler low-pass, τ̂ = y − g J_n ω) rearranged so that it needs no
+///   pseudo-derivative state; for a nominal plant driven through a zero-order hold, e is zero to rounding, so the
+///   estimate is too.
+/// - RFOB: the same recursion with g_f on e − τ_known, τ_known = F̂_c sat(ω/ε) + B̂ω + (gravity at θ0).
+///
+/// Then x_f = x_f0 + T(θ − θ0), ẋ_f = Tω (eq. 5), f_f = F τ̂_reac (eq. 4), the laws
+/// u = a_ff + K_p(x_ref − x) + K_v(v_ref − ẋ) + K_f(f − f_ref), and τ = K u + τ̂_dis (eq. 8), saturated.
+///
+/// A state with a non-finite entry, or a result that is not finite, gives zero torque with
+/// [`STATUS_SAFE_OUTPUT`] and leaves the observers as they were.
+pub fn cycle<const M: usize>(
+    state: &MotorState<M>,
+    plan: &Plan<M>,
+    obs: &mut ObserverState<M>,
+    cmd: &mut TorqueCommand<M>,
+    tel: &mut Telemetry<M>,
+) {
+    cmd.tick = state.tick;
+    cmd.plan_version = plan.header.version;
+    tel.tick = state.tick;
+    tel.plan_version = plan.header.version;
+    tel.state_stamp_ns = state.stamp_ns;
+
+    // x·0 is NaN for an infinite or NaN x, so one sum tells whether every input is finite, without a branch per
+    // element.
+    let mut poison = 0.0;
+    for (&t, &w) in state.theta.iter().zip(&state.omega) {
+        poison += t * 0.0 + w * 0.0;
+    }
+    if poison != 0.0 || poison.is_nan() {
+        safe_output(cmd, tel);
+        return;
+    }
+    if !obs.primed {
+        obs.prime(state, &[0.0; M]);
+    }
+
+    let o = &plan.observer;
+    let mp = &plan.motors;
+    let mut tau_dis = obs.tau_dis;
+    let mut tau_reac = obs.tau_reac;
+    for j in 0..M {
+        let w = state.omega[j];
+        let e = obs.tau_prev[j] - mp.inertia[j] * (w - obs.omega_prev[j]) * o.inv_sample_period;
+        tau_dis[j] += o.dob_alpha * (e - tau_dis[j]);
+        let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
+        let known = mp.coulomb[j] * sign + mp.viscous[j] * w + mp.known_bias[j];
+        tau_reac[j] += o.rfob_alpha * (e - known - tau_reac[j]);
+    }
+
+    let mut dtheta = [0.0; M];
+    for ((d, &t), &t0) in dtheta.iter_mut().zip(&state.theta).zip(&plan.theta0) {
+        *d = t - t0;
+    }
+    linalg::mat_vec_pair(&plan.jacobian, &plan.x_f0, &dtheta, &state.omega, &mut tel.x_f, &mut tel.v_f);
+    linalg::mat_vec(&plan.force_map, &tau_reac, &mut tel.f_f);
+
+    let f = &plan.functions;
+    for i in 0..M {
+        tel.u_f[i] = f.a_ff[i]
+            + f.kp[i] * (f.x_ref[i] - tel.x_f[i])
+            + f.kv[i] * (f.v_ref[i] - tel.v_f[i])
+            + f.kf[i] * (tel.f_f[i] - f.f_ref[i]);
+    }
+
+    let mut tau = [0.0; M];
+    linalg::mat_vec(&plan.gain, &tel.u_f, &mut tau);
+    let mut saturated = false;
+    let mut poison = 0.0;
+    for j in 0..M {
+        let t = tau[j] + o.dob_gain * tau_dis[j];
+        let limit = mp.tau_max[j];
+        saturated |= t.abs() > limit;
+        poison += t * 0.0;
+        // max/min rather than clamp: clamp panics when its bounds are not ordered, and this path must not.
+        tau[j] = t.max(-limit).min(limit);
+    }
+    if poison != 0.0 || poison.is_nan() {
+        safe_output(cmd, tel);
+        return;
+    }
+
+    let status = if saturated { STATUS_SATURATED } else { 0 } | if o.dob_gain == 0.0 { STATUS_DOB_OFF } else { 0 };
+    obs.tau_dis = tau_dis;
+    obs.tau_reac = tau_reac;
+    obs.omega_prev = state.omega;
+    obs.tau_prev = tau;
+    cmd.tau = tau;
+    cmd.status = status;
+    tel.tau = tau;
+    tel.tau_dis = tau_dis;
+    tel.tau_reac = tau_reac;
+    tel.status = status;
+}
+
+fn safe_output<const M: usize>(cmd: &mut TorqueCommand<M>, tel: &mut Telemetry<M>) {
+    cmd.tau = [0.0; M];
+    cmd.status = STATUS_SAFE_OUTPUT;
+    tel.tau = [0.0; M];
+    tel.status = STATUS_SAFE_OUTPUT;
+}

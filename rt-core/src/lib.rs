@@ -1,0 +1,15 @@
+//! The hard-loop side of fbc: the shared-memory contract, the robot model, and the control kernel.
+//!
+//! - [`abi`]: the `#[repr(C)]` types that cross process boundaries (motor state, torque command, plan, telemetry)
+//!   and the validation a plan must pass before the kernel may use it.
+//! - [`model`]: the robot description — kinematics of N cylindrical-coordinate arms with twin-drive joints, and the
+//!   transformation chain fT_r = fT_a aT_v vT_r of the paper (eqs. 7, 15–26). Used by the supervisor and the plant;
+//!   never called from the cycle.
+//! - [`kernel`]: one control cycle — disturbance and reaction-force observers, function laws, torque superposition
+//!   (eq. 8). No allocation, no solver, no panic path.
+//!
+//! This crate depends on neither the plant nor the supervisor; both depend on it.
+
+pub mod abi;
+pub mod kernel;
+pub mod model;

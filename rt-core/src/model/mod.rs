@@ -1,0 +1,23 @@
+//! The robot description: N three-DOF arms around a common centre, each joint a twin drive.
+//!
+//! Coordinate spaces, from the motors outwards (paper Fig. 1, Fig. 7):
+//! - **real motors** x_r ∈ R^M, M = 6N: arm i owns motors 6i..6i+6, joint k of an arm its motors 2k and 2k+1;
+//! - **virtual motors** x_v (eqs. 23–26): per arm the three sums s_k = θ_2k + θ_2k+1 then the three differences
+//!   d_k = θ_2k − θ_2k+1; the joint angle is q_k = d_k / (2 n_gear);
+//! - **arm coordinates** x_a (eqs. 19–22): per arm the three sums, then the tip (d, θ, z) in cylindrical
+//!   coordinates about the common centre;
+//! - **function coordinates** x_f = fT_a x_a (eq. 1), defined by the role.
+//!
+//! Matrices here are `nalgebra` types: this module runs in the supervisor and the plant, at plan rate, never in
+//! the kernel's cycle.
+
+mod arm;
+mod robot;
+mod transforms;
+
+pub use arm::{Arm, TipCoordinates};
+pub use robot::{ArmName, Robot, RobotError};
+pub use transforms::{
+    arm_coordinate_index, arm_transform, arm_to_motor_transform, cooperative_jacobian, function_permutation,
+    paper_function_matrix, times_block_diagonal, twin_drive_transform, ArmAxis, ARM_COORDINATES,
+};

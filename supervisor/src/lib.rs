@@ -1,0 +1,16 @@
+//! The soft loop of fbc: everything that needs judgement or a solver, so that the hard loop only multiplies.
+//!
+//! - [`role`]: system roles from TOML — the functions of each step with their coordinates, laws, gains and
+//!   priorities (paper §II–III, Table I/II); dependent functions refused at load time.
+//! - [`coordinate`]: the function-coordinate expressions role files use.
+//! - [`plan`]: plan building — exact kinematics at the linearisation point, fT_r (eq. 7), its pseudo-inverse by
+//!   SVD, K = M_n fT_r⁺ (eq. 8), the force map (eq. 4), the rank/condition certificate (condition (9)).
+//! - [`linalg`]: faer's SVD behind a small interface.
+
+pub mod coordinate;
+pub mod linalg;
+pub mod plan;
+pub mod role;
+
+pub use plan::{PlanBuildError, PlanBuilder, PlanReport, References};
+pub use role::{Function, Role, RoleError, Step};

@@ -1,0 +1,235 @@
+//! Plan building: from a role step and the latest motor angles to a certified, sealed [`Plan`].
+//!
+//! At the linearisation point θ0 (the latest measured motor angles) the builder evaluates the exact kinematics
+//! (x_f0 = fT_a x_a(θ0)), the cooperative Jacobian T = fT_r(θ0) (eq. 7), its SVD, the pseudo-inverse and
+//! K = M_n T⁺ (eq. 8), and the force map from the RFOB's motor torques to function forces (eq. 4 with
+//! F̂_ext,a = −aT_r^{-T} τ̂_reac, SPEC §1). A plan whose T is rank-deficient is refused: condition (9) must hold
+//! for every plan that reaches the hard loop.
+
+use crate::linalg::svd;
+use crate::role::{ForceMap, Role, Step};
+use nalgebra::{DMatrix, DVector, Matrix6};
+use rt_core::abi::{ABI_VERSION, Law, Plan};
+use rt_core::model::{arm_to_motor_transform, cooperative_jacobian, times_block_diagonal};
+
+/// Why no plan was built. Nothing is published; the running plan stays in force.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanBuildError {
+    #[error("role \"{role}\" has {role_motors} motors but the plan type holds {plan_motors}")]
+    MotorCount { role: String, role_motors: usize, plan_motors: usize },
+    #[error("{0}")]
+    UnknownStep(String),
+    #[error("sample period {0} s must be finite and positive")]
+    SamplePeriod(f64),
+    #[error("{what} has {found} entries, expected {expected}")]
+    Length { what: &'static str, found: usize, expected: usize },
+    #[error("motor angle {index} is not finite ({value})")]
+    NonFiniteState { index: usize, value: f64 },
+    #[error("reference of function {function} is not finite")]
+    NonFiniteReference { function: String },
+    #[error("arm {arm} is at a singular pose (its 6×6 Jacobian aT_r is not invertible)")]
+    SingularArm { arm: usize },
+    #[error("step {step}: fT_r has rank {rank} of {motors} at this pose (condition {condition:.3e}): refused")]
+    RankDeficient { step: u32, rank: usize, motors: usize, condition: f64 },
+}
+
+/// Position and force references per function row, absolute, in function coordinates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct References {
+    pub x_ref: Vec<f64>,
+    pub f_ref: Vec<f64>,
+}
+
+impl References {
+    /// Bumpless activation of `step` (SPEC §2): RC and SC hold the position they have now, SC also the force it
+    /// feels now (without the force latch, Step 4's spring would start by carrying the object's weight); GR starts
+    /// its ramp from 0; a function with a fixed `reference` takes it.
+    pub fn latch(step: &Step, x_f: &[f64], f_f: &[f64]) -> References {
+        let mut r = References { x_ref: x_f.to_vec(), f_ref: vec![0.0; step.functions.len()] };
+        for (i, f) in step.functions.iter().enumerate() {
+            if let Some(x) = f.reference {
+                r.x_ref[i] = x;
+            }
+            if f.law == Law::SpringCoupling {
+                r.f_ref[i] = f_f[i];
+            }
+        }
+        r
+    }
+
+    /// Sets every GR row's force reference to its command `elapsed_s` after the step's activation.
+    pub fn set_grasp_time(&mut self, step: &Step, elapsed_s: f64) {
+        for (i, f) in step.functions.iter().enumerate() {
+            if let Some(g) = f.grasp {
+                self.f_ref[i] = g.at(elapsed_s);
+            }
+        }
+    }
+}
+
+/// What one build certified.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanReport {
+    pub rank: usize,
+    pub condition: f64,
+    pub sigma_min: f64,
+    pub sigma_max: f64,
+}
+
+/// What to build.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanRequest<'a> {
+    /// Role step id.
+    pub step: u32,
+    /// Linearisation point: the latest motor angles.
+    pub theta0: &'a [f64],
+    pub references: &'a References,
+    /// Must increase from plan to plan.
+    pub version: u64,
+    pub linearised_tick: u64,
+    pub built_ns: u64,
+}
+
+/// Builds plans for one role at one sample period.
+pub struct PlanBuilder {
+    role: Role,
+    sample_period_s: f64,
+    dob_enabled: bool,
+    /// fT_a^{-T} per step, for the dual force map (constant per step, so computed once).
+    dual: Vec<Option<DMatrix<f64>>>,
+}
+
+impl PlanBuilder {
+    /// A builder for `role` at control period `sample_period_s`.
+    pub fn new(role: Role, sample_period_s: f64) -> Result<PlanBuilder, PlanBuildError> {
+        if !(sample_period_s.is_finite() && sample_period_s > 0.0) {
+            return Err(PlanBuildError::SamplePeriod(sample_period_s));
+        }
+        let dual = role
+            .steps
+            .iter()
+            .map(|s| (role.observer.force_map == ForceMap::Dual).then(|| svd(&s.function_matrix).pseudoinverse().transpose()))
+            .collect();
+        Ok(PlanBuilder { role, sample_period_s, dob_enabled: true, dual })
+    }
+
+    /// Feeds the disturbance estimate back (the default) or not (the ablation of the paper's claim).
+    pub fn with_dob(mut self, enabled: bool) -> Self {
+        self.dob_enabled = enabled;
+        self
+    }
+
+    pub fn role(&self) -> &Role {
+        &self.role
+    }
+
+    pub fn sample_period_s(&self) -> f64 {
+        self.sample_period_s
+    }
+
+    /// Exact function coordinates x_f = fT_a x_a(θ) of `step` (no linearisation).
+    pub fn function_coordinates(&self, step: &Step, theta: &[f64]) -> Vec<f64> {
+        let xa = DVector::from_vec(self.role.robot.arm_coordinates(theta));
+        (&step.function_matrix * xa).as_slice().to_vec()
+    }
+
+    /// Builds, certifies and seals a plan into `plan`. On error `plan` may be partly written and must not be used.
+    pub fn build<const M: usize>(&self, req: &PlanRequest, plan: &mut Plan<M>) -> Result<PlanReport, PlanBuildError> {
+        let role = &self.role;
+        let m = role.motors();
+        if m != M {
+            return Err(PlanBuildError::MotorCount { role: role.name.clone(), role_motors: m, plan_motors: M });
+        }
+        let step_index = role.steps.iter().position(|s| s.id == req.step);
+        let step = step_index.map(|i| &role.steps[i]).ok_or_else(|| PlanBuildError::UnknownStep(role.step(req.step).unwrap_err()))?;
+        for (what, len) in [("theta0", req.theta0.len()), ("x_ref", req.references.x_ref.len()), ("f_ref", req.references.f_ref.len())] {
+            if len != m {
+                return Err(PlanBuildError::Length { what, found: len, expected: m });
+            }
+        }
+        if let Some(index) = req.theta0.iter().position(|x| !x.is_finite()) {
+            return Err(PlanBuildError::NonFiniteState { index, value: req.theta0[index] });
+        }
+        for (i, f) in step.functions.iter().enumerate() {
+            if !(req.references.x_ref[i].is_finite() && req.references.f_ref[i].is_finite()) {
+                return Err(PlanBuildError::NonFiniteReference { function: f.name.clone() });
+            }
+        }
+
+        let robot = &role.robot;
+        let t = cooperative_jacobian(&step.function_matrix, robot, req.theta0);
+        let dec = svd(&t);
+        let rank = dec.rank(f64::EPSILON * m as f64 * dec.sigma_max());
+        let report = PlanReport {
+            rank,
+            condition: dec.sigma_max() / dec.sigma_min(),
+            sigma_min: dec.sigma_min(),
+            sigma_max: dec.sigma_max(),
+        };
+        if rank < m {
+            return Err(PlanBuildError::RankDeficient { step: step.id, rank, motors: m, condition: report.condition });
+        }
+
+        // f̂_ext,a = −aT_r^{-T} τ̂_reac per arm, then eq. (4) (or its dual) to function forces.
+        let blocks = arm_to_motor_transform(robot, req.theta0);
+        let mut inv_t_blocks: Vec<Matrix6<f64>> = Vec::with_capacity(blocks.len());
+        for (arm, b) in blocks.iter().enumerate() {
+            let inv = b.try_inverse().ok_or(PlanBuildError::SingularArm { arm })?;
+            inv_t_blocks.push(-inv.transpose());
+        }
+        let to_functions = self.dual[step_index.unwrap_or(0)].as_ref().unwrap_or(&step.function_matrix);
+        let force_map = times_block_diagonal(to_functions, &inv_t_blocks);
+        let x_f0 = self.function_coordinates(step, req.theta0);
+
+        let mo = &role.motors;
+        let ts = self.sample_period_s;
+        let alpha = |g: f64| g * ts / (1.0 + g * ts);
+        plan.header.abi_version = ABI_VERSION;
+        plan.header.motors = M as u32;
+        plan.header.version = req.version;
+        plan.header.step = step.id;
+        plan.header.substitutions = 0;
+        plan.header.linearised_tick = req.linearised_tick;
+        plan.header.built_ns = req.built_ns;
+        plan.certificate.rank = rank as u32;
+        plan.certificate.functions = m as u32;
+        plan.certificate.sigma_max = report.sigma_max;
+        plan.certificate.sigma_min = report.sigma_min;
+        plan.certificate.condition = report.condition;
+        let o = &mut plan.observer;
+        o.sample_period_s = ts;
+        o.inv_sample_period = 1.0 / ts;
+        o.dob_cutoff = role.observer.dob_cutoff;
+        o.rfob_cutoff = role.observer.rfob_cutoff;
+        o.dob_alpha = alpha(role.observer.dob_cutoff);
+        o.rfob_alpha = alpha(role.observer.rfob_cutoff);
+        o.dob_gain = if self.dob_enabled { 1.0 } else { 0.0 };
+        o.friction_inv_epsilon = 1.0 / mo.friction_epsilon;
+        plan.theta0.copy_from_slice(req.theta0);
+        plan.x_f0.copy_from_slice(&x_f0);
+        plan.jacobian.fill_with(|i, j| t[(i, j)]);
+        dec.pseudoinverse_into(|i, j, v| plan.gain.set(i, j, mo.inertia * v));
+        plan.force_map.fill_with(|i, j| force_map[(i, j)]);
+        let ft = &mut plan.functions;
+        for (i, f) in step.functions.iter().enumerate() {
+            ft.law[i] = f.law as u32;
+            ft.priority[i] = f.priority;
+            ft.a_ff[i] = 0.0;
+            ft.kp[i] = f.kp;
+            ft.kv[i] = f.kv;
+            ft.kf[i] = f.kf;
+            ft.x_ref[i] = req.references.x_ref[i];
+            ft.v_ref[i] = f.v_ref;
+            ft.f_ref[i] = req.references.f_ref[i];
+        }
+        let mp = &mut plan.motors;
+        mp.inertia = [mo.inertia; M];
+        mp.tau_max = [mo.tau_max; M];
+        mp.coulomb = [mo.coulomb; M];
+        mp.viscous = [mo.viscous; M];
+        // The role's nominal model has no link masses, so no gravity is modelled into τ_known.
+        mp.known_bias = [0.0; M];
+        plan.seal();
+        Ok(report)
+    }
+}

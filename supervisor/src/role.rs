@@ -1,0 +1,534 @@
+//! System roles (paper §II-A): for each step, every function with its coordinate, law, gains, reference and
+//! priority, read from TOML. Unknown keys are refused; a step whose functions are dependent (rank fT_a < M) is
+//! refused at load time, naming the step and the functions involved (the paper's rule after eq. (9): "if any of
+//! functions are dependent on each other, a new function should be added").
+
+use crate::coordinate::parse_coordinate;
+use crate::linalg::{Svd, svd};
+use nalgebra::DMatrix;
+use rt_core::abi::Law;
+use rt_core::model::{Robot, RobotError, cooperative_jacobian};
+use serde::Deserialize;
+use std::collections::HashSet;
+use std::path::Path;
+
+/// The default role: the paper's Tables I and II.
+pub const PAPER_ROLE_TOML: &str = include_str!("../../roles/paper.toml");
+
+/// Why a role cannot be used. The message is one line and names the place.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RoleError {
+    #[error("{origin}: cannot read: {reason}")]
+    Io { origin: String, reason: String },
+    #[error("{origin}:{line}:{column}: {message}")]
+    Syntax { origin: String, line: usize, column: usize, message: String },
+    #[error("{origin}: {source}")]
+    Robot { origin: String, source: RobotError },
+    #[error("{origin}: {field} = {value}: {expected}")]
+    Parameter { origin: String, field: String, value: f64, expected: &'static str },
+    #[error("{origin}: the role has no [[step]]")]
+    NoSteps { origin: String },
+    #[error("{origin}: step {step} is defined twice")]
+    DuplicateStep { origin: String, step: u32 },
+    #[error("{origin}: step {step}: {problem}")]
+    Step { origin: String, step: u32, problem: String },
+    #[error("{origin}: step {step}, function \"{function}\": {problem}")]
+    Function { origin: String, step: u32, function: String, problem: String },
+    #[error(
+        "{origin}: step {step}: functions are dependent (rank {rank} of {motors}): {} — condition (9) needs \
+         independent functions; replace one of them",
+        functions.join(", ")
+    )]
+    Dependent { origin: String, step: u32, rank: usize, motors: usize, functions: Vec<String> },
+}
+
+// ---- the file as written -------------------------------------------------------------------------------------
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RoleFile {
+    name: Option<String>,
+    #[serde(default)]
+    robot: RobotSection,
+    #[serde(default)]
+    motors: MotorSection,
+    #[serde(default)]
+    observer: ObserverSection,
+    #[serde(default)]
+    gains: GainSection,
+    #[serde(default)]
+    step: Vec<StepSection>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RobotSection {
+    arms: usize,
+    link1: f64,
+    link2: f64,
+    base_radius: f64,
+    base_height: f64,
+    gear_ratio: f64,
+    nominal_joints: [f64; 3],
+}
+
+impl Default for RobotSection {
+    fn default() -> Self {
+        let r = Robot::paper(3);
+        RobotSection {
+            arms: r.arms,
+            link1: r.link1,
+            link2: r.link2,
+            base_radius: r.base_radius,
+            base_height: r.base_height,
+            gear_ratio: r.gear_ratio,
+            nominal_joints: r.nominal_joints,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct MotorSection {
+    inertia: f64,
+    tau_max: f64,
+    coulomb: f64,
+    viscous: f64,
+    friction_epsilon: f64,
+}
+
+impl Default for MotorSection {
+    fn default() -> Self {
+        MotorSection { inertia: 2e-5, tau_max: 0.1, coulomb: 2e-3, viscous: 1e-5, friction_epsilon: 0.01 }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct ObserverSection {
+    dob_cutoff: f64,
+    rfob_cutoff: f64,
+    force_map: ForceMap,
+}
+
+impl Default for ObserverSection {
+    fn default() -> Self {
+        ObserverSection { dob_cutoff: 30.0, rfob_cutoff: 15.0, force_map: ForceMap::Paper }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct GainSection {
+    kp: f64,
+    kv: f64,
+    kf: f64,
+    ks: Option<f64>,
+    omega_ref: f64,
+    grasp_force: f64,
+    grasp_ramp_s: f64,
+}
+
+impl Default for GainSection {
+    fn default() -> Self {
+        GainSection { kp: 600.0, kv: 70.0, kf: 8.0, ks: None, omega_ref: 200.0, grasp_force: 9.0, grasp_ramp_s: 0.2 }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StepSection {
+    step: u32,
+    name: Option<String>,
+    functions: Vec<FunctionSection>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FunctionSection {
+    name: String,
+    coordinate: String,
+    law: LawName,
+    priority: u32,
+    kp: Option<f64>,
+    kv: Option<f64>,
+    kf: Option<f64>,
+    ks: Option<f64>,
+    omega_ref: Option<f64>,
+    force: Option<f64>,
+    ramp_s: Option<f64>,
+    reference: Option<f64>,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
+enum LawName {
+    RC,
+    SC,
+    GR,
+    VC,
+}
+
+// ---- the role as the supervisor uses it ----------------------------------------------------------------------
+
+/// Which matrix maps the arm-space forces to function forces.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ForceMap {
+    /// F_f = fT_a F_a, the paper's eq. (4).
+    Paper,
+    /// F_f = fT_a^{-T} F_a, the virtual-work dual (SPEC §2, "Note on force duality").
+    Dual,
+}
+
+/// The controller's nominal motor model, the same for every motor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotorModel {
+    /// J_n [kg·m²].
+    pub inertia: f64,
+    /// |τ| ≤ τ_max [N·m].
+    pub tau_max: f64,
+    /// F̂_c [N·m].
+    pub coulomb: f64,
+    /// B̂ [N·m·s/rad].
+    pub viscous: f64,
+    /// ε of sat(ω/ε) in the friction model [rad/s].
+    pub friction_epsilon: f64,
+}
+
+/// Observer cutoffs and the force map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObserverModel {
+    /// g_dis [rad/s].
+    pub dob_cutoff: f64,
+    /// g_f [rad/s].
+    pub rfob_cutoff: f64,
+    pub force_map: ForceMap,
+}
+
+/// A function of one step, with its gains resolved against the role's defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Function {
+    /// Name, unique in the step; logs, plots and `summary.json` use it.
+    pub name: String,
+    /// The coordinate as written.
+    pub coordinate_text: String,
+    /// The coordinate as a row of fT_a over x_a.
+    pub coordinate: Vec<f64>,
+    pub law: Law,
+    /// 1 is the highest.
+    pub priority: u32,
+    /// Position gain (the spring K_s for SC, 0 for GR and VC).
+    pub kp: f64,
+    /// Velocity gain.
+    pub kv: f64,
+    /// Force gain (0 for RC and VC).
+    pub kf: f64,
+    /// Velocity reference (ω_ref for VC, 0 otherwise).
+    pub v_ref: f64,
+    /// GR: the force command and the time it ramps over after activation.
+    pub grasp: Option<GraspCommand>,
+    /// A fixed position reference; `None` latches the position at activation (bumpless).
+    pub reference: Option<f64>,
+}
+
+/// The GR law's command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspCommand {
+    /// F_g,cmd [N].
+    pub force: f64,
+    /// Ramp duration from 0 [s].
+    pub ramp_s: f64,
+}
+
+impl GraspCommand {
+    /// The command `t` seconds after activation.
+    pub fn at(&self, t: f64) -> f64 {
+        if self.ramp_s <= 0.0 { self.force } else { self.force * (t / self.ramp_s).clamp(0.0, 1.0) }
+    }
+}
+
+/// The certificate of condition (9) for a step at the robot's nominal pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NominalCertificate {
+    pub rank: usize,
+    pub condition: f64,
+    pub sigma_min: f64,
+    pub sigma_max: f64,
+}
+
+/// One step of the role: exactly M functions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    pub id: u32,
+    pub name: String,
+    pub functions: Vec<Function>,
+    /// fT_a: one row per function over x_a.
+    pub function_matrix: DMatrix<f64>,
+    /// Rank and condition of fT_r at the nominal pose.
+    pub nominal: NominalCertificate,
+}
+
+/// A validated role.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Role {
+    pub name: String,
+    /// Where it came from, for messages.
+    pub origin: String,
+    pub robot: Robot,
+    pub motors: MotorModel,
+    pub observer: ObserverModel,
+    pub steps: Vec<Step>,
+}
+
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, column)
+}
+
+/// A TOML error as one line: `origin:line:column: message`.
+pub(crate) fn syntax_error(text: &str, e: &toml::de::Error) -> (usize, usize, String) {
+    let (line, column) = e.span().map_or((0, 0), |s| line_column(text, s.start));
+    (line, column, e.message().replace('\n', " ").trim().to_string())
+}
+
+impl Role {
+    /// The paper's role, compiled in.
+    pub fn paper() -> Role {
+        // The shipped file is checked by the tests; failing here is a build defect, not a user error.
+        Role::from_toml(PAPER_ROLE_TOML, "roles/paper.toml (compiled in)").expect("the shipped paper role is valid")
+    }
+
+    /// Reads and validates a role file.
+    pub fn load(path: &Path) -> Result<Role, RoleError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| RoleError::Io { origin: origin.clone(), reason: e.to_string() })?;
+        Role::from_toml(&text, &origin)
+    }
+
+    /// Parses and validates a role from TOML text; `origin` names it in messages.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Role, RoleError> {
+        let file: RoleFile = toml::from_str(text).map_err(|e| {
+            let (line, column, message) = syntax_error(text, &e);
+            RoleError::Syntax { origin: origin.to_string(), line, column, message }
+        })?;
+        Role::from_file(file, origin)
+    }
+
+    fn from_file(file: RoleFile, origin: &str) -> Result<Role, RoleError> {
+        let o = || origin.to_string();
+        let r = &file.robot;
+        let robot = Robot {
+            arms: r.arms,
+            link1: r.link1,
+            link2: r.link2,
+            base_radius: r.base_radius,
+            base_height: r.base_height,
+            gear_ratio: r.gear_ratio,
+            nominal_joints: r.nominal_joints,
+        };
+        robot.validate().map_err(|source| RoleError::Robot { origin: o(), source })?;
+
+        let positive = |field: &str, value: f64| -> Result<(), RoleError> {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(RoleError::Parameter { origin: o(), field: field.to_string(), value, expected: "must be finite and > 0" })
+            }
+        };
+        let non_negative = |field: &str, value: f64| -> Result<(), RoleError> {
+            if value.is_finite() && value >= 0.0 {
+                Ok(())
+            } else {
+                Err(RoleError::Parameter { origin: o(), field: field.to_string(), value, expected: "must be finite and >= 0" })
+            }
+        };
+        let m = &file.motors;
+        positive("motors.inertia", m.inertia)?;
+        positive("motors.tau_max", m.tau_max)?;
+        non_negative("motors.coulomb", m.coulomb)?;
+        non_negative("motors.viscous", m.viscous)?;
+        positive("motors.friction_epsilon", m.friction_epsilon)?;
+        let ob = &file.observer;
+        positive("observer.dob_cutoff", ob.dob_cutoff)?;
+        positive("observer.rfob_cutoff", ob.rfob_cutoff)?;
+        let g = &file.gains;
+        for (f, v) in [("gains.kp", g.kp), ("gains.kv", g.kv), ("gains.kf", g.kf), ("gains.grasp_ramp_s", g.grasp_ramp_s)] {
+            non_negative(f, v)?;
+        }
+        if let Some(ks) = g.ks {
+            non_negative("gains.ks", ks)?;
+        }
+        for (f, v) in [("gains.omega_ref", g.omega_ref), ("gains.grasp_force", g.grasp_force)] {
+            if !v.is_finite() {
+                return Err(RoleError::Parameter { origin: o(), field: f.to_string(), value: v, expected: "must be finite" });
+            }
+        }
+
+        if file.step.is_empty() {
+            return Err(RoleError::NoSteps { origin: o() });
+        }
+        let mut seen = HashSet::new();
+        let mut steps = Vec::with_capacity(file.step.len());
+        for s in &file.step {
+            if !seen.insert(s.step) {
+                return Err(RoleError::DuplicateStep { origin: o(), step: s.step });
+            }
+            steps.push(build_step(s, &robot, g, origin)?);
+        }
+        steps.sort_by_key(|s| s.id);
+        Ok(Role {
+            name: file.name.unwrap_or_else(|| "unnamed".to_string()),
+            origin: o(),
+            robot,
+            motors: MotorModel {
+                inertia: m.inertia,
+                tau_max: m.tau_max,
+                coulomb: m.coulomb,
+                viscous: m.viscous,
+                friction_epsilon: m.friction_epsilon,
+            },
+            observer: ObserverModel { dob_cutoff: ob.dob_cutoff, rfob_cutoff: ob.rfob_cutoff, force_map: ob.force_map },
+            steps,
+        })
+    }
+
+    /// Number of motors M.
+    pub fn motors(&self) -> usize {
+        self.robot.motors()
+    }
+
+    /// The step with this id, or an error that lists the ones there are.
+    pub fn step(&self, id: u32) -> Result<&Step, String> {
+        self.steps.iter().find(|s| s.id == id).ok_or_else(|| {
+            let ids: Vec<String> = self.steps.iter().map(|s| s.id.to_string()).collect();
+            format!("role \"{}\" has no step {id} (it has {})", self.name, ids.join(", "))
+        })
+    }
+}
+
+fn build_step(s: &StepSection, robot: &Robot, g: &GainSection, origin: &str) -> Result<Step, RoleError> {
+    let m = robot.motors();
+    let step_err = |problem: String| RoleError::Step { origin: origin.to_string(), step: s.step, problem };
+    if s.functions.len() != m {
+        return Err(step_err(format!(
+            "has {} functions; a square cooperative Jacobian needs exactly {m}, one per motor (condition (9))",
+            s.functions.len()
+        )));
+    }
+    let mut names = HashSet::new();
+    let mut priorities = HashSet::new();
+    let mut functions = Vec::with_capacity(m);
+    for f in &s.functions {
+        let fn_err = |problem: String| RoleError::Function {
+            origin: origin.to_string(),
+            step: s.step,
+            function: f.name.clone(),
+            problem,
+        };
+        if f.name.is_empty() || !f.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            return Err(fn_err("a name is letters, digits, '_' or '-'".into()));
+        }
+        if !names.insert(f.name.as_str()) {
+            return Err(fn_err("name used twice in this step".into()));
+        }
+        if f.priority == 0 {
+            return Err(fn_err("priority 0: priorities start at 1 (the highest)".into()));
+        }
+        if !priorities.insert(f.priority) {
+            return Err(fn_err(format!("priority {} used twice in this step", f.priority)));
+        }
+        let coordinate = parse_coordinate(&f.coordinate, robot.arms).map_err(|e| fn_err(e.to_string()))?;
+        let allowed: &[&str] = match f.law {
+            LawName::RC => &["kp", "kv", "reference"],
+            LawName::SC => &["ks", "kv", "kf", "reference"],
+            LawName::GR => &["kv", "kf", "force", "ramp_s"],
+            LawName::VC => &["kv", "omega_ref"],
+        };
+        let given = [
+            ("kp", f.kp),
+            ("kv", f.kv),
+            ("kf", f.kf),
+            ("ks", f.ks),
+            ("omega_ref", f.omega_ref),
+            ("force", f.force),
+            ("ramp_s", f.ramp_s),
+            ("reference", f.reference),
+        ];
+        for (key, value) in given {
+            let Some(v) = value else { continue };
+            if !allowed.contains(&key) {
+                return Err(fn_err(format!("`{key}` does not apply to law {:?} (it takes {})", f.law, allowed.join(", "))));
+            }
+            let ok = match key {
+                "omega_ref" | "force" | "reference" => v.is_finite(),
+                _ => v.is_finite() && v >= 0.0,
+            };
+            if !ok {
+                return Err(fn_err(format!("`{key}` = {v} must be finite{}", if matches!(key, "omega_ref" | "force" | "reference") { "" } else { " and >= 0" })));
+            }
+        }
+        let kv = f.kv.unwrap_or(g.kv);
+        let kf = f.kf.unwrap_or(g.kf);
+        let (law, kp, kf, v_ref, grasp) = match f.law {
+            LawName::RC => (Law::RigidCoupling, f.kp.unwrap_or(g.kp), 0.0, 0.0, None),
+            LawName::SC => (Law::SpringCoupling, f.ks.or(g.ks).unwrap_or(g.kp), kf, 0.0, None),
+            LawName::GR => (
+                Law::Grasp,
+                0.0,
+                kf,
+                0.0,
+                Some(GraspCommand { force: f.force.unwrap_or(g.grasp_force), ramp_s: f.ramp_s.unwrap_or(g.grasp_ramp_s) }),
+            ),
+            LawName::VC => (Law::VelocityControl, 0.0, 0.0, f.omega_ref.unwrap_or(g.omega_ref), None),
+        };
+        functions.push(Function {
+            name: f.name.clone(),
+            coordinate_text: f.coordinate.clone(),
+            coordinate,
+            law,
+            priority: f.priority,
+            kp,
+            kv,
+            kf,
+            v_ref,
+            grasp,
+            reference: f.reference,
+        });
+    }
+    let function_matrix = DMatrix::from_fn(m, m, |i, j| functions[i].coordinate[j]);
+
+    // Dependence is a property of fT_a alone (aT_v vT_r is invertible away from singular poses): a left null
+    // vector c of fT_a, cᵀ fT_a = 0, names the functions that combine to nothing.
+    let fa: Svd = svd(&function_matrix);
+    let tol = 1e-9 * fa.sigma_max();
+    let rank = fa.rank(tol);
+    if rank < m {
+        let mut involved = vec![false; m];
+        for k in rank..m {
+            let c = fa.left_vector(k);
+            let scale = c.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
+            for (i, &ci) in c.iter().enumerate() {
+                involved[i] |= ci.abs() > 1e-6 * scale;
+            }
+        }
+        let functions = functions.iter().zip(&involved).filter(|(_, b)| **b).map(|(f, _)| f.name.clone()).collect();
+        return Err(RoleError::Dependent { origin: origin.to_string(), step: s.step, rank, motors: m, functions });
+    }
+    let t = cooperative_jacobian(&function_matrix, robot, &robot.nominal_motor_angles());
+    let ts = svd(&t);
+    let nominal = NominalCertificate {
+        rank: ts.rank(f64::EPSILON * m as f64 * ts.sigma_max()),
+        condition: ts.sigma_max() / ts.sigma_min(),
+        sigma_min: ts.sigma_min(),
+        sigma_max: ts.sigma_max(),
+    };
+    if nominal.rank < m {
+        return Err(step_err(format!(
+            "fT_r has rank {} of {m} at the nominal pose: the functions are independent but the pose is singular",
+            nominal.rank
+        )));
+    }
+    Ok(Step { id: s.step, name: s.name.clone().unwrap_or_default(), functions, function_matrix, nominal })
+}
