@@ -1,1 +1,92 @@
+//! Fixtures for fbc's end-to-end tests: plans built by the real supervisor code for the paper's role, and a
+//! closed loop of the real kernel with the real plant.
 
+use hal_sim::rotor::Rotors;
+use rt_core::abi::{Plan, Telemetry, TorqueCommand};
+use rt_core::kernel::{ObserverState, cycle};
+use supervisor::plan::{PlanBuilder, PlanRequest, References};
+use supervisor::role::Role;
+
+/// Motors of the paper's machine.
+pub const M: usize = 18;
+/// The control period of SPEC §1: 0.1 ms.
+pub const TS: f64 = 1e-4;
+
+/// A builder for the paper's role at 10 kHz.
+pub fn paper_builder() -> PlanBuilder {
+    PlanBuilder::new(Role::paper(), TS).expect("valid sample period")
+}
+
+/// A sealed plan of `step` at the nominal pose, references latched there.
+pub fn nominal_plan(builder: &PlanBuilder, step: u32) -> Box<Plan<M>> {
+    let role = builder.role();
+    let theta0 = role.robot.nominal_motor_angles();
+    let s = role.step(step).expect("step exists");
+    let x_f = builder.function_coordinates(s, &theta0);
+    let refs = References::latch(s, &x_f, &[0.0; M]);
+    let mut plan = Plan::<M>::boxed_zeroed();
+    builder
+        .build(
+            &PlanRequest {
+                step,
+                theta0: &theta0,
+                references: &refs,
+                version: 1,
+                linearised_tick: 0,
+                built_ns: 0,
+            },
+            &mut plan,
+        )
+        .expect("the nominal plan builds");
+    plan
+}
+
+/// Turns every law off and commands the feed-forward acceleration `a_ff` instead (u_f = a_ff), then reseals.
+pub fn open_loop(plan: &mut Plan<M>, a_ff: [f64; M]) {
+    let f = &mut plan.functions;
+    f.kp = [0.0; M];
+    f.kv = [0.0; M];
+    f.kf = [0.0; M];
+    f.a_ff = a_ff;
+    plan.seal();
+}
+
+/// The kernel driving the rotors: one cycle, then the rotors advance one period under the command.
+pub struct Loop {
+    pub rotors: Rotors<M>,
+    pub observers: ObserverState<M>,
+    pub command: TorqueCommand<M>,
+    pub telemetry: Telemetry<M>,
+}
+
+impl Loop {
+    pub fn new(rotors: Rotors<M>) -> Self {
+        Loop {
+            rotors,
+            observers: ObserverState::new(),
+            command: TorqueCommand::zeroed(),
+            telemetry: Telemetry::zeroed(),
+        }
+    }
+
+    /// Runs `ticks` periods with the disturbance torque `disturbance(t)` on the motors.
+    pub fn run(
+        &mut self,
+        plan: &Plan<M>,
+        ticks: usize,
+        mut disturbance: impl FnMut(f64) -> [f64; M],
+    ) {
+        for _ in 0..ticks {
+            let state = self.rotors.state();
+            cycle(
+                &state,
+                plan,
+                &mut self.observers,
+                &mut self.command,
+                &mut self.telemetry,
+            );
+            let d = disturbance(self.rotors.time);
+            self.rotors.step(&self.command.tau, &d, TS);
+        }
+    }
+}

@@ -77,7 +77,12 @@ pub struct MotorState<const M: usize> {
 impl<const M: usize> MotorState<M> {
     /// All zeros.
     pub const fn zeroed() -> Self {
-        MotorState { tick: 0, stamp_ns: 0, theta: [0.0; M], omega: [0.0; M] }
+        MotorState {
+            tick: 0,
+            stamp_ns: 0,
+            theta: [0.0; M],
+            omega: [0.0; M],
+        }
     }
 }
 
@@ -98,7 +103,12 @@ pub struct TorqueCommand<const M: usize> {
 impl<const M: usize> TorqueCommand<M> {
     /// All zeros: no torque.
     pub const fn zeroed() -> Self {
-        TorqueCommand { tick: 0, plan_version: 0, status: 0, tau: [0.0; M] }
+        TorqueCommand {
+            tick: 0,
+            plan_version: 0,
+            status: 0,
+            tau: [0.0; M],
+        }
     }
 }
 
@@ -332,25 +342,36 @@ pub enum PlanError {
     AbiVersion { found: u32, expected: u32 },
     #[error("plan is for {found} motors, this system has {expected}")]
     MotorCount { found: u32, expected: u32 },
-    #[error("plan checksum {stored:#018x} does not match its contents ({computed:#018x}): torn or corrupted")]
+    #[error(
+        "plan checksum {stored:#018x} does not match its contents ({computed:#018x}): torn or corrupted"
+    )]
     Checksum { stored: u64, computed: u64 },
     #[error("plan field {field}[{index}] is not finite ({value})")]
-    NotFinite { field: &'static str, index: usize, value: f64 },
+    NotFinite {
+        field: &'static str,
+        index: usize,
+        value: f64,
+    },
     #[error("plan field {field}[{index}] = {value} is out of range ({expected})")]
-    OutOfRange { field: &'static str, index: usize, value: f64, expected: &'static str },
+    OutOfRange {
+        field: &'static str,
+        index: usize,
+        value: f64,
+        expected: &'static str,
+    },
     #[error("plan row {row} has unknown law code {code}")]
     UnknownLaw { row: usize, code: u32 },
     #[error("plan certificate says rank {rank} for {motors} motors: condition (9) does not hold")]
     RankDeficient { rank: u32, motors: u32 },
     #[error("plan certificate has {functions} functions for {motors} motors")]
     FunctionCount { functions: u32, motors: u32 },
-    #[error("plan gain K does not match M_n T⁺: |K T r − M_n r| / |M_n r| = {residual:.3e}")]
+    #[error("plan gain K does not match M_n T⁺: |T M_n⁻¹ K y − y| / |y| = {residual:.3e}")]
     InconsistentGain { residual: f64 },
     #[error("plan version {version} is not newer than the running plan's {running}")]
     StaleVersion { version: u64, running: u64 },
 }
 
-/// Largest relative residual of K T r against M_n r that validation accepts. With condition numbers up to 1e6
+/// Largest relative residual of T M_n⁻¹ K y against y that validation accepts. With condition numbers up to 1e6
 /// the honest residual is below 1e-9; garbage is of order one.
 pub const GAIN_RESIDUAL_TOLERANCE: f64 = 1e-6;
 
@@ -375,7 +396,13 @@ impl<const M: usize> Plan<M> {
     pub fn compute_checksum(&self) -> u64 {
         let mut h = Xxh3::new();
         let hd = &self.header;
-        for w in [hd.abi_version as u64, hd.motors as u64, hd.version, hd.step as u64, hd.substitutions as u64] {
+        for w in [
+            hd.abi_version as u64,
+            hd.motors as u64,
+            hd.version,
+            hd.step as u64,
+            hd.substitutions as u64,
+        ] {
             h.update(&w.to_le_bytes());
         }
         h.update(&hd.linearised_tick.to_le_bytes());
@@ -409,7 +436,13 @@ impl<const M: usize> Plan<M> {
             hash_f64s(&mut h, a);
         }
         let m = &self.motors;
-        for a in [&m.inertia, &m.tau_max, &m.coulomb, &m.viscous, &m.known_bias] {
+        for a in [
+            &m.inertia,
+            &m.tau_max,
+            &m.coulomb,
+            &m.viscous,
+            &m.known_bias,
+        ] {
             hash_f64s(&mut h, a);
         }
         h.digest()
@@ -421,27 +454,42 @@ impl<const M: usize> Plan<M> {
     }
 
     /// Everything a plan must satisfy before the kernel may run it: layout, checksum, finite values, parameter
-    /// ranges, the rank certificate, and K consistent with T (a probe K T r = M_n r, O(M²)). Does not allocate.
+    /// ranges, the rank certificate, and K consistent with T (a probe T M_n⁻¹ K y = y, O(M²)). Does not allocate.
     pub fn validate(&self) -> Result<(), PlanError> {
         let hd = &self.header;
         if hd.abi_version != ABI_VERSION {
-            return Err(PlanError::AbiVersion { found: hd.abi_version, expected: ABI_VERSION });
+            return Err(PlanError::AbiVersion {
+                found: hd.abi_version,
+                expected: ABI_VERSION,
+            });
         }
         if hd.motors as usize != M {
-            return Err(PlanError::MotorCount { found: hd.motors, expected: M as u32 });
+            return Err(PlanError::MotorCount {
+                found: hd.motors,
+                expected: M as u32,
+            });
         }
         let computed = self.compute_checksum();
         if computed != hd.checksum {
-            return Err(PlanError::Checksum { stored: hd.checksum, computed });
+            return Err(PlanError::Checksum {
+                stored: hd.checksum,
+                computed,
+            });
         }
         self.check_finite()?;
         self.check_ranges()?;
         let c = &self.certificate;
         if c.functions as usize != M {
-            return Err(PlanError::FunctionCount { functions: c.functions, motors: M as u32 });
+            return Err(PlanError::FunctionCount {
+                functions: c.functions,
+                motors: M as u32,
+            });
         }
         if c.rank as usize != M {
-            return Err(PlanError::RankDeficient { rank: c.rank, motors: M as u32 });
+            return Err(PlanError::RankDeficient {
+                rank: c.rank,
+                motors: M as u32,
+            });
         }
         let residual = self.gain_residual();
         if !(residual <= GAIN_RESIDUAL_TOLERANCE) {
@@ -454,9 +502,10 @@ impl<const M: usize> Plan<M> {
     pub fn validate_successor(&self, running_version: Option<u64>) -> Result<(), PlanError> {
         self.validate()?;
         match running_version {
-            Some(running) if self.header.version <= running => {
-                Err(PlanError::StaleVersion { version: self.header.version, running })
-            }
+            Some(running) if self.header.version <= running => Err(PlanError::StaleVersion {
+                version: self.header.version,
+                running,
+            }),
             _ => Ok(()),
         }
     }
@@ -464,7 +513,11 @@ impl<const M: usize> Plan<M> {
     fn check_finite(&self) -> Result<(), PlanError> {
         fn finite(field: &'static str, v: &[f64]) -> Result<(), PlanError> {
             match v.iter().position(|x| !x.is_finite()) {
-                Some(index) => Err(PlanError::NotFinite { field, index, value: v[index] }),
+                Some(index) => Err(PlanError::NotFinite {
+                    field,
+                    index,
+                    value: v[index],
+                }),
                 None => Ok(()),
             }
         }
@@ -522,31 +575,65 @@ impl<const M: usize> Plan<M> {
             ok: impl Fn(f64) -> bool,
         ) -> Result<(), PlanError> {
             match v.iter().position(|&x| !ok(x)) {
-                Some(index) => Err(PlanError::OutOfRange { field, index, value: v[index], expected }),
+                Some(index) => Err(PlanError::OutOfRange {
+                    field,
+                    index,
+                    value: v[index],
+                    expected,
+                }),
                 None => Ok(()),
             }
         }
         let o = &self.observer;
-        each("observer.sample_period_s", &[o.sample_period_s], "> 0", |x| x > 0.0)?;
-        each("observer.inv_sample_period", &[o.inv_sample_period], "1 / sample_period_s", |x| {
-            (x * o.sample_period_s - 1.0).abs() < 1e-12
-        })?;
-        each("observer.dob_cutoff", &[o.dob_cutoff, o.rfob_cutoff], "> 0", |x| x > 0.0)?;
+        each(
+            "observer.sample_period_s",
+            &[o.sample_period_s],
+            "> 0",
+            |x| x > 0.0,
+        )?;
+        each(
+            "observer.inv_sample_period",
+            &[o.inv_sample_period],
+            "1 / sample_period_s",
+            |x| (x * o.sample_period_s - 1.0).abs() < 1e-12,
+        )?;
+        each(
+            "observer.dob_cutoff",
+            &[o.dob_cutoff, o.rfob_cutoff],
+            "> 0",
+            |x| x > 0.0,
+        )?;
         let alpha = |g: f64| g * o.sample_period_s / (1.0 + g * o.sample_period_s);
-        each("observer.dob_alpha", &[o.dob_alpha], "g_dis T_s / (1 + g_dis T_s)", |x| {
-            (x - alpha(o.dob_cutoff)).abs() < 1e-12
+        each(
+            "observer.dob_alpha",
+            &[o.dob_alpha],
+            "g_dis T_s / (1 + g_dis T_s)",
+            |x| (x - alpha(o.dob_cutoff)).abs() < 1e-12,
+        )?;
+        each(
+            "observer.rfob_alpha",
+            &[o.rfob_alpha],
+            "g_f T_s / (1 + g_f T_s)",
+            |x| (x - alpha(o.rfob_cutoff)).abs() < 1e-12,
+        )?;
+        each("observer.dob_gain", &[o.dob_gain], "0 or 1", |x| {
+            x == 0.0 || x == 1.0
         })?;
-        each("observer.rfob_alpha", &[o.rfob_alpha], "g_f T_s / (1 + g_f T_s)", |x| {
-            (x - alpha(o.rfob_cutoff)).abs() < 1e-12
-        })?;
-        each("observer.dob_gain", &[o.dob_gain], "0 or 1", |x| x == 0.0 || x == 1.0)?;
-        each("observer.friction_inv_epsilon", &[o.friction_inv_epsilon], ">= 0", |x| x >= 0.0)?;
+        each(
+            "observer.friction_inv_epsilon",
+            &[o.friction_inv_epsilon],
+            ">= 0",
+            |x| x >= 0.0,
+        )?;
         let f = &self.functions;
         each("kp", &f.kp, ">= 0", |x| x >= 0.0)?;
         each("kv", &f.kv, ">= 0", |x| x >= 0.0)?;
         each("kf", &f.kf, ">= 0", |x| x >= 0.0)?;
         if let Some(row) = f.law.iter().position(|&c| Law::from_code(c).is_none()) {
-            return Err(PlanError::UnknownLaw { row, code: f.law[row] });
+            return Err(PlanError::UnknownLaw {
+                row,
+                code: f.law[row],
+            });
         }
         let m = &self.motors;
         each("inertia", &m.inertia, "> 0", |x| x > 0.0)?;
@@ -556,22 +643,35 @@ impl<const M: usize> Plan<M> {
         Ok(())
     }
 
-    /// |K T r − M_n r|∞ / |M_n r|∞ for a fixed probe r with no special alignment.
+    /// |T M_n⁻¹ K y − y|∞ / |y|∞ for a fixed pseudo-random probe y in function space. For K = M_n T⁻¹ this is
+    /// rounding. The probe has no structure: a periodic one can be orthogonal to whole families of modes (the arms'
+    /// difference modes are zero for any probe with the arms' symmetry), and a defect there would pass unseen.
     fn gain_residual(&self) -> f64 {
-        let mut r = [0.0; M];
-        for (j, v) in r.iter_mut().enumerate() {
-            *v = 1.0 + (j % 7) as f64 / 7.0 - (j % 3) as f64 / 5.0;
+        let mut y = [0.0; M];
+        let mut seed: u64 = 0x9E37_79B9_7F4A_7C15;
+        for v in y.iter_mut() {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let unit = (seed >> 11) as f64 / (1u64 << 53) as f64; // [0, 1)
+            *v = if seed & 1 == 0 {
+                0.5 + unit
+            } else {
+                -0.5 - unit
+            };
         }
-        let mut tr = [0.0; M];
-        crate::kernel::linalg::mat_vec(&self.jacobian, &r, &mut tr);
-        let mut ktr = [0.0; M];
-        crate::kernel::linalg::mat_vec(&self.gain, &tr, &mut ktr);
+        let mut ky = [0.0; M];
+        crate::kernel::linalg::mat_vec(&self.gain, &y, &mut ky);
+        for (v, &j) in ky.iter_mut().zip(&self.motors.inertia) {
+            *v /= j;
+        }
+        let mut tky = [0.0; M];
+        crate::kernel::linalg::mat_vec(&self.jacobian, &ky, &mut tky);
         let mut num = 0.0f64;
         let mut den = 0.0f64;
-        for j in 0..M {
-            let target = self.motors.inertia[j] * r[j];
-            num = num.max((ktr[j] - target).abs());
-            den = den.max(target.abs());
+        for (&a, &b) in tky.iter().zip(&y) {
+            num = num.max((a - b).abs());
+            den = den.max(b.abs());
         }
         num / den
     }

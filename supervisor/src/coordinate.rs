@@ -26,7 +26,11 @@ struct Parser<'a> {
 
 impl Parser<'_> {
     fn fail<T>(&self, problem: impl Into<String>) -> Result<T, CoordinateError> {
-        Err(CoordinateError { text: self.text.to_string(), problem: problem.into(), at: self.pos + 1 })
+        Err(CoordinateError {
+            text: self.text.to_string(),
+            problem: problem.into(),
+            at: self.pos + 1,
+        })
     }
 
     fn skip_space(&mut self) {
@@ -63,7 +67,9 @@ impl Parser<'_> {
             return Ok(None);
         }
         let start = self.pos;
-        let s = self.take_while(|b| b.is_ascii_digit() || b == b'.' || b == b'e' || b == b'E').to_string();
+        let s = self
+            .take_while(|b| b.is_ascii_digit() || b == b'.' || b == b'e' || b == b'E')
+            .to_string();
         match s.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(Some(v)),
             _ => {
@@ -94,7 +100,9 @@ impl Parser<'_> {
             "s" => ArmAxis::Sum(0),
             _ => {
                 self.pos = at;
-                return self.fail(format!("unknown variable \"{var}\": use d(X), th(X), z(X) or s(X,k)"));
+                return self.fail(format!(
+                    "unknown variable \"{var}\": use d(X), th(X), z(X) or s(X,k)"
+                ));
             }
         };
         self.expect(b'(')?;
@@ -116,7 +124,12 @@ impl Parser<'_> {
 
 /// Parses `text` into a row over x_a (length 6·`arms`).
 pub fn parse_coordinate(text: &str, arms: usize) -> Result<Vec<f64>, CoordinateError> {
-    let mut p = Parser { text, bytes: text.as_bytes(), pos: 0, arms };
+    let mut p = Parser {
+        text,
+        bytes: text.as_bytes(),
+        pos: 0,
+        arms,
+    };
     let mut row = vec![0.0; 6 * arms];
     let mut first = true;
     loop {

@@ -17,13 +17,20 @@ pub fn svd(a: &DMatrix<f64>) -> Svd {
     let m = Mat::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)]);
     match m.svd() {
         Ok(inner) => {
-            let sigma = (0..a.nrows().min(a.ncols())).map(|k| inner.S()[k]).collect();
+            let sigma = (0..a.nrows().min(a.ncols()))
+                .map(|k| inner.S()[k])
+                .collect();
             Svd { inner, sigma }
         }
         Err(_) => {
             let z = Mat::<f64>::zeros(a.nrows(), a.ncols());
-            let inner = z.svd().unwrap_or_else(|_| unreachable!("the zero matrix always has an SVD"));
-            Svd { inner, sigma: vec![f64::NAN; a.nrows().min(a.ncols())] }
+            let inner = z
+                .svd()
+                .unwrap_or_else(|_| unreachable!("the zero matrix always has an SVD"));
+            Svd {
+                inner,
+                sigma: vec![f64::NAN; a.nrows().min(a.ncols())],
+            }
         }
     }
 }

@@ -16,21 +16,36 @@ use rt_core::model::{arm_to_motor_transform, cooperative_jacobian, times_block_d
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanBuildError {
     #[error("role \"{role}\" has {role_motors} motors but the plan type holds {plan_motors}")]
-    MotorCount { role: String, role_motors: usize, plan_motors: usize },
+    MotorCount {
+        role: String,
+        role_motors: usize,
+        plan_motors: usize,
+    },
     #[error("{0}")]
     UnknownStep(String),
     #[error("sample period {0} s must be finite and positive")]
     SamplePeriod(f64),
     #[error("{what} has {found} entries, expected {expected}")]
-    Length { what: &'static str, found: usize, expected: usize },
+    Length {
+        what: &'static str,
+        found: usize,
+        expected: usize,
+    },
     #[error("motor angle {index} is not finite ({value})")]
     NonFiniteState { index: usize, value: f64 },
     #[error("reference of function {function} is not finite")]
     NonFiniteReference { function: String },
     #[error("arm {arm} is at a singular pose (its 6×6 Jacobian aT_r is not invertible)")]
     SingularArm { arm: usize },
-    #[error("step {step}: fT_r has rank {rank} of {motors} at this pose (condition {condition:.3e}): refused")]
-    RankDeficient { step: u32, rank: usize, motors: usize, condition: f64 },
+    #[error(
+        "step {step}: fT_r has rank {rank} of {motors} at this pose (condition {condition:.3e}): refused"
+    )]
+    RankDeficient {
+        step: u32,
+        rank: usize,
+        motors: usize,
+        condition: f64,
+    },
 }
 
 /// Position and force references per function row, absolute, in function coordinates.
@@ -45,7 +60,10 @@ impl References {
     /// feels now (without the force latch, Step 4's spring would start by carrying the object's weight); GR starts
     /// its ramp from 0; a function with a fixed `reference` takes it.
     pub fn latch(step: &Step, x_f: &[f64], f_f: &[f64]) -> References {
-        let mut r = References { x_ref: x_f.to_vec(), f_ref: vec![0.0; step.functions.len()] };
+        let mut r = References {
+            x_ref: x_f.to_vec(),
+            f_ref: vec![0.0; step.functions.len()],
+        };
         for (i, f) in step.functions.iter().enumerate() {
             if let Some(x) = f.reference {
                 r.x_ref[i] = x;
@@ -108,9 +126,17 @@ impl PlanBuilder {
         let dual = role
             .steps
             .iter()
-            .map(|s| (role.observer.force_map == ForceMap::Dual).then(|| svd(&s.function_matrix).pseudoinverse().transpose()))
+            .map(|s| {
+                (role.observer.force_map == ForceMap::Dual)
+                    .then(|| svd(&s.function_matrix).pseudoinverse().transpose())
+            })
             .collect();
-        Ok(PlanBuilder { role, sample_period_s, dob_enabled: true, dual })
+        Ok(PlanBuilder {
+            role,
+            sample_period_s,
+            dob_enabled: true,
+            dual,
+        })
     }
 
     /// Feeds the disturbance estimate back (the default) or not (the ablation of the paper's claim).
@@ -134,25 +160,48 @@ impl PlanBuilder {
     }
 
     /// Builds, certifies and seals a plan into `plan`. On error `plan` may be partly written and must not be used.
-    pub fn build<const M: usize>(&self, req: &PlanRequest, plan: &mut Plan<M>) -> Result<PlanReport, PlanBuildError> {
+    pub fn build<const M: usize>(
+        &self,
+        req: &PlanRequest,
+        plan: &mut Plan<M>,
+    ) -> Result<PlanReport, PlanBuildError> {
         let role = &self.role;
         let m = role.motors();
         if m != M {
-            return Err(PlanBuildError::MotorCount { role: role.name.clone(), role_motors: m, plan_motors: M });
+            return Err(PlanBuildError::MotorCount {
+                role: role.name.clone(),
+                role_motors: m,
+                plan_motors: M,
+            });
         }
         let step_index = role.steps.iter().position(|s| s.id == req.step);
-        let step = step_index.map(|i| &role.steps[i]).ok_or_else(|| PlanBuildError::UnknownStep(role.step(req.step).unwrap_err()))?;
-        for (what, len) in [("theta0", req.theta0.len()), ("x_ref", req.references.x_ref.len()), ("f_ref", req.references.f_ref.len())] {
+        let step = step_index
+            .map(|i| &role.steps[i])
+            .ok_or_else(|| PlanBuildError::UnknownStep(role.step(req.step).unwrap_err()))?;
+        for (what, len) in [
+            ("theta0", req.theta0.len()),
+            ("x_ref", req.references.x_ref.len()),
+            ("f_ref", req.references.f_ref.len()),
+        ] {
             if len != m {
-                return Err(PlanBuildError::Length { what, found: len, expected: m });
+                return Err(PlanBuildError::Length {
+                    what,
+                    found: len,
+                    expected: m,
+                });
             }
         }
         if let Some(index) = req.theta0.iter().position(|x| !x.is_finite()) {
-            return Err(PlanBuildError::NonFiniteState { index, value: req.theta0[index] });
+            return Err(PlanBuildError::NonFiniteState {
+                index,
+                value: req.theta0[index],
+            });
         }
         for (i, f) in step.functions.iter().enumerate() {
             if !(req.references.x_ref[i].is_finite() && req.references.f_ref[i].is_finite()) {
-                return Err(PlanBuildError::NonFiniteReference { function: f.name.clone() });
+                return Err(PlanBuildError::NonFiniteReference {
+                    function: f.name.clone(),
+                });
             }
         }
 
@@ -167,7 +216,12 @@ impl PlanBuilder {
             sigma_max: dec.sigma_max(),
         };
         if rank < m {
-            return Err(PlanBuildError::RankDeficient { step: step.id, rank, motors: m, condition: report.condition });
+            return Err(PlanBuildError::RankDeficient {
+                step: step.id,
+                rank,
+                motors: m,
+                condition: report.condition,
+            });
         }
 
         // f̂_ext,a = −aT_r^{-T} τ̂_reac per arm, then eq. (4) (or its dual) to function forces.
@@ -177,7 +231,9 @@ impl PlanBuilder {
             let inv = b.try_inverse().ok_or(PlanBuildError::SingularArm { arm })?;
             inv_t_blocks.push(-inv.transpose());
         }
-        let to_functions = self.dual[step_index.unwrap_or(0)].as_ref().unwrap_or(&step.function_matrix);
+        let to_functions = self.dual[step_index.unwrap_or(0)]
+            .as_ref()
+            .unwrap_or(&step.function_matrix);
         let force_map = times_block_diagonal(to_functions, &inv_t_blocks);
         let x_f0 = self.function_coordinates(step, req.theta0);
 

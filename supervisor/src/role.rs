@@ -21,25 +21,50 @@ pub enum RoleError {
     #[error("{origin}: cannot read: {reason}")]
     Io { origin: String, reason: String },
     #[error("{origin}:{line}:{column}: {message}")]
-    Syntax { origin: String, line: usize, column: usize, message: String },
+    Syntax {
+        origin: String,
+        line: usize,
+        column: usize,
+        message: String,
+    },
     #[error("{origin}: {source}")]
     Robot { origin: String, source: RobotError },
     #[error("{origin}: {field} = {value}: {expected}")]
-    Parameter { origin: String, field: String, value: f64, expected: &'static str },
+    Parameter {
+        origin: String,
+        field: String,
+        value: f64,
+        expected: &'static str,
+    },
     #[error("{origin}: the role has no [[step]]")]
     NoSteps { origin: String },
     #[error("{origin}: step {step} is defined twice")]
     DuplicateStep { origin: String, step: u32 },
     #[error("{origin}: step {step}: {problem}")]
-    Step { origin: String, step: u32, problem: String },
+    Step {
+        origin: String,
+        step: u32,
+        problem: String,
+    },
     #[error("{origin}: step {step}, function \"{function}\": {problem}")]
-    Function { origin: String, step: u32, function: String, problem: String },
+    Function {
+        origin: String,
+        step: u32,
+        function: String,
+        problem: String,
+    },
     #[error(
         "{origin}: step {step}: functions are dependent (rank {rank} of {motors}): {} — condition (9) needs \
          independent functions; replace one of them",
         functions.join(", ")
     )]
-    Dependent { origin: String, step: u32, rank: usize, motors: usize, functions: Vec<String> },
+    Dependent {
+        origin: String,
+        step: u32,
+        rank: usize,
+        motors: usize,
+        functions: Vec<String>,
+    },
 }
 
 // ---- the file as written -------------------------------------------------------------------------------------
@@ -99,7 +124,13 @@ struct MotorSection {
 
 impl Default for MotorSection {
     fn default() -> Self {
-        MotorSection { inertia: 2e-5, tau_max: 0.1, coulomb: 2e-3, viscous: 1e-5, friction_epsilon: 0.01 }
+        MotorSection {
+            inertia: 2e-5,
+            tau_max: 0.1,
+            coulomb: 2e-3,
+            viscous: 1e-5,
+            friction_epsilon: 0.01,
+        }
     }
 }
 
@@ -113,7 +144,11 @@ struct ObserverSection {
 
 impl Default for ObserverSection {
     fn default() -> Self {
-        ObserverSection { dob_cutoff: 30.0, rfob_cutoff: 15.0, force_map: ForceMap::Paper }
+        ObserverSection {
+            dob_cutoff: 30.0,
+            rfob_cutoff: 15.0,
+            force_map: ForceMap::Paper,
+        }
     }
 }
 
@@ -131,7 +166,15 @@ struct GainSection {
 
 impl Default for GainSection {
     fn default() -> Self {
-        GainSection { kp: 600.0, kv: 70.0, kf: 8.0, ks: None, omega_ref: 200.0, grasp_force: 9.0, grasp_ramp_s: 0.2 }
+        GainSection {
+            kp: 600.0,
+            kv: 70.0,
+            kf: 8.0,
+            ks: None,
+            omega_ref: 200.0,
+            grasp_force: 9.0,
+            grasp_ramp_s: 0.2,
+        }
     }
 }
 
@@ -243,7 +286,11 @@ pub struct GraspCommand {
 impl GraspCommand {
     /// The command `t` seconds after activation.
     pub fn at(&self, t: f64) -> f64 {
-        if self.ramp_s <= 0.0 { self.force } else { self.force * (t / self.ramp_s).clamp(0.0, 1.0) }
+        if self.ramp_s <= 0.0 {
+            self.force
+        } else {
+            self.force * (t / self.ramp_s).clamp(0.0, 1.0)
+        }
     }
 }
 
@@ -290,20 +337,28 @@ fn line_column(text: &str, offset: usize) -> (usize, usize) {
 /// A TOML error as one line: `origin:line:column: message`.
 pub(crate) fn syntax_error(text: &str, e: &toml::de::Error) -> (usize, usize, String) {
     let (line, column) = e.span().map_or((0, 0), |s| line_column(text, s.start));
-    (line, column, e.message().replace('\n', " ").trim().to_string())
+    (
+        line,
+        column,
+        e.message().replace('\n', " ").trim().to_string(),
+    )
 }
 
 impl Role {
     /// The paper's role, compiled in.
     pub fn paper() -> Role {
         // The shipped file is checked by the tests; failing here is a build defect, not a user error.
-        Role::from_toml(PAPER_ROLE_TOML, "roles/paper.toml (compiled in)").expect("the shipped paper role is valid")
+        Role::from_toml(PAPER_ROLE_TOML, "roles/paper.toml (compiled in)")
+            .expect("the shipped paper role is valid")
     }
 
     /// Reads and validates a role file.
     pub fn load(path: &Path) -> Result<Role, RoleError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| RoleError::Io { origin: origin.clone(), reason: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| RoleError::Io {
+            origin: origin.clone(),
+            reason: e.to_string(),
+        })?;
         Role::from_toml(&text, &origin)
     }
 
@@ -311,7 +366,12 @@ impl Role {
     pub fn from_toml(text: &str, origin: &str) -> Result<Role, RoleError> {
         let file: RoleFile = toml::from_str(text).map_err(|e| {
             let (line, column, message) = syntax_error(text, &e);
-            RoleError::Syntax { origin: origin.to_string(), line, column, message }
+            RoleError::Syntax {
+                origin: origin.to_string(),
+                line,
+                column,
+                message,
+            }
         })?;
         Role::from_file(file, origin)
     }
@@ -328,20 +388,33 @@ impl Role {
             gear_ratio: r.gear_ratio,
             nominal_joints: r.nominal_joints,
         };
-        robot.validate().map_err(|source| RoleError::Robot { origin: o(), source })?;
+        robot.validate().map_err(|source| RoleError::Robot {
+            origin: o(),
+            source,
+        })?;
 
         let positive = |field: &str, value: f64| -> Result<(), RoleError> {
             if value.is_finite() && value > 0.0 {
                 Ok(())
             } else {
-                Err(RoleError::Parameter { origin: o(), field: field.to_string(), value, expected: "must be finite and > 0" })
+                Err(RoleError::Parameter {
+                    origin: o(),
+                    field: field.to_string(),
+                    value,
+                    expected: "must be finite and > 0",
+                })
             }
         };
         let non_negative = |field: &str, value: f64| -> Result<(), RoleError> {
             if value.is_finite() && value >= 0.0 {
                 Ok(())
             } else {
-                Err(RoleError::Parameter { origin: o(), field: field.to_string(), value, expected: "must be finite and >= 0" })
+                Err(RoleError::Parameter {
+                    origin: o(),
+                    field: field.to_string(),
+                    value,
+                    expected: "must be finite and >= 0",
+                })
             }
         };
         let m = &file.motors;
@@ -354,15 +427,28 @@ impl Role {
         positive("observer.dob_cutoff", ob.dob_cutoff)?;
         positive("observer.rfob_cutoff", ob.rfob_cutoff)?;
         let g = &file.gains;
-        for (f, v) in [("gains.kp", g.kp), ("gains.kv", g.kv), ("gains.kf", g.kf), ("gains.grasp_ramp_s", g.grasp_ramp_s)] {
+        for (f, v) in [
+            ("gains.kp", g.kp),
+            ("gains.kv", g.kv),
+            ("gains.kf", g.kf),
+            ("gains.grasp_ramp_s", g.grasp_ramp_s),
+        ] {
             non_negative(f, v)?;
         }
         if let Some(ks) = g.ks {
             non_negative("gains.ks", ks)?;
         }
-        for (f, v) in [("gains.omega_ref", g.omega_ref), ("gains.grasp_force", g.grasp_force)] {
+        for (f, v) in [
+            ("gains.omega_ref", g.omega_ref),
+            ("gains.grasp_force", g.grasp_force),
+        ] {
             if !v.is_finite() {
-                return Err(RoleError::Parameter { origin: o(), field: f.to_string(), value: v, expected: "must be finite" });
+                return Err(RoleError::Parameter {
+                    origin: o(),
+                    field: f.to_string(),
+                    value: v,
+                    expected: "must be finite",
+                });
             }
         }
 
@@ -373,7 +459,10 @@ impl Role {
         let mut steps = Vec::with_capacity(file.step.len());
         for s in &file.step {
             if !seen.insert(s.step) {
-                return Err(RoleError::DuplicateStep { origin: o(), step: s.step });
+                return Err(RoleError::DuplicateStep {
+                    origin: o(),
+                    step: s.step,
+                });
             }
             steps.push(build_step(s, &robot, g, origin)?);
         }
@@ -389,7 +478,11 @@ impl Role {
                 viscous: m.viscous,
                 friction_epsilon: m.friction_epsilon,
             },
-            observer: ObserverModel { dob_cutoff: ob.dob_cutoff, rfob_cutoff: ob.rfob_cutoff, force_map: ob.force_map },
+            observer: ObserverModel {
+                dob_cutoff: ob.dob_cutoff,
+                rfob_cutoff: ob.rfob_cutoff,
+                force_map: ob.force_map,
+            },
             steps,
         })
     }
@@ -403,14 +496,27 @@ impl Role {
     pub fn step(&self, id: u32) -> Result<&Step, String> {
         self.steps.iter().find(|s| s.id == id).ok_or_else(|| {
             let ids: Vec<String> = self.steps.iter().map(|s| s.id.to_string()).collect();
-            format!("role \"{}\" has no step {id} (it has {})", self.name, ids.join(", "))
+            format!(
+                "role \"{}\" has no step {id} (it has {})",
+                self.name,
+                ids.join(", ")
+            )
         })
     }
 }
 
-fn build_step(s: &StepSection, robot: &Robot, g: &GainSection, origin: &str) -> Result<Step, RoleError> {
+fn build_step(
+    s: &StepSection,
+    robot: &Robot,
+    g: &GainSection,
+    origin: &str,
+) -> Result<Step, RoleError> {
     let m = robot.motors();
-    let step_err = |problem: String| RoleError::Step { origin: origin.to_string(), step: s.step, problem };
+    let step_err = |problem: String| RoleError::Step {
+        origin: origin.to_string(),
+        step: s.step,
+        problem,
+    };
     if s.functions.len() != m {
         return Err(step_err(format!(
             "has {} functions; a square cooperative Jacobian needs exactly {m}, one per motor (condition (9))",
@@ -427,19 +533,30 @@ fn build_step(s: &StepSection, robot: &Robot, g: &GainSection, origin: &str) -> 
             function: f.name.clone(),
             problem,
         };
-        if f.name.is_empty() || !f.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+        if f.name.is_empty()
+            || !f
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
             return Err(fn_err("a name is letters, digits, '_' or '-'".into()));
         }
         if !names.insert(f.name.as_str()) {
             return Err(fn_err("name used twice in this step".into()));
         }
         if f.priority == 0 {
-            return Err(fn_err("priority 0: priorities start at 1 (the highest)".into()));
+            return Err(fn_err(
+                "priority 0: priorities start at 1 (the highest)".into(),
+            ));
         }
         if !priorities.insert(f.priority) {
-            return Err(fn_err(format!("priority {} used twice in this step", f.priority)));
+            return Err(fn_err(format!(
+                "priority {} used twice in this step",
+                f.priority
+            )));
         }
-        let coordinate = parse_coordinate(&f.coordinate, robot.arms).map_err(|e| fn_err(e.to_string()))?;
+        let coordinate =
+            parse_coordinate(&f.coordinate, robot.arms).map_err(|e| fn_err(e.to_string()))?;
         let allowed: &[&str] = match f.law {
             LawName::RC => &["kp", "kv", "reference"],
             LawName::SC => &["ks", "kv", "kf", "reference"],
@@ -459,29 +576,55 @@ fn build_step(s: &StepSection, robot: &Robot, g: &GainSection, origin: &str) -> 
         for (key, value) in given {
             let Some(v) = value else { continue };
             if !allowed.contains(&key) {
-                return Err(fn_err(format!("`{key}` does not apply to law {:?} (it takes {})", f.law, allowed.join(", "))));
+                return Err(fn_err(format!(
+                    "`{key}` does not apply to law {:?} (it takes {})",
+                    f.law,
+                    allowed.join(", ")
+                )));
             }
             let ok = match key {
                 "omega_ref" | "force" | "reference" => v.is_finite(),
                 _ => v.is_finite() && v >= 0.0,
             };
             if !ok {
-                return Err(fn_err(format!("`{key}` = {v} must be finite{}", if matches!(key, "omega_ref" | "force" | "reference") { "" } else { " and >= 0" })));
+                return Err(fn_err(format!(
+                    "`{key}` = {v} must be finite{}",
+                    if matches!(key, "omega_ref" | "force" | "reference") {
+                        ""
+                    } else {
+                        " and >= 0"
+                    }
+                )));
             }
         }
         let kv = f.kv.unwrap_or(g.kv);
         let kf = f.kf.unwrap_or(g.kf);
         let (law, kp, kf, v_ref, grasp) = match f.law {
             LawName::RC => (Law::RigidCoupling, f.kp.unwrap_or(g.kp), 0.0, 0.0, None),
-            LawName::SC => (Law::SpringCoupling, f.ks.or(g.ks).unwrap_or(g.kp), kf, 0.0, None),
+            LawName::SC => (
+                Law::SpringCoupling,
+                f.ks.or(g.ks).unwrap_or(g.kp),
+                kf,
+                0.0,
+                None,
+            ),
             LawName::GR => (
                 Law::Grasp,
                 0.0,
                 kf,
                 0.0,
-                Some(GraspCommand { force: f.force.unwrap_or(g.grasp_force), ramp_s: f.ramp_s.unwrap_or(g.grasp_ramp_s) }),
+                Some(GraspCommand {
+                    force: f.force.unwrap_or(g.grasp_force),
+                    ramp_s: f.ramp_s.unwrap_or(g.grasp_ramp_s),
+                }),
             ),
-            LawName::VC => (Law::VelocityControl, 0.0, 0.0, f.omega_ref.unwrap_or(g.omega_ref), None),
+            LawName::VC => (
+                Law::VelocityControl,
+                0.0,
+                0.0,
+                f.omega_ref.unwrap_or(g.omega_ref),
+                None,
+            ),
         };
         functions.push(Function {
             name: f.name.clone(),
@@ -513,8 +656,19 @@ fn build_step(s: &StepSection, robot: &Robot, g: &GainSection, origin: &str) -> 
                 involved[i] |= ci.abs() > 1e-6 * scale;
             }
         }
-        let functions = functions.iter().zip(&involved).filter(|(_, b)| **b).map(|(f, _)| f.name.clone()).collect();
-        return Err(RoleError::Dependent { origin: origin.to_string(), step: s.step, rank, motors: m, functions });
+        let functions = functions
+            .iter()
+            .zip(&involved)
+            .filter(|(_, b)| **b)
+            .map(|(f, _)| f.name.clone())
+            .collect();
+        return Err(RoleError::Dependent {
+            origin: origin.to_string(),
+            step: s.step,
+            rank,
+            motors: m,
+            functions,
+        });
     }
     let t = cooperative_jacobian(&function_matrix, robot, &robot.nominal_motor_angles());
     let ts = svd(&t);
@@ -530,5 +684,11 @@ fn build_step(s: &StepSection, robot: &Robot, g: &GainSection, origin: &str) -> 
             nominal.rank
         )));
     }
-    Ok(Step { id: s.step, name: s.name.clone().unwrap_or_default(), functions, function_matrix, nominal })
+    Ok(Step {
+        id: s.step,
+        name: s.name.clone().unwrap_or_default(),
+        functions,
+        function_matrix,
+        nominal,
+    })
 }

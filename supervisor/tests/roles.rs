@@ -1,8 +1,8 @@
 //! Role files: the shipped paper role is well-formed and full rank; bad files are refused with one line that
 //! names the problem.
 
-use supervisor::role::{PAPER_ROLE_TOML, Role, RoleError};
 use rt_core::abi::Law;
+use supervisor::role::{PAPER_ROLE_TOML, Role, RoleError};
 
 fn load(text: &str) -> Result<Role, RoleError> {
     Role::from_toml(text, "test.toml")
@@ -13,10 +13,18 @@ fn load(text: &str) -> Result<Role, RoleError> {
 fn paper_role_has_rank_18_and_bounded_condition_in_every_step() {
     let role = Role::paper();
     assert_eq!(role.motors(), 18);
-    assert_eq!(role.steps.iter().map(|s| s.id).collect::<Vec<_>>(), vec![1, 2, 3, 4]);
+    assert_eq!(
+        role.steps.iter().map(|s| s.id).collect::<Vec<_>>(),
+        vec![1, 2, 3, 4]
+    );
     for s in &role.steps {
         assert_eq!(s.nominal.rank, 18, "step {}", s.id);
-        assert!(s.nominal.condition > 1.0e3 && s.nominal.condition < 3.0e3, "step {}: cond {}", s.id, s.nominal.condition);
+        assert!(
+            s.nominal.condition > 1.0e3 && s.nominal.condition < 3.0e3,
+            "step {}: cond {}",
+            s.id,
+            s.nominal.condition
+        );
     }
 }
 
@@ -26,7 +34,11 @@ fn paper_role_is_table_one() {
     let role = Role::paper();
     let law = |step: u32, name: &str| {
         let s = role.step(step).unwrap();
-        s.functions.iter().find(|f| f.name == name).map(|f| (f.law, f.priority)).unwrap()
+        s.functions
+            .iter()
+            .find(|f| f.name == name)
+            .map(|f| (f.law, f.priority))
+            .unwrap()
     };
     assert_eq!(law(1, "d1"), (Law::SpringCoupling, 1));
     assert_eq!(law(2, "d1"), (Law::Grasp, 1));
@@ -59,14 +71,22 @@ fn dependent_functions_refused_naming_step_and_functions() {
     );
     let e = load(&text).unwrap_err();
     match &e {
-        RoleError::Dependent { step, rank, functions, .. } => {
+        RoleError::Dependent {
+            step,
+            rank,
+            functions,
+            ..
+        } => {
             assert_eq!((*step, *rank), (1, 17));
             assert_eq!(functions, &vec!["th2".to_string(), "th3".to_string()]);
         }
         other => panic!("expected Dependent, got {other:?}"),
     }
     let msg = e.to_string();
-    assert!(msg.contains("step 1") && msg.contains("th2, th3") && !msg.contains('\n'), "{msg}");
+    assert!(
+        msg.contains("step 1") && msg.contains("th2, th3") && !msg.contains('\n'),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -78,7 +98,12 @@ fn three_way_dependence_names_all_three() {
         1,
     );
     match load(&text).unwrap_err() {
-        RoleError::Dependent { step: 1, rank: 17, functions, .. } => assert_eq!(functions, vec!["d1", "d2", "d3"]),
+        RoleError::Dependent {
+            step: 1,
+            rank: 17,
+            functions,
+            ..
+        } => assert_eq!(functions, vec!["d1", "d2", "d3"]),
         other => panic!("expected Dependent in step 1, got {other:?}"),
     }
 }
@@ -90,7 +115,11 @@ fn unknown_key_refused_with_line_and_key() {
     assert!(msg.starts_with("test.toml:"), "{msg}");
     assert!(msg.contains("frobnicate"), "{msg}");
     assert!(!msg.contains('\n'), "{msg}");
-    let text = PAPER_ROLE_TOML.replacen("law = \"SC\", priority = 1 }", "law = \"SC\", priority = 1, gain = 2 }", 1);
+    let text = PAPER_ROLE_TOML.replacen(
+        "law = \"SC\", priority = 1 }",
+        "law = \"SC\", priority = 1, gain = 2 }",
+        1,
+    );
     let msg = load(&text).unwrap_err().to_string();
     assert!(msg.contains("gain"), "{msg}");
 }
@@ -98,18 +127,74 @@ fn unknown_key_refused_with_line_and_key() {
 #[test]
 fn bad_values_refused() {
     let cases = [
-        (PAPER_ROLE_TOML.replacen("inertia = 2e-5", "inertia = -2e-5", 1), "motors.inertia"),
-        (PAPER_ROLE_TOML.replacen("kp = 600.0", "kp = nan", 1), "gains.kp"),
-        (PAPER_ROLE_TOML.replacen("dob_cutoff = 30.0", "dob_cutoff = inf", 1), "observer.dob_cutoff"),
-        (PAPER_ROLE_TOML.replacen("law = \"RC\", priority = 2 }", "law = \"RC\", priority = 3 }", 1), "priority 3 used twice"),
-        (PAPER_ROLE_TOML.replacen("law = \"RC\", priority = 2 }", "law = \"RC\", priority = 2, force = 3.0 }", 1), "`force` does not apply to law RC"),
-        (PAPER_ROLE_TOML.replacen("law = \"RC\", priority = 2 }", "law = \"RC\", priority = 2, kv = -1.0 }", 1), "`kv` = -1 must be finite and >= 0"),
-        (PAPER_ROLE_TOML.replacen("\"d(A) - d(B)\"", "\"d(A) - d(Q)\"", 1), "no arm \"Q\""),
-        (PAPER_ROLE_TOML.replacen("law = \"RC\", priority = 2 }", "law = \"PD\", priority = 2 }", 1), "PD"),
-        (PAPER_ROLE_TOML.replacen("arms = 3", "arms = 4", 1), "has 18 functions; a square cooperative Jacobian needs exactly 24"),
-        (PAPER_ROLE_TOML.replacen("nominal_joints = [0.0, 0.45102681179626236, -0.9020536235925247]", "nominal_joints = [0.0, 0.0, 0.0]", 1), "singular"),
-        (PAPER_ROLE_TOML.replacen("step = 2", "step = 1", 1), "step 1 is defined twice"),
-        (PAPER_ROLE_TOML.replacen("priority = 1 }", "priority = \"high\" }", 1), "invalid type"),
+        (
+            PAPER_ROLE_TOML.replacen("inertia = 2e-5", "inertia = -2e-5", 1),
+            "motors.inertia",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen("kp = 600.0", "kp = nan", 1),
+            "gains.kp",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen("dob_cutoff = 30.0", "dob_cutoff = inf", 1),
+            "observer.dob_cutoff",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen(
+                "law = \"RC\", priority = 2 }",
+                "law = \"RC\", priority = 3 }",
+                1,
+            ),
+            "priority 3 used twice",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen(
+                "law = \"RC\", priority = 2 }",
+                "law = \"RC\", priority = 2, force = 3.0 }",
+                1,
+            ),
+            "`force` does not apply to law RC",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen(
+                "law = \"RC\", priority = 2 }",
+                "law = \"RC\", priority = 2, kv = -1.0 }",
+                1,
+            ),
+            "`kv` = -1 must be finite and >= 0",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen("\"d(A) - d(B)\"", "\"d(A) - d(Q)\"", 1),
+            "no arm \"Q\"",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen(
+                "law = \"RC\", priority = 2 }",
+                "law = \"PD\", priority = 2 }",
+                1,
+            ),
+            "PD",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen("arms = 3", "arms = 4", 1),
+            "has 18 functions; a square cooperative Jacobian needs exactly 24",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen(
+                "nominal_joints = [0.0, 0.45102681179626236, -0.9020536235925247]",
+                "nominal_joints = [0.0, 0.0, 0.0]",
+                1,
+            ),
+            "singular",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen("step = 2", "step = 1", 1),
+            "step 1 is defined twice",
+        ),
+        (
+            PAPER_ROLE_TOML.replacen("priority = 1 }", "priority = \"high\" }", 1),
+            "invalid type",
+        ),
         ("name = \"x\"".to_string(), "no [[step]]"),
         ("this is not toml".to_string(), "test.toml:1:"),
     ];
@@ -123,7 +208,17 @@ fn bad_values_refused() {
 
 #[test]
 fn shipped_file_equals_compiled_in_copy() {
-    let on_disk = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../roles/paper.toml")).unwrap();
+    let on_disk =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../roles/paper.toml"))
+            .unwrap();
     assert_eq!(on_disk, PAPER_ROLE_TOML);
-    assert_eq!(Role::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../roles/paper.toml"))).unwrap().steps, Role::paper().steps);
+    assert_eq!(
+        Role::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../roles/paper.toml"
+        )))
+        .unwrap()
+        .steps,
+        Role::paper().steps
+    );
 }

@@ -10,7 +10,8 @@
 pub mod linalg;
 
 use crate::abi::{
-    MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry, TorqueCommand,
+    MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry,
+    TorqueCommand,
 };
 
 /// The observers' memory: the only state the kernel keeps between cycles.
@@ -123,7 +124,14 @@ pub fn cycle<const M: usize>(
     for ((d, &t), &t0) in dtheta.iter_mut().zip(&state.theta).zip(&plan.theta0) {
         *d = t - t0;
     }
-    linalg::mat_vec_pair(&plan.jacobian, &plan.x_f0, &dtheta, &state.omega, &mut tel.x_f, &mut tel.v_f);
+    linalg::mat_vec_pair(
+        &plan.jacobian,
+        &plan.x_f0,
+        &dtheta,
+        &state.omega,
+        &mut tel.x_f,
+        &mut tel.v_f,
+    );
     linalg::mat_vec(&plan.force_map, &tau_reac, &mut tel.f_f);
 
     let f = &plan.functions;
@@ -151,7 +159,8 @@ pub fn cycle<const M: usize>(
         return;
     }
 
-    let status = if saturated { STATUS_SATURATED } else { 0 } | if o.dob_gain == 0.0 { STATUS_DOB_OFF } else { 0 };
+    let status = if saturated { STATUS_SATURATED } else { 0 }
+        | if o.dob_gain == 0.0 { STATUS_DOB_OFF } else { 0 };
     obs.tau_dis = tau_dis;
     obs.tau_reac = tau_reac;
     obs.omega_prev = state.omega;

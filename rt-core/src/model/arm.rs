@@ -56,7 +56,18 @@ impl Arm {
         let (s23, c23) = (q[1] + q[2]).sin_cos();
         let rho = self.link1 * c2 + self.link2 * c23;
         let z = self.base_height + self.link1 * s2 + self.link2 * s23;
-        Planar { rho, z, a: self.base_radius - rho * c1, b: -rho * s1, s1, c1, s2, c2, s23, c23 }
+        Planar {
+            rho,
+            z,
+            a: self.base_radius - rho * c1,
+            b: -rho * s1,
+            s1,
+            c1,
+            s2,
+            c2,
+            s23,
+            c23,
+        }
     }
 
     /// Forward kinematics: joint angles → (d, θ, z).
@@ -66,7 +77,11 @@ impl Arm {
     /// a > 0 in the workspace, so θ never wraps.
     pub fn tip(&self, q: [f64; 3]) -> TipCoordinates {
         let p = self.planar(q);
-        TipCoordinates { d: p.a.hypot(p.b), theta: self.azimuth + p.b.atan2(p.a), z: p.z }
+        TipCoordinates {
+            d: p.a.hypot(p.b),
+            theta: self.azimuth + p.b.atan2(p.a),
+            z: p.z,
+        }
     }
 
     /// Tip position in Cartesian coordinates of the common frame (centre at the origin).
@@ -146,7 +161,11 @@ mod tests {
                     let (tp, tm) = (arm.tip(qp).to_array(), arm.tip(qm).to_array());
                     for r in 0..3 {
                         let fd = (tp[r] - tm[r]) / (2.0 * h);
-                        assert!((fd - j[(r, k)]).abs() < 1e-8, "arm {i} q {q:?} J[{r},{k}] = {} vs fd {fd}", j[(r, k)]);
+                        assert!(
+                            (fd - j[(r, k)]).abs() < 1e-8,
+                            "arm {i} q {q:?} J[{r},{k}] = {} vs fd {fd}",
+                            j[(r, k)]
+                        );
                     }
                 }
             }
@@ -159,7 +178,10 @@ mod tests {
         let arm = Robot::paper(3).arm(1);
         for q in poses() {
             let det = arm.jacobian(q).determinant();
-            assert!((det - arm.jacobian_determinant(q)).abs() < 1e-12 * det.abs().max(1e-3), "{q:?}");
+            assert!(
+                (det - arm.jacobian_determinant(q)).abs() < 1e-12 * det.abs().max(1e-3),
+                "{q:?}"
+            );
         }
         assert!(arm.jacobian(([0.1, 0.4, 0.0])).determinant().abs() < 1e-15);
     }

@@ -18,6 +18,7 @@ mod transforms;
 pub use arm::{Arm, TipCoordinates};
 pub use robot::{ArmName, Robot, RobotError};
 pub use transforms::{
-    arm_coordinate_index, arm_transform, arm_to_motor_transform, cooperative_jacobian, function_permutation,
-    paper_function_matrix, times_block_diagonal, twin_drive_transform, ArmAxis, ARM_COORDINATES,
+    ARM_COORDINATES, ArmAxis, arm_coordinate_index, arm_to_motor_transform, arm_transform,
+    cooperative_jacobian, function_permutation, paper_function_matrix, times_block_diagonal,
+    twin_drive_transform,
 };

@@ -101,11 +101,17 @@ impl Robot {
             }
         }
         if !self.base_height.is_finite() {
-            return Err(RobotError::NotFinite { field: "base_height", value: self.base_height });
+            return Err(RobotError::NotFinite {
+                field: "base_height",
+                value: self.base_height,
+            });
         }
         for &q in &self.nominal_joints {
             if !q.is_finite() {
-                return Err(RobotError::NotFinite { field: "nominal_joints", value: q });
+                return Err(RobotError::NotFinite {
+                    field: "nominal_joints",
+                    value: q,
+                });
             }
         }
         let arm = self.arm(0);
@@ -142,7 +148,9 @@ impl Robot {
 
     /// Joint angles of every arm.
     pub fn all_joint_angles(&self, motor_angles: &[f64]) -> Vec<[f64; 3]> {
-        (0..self.arms).map(|i| self.joint_angles(motor_angles, i)).collect()
+        (0..self.arms)
+            .map(|i| self.joint_angles(motor_angles, i))
+            .collect()
     }
 
     /// Motor angles that put every arm at the nominal pose with all sums at zero.
@@ -181,7 +189,15 @@ mod tests {
 
     #[test]
     fn arm_names_round_trip() {
-        for (i, s) in [(0, "A"), (2, "C"), (25, "Z"), (26, "AA"), (47, "AV"), (701, "ZZ"), (702, "AAA")] {
+        for (i, s) in [
+            (0, "A"),
+            (2, "C"),
+            (25, "Z"),
+            (26, "AA"),
+            (47, "AV"),
+            (701, "ZZ"),
+            (702, "AAA"),
+        ] {
             assert_eq!(ArmName(i).to_string(), s);
             assert_eq!(ArmName::parse(s), Some(i));
         }
@@ -195,8 +211,16 @@ mod tests {
         r.validate().unwrap();
         let xa = r.arm_coordinates(&r.nominal_motor_angles());
         for i in 0..3 {
-            assert!((xa[6 * i + 3] - 0.05).abs() < 1e-12, "d = {}", xa[6 * i + 3]);
-            assert!((xa[6 * i + 5] - 0.10).abs() < 1e-12, "z = {}", xa[6 * i + 5]);
+            assert!(
+                (xa[6 * i + 3] - 0.05).abs() < 1e-12,
+                "d = {}",
+                xa[6 * i + 3]
+            );
+            assert!(
+                (xa[6 * i + 5] - 0.10).abs() < 1e-12,
+                "z = {}",
+                xa[6 * i + 5]
+            );
             let psi = std::f64::consts::TAU * i as f64 / 3.0;
             assert!((xa[6 * i + 4] - psi).abs() < 1e-12);
         }
@@ -206,11 +230,17 @@ mod tests {
     fn invalid_robots_refused() {
         let mut r = Robot::paper(3);
         r.link1 = -0.1;
-        assert!(matches!(r.validate(), Err(RobotError::NotPositive { field: "link1", .. })));
+        assert!(matches!(
+            r.validate(),
+            Err(RobotError::NotPositive { field: "link1", .. })
+        ));
         let mut r = Robot::paper(1);
         assert_eq!(r.validate(), Err(RobotError::TooFewArms(1)));
         r = Robot::paper(3);
         r.nominal_joints = [0.0, 0.0, 0.0]; // stretched: singular
-        assert!(matches!(r.validate(), Err(RobotError::SingularNominalPose { .. })));
+        assert!(matches!(
+            r.validate(),
+            Err(RobotError::SingularNominalPose { .. })
+        ));
     }
 }

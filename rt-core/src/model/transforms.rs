@@ -67,14 +67,18 @@ pub fn twin_drive_transform(robot: &Robot) -> DMatrix<f64> {
 
 /// aT_v for the whole machine at the given motor angles (eq. 19).
 pub fn arm_transform(robot: &Robot, motor_angles: &[f64]) -> DMatrix<f64> {
-    block_diagonal(robot.arms, |i| arm_block(robot, i, robot.joint_angles(motor_angles, i)))
+    block_diagonal(robot.arms, |i| {
+        arm_block(robot, i, robot.joint_angles(motor_angles, i))
+    })
 }
 
 /// aT_r,i = aT_v,i vT_r,i for every arm: the 6×6 Jacobian from arm i's motors to its arm coordinates. Row k of the
 /// whole aT_r is the function mode of a position limit on arm coordinate k (eq. 13).
 pub fn arm_to_motor_transform(robot: &Robot, motor_angles: &[f64]) -> Vec<Matrix6<f64>> {
     let v = twin_drive_block();
-    (0..robot.arms).map(|i| arm_block(robot, i, robot.joint_angles(motor_angles, i)) * v).collect()
+    (0..robot.arms)
+        .map(|i| arm_block(robot, i, robot.joint_angles(motor_angles, i)) * v)
+        .collect()
 }
 
 fn block_diagonal(arms: usize, block: impl Fn(usize) -> Matrix6<f64>) -> DMatrix<f64> {
@@ -96,7 +100,10 @@ pub fn function_permutation(arms: usize) -> DMatrix<f64> {
         s[(arms + i, arm_coordinate_index(i, ArmAxis::Theta))] = 1.0;
         s[(2 * arms + i, arm_coordinate_index(i, ArmAxis::Z))] = 1.0;
         for k in 0..3 {
-            s[(3 * arms + 3 * i + k, arm_coordinate_index(i, ArmAxis::Sum(k)))] = 1.0;
+            s[(
+                3 * arms + 3 * i + k,
+                arm_coordinate_index(i, ArmAxis::Sum(k)),
+            )] = 1.0;
         }
     }
     s
@@ -116,22 +123,32 @@ pub fn paper_function_matrix(arms: usize) -> DMatrix<f64> {
     }
     let mut blocks = DMatrix::identity(m, m);
     for b in 0..3 {
-        blocks.view_mut((b * arms, b * arms), (arms, arms)).copy_from(&t_modes);
+        blocks
+            .view_mut((b * arms, b * arms), (arms, arms))
+            .copy_from(&t_modes);
     }
     blocks * function_permutation(arms)
 }
 
 /// The cooperative Jacobian fT_r = fT_a aT_v vT_r (eq. 7) at the given motor angles. `function_matrix` has one row
 /// per function over x_a (M columns); the result has one row per function over the real motors.
-pub fn cooperative_jacobian(function_matrix: &DMatrix<f64>, robot: &Robot, motor_angles: &[f64]) -> DMatrix<f64> {
-    times_block_diagonal(function_matrix, &arm_to_motor_transform(robot, motor_angles))
+pub fn cooperative_jacobian(
+    function_matrix: &DMatrix<f64>,
+    robot: &Robot,
+    motor_angles: &[f64],
+) -> DMatrix<f64> {
+    times_block_diagonal(
+        function_matrix,
+        &arm_to_motor_transform(robot, motor_angles),
+    )
 }
 
 /// A · diag(B_0, B_1, …) for 6×6 blocks, one arm's column block at a time (O(6·rows·M)).
 pub fn times_block_diagonal(a: &DMatrix<f64>, blocks: &[Matrix6<f64>]) -> DMatrix<f64> {
     let mut out = DMatrix::zeros(a.nrows(), 6 * blocks.len());
     for (i, b) in blocks.iter().enumerate() {
-        out.columns_mut(6 * i, 6).copy_from(&(a.columns(6 * i, 6) * b));
+        out.columns_mut(6 * i, 6)
+            .copy_from(&(a.columns(6 * i, 6) * b));
     }
     out
 }
@@ -232,11 +249,18 @@ mod oracle_tests {
             let theta = perturbed_angles(&r);
             let t = cooperative_jacobian(&paper_function_matrix(arms), &r, &theta);
             let det = t.clone().lu().determinant().abs();
-            let mut formula = (arms as f64).powi(3) * 8f64.powi(arms as i32) / (2.0 * r.gear_ratio).powi(3 * arms as i32);
+            let mut formula = (arms as f64).powi(3) * 8f64.powi(arms as i32)
+                / (2.0 * r.gear_ratio).powi(3 * arms as i32);
             for i in 0..arms {
-                formula *= r.arm(i).jacobian_determinant(r.joint_angles(&theta, i)).abs();
+                formula *= r
+                    .arm(i)
+                    .jacobian_determinant(r.joint_angles(&theta, i))
+                    .abs();
             }
-            assert!(((det - formula) / formula).abs() < 1e-9, "{arms} arms: det {det:e} vs formula {formula:e}");
+            assert!(
+                ((det - formula) / formula).abs() < 1e-9,
+                "{arms} arms: det {det:e} vs formula {formula:e}"
+            );
         }
     }
 }

@@ -1,0 +1,220 @@
+//! A plan that fails validation never reaches the kernel: each defect is refused with its own error.
+
+use fbc_tests::*;
+use rt_core::abi::{Plan, PlanError};
+
+fn valid() -> Box<Plan<M>> {
+    let p = nominal_plan(&paper_builder(), 1);
+    p.validate().expect("the built plan is valid");
+    p
+}
+
+#[test]
+fn built_plans_pass_in_every_step() {
+    let b = paper_builder();
+    for step in 1..=4 {
+        let p = nominal_plan(&b, step);
+        p.validate().unwrap();
+        assert_eq!(p.certificate.rank, 18);
+        assert!(
+            p.certificate.condition < 3e3,
+            "cond {}",
+            p.certificate.condition
+        );
+    }
+}
+
+#[test]
+fn nan_refused() {
+    let mut p = valid();
+    p.gain.set(3, 4, f64::NAN);
+    p.seal();
+    assert!(
+        matches!(p.validate(), Err(PlanError::NotFinite { field: "gain", index, .. }) if index == 4 * M + 3)
+    );
+    let mut p = valid();
+    p.functions.x_ref[2] = f64::INFINITY;
+    p.seal();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::NotFinite {
+            field: "x_ref",
+            index: 2,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn wrong_checksum_refused() {
+    let mut p = valid();
+    p.jacobian
+        .set(0, 0, p.jacobian.get(0, 0) * (1.0 + 1e-15) + 1e-300); // one changed bit, not resealed
+    assert!(matches!(p.validate(), Err(PlanError::Checksum { .. })));
+    let mut p = valid();
+    p.header.checksum ^= 1;
+    assert!(matches!(p.validate(), Err(PlanError::Checksum { .. })));
+    let mut p = valid();
+    p.functions.law[5] = 2; // a torn write that changes a law
+    assert!(matches!(p.validate(), Err(PlanError::Checksum { .. })));
+}
+
+#[test]
+fn wrong_size_and_version_refused() {
+    let mut p = valid();
+    p.header.motors = 72;
+    p.seal();
+    assert_eq!(
+        p.validate(),
+        Err(PlanError::MotorCount {
+            found: 72,
+            expected: 18
+        })
+    );
+    let mut p = valid();
+    p.header.abi_version = 99;
+    p.seal();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::AbiVersion { found: 99, .. })
+    ));
+    let p = valid();
+    assert_eq!(
+        p.validate_successor(Some(1)),
+        Err(PlanError::StaleVersion {
+            version: 1,
+            running: 1
+        })
+    );
+    assert_eq!(p.validate_successor(Some(0)), Ok(()));
+    assert_eq!(p.validate_successor(None), Ok(()));
+}
+
+#[test]
+fn semantic_defects_refused() {
+    let mut p = valid();
+    p.certificate.rank = 17;
+    p.seal();
+    assert_eq!(
+        p.validate(),
+        Err(PlanError::RankDeficient {
+            rank: 17,
+            motors: 18
+        })
+    );
+    let mut p = valid();
+    p.functions.kv[9] = -70.0;
+    p.seal();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::OutOfRange {
+            field: "kv",
+            index: 9,
+            ..
+        })
+    ));
+    let mut p = valid();
+    p.motors.inertia[0] = 0.0;
+    p.seal();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::OutOfRange {
+            field: "inertia",
+            index: 0,
+            ..
+        })
+    ));
+    let mut p = valid();
+    p.observer.dob_alpha *= 1.01;
+    p.seal();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::OutOfRange {
+            field: "observer.dob_alpha",
+            ..
+        })
+    ));
+    let mut p = valid();
+    p.functions.law[0] = 42;
+    p.seal();
+    assert_eq!(
+        p.validate(),
+        Err(PlanError::UnknownLaw { row: 0, code: 42 })
+    );
+    // K that is not M_n T⁺: a gain built for another pose
+    let mut p = valid();
+    let k_max = p.gain.as_flat().iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    p.gain.set(2, 7, p.gain.get(2, 7) + 1e-3 * k_max);
+    p.seal();
+    assert!(
+        matches!(p.validate(), Err(PlanError::InconsistentGain { .. })),
+        "{:?}",
+        p.validate()
+    );
+}
+
+#[test]
+fn plan_building_refuses_singular_pose_and_bad_input() {
+    use supervisor::plan::{PlanBuildError, PlanRequest, References};
+    let b = paper_builder();
+    let role = b.role();
+    let step = role.step(1).unwrap();
+    // every arm stretched: q3 = 0 makes J_q singular, so fT_r loses rank
+    let mut theta = role.robot.nominal_motor_angles();
+    for arm in 0..3 {
+        theta[6 * arm + 4] = 0.0;
+        theta[6 * arm + 5] = 0.0;
+    }
+    let refs = References::latch(step, &b.function_coordinates(step, &theta), &[0.0; M]);
+    let mut p = Plan::<M>::boxed_zeroed();
+    let req = PlanRequest {
+        step: 1,
+        theta0: &theta,
+        references: &refs,
+        version: 2,
+        linearised_tick: 0,
+        built_ns: 0,
+    };
+    assert!(
+        matches!(
+            b.build(&req, &mut p),
+            Err(PlanBuildError::RankDeficient { step: 1, .. })
+        ),
+        "{:?}",
+        b.build(&req, &mut p)
+    );
+    let good = role.robot.nominal_motor_angles();
+    let req = PlanRequest {
+        step: 9,
+        theta0: &good,
+        ..req
+    };
+    assert!(matches!(
+        b.build(&req, &mut p),
+        Err(PlanBuildError::UnknownStep(_))
+    ));
+    let mut nan = good.clone();
+    nan[3] = f64::NAN;
+    let req = PlanRequest {
+        step: 1,
+        theta0: &nan,
+        ..req
+    };
+    assert!(matches!(
+        b.build(&req, &mut p),
+        Err(PlanBuildError::NonFiniteState { index: 3, .. })
+    ));
+    let mut big = Plan::<72>::boxed_zeroed();
+    let req = PlanRequest {
+        theta0: &good,
+        ..req
+    };
+    assert!(matches!(
+        b.build(&req, &mut big),
+        Err(PlanBuildError::MotorCount {
+            role_motors: 18,
+            plan_motors: 72,
+            ..
+        })
+    ));
+}
