@@ -4,7 +4,7 @@
 use hal_sim::rotor::Rotors;
 use rt_core::abi::{Plan, Telemetry, TorqueCommand};
 use rt_core::kernel::{ObserverState, cycle};
-use supervisor::plan::{PlanBuilder, PlanRequest, References};
+use supervisor::plan::PlanBuilder;
 use supervisor::role::Role;
 
 /// Motors of the paper's machine.
@@ -19,26 +19,9 @@ pub fn paper_builder() -> PlanBuilder {
 
 /// A sealed plan of `step` at the nominal pose, references latched there.
 pub fn nominal_plan(builder: &PlanBuilder, step: u32) -> Box<Plan<M>> {
-    let role = builder.role();
-    let theta0 = role.robot.nominal_motor_angles();
-    let s = role.step(step).expect("step exists");
-    let x_f = builder.function_coordinates(s, &theta0);
-    let refs = References::latch(s, &x_f, &[0.0; M]);
-    let mut plan = Plan::<M>::boxed_zeroed();
     builder
-        .build(
-            &PlanRequest {
-                step,
-                theta0: &theta0,
-                references: &refs,
-                version: 1,
-                linearised_tick: 0,
-                built_ns: 0,
-            },
-            &mut plan,
-        )
-        .expect("the nominal plan builds");
-    plan
+        .build_nominal::<M>(step)
+        .expect("the nominal plan builds")
 }
 
 /// Turns every law off and commands the feed-forward acceleration `a_ff` instead (u_f = a_ff), then reseals.

@@ -249,7 +249,7 @@ pub struct Certificate {
     pub condition: f64,
 }
 
-/// Discrete-time observer parameters. The derived coefficients are computed by the supervisor and checked against
+/// Discrete-time observer parameters. The derived coefficients are computed by [`Plan::seal`] and checked against
 /// their sources by validation, so the cycle does no division.
 #[repr(C)]
 #[derive(Clone, Copy, ZeroCopySend)]
@@ -295,6 +295,9 @@ pub struct FunctionTable<const M: usize> {
     pub v_ref: [f64; M],
     /// Force reference.
     pub f_ref: [f64; M],
+    /// Derived by [`Plan::seal`]: b = a_ff + K_p x_ref + K_v v_ref − K_f f_ref, so the cycle evaluates
+    /// u = b − K_p x − K_v ẋ + K_f f with three fewer loads per function.
+    pub u_bias: [f64; M],
 }
 
 /// Per-motor nominal parameters.
@@ -312,6 +315,8 @@ pub struct MotorParams<const M: usize> {
     /// Known configuration-dependent torque at the linearisation point (gravity mapped to the motors) [N·m],
     /// removed from the RFOB.
     pub known_bias: [f64; M],
+    /// Derived by [`Plan::seal`]: J_n / T_s, the factor of the speed difference in the observers.
+    pub inertia_rate: [f64; M],
 }
 
 /// A plan: everything the hard loop needs to run the current system role, built and certified by the supervisor.
@@ -374,6 +379,15 @@ pub enum PlanError {
 /// Largest relative residual of T M_n⁻¹ K y against y that validation accepts. With condition numbers up to 1e6
 /// the honest residual is below 1e-9; garbage is of order one.
 pub const GAIN_RESIDUAL_TOLERANCE: f64 = 1e-6;
+
+/// g T_s / (1 + g T_s): the backward-Euler first-order low-pass coefficient.
+pub fn low_pass_alpha(cutoff: f64, sample_period: f64) -> f64 {
+    cutoff * sample_period / (1.0 + cutoff * sample_period)
+}
+
+fn law_bias<const M: usize>(f: &FunctionTable<M>, i: usize) -> f64 {
+    f.a_ff[i] + f.kp[i] * f.x_ref[i] + f.kv[i] * f.v_ref[i] - f.kf[i] * f.f_ref[i]
+}
 
 fn hash_f64s(h: &mut Xxh3, v: &[f64]) {
     h.update(bytemuck::cast_slice(v));
@@ -448,8 +462,27 @@ impl<const M: usize> Plan<M> {
         h.digest()
     }
 
-    /// Stamps the checksum; the last thing the supervisor does before publishing.
+    /// Computes the derived fields (1/T_s, the observers' low-pass coefficients, J_n/T_s, the laws' constant
+    /// term b) from their sources and stamps the checksum: the last thing a publisher does.
     pub fn seal(&mut self) {
+        let o = &mut self.observer;
+        let ts = o.sample_period_s;
+        o.inv_sample_period = 1.0 / ts;
+        o.dob_alpha = low_pass_alpha(o.dob_cutoff, ts);
+        o.rfob_alpha = low_pass_alpha(o.rfob_cutoff, ts);
+        let inv_ts = o.inv_sample_period;
+        for (r, &j) in self
+            .motors
+            .inertia_rate
+            .iter_mut()
+            .zip(&self.motors.inertia)
+        {
+            *r = j * inv_ts;
+        }
+        let f = &mut self.functions;
+        for i in 0..M {
+            f.u_bias[i] = law_bias(f, i);
+        }
         self.header.checksum = self.compute_checksum();
     }
 
@@ -492,7 +525,7 @@ impl<const M: usize> Plan<M> {
             });
         }
         let residual = self.gain_residual();
-        if !(residual <= GAIN_RESIDUAL_TOLERANCE) {
+        if residual.is_nan() || residual > GAIN_RESIDUAL_TOLERANCE {
             return Err(PlanError::InconsistentGain { residual });
         }
         Ok(())
@@ -551,6 +584,7 @@ impl<const M: usize> Plan<M> {
             ("x_ref", &f.x_ref),
             ("v_ref", &f.v_ref),
             ("f_ref", &f.f_ref),
+            ("u_bias", &f.u_bias),
         ] {
             finite(name, a)?;
         }
@@ -561,6 +595,7 @@ impl<const M: usize> Plan<M> {
             ("coulomb", &m.coulomb),
             ("viscous", &m.viscous),
             ("known_bias", &m.known_bias),
+            ("inertia_rate", &m.inertia_rate),
         ] {
             finite(name, a)?;
         }
@@ -603,7 +638,9 @@ impl<const M: usize> Plan<M> {
             "> 0",
             |x| x > 0.0,
         )?;
-        let alpha = |g: f64| g * o.sample_period_s / (1.0 + g * o.sample_period_s);
+        let alpha = |g: f64| low_pass_alpha(g, o.sample_period_s);
+        let derived =
+            |stored: f64, source: f64| (stored - source).abs() <= 1e-12 * (1.0 + source.abs());
         each(
             "observer.dob_alpha",
             &[o.dob_alpha],
@@ -635,7 +672,29 @@ impl<const M: usize> Plan<M> {
                 code: f.law[row],
             });
         }
+        for i in 0..M {
+            if !derived(f.u_bias[i], law_bias(f, i)) {
+                let expected = "a_ff + kp x_ref + kv v_ref - kf f_ref";
+                return Err(PlanError::OutOfRange {
+                    field: "u_bias",
+                    index: i,
+                    value: f.u_bias[i],
+                    expected,
+                });
+            }
+        }
         let m = &self.motors;
+        for i in 0..M {
+            if !derived(m.inertia_rate[i], m.inertia[i] * o.inv_sample_period) {
+                let expected = "inertia / sample_period_s";
+                return Err(PlanError::OutOfRange {
+                    field: "inertia_rate",
+                    index: i,
+                    value: m.inertia_rate[i],
+                    expected,
+                });
+            }
+        }
         each("inertia", &m.inertia, "> 0", |x| x > 0.0)?;
         each("tau_max", &m.tau_max, "> 0", |x| x > 0.0)?;
         each("coulomb", &m.coulomb, ">= 0", |x| x >= 0.0)?;

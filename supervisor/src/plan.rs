@@ -159,6 +159,29 @@ impl PlanBuilder {
         (&step.function_matrix * xa).as_slice().to_vec()
     }
 
+    /// A plan of `step` at the robot's nominal pose with every reference latched there and no force yet:
+    /// what a system at rest runs after activating `step`.
+    pub fn build_nominal<const M: usize>(&self, step: u32) -> Result<Box<Plan<M>>, PlanBuildError> {
+        let theta0 = self.role.robot.nominal_motor_angles();
+        let s = self.role.step(step).map_err(PlanBuildError::UnknownStep)?;
+        let refs = References::latch(
+            s,
+            &self.function_coordinates(s, &theta0),
+            &vec![0.0; theta0.len()],
+        );
+        let mut plan = Plan::<M>::boxed_zeroed();
+        let req = PlanRequest {
+            step,
+            theta0: &theta0,
+            references: &refs,
+            version: 1,
+            linearised_tick: 0,
+            built_ns: 0,
+        };
+        self.build(&req, &mut plan)?;
+        Ok(plan)
+    }
+
     /// Builds, certifies and seals a plan into `plan`. On error `plan` may be partly written and must not be used.
     pub fn build<const M: usize>(
         &self,
@@ -239,7 +262,6 @@ impl PlanBuilder {
 
         let mo = &role.motors;
         let ts = self.sample_period_s;
-        let alpha = |g: f64| g * ts / (1.0 + g * ts);
         plan.header.abi_version = ABI_VERSION;
         plan.header.motors = M as u32;
         plan.header.version = req.version;
@@ -254,11 +276,8 @@ impl PlanBuilder {
         plan.certificate.condition = report.condition;
         let o = &mut plan.observer;
         o.sample_period_s = ts;
-        o.inv_sample_period = 1.0 / ts;
         o.dob_cutoff = role.observer.dob_cutoff;
         o.rfob_cutoff = role.observer.rfob_cutoff;
-        o.dob_alpha = alpha(role.observer.dob_cutoff);
-        o.rfob_alpha = alpha(role.observer.rfob_cutoff);
         o.dob_gain = if self.dob_enabled { 1.0 } else { 0.0 };
         o.friction_inv_epsilon = 1.0 / mo.friction_epsilon;
         plan.theta0.copy_from_slice(req.theta0);
@@ -285,6 +304,7 @@ impl PlanBuilder {
         mp.viscous = [mo.viscous; M];
         // The role's nominal model has no link masses, so no gravity is modelled into τ_known.
         mp.known_bias = [0.0; M];
+        // seal() derives 1/T_s, the low-pass coefficients, J_n/T_s and the laws' constant terms.
         plan.seal();
         Ok(report)
     }

@@ -692,3 +692,65 @@ fn build_step(
         nominal,
     })
 }
+
+/// The paper's role generalised to `arms` arms, as TOML: per axis a sum mode and N − 1 differences "arm A minus
+/// arm k", VC on every sum motor, the laws of Table I (SC on the grasping mode in Step 1, GR from Step 2, SC on the
+/// pitching mode z2 in Step 3 and on the up-down mode z1 in Step 4), priorities ordered as in Table I
+/// (d modes, then z modes from the last, then θ modes from the last, then the sums). For three arms it states the
+/// same role as `roles/paper.toml`. This is how the 12- and 48-arm systems (72 and 288 motors) are built.
+pub fn paper_pattern_toml(arms: usize) -> String {
+    use rt_core::model::ArmName;
+    use std::fmt::Write;
+    let n = arms;
+    let name = |i: usize| ArmName(i).to_string();
+    let mut coords: Vec<(String, String, u32)> = Vec::new();
+    for (axis, var, prio) in [
+        (
+            "d",
+            "d",
+            Box::new(|k: usize| k as u32) as Box<dyn Fn(usize) -> u32>,
+        ),
+        ("th", "th", Box::new(move |k: usize| (3 * n + 1 - k) as u32)),
+        ("z", "z", Box::new(move |k: usize| (2 * n + 1 - k) as u32)),
+    ] {
+        let sum: Vec<String> = (0..n).map(|i| format!("{var}({})", name(i))).collect();
+        coords.push((format!("{axis}1"), sum.join(" + "), prio(1)));
+        for k in 1..n {
+            coords.push((
+                format!("{axis}{}", k + 1),
+                format!("{var}(A) - {var}({})", name(k)),
+                prio(k + 1),
+            ));
+        }
+    }
+    let mut s = String::new();
+    let _ = writeln!(s, "name = \"paper-{n}-arms\"\n\n[robot]\narms = {n}\n");
+    for step in 1..=4u32 {
+        let _ = writeln!(s, "[[step]]\nstep = {step}\nfunctions = [");
+        for (fname, coord, prio) in &coords {
+            let law = match (step, fname.as_str()) {
+                (1, "d1") => "SC",
+                (_, "d1") => "GR",
+                (3, "z2") | (4, "z1") => "SC",
+                _ => "RC",
+            };
+            let _ = writeln!(
+                s,
+                "  {{ name = \"{fname}\", coordinate = \"{coord}\", law = \"{law}\", priority = {prio} }},"
+            );
+        }
+        for i in 0..n {
+            for j in 1..=3 {
+                let k = 3 * i + j;
+                let _ = writeln!(
+                    s,
+                    "  {{ name = \"s{k}\", coordinate = \"s({},{j})\", law = \"VC\", priority = {} }},",
+                    name(i),
+                    3 * n + k
+                );
+            }
+        }
+        let _ = writeln!(s, "]\n");
+    }
+    s
+}

@@ -222,3 +222,28 @@ fn shipped_file_equals_compiled_in_copy() {
         Role::paper().steps
     );
 }
+
+/// The generalised paper role states Table I for three arms, and builds rank-M roles for 12 and 48 arms.
+#[test]
+fn paper_pattern_scales_to_many_arms() {
+    use supervisor::role::paper_pattern_toml;
+    let three = load(&paper_pattern_toml(3)).unwrap();
+    let paper = Role::paper();
+    for (a, b) in three.steps.iter().zip(&paper.steps) {
+        assert_eq!(a.function_matrix, b.function_matrix, "step {}", a.id);
+        let strip = |s: &supervisor::role::Step| {
+            s.functions
+                .iter()
+                .map(|f| (f.name.clone(), f.law, f.priority))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(strip(a), strip(b), "step {}", a.id);
+    }
+    for arms in [12, 48] {
+        let role = load(&paper_pattern_toml(arms)).unwrap();
+        assert_eq!(role.motors(), 6 * arms);
+        for s in &role.steps {
+            assert_eq!(s.nominal.rank, 6 * arms, "{arms} arms, step {}", s.id);
+        }
+    }
+}

@@ -170,12 +170,12 @@ fn dob_step_response_matches_analytic_curve() {
     let mut lp = Loop::new(Rotors::at_rest([jn; M], &role.robot.nominal_motor_angles()));
     let mut t63 = None;
     let mut worst_continuous: f64 = 0.0;
-    for k in 1..=10_000 {
+    for k in 1..=10_000i32 {
         lp.run(&plan, 1, |_| disturbance);
         // The estimate of cycle k+1 sees the disturbance of the interval that just ended.
         let est = lp.observers.tau_dis[motor];
         let t = (k - 1) as f64 * TS;
-        let discrete = d0 * (1.0 - (1.0 + g * TS).powi(-(k as i32 - 1)));
+        let discrete = d0 * (1.0 - (1.0 + g * TS).powi(-(k - 1)));
         if k > 1 {
             assert!(
                 (est - discrete).abs() < 1e-15,

@@ -124,13 +124,36 @@ fn semantic_defects_refused() {
             ..
         })
     ));
+    // Derived fields are recomputed by seal(); a publisher that bypasses it and stamps only the checksum is caught.
     let mut p = valid();
     p.observer.dob_alpha *= 1.01;
-    p.seal();
+    p.header.checksum = p.compute_checksum();
     assert!(matches!(
         p.validate(),
         Err(PlanError::OutOfRange {
             field: "observer.dob_alpha",
+            ..
+        })
+    ));
+    let mut p = valid();
+    p.functions.x_ref[3] += 1e-3; // reference moved, constant term not re-derived
+    p.header.checksum = p.compute_checksum();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::OutOfRange {
+            field: "u_bias",
+            index: 3,
+            ..
+        })
+    ));
+    let mut p = valid();
+    p.motors.inertia[4] *= 1.3;
+    p.header.checksum = p.compute_checksum();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::OutOfRange {
+            field: "inertia_rate",
+            index: 4,
             ..
         })
     ));

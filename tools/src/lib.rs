@@ -1,1 +1,36 @@
+//! fbc's tools share these pieces: fixtures that put the paper's system, at any number of arms, into a known
+//! state for benchmarks and measurements.
 
+pub mod fixtures {
+    use rt_core::abi::MotorState;
+    use supervisor::plan::PlanBuilder;
+    use supervisor::role::{Role, paper_pattern_toml};
+
+    /// A plan builder for the paper's role generalised to `arms` arms (3 gives the paper's own role) at
+    /// `sample_period_s`.
+    pub fn paper_builder(arms: usize, sample_period_s: f64) -> Result<PlanBuilder, String> {
+        let role = if arms == 3 {
+            Role::paper()
+        } else {
+            Role::from_toml(
+                &paper_pattern_toml(arms),
+                &format!("paper role for {arms} arms"),
+            )
+            .map_err(|e| e.to_string())?
+        };
+        PlanBuilder::new(role, sample_period_s).map_err(|e| e.to_string())
+    }
+
+    /// The machine at its nominal pose with every motor turning as VC keeps it (both motors of a pair at half the
+    /// sum reference) and the joints moving slightly: a state in which every term of the cycle does work.
+    pub fn running_state<const M: usize>(builder: &PlanBuilder) -> MotorState<M> {
+        let mut s = MotorState::<M>::zeroed();
+        s.theta
+            .copy_from_slice(&builder.role().robot.nominal_motor_angles());
+        for (j, w) in s.omega.iter_mut().enumerate() {
+            *w = 100.0 + if j % 2 == 0 { 0.3 } else { -0.2 } * (j % 5) as f64;
+            s.theta[j] += 1e-3 * (j % 7) as f64;
+        }
+        s
+    }
+}

@@ -1,17 +1,22 @@
 //! Mat-vec kernels for the cycle: column-major axpy over compile-time sizes, which LLVM unrolls and vectorises
-//! over the rows (NOTES-numerics.md §3: about 50 ns at M = 18, 3–4× faster than faer's matmul there).
+//! over the rows (NOTES-numerics.md §3).
+//!
+//! The sums build up in a local array that is stored once at the end. Accumulating straight into the `&mut`
+//! output was 1.5–3× slower once inlined into a caller (measured in `tools/benches/control.rs`): LLVM then kept
+//! the output in memory and reloaded and stored it for every column.
 
 use crate::abi::ColMajor;
 
 /// y = A x.
 #[inline]
 pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
-    *y = [0.0; M];
+    let mut acc = [0.0; M];
     for (col, &xj) in a.cols.iter().zip(x) {
-        for (yi, &aij) in y.iter_mut().zip(col) {
-            *yi += aij * xj;
+        for (s, &aij) in acc.iter_mut().zip(col) {
+            *s += aij * xj;
         }
     }
+    *y = acc;
 }
 
 /// y1 = b1 + A x1 and y2 = A x2 in one pass over A: T is read once for positions and velocities.
@@ -24,12 +29,14 @@ pub fn mat_vec_pair<const M: usize>(
     y1: &mut [f64; M],
     y2: &mut [f64; M],
 ) {
-    *y1 = *b1;
-    *y2 = [0.0; M];
+    let mut acc1 = *b1;
+    let mut acc2 = [0.0; M];
     for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
-        for ((y1i, y2i), &aij) in y1.iter_mut().zip(y2.iter_mut()).zip(col) {
-            *y1i += aij * x1j;
-            *y2i += aij * x2j;
+        for ((s1, s2), &aij) in acc1.iter_mut().zip(acc2.iter_mut()).zip(col) {
+            *s1 += aij * x1j;
+            *s2 += aij * x2j;
         }
     }
+    *y1 = acc1;
+    *y2 = acc2;
 }

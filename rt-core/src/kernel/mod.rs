@@ -93,68 +93,78 @@ pub fn cycle<const M: usize>(
     tel.plan_version = plan.header.version;
     tel.state_stamp_ns = state.stamp_ns;
 
-    // x·0 is NaN for an infinite or NaN x, so one sum tells whether every input is finite, without a branch per
-    // element.
-    let mut poison = 0.0;
-    for (&t, &w) in state.theta.iter().zip(&state.omega) {
-        poison += t * 0.0 + w * 0.0;
-    }
-    if poison != 0.0 || poison.is_nan() {
-        safe_output(cmd, tel);
-        return;
-    }
     if !obs.primed {
+        // The first state primes the observers, so it must be finite itself.
+        let finite = state
+            .theta
+            .iter()
+            .chain(&state.omega)
+            .fold(true, |ok, x| ok & x.is_finite());
+        if !finite {
+            safe_output(cmd, tel);
+            return;
+        }
         obs.prime(state, &[0.0; M]);
     }
 
+    // One pass over the state: finiteness, θ − θ0, and both observers. The finiteness test is a non-short-circuit
+    // AND (vectorised integer work, no branch per element); the observers' results are only kept if it holds.
     let o = &plan.observer;
     let mp = &plan.motors;
-    let mut tau_dis = obs.tau_dis;
-    let mut tau_reac = obs.tau_reac;
+    let mut finite = true;
+    let mut dtheta = [0.0; M];
+    let mut tau_dis = [0.0; M];
+    let mut tau_reac = [0.0; M];
     for j in 0..M {
-        let w = state.omega[j];
-        let e = obs.tau_prev[j] - mp.inertia[j] * (w - obs.omega_prev[j]) * o.inv_sample_period;
-        tau_dis[j] += o.dob_alpha * (e - tau_dis[j]);
+        let (t, w) = (state.theta[j], state.omega[j]);
+        finite &= is_finite(t) & is_finite(w);
+        dtheta[j] = t - plan.theta0[j];
+        let e = obs.tau_prev[j] - mp.inertia_rate[j] * (w - obs.omega_prev[j]);
+        tau_dis[j] = obs.tau_dis[j] + o.dob_alpha * (e - obs.tau_dis[j]);
         let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
         let known = mp.coulomb[j] * sign + mp.viscous[j] * w + mp.known_bias[j];
-        tau_reac[j] += o.rfob_alpha * (e - known - tau_reac[j]);
+        tau_reac[j] = obs.tau_reac[j] + o.rfob_alpha * (e - known - obs.tau_reac[j]);
+    }
+    if !finite {
+        safe_output(cmd, tel);
+        return;
     }
 
-    let mut dtheta = [0.0; M];
-    for ((d, &t), &t0) in dtheta.iter_mut().zip(&state.theta).zip(&plan.theta0) {
-        *d = t - t0;
-    }
+    // Intermediate vectors stay in locals; the telemetry record is written once at the end, so nothing the cycle
+    // stores is loaded back from it (a store-to-load round trip through the record cost more than the laws).
+    let (mut x_f, mut v_f, mut f_f) = ([0.0; M], [0.0; M], [0.0; M]);
     linalg::mat_vec_pair(
         &plan.jacobian,
         &plan.x_f0,
         &dtheta,
         &state.omega,
-        &mut tel.x_f,
-        &mut tel.v_f,
+        &mut x_f,
+        &mut v_f,
     );
-    linalg::mat_vec(&plan.force_map, &tau_reac, &mut tel.f_f);
+    linalg::mat_vec(&plan.force_map, &tau_reac, &mut f_f);
 
     let f = &plan.functions;
+    let mut u_f = [0.0; M];
     for i in 0..M {
-        tel.u_f[i] = f.a_ff[i]
-            + f.kp[i] * (f.x_ref[i] - tel.x_f[i])
-            + f.kv[i] * (f.v_ref[i] - tel.v_f[i])
-            + f.kf[i] * (tel.f_f[i] - f.f_ref[i]);
+        // = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the constant part folded into u_bias
+        u_f[i] = f.u_bias[i] - f.kp[i] * x_f[i] - f.kv[i] * v_f[i] + f.kf[i] * f_f[i];
     }
 
     let mut tau = [0.0; M];
-    linalg::mat_vec(&plan.gain, &tel.u_f, &mut tau);
+    linalg::mat_vec(&plan.gain, &u_f, &mut tau);
     let mut saturated = false;
-    let mut poison = 0.0;
+    let mut finite = true;
     for j in 0..M {
         let t = tau[j] + o.dob_gain * tau_dis[j];
         let limit = mp.tau_max[j];
         saturated |= t.abs() > limit;
-        poison += t * 0.0;
-        // max/min rather than clamp: clamp panics when its bounds are not ordered, and this path must not.
-        tau[j] = t.max(-limit).min(limit);
+        finite &= is_finite(t);
+        // Plain compares rather than clamp (which panics on unordered bounds) or f64::max/min (whose NaN rules cost
+        // a fix-up per element); a non-finite t is caught by `finite` above.
+        let upper = if t > limit { limit } else { t };
+        tau[j] = if upper < -limit { -limit } else { upper };
     }
-    if poison != 0.0 || poison.is_nan() {
+    if !finite {
         safe_output(cmd, tel);
         return;
     }
@@ -167,10 +177,22 @@ pub fn cycle<const M: usize>(
     obs.tau_prev = tau;
     cmd.tau = tau;
     cmd.status = status;
+    tel.x_f = x_f;
+    tel.v_f = v_f;
+    tel.f_f = f_f;
+    tel.u_f = u_f;
     tel.tau = tau;
     tel.tau_dis = tau_dis;
     tel.tau_reac = tau_reac;
     tel.status = status;
+}
+
+/// x − x is 0 for every finite x and NaN for ±∞ and NaN: one packed subtract and compare, where `is_finite` is a
+/// bit test in integer registers that kept the surrounding loop from vectorising as well.
+#[inline(always)]
+#[allow(clippy::eq_op)] // x − x is the point: it is not 0 for ±∞ and NaN
+fn is_finite(x: f64) -> bool {
+    x - x == 0.0
 }
 
 fn safe_output<const M: usize>(cmd: &mut TorqueCommand<M>, tel: &mut Telemetry<M>) {

@@ -131,7 +131,6 @@ impl Arm {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use crate::model::Robot;
 
     fn poses() -> Vec<[f64; 3]> {
@@ -183,7 +182,7 @@ mod tests {
                 "{q:?}"
             );
         }
-        assert!(arm.jacobian(([0.1, 0.4, 0.0])).determinant().abs() < 1e-15);
+        assert!(arm.jacobian([0.1, 0.4, 0.0]).determinant().abs() < 1e-15);
     }
 
     /// The cylindrical tip coordinates agree with the Cartesian tip position.
