@@ -302,8 +302,16 @@ impl PlanBuilder {
         mp.tau_max = [mo.tau_max; M];
         mp.coulomb = [mo.coulomb; M];
         mp.viscous = [mo.viscous; M];
-        // The role's nominal model has no link masses, so no gravity is modelled into τ_known.
-        mp.known_bias = [0.0; M];
+        // Gravity at θ0 as the motors feel it: q = (θ1 − θ2)/(2N), so joint torque g_q loads the pair ±g_q/(2N).
+        for arm in 0..robot.arms {
+            let q = robot.joint_angles(req.theta0, arm);
+            let g = robot.arm(arm).dynamics(&role.masses, q, [0.0; 3]).gravity;
+            for k in 0..3 {
+                let per_motor = g[k] / (2.0 * robot.gear_ratio);
+                mp.known_bias[6 * arm + 2 * k] = per_motor;
+                mp.known_bias[6 * arm + 2 * k + 1] = -per_motor;
+            }
+        }
         // seal() derives 1/T_s, the low-pass coefficients, J_n/T_s and the laws' constant terms.
         plan.seal();
         Ok(report)

@@ -7,7 +7,7 @@ use crate::coordinate::parse_coordinate;
 use crate::linalg::{Svd, svd};
 use nalgebra::DMatrix;
 use rt_core::abi::Law;
-use rt_core::model::{Robot, RobotError, cooperative_jacobian};
+use rt_core::model::{LinkMasses, Robot, RobotError, cooperative_jacobian};
 use serde::Deserialize;
 use std::collections::HashSet;
 use std::path::Path;
@@ -95,12 +95,23 @@ struct RobotSection {
     base_height: f64,
     gear_ratio: f64,
     nominal_joints: [f64; 3],
+    link1_mass: f64,
+    link2_mass: f64,
+    tip_mass: f64,
+    yaw_inertia: f64,
+    gravity: f64,
 }
 
 impl Default for RobotSection {
     fn default() -> Self {
         let r = Robot::paper(3);
+        let m = LinkMasses::paper();
         RobotSection {
+            link1_mass: m.link1,
+            link2_mass: m.link2,
+            tip_mass: m.tip,
+            yaw_inertia: m.yaw_inertia,
+            gravity: m.gravity,
             arms: r.arms,
             link1: r.link1,
             link2: r.link2,
@@ -322,6 +333,8 @@ pub struct Role {
     /// Where it came from, for messages.
     pub origin: String,
     pub robot: Robot,
+    /// The nominal link masses, for the gravity the RFOB removes (τ_known, SPEC §1).
+    pub masses: LinkMasses,
     pub motors: MotorModel,
     pub observer: ObserverModel,
     pub steps: Vec<Step>,
@@ -417,6 +430,22 @@ impl Role {
                 })
             }
         };
+        for (f, v) in [
+            ("robot.link1_mass", r.link1_mass),
+            ("robot.link2_mass", r.link2_mass),
+            ("robot.tip_mass", r.tip_mass),
+            ("robot.yaw_inertia", r.yaw_inertia),
+            ("robot.gravity", r.gravity),
+        ] {
+            non_negative(f, v)?;
+        }
+        let masses = LinkMasses {
+            link1: r.link1_mass,
+            link2: r.link2_mass,
+            tip: r.tip_mass,
+            yaw_inertia: r.yaw_inertia,
+            gravity: r.gravity,
+        };
         let m = &file.motors;
         positive("motors.inertia", m.inertia)?;
         positive("motors.tau_max", m.tau_max)?;
@@ -471,6 +500,7 @@ impl Role {
             name: file.name.unwrap_or_else(|| "unnamed".to_string()),
             origin: o(),
             robot,
+            masses,
             motors: MotorModel {
                 inertia: m.inertia,
                 tau_max: m.tau_max,

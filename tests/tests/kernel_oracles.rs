@@ -218,9 +218,10 @@ fn rfob_step_response_matches_analytic_curve() {
     let (jn, gf) = (role.motors.inertia, role.observer.rfob_cutoff);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, [0.0; M]);
-    // The friction model is removed from τ̂_reac; with the motor drifting it would be part of what is seen.
+    // The friction and gravity models are removed from τ̂_reac; the rotor plant has neither.
     plan.motors.coulomb = [0.0; M];
     plan.motors.viscous = [0.0; M];
+    plan.motors.known_bias = [0.0; M];
     plan.seal();
     let tau_e = 2e-3;
     let motor = 7;
@@ -257,6 +258,7 @@ fn rfob_recovers_tip_force_through_the_force_map() {
     plan.functions.v_ref = [0.0; M]; // sums held still: no friction model error
     plan.motors.coulomb = [0.0; M];
     plan.motors.viscous = [0.0; M];
+    plan.motors.known_bias = [0.0; M]; // the rotor plant has no gravity to remove
     plan.seal();
     plan.validate().unwrap();
     // f_ext on A's tip in (d, θ, z): 1 N outwards, 0.02 N·m about the axis, 0.5 N down; on the robot.

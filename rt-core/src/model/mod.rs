@@ -12,10 +12,12 @@
 //! the kernel's cycle.
 
 mod arm;
+mod dynamics;
 mod robot;
 mod transforms;
 
 pub use arm::{Arm, TipCoordinates};
+pub use dynamics::{ArmDynamics, LinkMasses};
 pub use robot::{ArmName, Robot, RobotError};
 pub use transforms::{
     ARM_COORDINATES, ArmAxis, arm_coordinate_index, arm_to_motor_transform, arm_transform,
