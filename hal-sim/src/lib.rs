@@ -1,7 +1,12 @@
 //! The simulated hardware of fbc: what the drives would be.
 //!
-//! - [`rotor`]: the motors' rotors, J ω̇ = τ − τ_dis per motor, integrated exactly under a torque held over the
-//!   sample interval (a zero-order hold, as a drive applies a command). With J = J_n and no disturbance this is the
-//!   nominal plant of SPEC §6.2, on which the DOB must decouple the functions to machine precision.
+//! - [`plant`]: the machine (SPEC §3–4) — motors with Coulomb, Stribeck and viscous friction; twin-drive joints;
+//!   link dynamics with configuration-dependent inertia, Coriolis and gravity; the cylinder as a rigid body that
+//!   translates and tilts; spring-damper tip contacts with Coulomb friction; the operator's force on a tip.
+//! - [`params`]: the plant file (TOML, defaults compiled in, unknown keys refused).
+//! - [`rotor`]: bare rotors, J ω̇ = τ − τ_dis per motor, exact under a zero-order hold — the nominal plant of
+//!   SPEC §6.2 on which the DOB must decouple the functions to machine precision.
 
+pub mod params;
+pub mod plant;
 pub mod rotor;

@@ -5,12 +5,14 @@
 //! - [`coordinate`]: the function-coordinate expressions role files use.
 //! - [`plan`]: plan building — exact kinematics at the linearisation point, fT_r (eq. 7), its pseudo-inverse by
 //!   SVD, K = M_n fT_r⁺ (eq. 8), the force map (eq. 4), the rank/condition certificate (condition (9)).
+//! - [`soft_loop`]: the active step, bumpless step switching, and the plan refreshed every soft-loop period.
 //! - [`linalg`]: faer's SVD behind a small interface.
 
 pub mod coordinate;
 pub mod linalg;
 pub mod plan;
 pub mod role;
+pub mod soft_loop;
 
 pub use plan::{PlanBuildError, PlanBuilder, PlanReport, References};
 pub use role::{Function, Role, RoleError, Step};

@@ -182,7 +182,8 @@ impl PlanBuilder {
         Ok(plan)
     }
 
-    /// Builds, certifies and seals a plan into `plan`. On error `plan` may be partly written and must not be used.
+    /// Builds, certifies and seals a plan into `plan`. Every check comes before the first write: on error `plan`
+    /// is untouched.
     pub fn build<const M: usize>(
         &self,
         req: &PlanRequest,

@@ -1,0 +1,327 @@
+//! Plant parameters from TOML. The defaults are SPEC §3–4's values and are compiled in; a plant file changes any
+//! of them, so the plant can differ from the controller's nominal model. Unknown keys are refused.
+
+use rt_core::model::{LinkMasses, Robot};
+use serde::Deserialize;
+
+/// The default plant file.
+pub const DEFAULT_PLANT_TOML: &str = include_str!("../../plants/paper.toml");
+
+/// Why a plant file cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    #[error("{origin}: cannot read: {reason}")]
+    Io { origin: String, reason: String },
+    #[error("{origin}:{line}:{column}: {message}")]
+    Syntax {
+        origin: String,
+        line: usize,
+        column: usize,
+        message: String,
+    },
+    #[error("{origin}: {field} = {value}: {expected}")]
+    Value {
+        origin: String,
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+    #[error("{origin}: {source}")]
+    Robot {
+        origin: String,
+        source: rt_core::model::RobotError,
+    },
+}
+
+/// Friction of one motor (SPEC §3): f(ω) = [F_c + (F_s − F_c) e^{−(ω/ω_st)²}] tanh(ω/ε) + B ω.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorParams {
+    /// Rotor inertia J_m [kg·m²].
+    pub inertia: f64,
+    /// Coulomb friction F_c [N·m].
+    pub coulomb: f64,
+    /// Static (Stribeck peak) friction F_s [N·m].
+    pub stribeck: f64,
+    /// Stribeck speed ω_st [rad/s].
+    pub stribeck_speed: f64,
+    /// Viscous friction B [N·m·s/rad].
+    pub viscous: f64,
+    /// Smoothing ε of the sign [rad/s].
+    pub epsilon: f64,
+    /// The drive's own torque limit [N·m].
+    pub tau_max: f64,
+}
+
+impl Default for MotorParams {
+    fn default() -> Self {
+        MotorParams {
+            inertia: 2e-5,
+            coulomb: 2e-3,
+            stribeck: 3e-3,
+            stribeck_speed: 2.0,
+            viscous: 1e-5,
+            epsilon: 0.01,
+            tau_max: 0.1,
+        }
+    }
+}
+
+impl MotorParams {
+    /// f(ω).
+    pub fn friction(&self, w: f64) -> f64 {
+        let x = w / self.stribeck_speed;
+        (self.coulomb + (self.stribeck - self.coulomb) * (-x * x).exp()) * (w / self.epsilon).tanh()
+            + self.viscous * w
+    }
+}
+
+/// The cylinder and the tip pads (SPEC §4).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObjectParams {
+    /// Radius R_o [m].
+    pub radius: f64,
+    /// Height [m].
+    pub height: f64,
+    /// Mass m_o [kg].
+    pub mass: f64,
+    /// Tip pad radius r_t [m].
+    pub pad_radius: f64,
+    /// Normal stiffness K_c [N/m].
+    pub contact_stiffness: f64,
+    /// Normal damping C_c [N·s/m].
+    pub contact_damping: f64,
+    /// Tangential stick stiffness K_t [N/m].
+    pub tangential_stiffness: f64,
+    /// Tangential damping C_t [N·s/m].
+    pub tangential_damping: f64,
+    /// Coulomb coefficient μ.
+    pub friction: f64,
+    /// Stiffness of the hand that inserts the object and lets it go [N/m].
+    pub hand_stiffness: f64,
+    /// Damping of that hand [N·s/m].
+    pub hand_damping: f64,
+}
+
+impl Default for ObjectParams {
+    fn default() -> Self {
+        ObjectParams {
+            radius: 0.04,
+            height: 0.10,
+            mass: 0.2,
+            pad_radius: 0.01,
+            contact_stiffness: 500.0,
+            contact_damping: 5.0,
+            tangential_stiffness: 2000.0,
+            tangential_damping: 10.0,
+            friction: 0.8,
+            hand_stiffness: 300.0,
+            hand_damping: 10.0,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RobotSection {
+    arms: usize,
+    link1: f64,
+    link2: f64,
+    base_radius: f64,
+    base_height: f64,
+    gear_ratio: f64,
+    nominal_joints: [f64; 3],
+    link1_mass: f64,
+    link2_mass: f64,
+    tip_mass: f64,
+    yaw_inertia: f64,
+    gravity: f64,
+}
+
+impl Default for RobotSection {
+    fn default() -> Self {
+        let r = Robot::paper(3);
+        let m = LinkMasses::paper();
+        RobotSection {
+            arms: r.arms,
+            link1: r.link1,
+            link2: r.link2,
+            base_radius: r.base_radius,
+            base_height: r.base_height,
+            gear_ratio: r.gear_ratio,
+            nominal_joints: r.nominal_joints,
+            link1_mass: m.link1,
+            link2_mass: m.link2,
+            tip_mass: m.tip,
+            yaw_inertia: m.yaw_inertia,
+            gravity: m.gravity,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct IntegratorSection {
+    substeps: usize,
+}
+
+impl Default for IntegratorSection {
+    fn default() -> Self {
+        IntegratorSection { substeps: 5 }
+    }
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct PlantFile {
+    #[serde(default)]
+    robot: RobotSection,
+    #[serde(default)]
+    motors: MotorParams,
+    #[serde(default)]
+    object: ObjectParams,
+    #[serde(default)]
+    integrator: IntegratorSection,
+}
+
+/// A validated plant description.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantParams {
+    pub robot: Robot,
+    pub masses: LinkMasses,
+    pub motors: MotorParams,
+    pub object: ObjectParams,
+    /// RK4 substeps per control period (SPEC §1: T_s/5 to T_s/10).
+    pub substeps: usize,
+}
+
+impl PlantParams {
+    /// The compiled-in default plant: SPEC §3–4.
+    pub fn paper() -> PlantParams {
+        PlantParams::from_toml(DEFAULT_PLANT_TOML, "plants/paper.toml (compiled in)")
+            .expect("the shipped plant is valid")
+    }
+
+    /// Reads and validates a plant file.
+    pub fn load(path: &std::path::Path) -> Result<PlantParams, PlantError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| PlantError::Io {
+            origin: origin.clone(),
+            reason: e.to_string(),
+        })?;
+        PlantParams::from_toml(&text, &origin)
+    }
+
+    /// Parses and validates plant TOML; `origin` names it in messages.
+    pub fn from_toml(text: &str, origin: &str) -> Result<PlantParams, PlantError> {
+        let file: PlantFile = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map_or((0, 0), |s| {
+                let before = &text[..s.start.min(text.len())];
+                (
+                    before.matches('\n').count() + 1,
+                    before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1,
+                )
+            });
+            PlantError::Syntax {
+                origin: origin.to_string(),
+                line,
+                column,
+                message: e.message().replace('\n', " ").trim().to_string(),
+            }
+        })?;
+        let o = || origin.to_string();
+        let r = &file.robot;
+        let robot = Robot {
+            arms: r.arms,
+            link1: r.link1,
+            link2: r.link2,
+            base_radius: r.base_radius,
+            base_height: r.base_height,
+            gear_ratio: r.gear_ratio,
+            nominal_joints: r.nominal_joints,
+        };
+        robot.validate().map_err(|source| PlantError::Robot {
+            origin: o(),
+            source,
+        })?;
+        let m = &file.motors;
+        let ob = &file.object;
+        let positive: [(&'static str, f64); 10] = [
+            ("motors.inertia", m.inertia),
+            ("motors.stribeck_speed", m.stribeck_speed),
+            ("motors.epsilon", m.epsilon),
+            ("motors.tau_max", m.tau_max),
+            ("object.radius", ob.radius),
+            ("object.height", ob.height),
+            ("object.mass", ob.mass),
+            ("object.contact_stiffness", ob.contact_stiffness),
+            ("object.tangential_stiffness", ob.tangential_stiffness),
+            ("robot.yaw_inertia", r.yaw_inertia),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PlantError::Value {
+                    origin: o(),
+                    field,
+                    value,
+                    expected: "must be finite and > 0",
+                });
+            }
+        }
+        let non_negative: [(&'static str, f64); 12] = [
+            ("motors.coulomb", m.coulomb),
+            ("motors.stribeck", m.stribeck),
+            ("motors.viscous", m.viscous),
+            ("object.pad_radius", ob.pad_radius),
+            ("object.contact_damping", ob.contact_damping),
+            ("object.tangential_damping", ob.tangential_damping),
+            ("object.friction", ob.friction),
+            ("object.hand_stiffness", ob.hand_stiffness),
+            ("object.hand_damping", ob.hand_damping),
+            ("robot.link1_mass", r.link1_mass),
+            ("robot.link2_mass", r.link2_mass),
+            ("robot.tip_mass", r.tip_mass),
+        ];
+        for (field, value) in non_negative {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(PlantError::Value {
+                    origin: o(),
+                    field,
+                    value,
+                    expected: "must be finite and >= 0",
+                });
+            }
+        }
+        if !(r.gravity.is_finite() && r.gravity >= 0.0) {
+            return Err(PlantError::Value {
+                origin: o(),
+                field: "robot.gravity",
+                value: r.gravity,
+                expected: "must be finite and >= 0",
+            });
+        }
+        let substeps = file.integrator.substeps;
+        if !(1..=100).contains(&substeps) {
+            return Err(PlantError::Value {
+                origin: o(),
+                field: "integrator.substeps",
+                value: substeps as f64,
+                expected: "must be 1 to 100",
+            });
+        }
+        Ok(PlantParams {
+            robot,
+            masses: LinkMasses {
+                link1: r.link1_mass,
+                link2: r.link2_mass,
+                tip: r.tip_mass,
+                yaw_inertia: r.yaw_inertia,
+                gravity: r.gravity,
+            },
+            motors: file.motors,
+            object: file.object,
+            substeps,
+        })
+    }
+}

@@ -1,0 +1,440 @@
+//! The simulated machine (SPEC §3–4): N arms with twin-drive joints, the cylinder as a rigid body held by contact
+//! forces at the tips, and an operator pushing one tip. Integrated with RK4 over `substeps` steps per control
+//! period, the motor torques held over the period (zero-order hold, as a drive applies a command).
+//!
+//! Per arm, in virtual coordinates (s, d) with θ_1,2 = (s ± d)/2, q = d/(2N):
+//!   (J_m/2) s̈ = τ_s − (f_1 + f_2)/2
+//!   (J_m/2 · I + M_q/(4N²)) d̈ = τ_d − (f_1 − f_2)/2 + (1/2N)(J_cᵀ F_tip − C_q q̇ − g_q)
+//! with τ_s,d = (τ_1 ± τ_2)/2 and f_i the friction of motor i, which couples s and d through ω_i = (ṡ ± ḋ)/2.
+
+use crate::params::PlantParams;
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use rt_core::abi::MotorState;
+
+/// What the plant knows and a drive would not report: for metrics and figures.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Truth {
+    /// Normal contact force at each tip [N] (0 where not touching).
+    pub normal_force: Vec<f64>,
+    /// Tangential contact force magnitude at each tip [N].
+    pub tangential_force: Vec<f64>,
+    /// Object centre [m], if present.
+    pub object_position: Option<Vector3<f64>>,
+    /// Object axis direction, if present.
+    pub object_axis: Option<Vector3<f64>>,
+}
+
+/// One tip touching the object.
+struct Contact {
+    /// Force on the tip (normal plus tangential); the object feels its opposite.
+    force: Vector3<f64>,
+    /// Point of the object's surface it acts through.
+    point: Vector3<f64>,
+    /// Normal force magnitude N ≥ 0.
+    normal: f64,
+    /// Outward normal of the object at the contact.
+    direction: Vector3<f64>,
+}
+
+#[derive(Debug, Clone)]
+struct Hand {
+    inserted_at: f64,
+    release_s: f64,
+    position: Vector3<f64>,
+}
+
+/// Layout of the flat state vector: motor angles, motor speeds, then the object's position, velocity,
+/// orientation quaternion (w, i, j, k) and angular velocity (world frame).
+struct Layout {
+    m: usize,
+}
+
+impl Layout {
+    fn theta(&self) -> std::ops::Range<usize> {
+        0..self.m
+    }
+    fn omega(&self) -> std::ops::Range<usize> {
+        self.m..2 * self.m
+    }
+    fn pos(&self) -> usize {
+        2 * self.m
+    }
+    fn vel(&self) -> usize {
+        2 * self.m + 3
+    }
+    fn quat(&self) -> usize {
+        2 * self.m + 6
+    }
+    fn angvel(&self) -> usize {
+        2 * self.m + 10
+    }
+    fn len(&self) -> usize {
+        2 * self.m + 13
+    }
+}
+
+fn v3(x: &[f64], i: usize) -> Vector3<f64> {
+    Vector3::new(x[i], x[i + 1], x[i + 2])
+}
+
+fn rotation(x: &[f64], i: usize) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(x[i], x[i + 1], x[i + 2], x[i + 3]))
+}
+
+/// The plant of M motors.
+pub struct Plant<const M: usize> {
+    params: PlantParams,
+    dt: f64,
+    x: Vec<f64>,
+    object_present: bool,
+    /// Tangential anchors of the tip contacts, in the object's body frame.
+    anchors: Vec<Option<Vector3<f64>>>,
+    hand: Option<Hand>,
+    operator: Vec<Vector3<f64>>,
+    time: f64,
+    tick: u64,
+    truth: Truth,
+    scratch: [Vec<f64>; 5],
+}
+
+impl<const M: usize> Plant<M> {
+    /// The plant at its nominal pose, every motor turning at `sum_speed / 2` (so each sum motor turns at
+    /// `sum_speed`), control period `dt`.
+    pub fn new(params: PlantParams, dt: f64, sum_speed: f64) -> Plant<M> {
+        assert_eq!(
+            params.robot.motors(),
+            M,
+            "the plant's robot has {} motors",
+            params.robot.motors()
+        );
+        let layout = Layout { m: M };
+        let mut x = vec![0.0; layout.len()];
+        x[layout.theta()].copy_from_slice(&params.robot.nominal_motor_angles());
+        x[layout.omega()].fill(sum_speed / 2.0);
+        x[layout.quat()] = 1.0;
+        let arms = params.robot.arms;
+        let n = layout.len();
+        Plant {
+            params,
+            dt,
+            x,
+            object_present: false,
+            anchors: vec![None; arms],
+            hand: None,
+            operator: vec![Vector3::zeros(); arms],
+            time: 0.0,
+            tick: 0,
+            truth: Truth {
+                normal_force: vec![0.0; arms],
+                tangential_force: vec![0.0; arms],
+                object_position: None,
+                object_axis: None,
+            },
+            scratch: std::array::from_fn(|_| vec![0.0; n]),
+        }
+    }
+
+    pub fn params(&self) -> &PlantParams {
+        &self.params
+    }
+
+    /// Simulated time [s].
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The state a drive reports now.
+    pub fn state(&self) -> MotorState<M> {
+        let l = Layout { m: M };
+        let mut s = MotorState::<M>::zeroed();
+        s.tick = self.tick;
+        s.stamp_ns = (self.time * 1e9).round() as u64;
+        s.theta.copy_from_slice(&self.x[l.theta()]);
+        s.omega.copy_from_slice(&self.x[l.omega()]);
+        s
+    }
+
+    /// Ground truth at the last step.
+    pub fn truth(&self) -> &Truth {
+        &self.truth
+    }
+
+    /// The operator's Cartesian force on arm `arm`'s tip [N], held until changed.
+    pub fn set_operator_force(&mut self, arm: usize, force: Vector3<f64>) {
+        if let Some(f) = self.operator.get_mut(arm) {
+            *f = force;
+        }
+    }
+
+    /// Places the cylinder at the centre, axis vertical, its middle at the tips' nominal height, held by a hand
+    /// that carries its weight and lets go smoothly over `release_s`.
+    pub fn insert_object(&mut self, release_s: f64) {
+        let l = Layout { m: M };
+        let centre = Vector3::new(0.0, 0.0, self.params.robot.base_height);
+        self.x[l.pos()..l.pos() + 3].copy_from_slice(centre.as_slice());
+        self.x[l.vel()..l.vel() + 3].fill(0.0);
+        self.x[l.quat()..l.quat() + 4].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+        self.x[l.angvel()..l.angvel() + 3].fill(0.0);
+        self.object_present = true;
+        self.anchors.iter_mut().for_each(|a| *a = None);
+        self.hand = Some(Hand {
+            inserted_at: self.time,
+            release_s: release_s.max(0.0),
+            position: centre,
+        });
+        self.update_contacts();
+    }
+
+    /// Advances one control period with the torques `tau` held (clipped to the drive's limit).
+    pub fn step(&mut self, tau: &[f64; M]) {
+        let tmax = self.params.motors.tau_max;
+        let mut t = [0.0; M];
+        for (o, &i) in t.iter_mut().zip(tau) {
+            *o = if i.is_finite() {
+                i.clamp(-tmax, tmax)
+            } else {
+                0.0
+            };
+        }
+        let h = self.dt / self.params.substeps as f64;
+        for _ in 0..self.params.substeps {
+            self.rk4(&t, h);
+            self.time += h;
+            self.normalise_and_anchor();
+        }
+        self.tick += 1;
+        self.update_contacts();
+    }
+
+    fn rk4(&mut self, tau: &[f64; M], h: f64) {
+        let n = self.x.len();
+        let mut s = std::mem::take(&mut self.scratch);
+        let [k1, k2, k3, k4, tmp] = &mut s;
+        self.derivative(&self.x, self.time, tau, k1);
+        for i in 0..n {
+            tmp[i] = self.x[i] + 0.5 * h * k1[i];
+        }
+        self.derivative(tmp, self.time + 0.5 * h, tau, k2);
+        for i in 0..n {
+            tmp[i] = self.x[i] + 0.5 * h * k2[i];
+        }
+        self.derivative(tmp, self.time + 0.5 * h, tau, k3);
+        for i in 0..n {
+            tmp[i] = self.x[i] + h * k3[i];
+        }
+        self.derivative(tmp, self.time + h, tau, k4);
+        for i in 0..n {
+            self.x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        }
+        self.scratch = s;
+    }
+
+    /// Joint angles and speeds of arm `i` from a state vector.
+    fn joints(&self, x: &[f64], i: usize) -> ([f64; 3], [f64; 3]) {
+        let g = 2.0 * self.params.robot.gear_ratio;
+        let (th, w) = (&x[6 * i..6 * i + 6], &x[M + 6 * i..M + 6 * i + 6]);
+        (
+            [
+                (th[0] - th[1]) / g,
+                (th[2] - th[3]) / g,
+                (th[4] - th[5]) / g,
+            ],
+            [(w[0] - w[1]) / g, (w[2] - w[3]) / g, (w[4] - w[5]) / g],
+        )
+    }
+
+    /// The contact at tip `i` (at position p, velocity v), if the tip touches the object.
+    fn contact(&self, x: &[f64], i: usize, p: Vector3<f64>, v: Vector3<f64>) -> Option<Contact> {
+        if !self.object_present {
+            return None;
+        }
+        let l = Layout { m: M };
+        let ob = &self.params.object;
+        let c = v3(x, l.pos());
+        let rot = rotation(x, l.quat());
+        let axis = rot * Vector3::z();
+        let r = p - c;
+        let along = r.dot(&axis);
+        if along.abs() > ob.height / 2.0 {
+            return None;
+        }
+        let perp = r - along * axis;
+        let dist = perp.norm();
+        let penetration = ob.radius + ob.pad_radius - dist;
+        if penetration <= 0.0 || dist < 1e-9 {
+            return None;
+        }
+        let n = perp / dist;
+        let point = c + along * axis + ob.radius * n;
+        let w = v3(x, l.angvel());
+        let v_rel = v - (v3(x, l.vel()) + w.cross(&(point - c)));
+        let normal =
+            (ob.contact_stiffness * penetration - ob.contact_damping * v_rel.dot(&n)).max(0.0);
+        let v_t = v_rel - v_rel.dot(&n) * n;
+        let mut f_t = -ob.tangential_damping * v_t;
+        if let Some(anchor) = self.anchors[i] {
+            let e = p - (c + rot * anchor);
+            f_t -= ob.tangential_stiffness * (e - e.dot(&n) * n);
+        }
+        let cap = ob.friction * normal;
+        let mag = f_t.norm();
+        if mag > cap {
+            f_t *= cap / mag;
+        }
+        Some(Contact {
+            force: normal * n + f_t,
+            point,
+            normal,
+            direction: n,
+        })
+    }
+
+    /// The hand's share λ ∈ [0, 1] of holding the object: 1 at insertion, 0 after the release (smoothstep).
+    fn hand_share(&self, t: f64) -> f64 {
+        match &self.hand {
+            None => 0.0,
+            Some(h) if h.release_s <= 0.0 => 0.0,
+            Some(h) => {
+                let u = ((t - h.inserted_at) / h.release_s).clamp(0.0, 1.0);
+                1.0 - u * u * (3.0 - 2.0 * u)
+            }
+        }
+    }
+
+    fn derivative(&self, x: &[f64], t: f64, tau: &[f64; M], dx: &mut [f64]) {
+        let l = Layout { m: M };
+        let p = &self.params;
+        let jm = p.motors.inertia;
+        let g_ratio = 1.0 / (2.0 * p.robot.gear_ratio);
+        dx[l.theta()].copy_from_slice(&x[l.omega()]);
+        let mut object_force = Vector3::zeros();
+        let mut object_torque = Vector3::zeros();
+        let c = v3(x, l.pos());
+        for i in 0..p.robot.arms {
+            let arm = p.robot.arm(i);
+            let (q, qd) = self.joints(x, i);
+            let jc = arm.tip_jacobian_cartesian(q);
+            let tip = arm.tip_cartesian(q);
+            let tip_v = jc * Vector3::from(qd);
+            let mut f_tip = self.operator[i];
+            if let Some(ct) = self.contact(x, i, tip, tip_v) {
+                f_tip += ct.force;
+                object_force -= ct.force;
+                object_torque -= (ct.point - c).cross(&ct.force);
+            }
+            let dynamics = arm.dynamics(&p.masses, q, qd);
+            let a = Matrix3::identity() * (jm / 2.0) + dynamics.mass_matrix * (g_ratio * g_ratio);
+            let link = jc.transpose() * f_tip - dynamics.velocity_product - dynamics.gravity;
+            let mut rhs = Vector3::zeros();
+            let mut sdd = [0.0; 3];
+            for k in 0..3 {
+                let (m1, m2) = (6 * i + 2 * k, 6 * i + 2 * k + 1);
+                let (f1, f2) = (p.motors.friction(x[M + m1]), p.motors.friction(x[M + m2]));
+                rhs[k] = (tau[m1] - tau[m2]) / 2.0 - (f1 - f2) / 2.0 + g_ratio * link[k];
+                sdd[k] = ((tau[m1] + tau[m2]) / 2.0 - (f1 + f2) / 2.0) / (jm / 2.0);
+            }
+            let ddd = a.lu().solve(&rhs).unwrap_or_else(Vector3::zeros);
+            for k in 0..3 {
+                let (m1, m2) = (6 * i + 2 * k, 6 * i + 2 * k + 1);
+                dx[M + m1] = (sdd[k] + ddd[k]) / 2.0;
+                dx[M + m2] = (sdd[k] - ddd[k]) / 2.0;
+            }
+        }
+        if !self.object_present {
+            dx[l.pos()..].fill(0.0);
+            return;
+        }
+        let ob = &p.object;
+        let v = v3(x, l.vel());
+        let w = v3(x, l.angvel());
+        let rot = rotation(x, l.quat());
+        let share = self.hand_share(t);
+        object_force += Vector3::new(0.0, 0.0, -ob.mass * p.masses.gravity);
+        if let Some(h) = &self.hand {
+            object_force += share
+                * (Vector3::new(0.0, 0.0, ob.mass * p.masses.gravity)
+                    + ob.hand_stiffness * (h.position - c)
+                    - ob.hand_damping * v);
+            // The hand also keeps the object upright while it lets go.
+            let (k_r, c_r) = (0.5, 0.02);
+            object_torque += share * (-k_r * rot.scaled_axis() - c_r * w);
+        }
+        let (r2, h2) = (ob.radius * ob.radius, ob.height * ob.height);
+        let i_body = Matrix3::from_diagonal(&Vector3::new(
+            ob.mass * (3.0 * r2 + h2) / 12.0,
+            ob.mass * (3.0 * r2 + h2) / 12.0,
+            ob.mass * r2 / 2.0,
+        ));
+        let rm = rot.to_rotation_matrix();
+        let i_world = rm.matrix() * i_body * rm.matrix().transpose();
+        let wd = i_world
+            .lu()
+            .solve(&(object_torque - w.cross(&(i_world * w))))
+            .unwrap_or_else(Vector3::zeros);
+        let qd = 0.5 * Quaternion::from_parts(0.0, w) * rot.into_inner();
+        dx[l.pos()..l.pos() + 3].copy_from_slice(v.as_slice());
+        dx[l.vel()..l.vel() + 3].copy_from_slice((object_force / ob.mass).as_slice());
+        dx[l.quat()..l.quat() + 4].copy_from_slice(&[qd.w, qd.i, qd.j, qd.k]);
+        dx[l.angvel()..l.angvel() + 3].copy_from_slice(wd.as_slice());
+    }
+
+    /// After a substep: renormalise the quaternion and move the tangential anchors (stick, or slip at the
+    /// Coulomb cap, or contact lost).
+    fn normalise_and_anchor(&mut self) {
+        if !self.object_present {
+            return;
+        }
+        let l = Layout { m: M };
+        let q = rotation(&self.x, l.quat());
+        self.x[l.quat()..l.quat() + 4].copy_from_slice(&[q.w, q.i, q.j, q.k]);
+        let ob = self.params.object;
+        let c = v3(&self.x, l.pos());
+        for i in 0..self.params.robot.arms {
+            let (qa, qd) = self.joints(&self.x, i);
+            let arm = self.params.robot.arm(i);
+            let tip = arm.tip_cartesian(qa);
+            let tip_v = arm.tip_velocity_cartesian(qa, qd);
+            match self.contact(&self.x, i, tip, tip_v) {
+                None => self.anchors[i] = None,
+                Some(ct) => match self.anchors[i] {
+                    None => self.anchors[i] = Some(q.inverse() * (tip - c)),
+                    Some(anchor) => {
+                        let (n, normal) = (ct.direction, ct.normal);
+                        let e = tip - (c + q * anchor);
+                        let e_t = e - e.dot(&n) * n;
+                        let spring = ob.tangential_stiffness * e_t.norm();
+                        let cap = ob.friction * normal;
+                        if spring > cap && spring > 0.0 {
+                            let anchor_world = tip - e_t * (cap / spring);
+                            self.anchors[i] = Some(q.inverse() * (anchor_world - c));
+                        }
+                    }
+                },
+            }
+        }
+    }
+
+    fn update_contacts(&mut self) {
+        let l = Layout { m: M };
+        for i in 0..self.params.robot.arms {
+            let (q, qd) = self.joints(&self.x, i);
+            let arm = self.params.robot.arm(i);
+            let c = self.contact(
+                &self.x,
+                i,
+                arm.tip_cartesian(q),
+                arm.tip_velocity_cartesian(q, qd),
+            );
+            let (n, t) = match c {
+                Some(ct) => (ct.normal, (ct.force - ct.normal * ct.direction).norm()),
+                None => (0.0, 0.0),
+            };
+            self.truth.normal_force[i] = n;
+            self.truth.tangential_force[i] = t;
+        }
+        if self.object_present {
+            self.truth.object_position = Some(v3(&self.x, l.pos()));
+            self.truth.object_axis = Some(rotation(&self.x, l.quat()) * Vector3::z());
+        }
+    }
+}
