@@ -57,8 +57,8 @@ pub struct References {
 
 impl References {
     /// Bumpless activation of `step` (SPEC §2): RC and SC hold the position they have now, SC also the force it
-    /// feels now (without the force latch, Step 4's spring would start by carrying the object's weight); GR starts
-    /// its ramp from 0; a function with a fixed `reference` takes it.
+    /// feels now (without the force latch, Step 4's spring would start by carrying the object's weight); GR's
+    /// command is set by the caller (it ramps from the law's activation); a function with a fixed `reference` takes it.
     pub fn latch(step: &Step, x_f: &[f64], f_f: &[f64]) -> References {
         let mut r = References {
             x_ref: x_f.to_vec(),
@@ -73,15 +73,6 @@ impl References {
             }
         }
         r
-    }
-
-    /// Sets every GR row's force reference to its command `elapsed_s` after the step's activation.
-    pub fn set_grasp_time(&mut self, step: &Step, elapsed_s: f64) {
-        for (i, f) in step.functions.iter().enumerate() {
-            if let Some(g) = f.grasp {
-                self.f_ref[i] = g.at(elapsed_s);
-            }
-        }
     }
 }
 

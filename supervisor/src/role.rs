@@ -208,6 +208,7 @@ struct FunctionSection {
     kv: Option<f64>,
     kf: Option<f64>,
     ks: Option<f64>,
+    compensation: Option<f64>,
     omega_ref: Option<f64>,
     force: Option<f64>,
     ramp_s: Option<f64>,
@@ -271,8 +272,11 @@ pub struct Function {
     pub law: Law,
     /// 1 is the highest.
     pub priority: u32,
-    /// Position gain (the spring K_s for SC, 0 for GR and VC).
+    /// Position gain in the law (for SC the spring K_s plus its compensation; 0 for GR and VC).
     pub kp: f64,
+    /// SC: the designed spring K_s, the stiffness the mode should show (without the compensation of a known
+    /// negative stiffness that `kp` includes); the compliance metric predicts the travel with it.
+    pub spring: Option<f64>,
     /// Velocity gain.
     pub kv: f64,
     /// Force gain (0 for RC and VC).
@@ -589,7 +593,7 @@ fn build_step(
             parse_coordinate(&f.coordinate, robot.arms).map_err(|e| fn_err(e.to_string()))?;
         let allowed: &[&str] = match f.law {
             LawName::RC => &["kp", "kv", "reference"],
-            LawName::SC => &["ks", "kv", "kf", "reference"],
+            LawName::SC => &["ks", "compensation", "kv", "kf", "reference"],
             LawName::GR => &["kv", "kf", "force", "ramp_s"],
             LawName::VC => &["kv", "omega_ref"],
         };
@@ -598,6 +602,7 @@ fn build_step(
             ("kv", f.kv),
             ("kf", f.kf),
             ("ks", f.ks),
+            ("compensation", f.compensation),
             ("omega_ref", f.omega_ref),
             ("force", f.force),
             ("ramp_s", f.ramp_s),
@@ -613,7 +618,7 @@ fn build_step(
                 )));
             }
             let ok = match key {
-                "omega_ref" | "force" | "reference" => v.is_finite(),
+                "omega_ref" | "force" | "reference" | "compensation" => v.is_finite(),
                 _ => v.is_finite() && v >= 0.0,
             };
             if !ok {
@@ -633,7 +638,7 @@ fn build_step(
             LawName::RC => (Law::RigidCoupling, f.kp.unwrap_or(g.kp), 0.0, 0.0, None),
             LawName::SC => (
                 Law::SpringCoupling,
-                f.ks.or(g.ks).unwrap_or(g.kp),
+                f.ks.or(g.ks).unwrap_or(g.kp) + f.compensation.unwrap_or(0.0),
                 kf,
                 0.0,
                 None,
@@ -656,8 +661,18 @@ fn build_step(
                 None,
             ),
         };
+        if kp < 0.0 {
+            return Err(RoleError::Function {
+                origin: origin.to_string(),
+                step: s.step,
+                function: f.name.clone(),
+                problem: format!("spring plus compensation is {kp}, a negative stiffness"),
+            });
+        }
+        let spring = (f.law == LawName::SC).then(|| f.ks.or(g.ks).unwrap_or(g.kp));
         functions.push(Function {
             name: f.name.clone(),
+            spring,
             coordinate_text: f.coordinate.clone(),
             coordinate,
             law,

@@ -5,6 +5,20 @@ use crate::plan::{PlanBuildError, PlanBuilder, PlanRequest, References};
 use rt_core::abi::{MotorState, Plan};
 use rt_core::kernel::linalg::mat_vec;
 
+/// Sets every GR row's force reference to its command at time `t`, its ramp having started at `since`.
+fn set_grasp_commands(
+    step: &crate::role::Step,
+    since: &[Option<f64>],
+    t: f64,
+    refs: &mut References,
+) {
+    for (i, f) in step.functions.iter().enumerate() {
+        if let (Some(g), Some(t0)) = (f.grasp, since[i]) {
+            refs.f_ref[i] = g.at(t - t0);
+        }
+    }
+}
+
 /// Counters and extremes over the plans built.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SoftLoopStats {
@@ -20,7 +34,9 @@ pub struct SoftLoop<const M: usize> {
     builder: PlanBuilder,
     step: u32,
     references: References,
-    activated_at: f64,
+    /// Per function row: since when its GR law has been in force (None for other laws). A GR function that stays
+    /// GR across a step switch keeps its time, so its force command does not restart its ramp.
+    grasp_since: Vec<Option<f64>>,
     next_version: u64,
     plan: Box<Plan<M>>,
     stats: SoftLoopStats,
@@ -41,7 +57,7 @@ impl<const M: usize> SoftLoop<M> {
                 x_ref: vec![0.0; M],
                 f_ref: vec![0.0; M],
             },
-            activated_at: t,
+            grasp_since: vec![None; M],
             next_version: 1,
             plan: Plan::<M>::boxed_zeroed(),
             stats: SoftLoopStats {
@@ -75,7 +91,8 @@ impl<const M: usize> SoftLoop<M> {
 
     /// Switches to `step` with bumpless transfer (SPEC §2): every position reference is the exact function
     /// coordinate now, every SC force reference the force the RFOB measures now in the new step's coordinates
-    /// (F τ̂_reac through the new plan's force map). On error nothing changes.
+    /// (F τ̂_reac through the new plan's force map), and a GR function that was GR in the old step keeps its
+    /// command where it was. On error nothing changes.
     pub fn switch_step(
         &mut self,
         step: u32,
@@ -96,11 +113,25 @@ impl<const M: usize> SoftLoop<M> {
         let mut f_f = [0.0; M];
         mat_vec(&plan.force_map, tau_reac, &mut f_f);
         refs = References::latch(&s, &x_f, &f_f);
-        refs.set_grasp_time(&s, 0.0);
+        let old = self.builder.role().step(self.step).ok();
+        let since: Vec<Option<f64>> = s
+            .functions
+            .iter()
+            .map(|f| {
+                f.grasp?;
+                let kept = old.and_then(|o| {
+                    o.functions
+                        .iter()
+                        .position(|g| g.name == f.name && g.grasp.is_some())
+                });
+                Some(kept.and_then(|k| self.grasp_since[k]).unwrap_or(t))
+            })
+            .collect();
+        set_grasp_commands(&s, &since, t, &mut refs);
         self.build_into(step, state, &refs, &mut plan)?;
         self.step = step;
         self.references = refs;
-        self.activated_at = t;
+        self.grasp_since = since;
         self.plan = plan;
         Ok(())
     }
@@ -113,7 +144,7 @@ impl<const M: usize> SoftLoop<M> {
             .role()
             .step(self.step)
             .map_err(PlanBuildError::UnknownStep)?;
-        self.references.set_grasp_time(s, t - self.activated_at);
+        set_grasp_commands(s, &self.grasp_since, t, &mut self.references);
         let refs = self.references.clone();
         let mut plan = std::mem::replace(&mut self.plan, Plan::<M>::boxed_zeroed());
         let result = self.build_into(self.step, state, &refs, &mut plan);

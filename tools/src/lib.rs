@@ -1,5 +1,15 @@
-//! fbc's tools share these pieces: fixtures that put the paper's system, at any number of arms, into a known
-//! state for benchmarks and measurements.
+//! fbc's tools and the pieces they share.
+//!
+//! - [`scenario`]: scenario files — timelines of step changes, operator pushes and object insertion.
+//! - [`in_process`]: the in-process runner, plant → kernel → supervisor in one thread.
+//! - [`metrics`]: the metrics contract of SPEC §8, `summary.json`.
+//! - [`recording`]: the run's recording (CSV).
+//! - [`fixtures`]: the paper's system at any number of arms in a known state, for benchmarks.
+
+pub mod in_process;
+pub mod metrics;
+pub mod recording;
+pub mod scenario;
 
 pub mod fixtures {
     use rt_core::abi::MotorState;

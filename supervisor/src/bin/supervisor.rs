@@ -147,7 +147,15 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
         for f in order {
             let gains = match f.law {
                 Law::RigidCoupling => format!("kp {}  kv {}", f.kp, f.kv),
-                Law::SpringCoupling => format!("ks {}  kv {}  kf {}", f.kp, f.kv, f.kf),
+                Law::SpringCoupling => match f.spring {
+                    Some(k) if k != f.kp => format!(
+                        "ks {k} (+{} compensation)  kv {}  kf {}",
+                        f.kp - k,
+                        f.kv,
+                        f.kf
+                    ),
+                    _ => format!("ks {}  kv {}  kf {}", f.kp, f.kv, f.kf),
+                },
                 Law::Grasp => {
                     let g = f.grasp.unwrap_or(supervisor::role::GraspCommand {
                         force: 0.0,

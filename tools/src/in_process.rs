@@ -1,0 +1,220 @@
+//! The in-process runner (ARCHITECTURE.md, run modes): the plant, the kernel and the supervisor's soft loop stepped
+//! in one thread in a fixed order — state of tick k, the kernel's cycle on it, the plant advanced one period under
+//! the command, and every plan period a new plan linearised at the state. The same library code as the real-time
+//! processes; deterministic, and faster than real time.
+
+use crate::scenario::Scenario;
+use hal_sim::params::PlantParams;
+use hal_sim::plant::Plant;
+use nalgebra::{DVector, Vector3};
+use rt_core::abi::{Telemetry, TorqueCommand};
+use rt_core::kernel::{ObserverState, cycle};
+use rt_core::model::ARM_COORDINATES;
+use supervisor::plan::{PlanBuildError, PlanBuilder};
+use supervisor::role::Role;
+use supervisor::soft_loop::{SoftLoop, SoftLoopStats};
+
+/// How a run is driven.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSettings {
+    /// Control rate [Hz].
+    pub rate_hz: f64,
+    /// Soft-loop period: a new plan every this long [s].
+    pub plan_period_s: f64,
+    /// Feed the DOB's estimate back (false: the paper's ablation).
+    pub dob: bool,
+    /// Record every this many ticks.
+    pub record_every: usize,
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        RunSettings {
+            rate_hz: 10_000.0,
+            plan_period_s: 1e-3,
+            dob: true,
+            record_every: 10,
+        }
+    }
+}
+
+/// Why a run could not start or went wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Settings(String),
+    #[error("the role has {role} arms, the plant {plant}")]
+    ArmCount { role: usize, plant: usize },
+    #[error("{0}")]
+    Scenario(#[from] crate::scenario::ScenarioError),
+    #[error("at t = {t:.4} s: {source}")]
+    Plan { t: f64, source: PlanBuildError },
+}
+
+/// One recorded instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Record {
+    pub t: f64,
+    pub step: u32,
+    pub plan_version: u64,
+    /// Function coordinates of the step in force, from the plant's true motor angles through the exact kinematics.
+    pub x_f: Vec<f64>,
+    /// Function forces from the RFOB (the kernel's f_f).
+    pub f_f: Vec<f64>,
+    /// The operator's force in function coordinates, F_f = fT_a F_a (eq. 4), F_a at the tips in (d, θ, z).
+    pub operator_f: Vec<f64>,
+    /// Function accelerations u_f.
+    pub u_f: Vec<f64>,
+    /// Motor torques.
+    pub tau: Vec<f64>,
+    /// Motor speeds.
+    pub omega: Vec<f64>,
+    /// The plant's normal contact force per tip.
+    pub normal: Vec<f64>,
+}
+
+/// What a run produced.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    pub records: Vec<Record>,
+    pub ticks: u64,
+    pub plans: SoftLoopStats,
+    /// Minimum |ω| over all motors after the first 0.2 s, at full rate.
+    pub min_motor_speed: f64,
+    pub wall_s: f64,
+}
+
+/// Runs `scenario` with `role` on `plant` for `duration` seconds. `progress(simulated_s)` is called about
+/// every 0.1 s of simulated time.
+pub fn run<const M: usize>(
+    role: Role,
+    plant: PlantParams,
+    scenario: &Scenario,
+    settings: &RunSettings,
+    duration: f64,
+    mut progress: impl FnMut(f64),
+) -> Result<RunOutput, RunError> {
+    let started = std::time::Instant::now();
+    if !(settings.rate_hz.is_finite() && (100.0..=100_000.0).contains(&settings.rate_hz)) {
+        return Err(RunError::Settings(format!(
+            "rate {} Hz: must be 100 to 100000",
+            settings.rate_hz
+        )));
+    }
+    let ts = 1.0 / settings.rate_hz;
+    let plan_ticks = (settings.plan_period_s / ts).round() as u64;
+    if !(settings.plan_period_s.is_finite() && plan_ticks >= 1) {
+        return Err(RunError::Settings(format!(
+            "plan period {} s: must be at least one control period ({ts} s)",
+            settings.plan_period_s
+        )));
+    }
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(RunError::Settings(format!(
+            "duration {duration} s: must be finite and > 0"
+        )));
+    }
+    if role.robot.arms != plant.robot.arms {
+        return Err(RunError::ArmCount {
+            role: role.robot.arms,
+            plant: plant.robot.arms,
+        });
+    }
+    scenario.check_against(&role)?;
+    let robot = role.robot.clone();
+    let builder = PlanBuilder::new(role, ts)
+        .map_err(|e| RunError::Settings(e.to_string()))?
+        .with_dob(settings.dob);
+    let mut plant = Plant::<M>::new(plant, ts, scenario.sum_speed);
+    let mut soft = SoftLoop::<M>::start(builder, scenario.initial_step, &plant.state(), 0.0)
+        .map_err(|source| RunError::Plan { t: 0.0, source })?;
+    let mut obs = ObserverState::<M>::new();
+    let mut cmd = TorqueCommand::<M>::zeroed();
+    let mut tel = Telemetry::<M>::zeroed();
+    let ticks = (duration * settings.rate_hz).round() as u64;
+    let mut records = Vec::with_capacity((ticks as usize) / settings.record_every.max(1) + 1);
+    let mut steps = scenario.steps.iter().peekable();
+    let mut inserts = scenario.inserts.iter().peekable();
+    let mut min_speed = f64::INFINITY;
+    let arms = robot.arms;
+    for k in 0..ticks {
+        let t = k as f64 * ts;
+        while let Some(ins) = inserts.next_if(|i| i.t <= t + 0.5 * ts) {
+            plant.insert_object(ins.release_s);
+        }
+        for arm in 0..arms {
+            plant.set_operator_force(arm, scenario.operator_force(&robot, arm, t));
+        }
+        let state = plant.state();
+        let mut switched = false;
+        while let Some(change) = steps.next_if(|s| s.t <= t + 0.5 * ts) {
+            soft.switch_step(change.step, &state, &tel.tau_reac, t)
+                .map_err(|source| RunError::Plan { t, source })?;
+            switched = true;
+        }
+        if !switched && k > 0 && k % plan_ticks == 0 {
+            soft.refresh(&state, t)
+                .map_err(|source| RunError::Plan { t, source })?;
+        }
+        cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
+        if t >= 0.2 {
+            min_speed = state.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
+        }
+        if k % settings.record_every as u64 == 0 {
+            records.push(record(&soft, &plant, &state, &tel, &cmd, scenario, t));
+        }
+        plant.step(&cmd.tau);
+        if k % (settings.rate_hz as u64 / 10).max(1) == 0 {
+            progress(t);
+        }
+    }
+    Ok(RunOutput {
+        records,
+        ticks,
+        plans: soft.stats(),
+        min_motor_speed: min_speed,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn record<const M: usize>(
+    soft: &SoftLoop<M>,
+    plant: &Plant<M>,
+    state: &rt_core::abi::MotorState<M>,
+    tel: &Telemetry<M>,
+    cmd: &TorqueCommand<M>,
+    scenario: &Scenario,
+    t: f64,
+) -> Record {
+    let builder = soft.builder();
+    let role = builder.role();
+    let step = role.step(soft.step()).expect("the soft loop's step exists");
+    let robot = &role.robot;
+    // the operator's force as generalised tip forces (d, θ, z): f_d = F·e_r, f_θ = d F·e_θ, f_z = F_z
+    let mut f_a = DVector::zeros(M);
+    for arm in 0..robot.arms {
+        let f = scenario.operator_force(robot, arm, t);
+        if f == Vector3::zeros() {
+            continue;
+        }
+        let tip = robot.arm(arm).tip(robot.joint_angles(&state.theta, arm));
+        let (s, c) = tip.theta.sin_cos();
+        let base = ARM_COORDINATES * arm;
+        f_a[base + 3] = f.x * c + f.y * s;
+        f_a[base + 4] = tip.d * (-f.x * s + f.y * c);
+        f_a[base + 5] = f.z;
+    }
+    let operator_f = (&step.function_matrix * f_a).as_slice().to_vec();
+    Record {
+        t,
+        step: soft.step(),
+        plan_version: tel.plan_version,
+        x_f: builder.function_coordinates(step, &state.theta),
+        f_f: tel.f_f.to_vec(),
+        operator_f,
+        u_f: tel.u_f.to_vec(),
+        tau: cmd.tau.to_vec(),
+        omega: state.omega.to_vec(),
+        normal: plant.truth().normal_force.clone(),
+    }
+}

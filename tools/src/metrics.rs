@@ -1,0 +1,228 @@
+//! The metrics contract of SPEC §8: per step window the Δ of every tip mode, the cross-coupling ratio (CCR), the
+//! compliance ratio, the return, the hold error and the grasp force; and the run's totals. Field names are the
+//! contract of `summary.json`.
+
+use crate::in_process::{Record, RunOutput, RunSettings};
+use crate::scenario::Scenario;
+use rt_core::abi::Law;
+use rt_core::model::ArmAxis;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use supervisor::role::{Role, Step};
+
+/// One step's metrics.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct StepMetrics {
+    pub step: u32,
+    pub t_start: f64,
+    pub t_end: f64,
+    /// The spring-coupled (SC) functions of the step.
+    pub compliant: Vec<String>,
+    /// max |x_f,k(t) − x_f,k(t_start)| per tip mode [m]; θ modes times the nominal tip radius.
+    pub delta_m: BTreeMap<String, f64>,
+    pub ccr: Option<f64>,
+    pub compliance_ratio: Option<f64>,
+    pub return_m: Option<f64>,
+    pub hold_error_m: Option<f64>,
+    pub grasp_force_mean_n: Option<f64>,
+    pub grasp_force_min_n: Option<f64>,
+    pub grasp_force_rfob_mean_n: Option<f64>,
+    /// The peak operator force in the compliant mode's coordinate (eq. 4) [N].
+    pub operator_peak_n: Option<f64>,
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Summary {
+    pub mode: String,
+    pub dob: bool,
+    pub rate_hz: f64,
+    pub plan_period_s: f64,
+    pub duration_s: f64,
+    pub wall_s: f64,
+    pub ticks: u64,
+    pub plans_built: u64,
+    pub plans_refused: u64,
+    pub deadline_misses: u64,
+    pub rank_min: u32,
+    pub cond_min: f64,
+    pub cond_max: f64,
+    pub min_motor_speed_rad_s: f64,
+    pub role: String,
+    pub plant: String,
+    pub scenario: String,
+    pub steps: Vec<StepMetrics>,
+    pub exceptions: Vec<serde_json::Value>,
+}
+
+/// Whether a function's coordinate is a tip mode (no sum motors), and whether it involves an azimuth.
+fn tip_mode(role: &Role, step: &Step, i: usize) -> Option<bool> {
+    let row = &step.functions[i].coordinate;
+    let mut angular = false;
+    for arm in 0..role.robot.arms {
+        for k in 0..3 {
+            if row[rt_core::model::arm_coordinate_index(arm, ArmAxis::Sum(k))] != 0.0 {
+                return None;
+            }
+        }
+        angular |= row[rt_core::model::arm_coordinate_index(arm, ArmAxis::Theta)] != 0.0;
+    }
+    Some(angular)
+}
+
+fn window(records: &[Record], t0: f64, t1: f64) -> impl Iterator<Item = &Record> {
+    records
+        .iter()
+        .filter(move |r| r.t >= t0 - 1e-9 && r.t < t1 - 1e-9)
+}
+
+fn max_delta(records: &[Record], t0: f64, t1: f64, i: usize, scale: f64) -> f64 {
+    let mut it = window(records, t0, t1);
+    let Some(first) = it.next() else { return 0.0 };
+    let x0 = first.x_f[i];
+    it.fold(0.0f64, |m, r| m.max((r.x_f[i] - x0).abs())) * scale
+}
+
+/// Computes the summary of a run.
+pub fn summarise(
+    role: &Role,
+    scenario: &Scenario,
+    settings: &RunSettings,
+    out: &RunOutput,
+    duration: f64,
+    sources: [&str; 3],
+) -> Summary {
+    let r0 = role.robot.arm(0).tip(role.robot.nominal_joints).d;
+    let mut steps = Vec::new();
+    for (id, t0, t1) in scenario.step_windows() {
+        let t1 = t1.min(duration);
+        if t1 <= t0 {
+            continue;
+        }
+        let Ok(step) = role.step(id) else { continue };
+        let recs: Vec<&Record> = window(&out.records, t0, t1)
+            .filter(|r| r.step == id)
+            .collect();
+        let owned: Vec<Record> = recs.iter().map(|r| (*r).clone()).collect();
+        let mut delta = BTreeMap::new();
+        let (mut held, mut compliant, mut grasp) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, f) in step.functions.iter().enumerate() {
+            let Some(angular) = tip_mode(role, step, i) else {
+                continue;
+            };
+            let scale = if angular { r0 } else { 1.0 };
+            delta.insert(f.name.clone(), max_delta(&owned, t0, t1, i, scale));
+            match f.law {
+                Law::RigidCoupling => held.push((i, scale)),
+                Law::SpringCoupling => compliant.push((i, scale)),
+                Law::Grasp => grasp.push(i),
+                _ => {}
+            }
+        }
+        let max_of = |set: &[(usize, f64)]| {
+            set.iter()
+                .map(|&(i, _)| delta[&step.functions[i].name])
+                .fold(0.0f64, f64::max)
+        };
+        let (ccr, compliance, ret, peak) = if compliant.is_empty() {
+            (None, None, None, None)
+        } else {
+            let c = max_of(&compliant);
+            let (ci, cs) = compliant[0];
+            let f = &step.functions[ci];
+            let peak = owned
+                .iter()
+                .map(|r| r.operator_f[ci].abs())
+                .fold(0.0f64, f64::max);
+            let spring = f.spring.unwrap_or(f.kp);
+            let predicted = if spring > 0.0 {
+                f.kf / spring * peak * cs
+            } else {
+                f64::NAN
+            };
+            let ret = match (owned.first(), owned.last()) {
+                (Some(a), Some(b)) => Some((b.x_f[ci] - a.x_f[ci]).abs() * cs),
+                _ => None,
+            };
+            (
+                Some(max_of(&held) / c),
+                Some(delta[&f.name] / predicted),
+                ret,
+                Some(peak),
+            )
+        };
+        // hold error: from the onset of the first push in the window to the end
+        let hold = if compliant.is_empty() && !held.is_empty() {
+            let onset = scenario
+                .pushes
+                .iter()
+                .filter(|p| p.start >= t0 && p.start < t1)
+                .map(|p| p.start)
+                .fold(f64::INFINITY, f64::min);
+            onset.is_finite().then(|| {
+                held.iter()
+                    .map(|&(i, s)| max_delta(&owned, onset, t1, i, s))
+                    .fold(0.0, f64::max)
+            })
+        } else {
+            None
+        };
+        let object_in =
+            owned.iter().any(|r| r.normal.iter().any(|&n| n > 0.0)) || !grasp.is_empty();
+        let (gmean, gmin, grfob) = if object_in && !grasp.is_empty() {
+            let half = 0.5 * (t0 + t1);
+            let total = |r: &Record| r.normal.iter().sum::<f64>();
+            let second: Vec<&Record> = owned.iter().filter(|r| r.t >= half).collect();
+            let mean = second.iter().map(|r| total(r)).sum::<f64>() / second.len().max(1) as f64;
+            let min = owned
+                .iter()
+                .filter(|r| r.t >= t0 + 0.5)
+                .map(total)
+                .fold(f64::INFINITY, f64::min);
+            let rfob =
+                second.iter().map(|r| r.f_f[grasp[0]]).sum::<f64>() / second.len().max(1) as f64;
+            (Some(mean), min.is_finite().then_some(min), Some(rfob))
+        } else {
+            (None, None, None)
+        };
+        steps.push(StepMetrics {
+            step: id,
+            t_start: t0,
+            t_end: t1,
+            compliant: compliant
+                .iter()
+                .map(|&(i, _)| step.functions[i].name.clone())
+                .collect(),
+            delta_m: delta,
+            ccr,
+            compliance_ratio: compliance,
+            return_m: ret,
+            hold_error_m: hold,
+            grasp_force_mean_n: gmean,
+            grasp_force_min_n: gmin,
+            grasp_force_rfob_mean_n: grfob,
+            operator_peak_n: peak,
+        });
+    }
+    Summary {
+        mode: "in-process".into(),
+        dob: settings.dob,
+        rate_hz: settings.rate_hz,
+        plan_period_s: settings.plan_period_s,
+        duration_s: duration,
+        wall_s: out.wall_s,
+        ticks: out.ticks,
+        plans_built: out.plans.plans_built,
+        plans_refused: out.plans.plans_refused,
+        deadline_misses: 0,
+        rank_min: out.plans.rank_min,
+        cond_min: out.plans.condition_min,
+        cond_max: out.plans.condition_max,
+        min_motor_speed_rad_s: out.min_motor_speed,
+        role: sources[0].to_string(),
+        plant: sources[1].to_string(),
+        scenario: sources[2].to_string(),
+        steps,
+        exceptions: Vec::new(),
+    }
+}

@@ -1,0 +1,344 @@
+//! Scenario files: a timeline of step changes, operator pushes and object insertion (SPEC §8). The default is the
+//! paper's experiment, compiled in. Unknown keys are refused; values are checked against the role and the robot
+//! before a run starts.
+
+use nalgebra::Vector3;
+use rt_core::model::{ArmName, Robot};
+use serde::Deserialize;
+
+/// The default scenario.
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/paper.toml");
+
+/// Why a scenario cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{origin}: cannot read: {reason}")]
+    Io { origin: String, reason: String },
+    #[error("{origin}:{line}:{column}: {message}")]
+    Syntax {
+        origin: String,
+        line: usize,
+        column: usize,
+        message: String,
+    },
+    #[error("{origin}: {what}: {problem}")]
+    Value {
+        origin: String,
+        what: String,
+        problem: String,
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ScenarioFile {
+    duration: f64,
+    #[serde(default = "one")]
+    initial_step: u32,
+    #[serde(default)]
+    sum_speed: f64,
+    #[serde(default)]
+    settle: f64,
+    #[serde(default)]
+    step: Vec<StepChange>,
+    #[serde(default)]
+    push: Vec<PushSection>,
+    #[serde(default)]
+    insert: Vec<Insert>,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// A step change at time `t`.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct StepChange {
+    pub t: f64,
+    pub step: u32,
+}
+
+/// The cylinder inserted at time `t`, the hand letting go over `release_s`.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Insert {
+    pub t: f64,
+    pub release_s: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PushSection {
+    arm: String,
+    start: f64,
+    duration: f64,
+    peak: f64,
+    direction: [f64; 3],
+    #[serde(default)]
+    profile: Profile,
+}
+
+/// The time course of a push.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Profile {
+    /// ½(1 − cos 2πu) over the duration: smooth onset and end.
+    #[default]
+    RaisedCosine,
+    /// Constant over the duration.
+    Constant,
+}
+
+/// An operator push on one arm's tip.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Push {
+    /// Index of the arm.
+    pub arm: usize,
+    pub start: f64,
+    pub duration: f64,
+    /// Peak force [N].
+    pub peak: f64,
+    /// Unit direction in the arm's (r, θ, z) frame.
+    pub direction: [f64; 3],
+    pub profile: Profile,
+}
+
+impl Push {
+    /// Force magnitude at time `t`.
+    pub fn magnitude(&self, t: f64) -> f64 {
+        let u = (t - self.start) / self.duration;
+        if !(0.0..=1.0).contains(&u) {
+            return 0.0;
+        }
+        match self.profile {
+            Profile::RaisedCosine => self.peak * 0.5 * (1.0 - (std::f64::consts::TAU * u).cos()),
+            Profile::Constant => self.peak,
+        }
+    }
+}
+
+/// A validated scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    pub origin: String,
+    pub duration: f64,
+    pub initial_step: u32,
+    /// Initial speed of every sum motor [rad/s].
+    pub sum_speed: f64,
+    /// Time from the start excluded from the first step's metrics, while the observers converge [s].
+    pub settle: f64,
+    /// Step changes, in time order.
+    pub steps: Vec<StepChange>,
+    pub pushes: Vec<Push>,
+    pub inserts: Vec<Insert>,
+}
+
+impl Scenario {
+    /// The paper's experiment, compiled in.
+    pub fn paper() -> Scenario {
+        Scenario::from_toml(DEFAULT_SCENARIO_TOML, "scenarios/paper.toml (compiled in)")
+            .expect("the shipped scenario is valid")
+    }
+
+    /// Reads a scenario file.
+    pub fn load(path: &std::path::Path) -> Result<Scenario, ScenarioError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
+            origin: origin.clone(),
+            reason: e.to_string(),
+        })?;
+        Scenario::from_toml(&text, &origin)
+    }
+
+    /// Parses scenario TOML and checks what can be checked without the role.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
+        let f: ScenarioFile = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map_or((0, 0), |s| {
+                let before = &text[..s.start.min(text.len())];
+                (
+                    before.matches('\n').count() + 1,
+                    before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1,
+                )
+            });
+            ScenarioError::Syntax {
+                origin: origin.to_string(),
+                line,
+                column,
+                message: e.message().replace('\n', " ").trim().to_string(),
+            }
+        })?;
+        let bad = |what: String, problem: &str| ScenarioError::Value {
+            origin: origin.to_string(),
+            what,
+            problem: problem.to_string(),
+        };
+        if !(f.duration.is_finite() && f.duration > 0.0 && f.duration <= 86_400.0) {
+            return Err(bad(
+                format!("duration = {}", f.duration),
+                "must be finite, > 0 and at most a day",
+            ));
+        }
+        if !(f.settle.is_finite() && (0.0..f.duration).contains(&f.settle)) {
+            return Err(bad(
+                format!("settle = {}", f.settle),
+                "must be finite, >= 0 and shorter than the run",
+            ));
+        }
+        if !f.sum_speed.is_finite() {
+            return Err(bad(
+                format!("sum_speed = {}", f.sum_speed),
+                "must be finite",
+            ));
+        }
+        let in_run = |t: f64| t.is_finite() && (0.0..=f.duration).contains(&t);
+        for (k, s) in f.step.iter().enumerate() {
+            if !in_run(s.t) {
+                return Err(bad(
+                    format!("step[{k}].t = {}", s.t),
+                    "must lie within the run",
+                ));
+            }
+        }
+        for (k, i) in f.insert.iter().enumerate() {
+            if !in_run(i.t) {
+                return Err(bad(
+                    format!("insert[{k}].t = {}", i.t),
+                    "must lie within the run",
+                ));
+            }
+            if !(i.release_s.is_finite() && i.release_s >= 0.0) {
+                return Err(bad(
+                    format!("insert[{k}].release_s = {}", i.release_s),
+                    "must be finite and >= 0",
+                ));
+            }
+        }
+        let mut pushes = Vec::new();
+        for (k, p) in f.push.iter().enumerate() {
+            let arm = ArmName::parse(&p.arm).ok_or_else(|| {
+                bad(
+                    format!("push[{k}].arm = \"{}\"", p.arm),
+                    "is not an arm name (A, B, C, …)",
+                )
+            })?;
+            if !in_run(p.start) {
+                return Err(bad(
+                    format!("push[{k}].start = {}", p.start),
+                    "must lie within the run",
+                ));
+            }
+            if !(p.duration.is_finite() && p.duration > 0.0) {
+                return Err(bad(
+                    format!("push[{k}].duration = {}", p.duration),
+                    "must be finite and > 0",
+                ));
+            }
+            if !(p.peak.is_finite() && p.peak >= 0.0) {
+                return Err(bad(
+                    format!("push[{k}].peak = {}", p.peak),
+                    "must be finite and >= 0",
+                ));
+            }
+            let n = (p.direction.iter().map(|x| x * x).sum::<f64>()).sqrt();
+            if !(n.is_finite() && n > 0.0) {
+                return Err(bad(
+                    format!("push[{k}].direction = {:?}", p.direction),
+                    "must be a finite, non-zero vector",
+                ));
+            }
+            pushes.push(Push {
+                arm,
+                start: p.start,
+                duration: p.duration,
+                peak: p.peak,
+                direction: p.direction.map(|x| x / n),
+                profile: p.profile,
+            });
+        }
+        let mut steps = f.step.clone();
+        steps.sort_by(|a, b| a.t.total_cmp(&b.t));
+        Ok(Scenario {
+            origin: origin.to_string(),
+            duration: f.duration,
+            initial_step: f.initial_step,
+            sum_speed: f.sum_speed,
+            settle: f.settle,
+            steps,
+            pushes,
+            inserts: f.insert,
+        })
+    }
+
+    /// Checks the scenario against the role's steps and the robot's arms.
+    pub fn check_against(&self, role: &supervisor::Role) -> Result<(), ScenarioError> {
+        let bad = |what: String, problem: String| ScenarioError::Value {
+            origin: self.origin.clone(),
+            what,
+            problem,
+        };
+        for (k, id) in std::iter::once(self.initial_step)
+            .chain(self.steps.iter().map(|s| s.step))
+            .enumerate()
+        {
+            if let Err(e) = role.step(id) {
+                let what = if k == 0 {
+                    format!("initial_step = {id}")
+                } else {
+                    format!("step[{}].step = {id}", k - 1)
+                };
+                return Err(bad(what, e));
+            }
+        }
+        for (k, p) in self.pushes.iter().enumerate() {
+            if p.arm >= role.robot.arms {
+                return Err(bad(
+                    format!("push[{k}].arm = \"{}\"", ArmName(p.arm)),
+                    format!("the robot has {} arms", role.robot.arms),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The operator's Cartesian force on arm `arm`'s tip at time `t` (the sum of its active pushes).
+    pub fn operator_force(&self, robot: &Robot, arm: usize, t: f64) -> Vector3<f64> {
+        let psi = robot.arm(arm).azimuth;
+        let (s, c) = psi.sin_cos();
+        let (er, et, ez) = (
+            Vector3::new(c, s, 0.0),
+            Vector3::new(-s, c, 0.0),
+            Vector3::z(),
+        );
+        self.pushes
+            .iter()
+            .filter(|p| p.arm == arm)
+            .fold(Vector3::zeros(), |acc, p| {
+                let [r, th, z] = p.direction;
+                acc + p.magnitude(t) * (r * er + th * et + z * ez)
+            })
+    }
+
+    /// The step in force at time `t`.
+    pub fn step_at(&self, t: f64) -> u32 {
+        self.steps
+            .iter()
+            .rev()
+            .find(|s| s.t <= t)
+            .map_or(self.initial_step, |s| s.step)
+    }
+
+    /// The windows [t_start, t_end) in which each step is in force, in order; the first starts after the settle.
+    pub fn step_windows(&self) -> Vec<(u32, f64, f64)> {
+        let mut out = Vec::new();
+        let mut current = (self.initial_step, self.settle);
+        for s in &self.steps {
+            if s.t > current.1 {
+                out.push((current.0, current.1, s.t));
+            }
+            current = (s.step, s.t);
+        }
+        out.push((current.0, current.1, self.duration));
+        out
+    }
+}
