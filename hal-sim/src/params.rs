@@ -247,7 +247,7 @@ impl PlantParams {
         })?;
         let m = &file.motors;
         let ob = &file.object;
-        let positive: [(&'static str, f64); 10] = [
+        let positive: [(&'static str, f64); 9] = [
             ("motors.inertia", m.inertia),
             ("motors.stribeck_speed", m.stribeck_speed),
             ("motors.epsilon", m.epsilon),
@@ -257,7 +257,6 @@ impl PlantParams {
             ("object.mass", ob.mass),
             ("object.contact_stiffness", ob.contact_stiffness),
             ("object.tangential_stiffness", ob.tangential_stiffness),
-            ("robot.yaw_inertia", r.yaw_inertia),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -269,7 +268,7 @@ impl PlantParams {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 12] = [
+        let non_negative: [(&'static str, f64); 13] = [
             ("motors.coulomb", m.coulomb),
             ("motors.stribeck", m.stribeck),
             ("motors.viscous", m.viscous),
@@ -282,6 +281,7 @@ impl PlantParams {
             ("robot.link1_mass", r.link1_mass),
             ("robot.link2_mass", r.link2_mass),
             ("robot.tip_mass", r.tip_mass),
+            ("robot.yaw_inertia", r.yaw_inertia),
         ];
         for (field, value) in non_negative {
             if !(value.is_finite() && value >= 0.0) {
