@@ -3,9 +3,11 @@
 //! - [`scenario`]: scenario files — timelines of step changes, operator pushes and object insertion.
 //! - [`in_process`]: the in-process runner, plant → kernel → supervisor in one thread.
 //! - [`metrics`]: the metrics contract of SPEC §8, `summary.json`.
-//! - [`recording`]: the run's recording (CSV).
+//! - [`recording`]: the run's recording (MCAP and CSV).
+//! - [`figures`]: PNG figures in the manner of the paper's Figs. 9 and 10.
 //! - [`fixtures`]: the paper's system at any number of arms in a known state, for benchmarks.
 
+pub mod figures;
 pub mod in_process;
 pub mod metrics;
 pub mod recording;

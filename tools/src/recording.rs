@@ -1,4 +1,4 @@
-//! Recordings of a run: CSV (one row per recorded instant) beside the summary.
+//! Recordings of a run: MCAP (readable in Foxglove and Rerun), and CSV (one row per recorded instant) beside it.
 
 use crate::in_process::Record;
 use std::io::{BufWriter, Write};
@@ -43,4 +43,68 @@ pub fn write_csv(
         writeln!(w)?;
     }
     w.flush()
+}
+
+const FUNCTIONS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Functions","properties":{
+"t":{"type":"number","description":"simulated time [s]"},"step":{"type":"integer"},"plan_version":{"type":"integer"},
+"position":{"type":"object","description":"function coordinates, exact kinematics [m, rad]"},
+"force":{"type":"object","description":"function forces from the RFOB [N, N·m]"},
+"operator":{"type":"object","description":"operator force in function coordinates [N, N·m]"},
+"acceleration":{"type":"object","description":"u_f from the laws"}}}"#;
+
+const MOTORS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Motors","properties":{
+"t":{"type":"number"},"omega":{"type":"array","items":{"type":"number"},"description":"motor speeds [rad/s]"},
+"tau":{"type":"array","items":{"type":"number"},"description":"motor torques [N·m]"},
+"normal":{"type":"array","items":{"type":"number"},"description":"normal contact force per tip [N]"}}}"#;
+
+/// Writes `records` as MCAP with JSON messages on two topics, `/fbc/functions` (per function: position, RFOB force,
+/// operator force, acceleration, keyed by name) and `/fbc/motors` (speeds, torques, contact forces).
+pub fn write_mcap(path: &Path, names: &[String], records: &[Record]) -> Result<(), String> {
+    use serde_json::{Map, Value, json};
+    let e = |e: mcap::McapError| format!("{}: {e}", path.display());
+    let file = std::fs::File::create(path).map_err(|err| format!("{}: {err}", path.display()))?;
+    let mut out = mcap::Writer::new(BufWriter::new(file)).map_err(e)?;
+    let fs = out
+        .add_schema("fbc.Functions", "jsonschema", FUNCTIONS_SCHEMA.as_bytes())
+        .map_err(e)?;
+    let ms = out
+        .add_schema("fbc.Motors", "jsonschema", MOTORS_SCHEMA.as_bytes())
+        .map_err(e)?;
+    let none = std::collections::BTreeMap::new();
+    let fc = out
+        .add_channel(fs, "/fbc/functions", "json", &none)
+        .map_err(e)?;
+    let mc = out
+        .add_channel(ms, "/fbc/motors", "json", &none)
+        .map_err(e)?;
+    let by_name = |v: &[f64]| -> Value {
+        Value::Object(
+            names
+                .iter()
+                .zip(v)
+                .map(|(n, &x)| (n.clone(), json!(x)))
+                .collect::<Map<String, Value>>(),
+        )
+    };
+    for (seq, r) in records.iter().enumerate() {
+        let time = (r.t * 1e9).round() as u64;
+        let functions = json!({
+            "t": r.t, "step": r.step, "plan_version": r.plan_version,
+            "position": by_name(&r.x_f), "force": by_name(&r.f_f),
+            "operator": by_name(&r.operator_f), "acceleration": by_name(&r.u_f),
+        });
+        let motors = json!({ "t": r.t, "omega": r.omega, "tau": r.tau, "normal": r.normal });
+        for (channel, msg) in [(fc, functions), (mc, motors)] {
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: seq as u32,
+                log_time: time,
+                publish_time: time,
+            };
+            out.write_to_known_channel(&header, msg.to_string().as_bytes())
+                .map_err(e)?;
+        }
+    }
+    out.finish().map_err(e)?;
+    Ok(())
 }

@@ -90,15 +90,21 @@ fn launch(cli: Cli) -> Result<(), String> {
     ];
     let started = std::time::Instant::now();
     let mut last = started;
+    // On a terminal one line is rewritten in place; into a log, a line every 2 s.
+    let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let every = if terminal { 1.0 } else { 2.0 };
     let progress = |t: f64| {
-        if last.elapsed().as_secs_f64() >= 1.0 {
+        if last.elapsed().as_secs_f64() >= every {
             last = std::time::Instant::now();
-            let wall = started.elapsed().as_secs_f64();
-            eprint!(
-                "\rrt-launch: {t:6.2} / {duration:.2} s simulated ({:.1}× real time)   ",
-                t / wall
-            );
-            let _ = std::io::stderr().flush();
+            let speed = t / started.elapsed().as_secs_f64();
+            let line =
+                format!("rt-launch: {t:6.2} / {duration:.2} s simulated ({speed:.1}× real time)");
+            if terminal {
+                eprint!("\r{line}   ");
+                let _ = std::io::stderr().flush();
+            } else {
+                eprintln!("{line}");
+            }
         }
     };
     let motors = role.motors();
@@ -134,7 +140,7 @@ fn launch(cli: Cli) -> Result<(), String> {
         }
     }
     .map_err(|e| e.to_string())?;
-    if started.elapsed().as_secs_f64() >= 1.0 {
+    if terminal && started.elapsed().as_secs_f64() >= 1.0 {
         eprintln!();
     }
     let summary = summarise(
@@ -152,6 +158,9 @@ fn launch(cli: Cli) -> Result<(), String> {
     let csv = cli.out.join("telemetry.csv");
     fbc_tools::recording::write_csv(&csv, &names, role.robot.arms, &out.records)
         .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
+    let mcap = cli.out.join("telemetry.mcap");
+    fbc_tools::recording::write_mcap(&mcap, &names, &out.records)?;
+    let figures = write_figures_for(&cli, &role, &scenario, &names, &out)?;
     let path = cli.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
     std::fs::write(&path, json + "\n")
@@ -182,12 +191,60 @@ fn launch(cli: Cli) -> Result<(), String> {
             f(s.grasp_force_rfob_mean_n, 1.0, " N"),
         );
     }
+    println!("minimum motor speed {:.1} rad/s", out.min_motor_speed);
+    println!("summary   {}", path.display());
     println!(
-        "minimum motor speed {:.1} rad/s; summary in {}",
-        out.min_motor_speed,
-        path.display()
+        "recording {} (Foxglove, Rerun) and {}",
+        mcap.display(),
+        csv.display()
     );
+    for f in figures {
+        println!("figure    {}", f.display());
+    }
     Ok(())
+}
+
+/// The figures' modes: the d modes, z modes and grasping function of the initial step, by their coordinates.
+fn write_figures_for(
+    cli: &Cli,
+    role: &Role,
+    scenario: &Scenario,
+    names: &[String],
+    out: &RunOutput,
+) -> Result<Vec<PathBuf>, String> {
+    use rt_core::abi::Law;
+    use rt_core::model::{ArmAxis, arm_coordinate_index};
+    let step = role.step(scenario.initial_step)?;
+    let only = |axis: ArmAxis, row: &[f64]| {
+        row.iter().any(|&c| c != 0.0)
+            && row.iter().enumerate().all(|(j, &c)| {
+                c == 0.0 || (0..role.robot.arms).any(|a| arm_coordinate_index(a, axis) == j)
+            })
+    };
+    let d_modes: Vec<usize> = (0..names.len())
+        .filter(|&i| only(ArmAxis::D, &step.functions[i].coordinate))
+        .collect();
+    let z_modes: Vec<usize> = (0..names.len())
+        .filter(|&i| only(ArmAxis::Z, &step.functions[i].coordinate))
+        .collect();
+    let grasp = role
+        .steps
+        .iter()
+        .flat_map(|s| s.functions.iter().enumerate())
+        .find(|(_, f)| f.law == Law::Grasp);
+    let spec = fbc_tools::figures::FigureSpec {
+        names,
+        d_modes: &d_modes,
+        z_modes: &z_modes,
+        grasp: grasp.map(|(i, _)| i),
+        grasp_command: grasp.and_then(|(_, f)| f.grasp).map_or(0.0, |g| g.force),
+        boundaries: (scenario.settle > 0.0)
+            .then_some((scenario.settle, scenario.initial_step))
+            .into_iter()
+            .chain(scenario.steps.iter().map(|s| (s.t, s.step)))
+            .collect(),
+    };
+    fbc_tools::figures::write_figures(&cli.out, &out.records, &spec)
 }
 
 fn plant_origin(cli: &Cli) -> String {

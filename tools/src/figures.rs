@@ -1,0 +1,219 @@
+//! PNG figures in the manner of the paper's Figs. 9 and 10: position and force responses of the d modes and the
+//! z modes over the steps, step boundaries marked, axes labelled with units; and the grasp force.
+//!
+//! Text is drawn with the DejaVu Sans font shipped in `tools/assets` (its licence beside it), so the figures need no
+//! system fonts.
+
+use crate::in_process::Record;
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
+use std::path::{Path, PathBuf};
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+fn err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+/// One curve: a label and its points.
+struct Curve {
+    label: String,
+    points: Vec<(f64, f64)>,
+}
+
+fn range(curves: &[Curve]) -> (f64, f64) {
+    let (lo, hi) = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.1))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+            (a.min(y), b.max(y))
+        });
+    if !(lo.is_finite() && hi.is_finite()) {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-9);
+    (lo - pad, hi + pad)
+}
+
+fn panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    title: &str,
+    y_label: &str,
+    t_end: f64,
+    curves: &[Curve],
+    boundaries: &[(f64, u32)],
+) -> Result<(), String> {
+    let (lo, hi) = range(curves);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0f64..t_end, lo..hi)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("time [s]")
+        .y_desc(y_label)
+        .label_style(("sans-serif", 14))
+        .axis_desc_style(("sans-serif", 15))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(err)?;
+    for &(t, step) in boundaries {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(t, lo), (t, hi)],
+                BLACK.mix(0.35),
+            )))
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("Step {step}"),
+                (t + 0.05 * t_end / 13.0, hi),
+                ("sans-serif", 14),
+            )))
+            .map_err(err)?;
+    }
+    for (k, c) in curves.iter().enumerate() {
+        let colour = COLOURS[k % COLOURS.len()];
+        chart
+            .draw_series(LineSeries::new(
+                c.points.iter().copied(),
+                colour.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(c.label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.5))
+        .draw()
+        .map_err(err)?;
+    Ok(())
+}
+
+/// What to draw: the function names of the d modes, the z modes, the grasping function, the tip radius for θ
+/// modes, and the step boundaries.
+pub struct FigureSpec<'a> {
+    pub names: &'a [String],
+    pub d_modes: &'a [usize],
+    pub z_modes: &'a [usize],
+    pub grasp: Option<usize>,
+    pub grasp_command: f64,
+    pub boundaries: Vec<(f64, u32)>,
+}
+
+fn series(records: &[Record], f: impl Fn(&Record) -> f64) -> Vec<(f64, f64)> {
+    records.iter().map(|r| (r.t, f(r))).collect()
+}
+
+/// Writes `fig_d_modes.png`, `fig_z_modes.png` and `fig_grasp_force.png` into `dir`; returns their paths.
+pub fn write_figures(
+    dir: &Path,
+    records: &[Record],
+    spec: &FigureSpec,
+) -> Result<Vec<PathBuf>, String> {
+    // registering twice (a second run in one process) is harmless; a bad font is a build defect
+    let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    let Some(first) = records.first() else {
+        return Ok(Vec::new());
+    };
+    let t_end = records.last().map_or(1.0, |r| r.t).max(1e-3);
+    let mut written = Vec::new();
+    for (file, title, modes) in [
+        (
+            "fig_d_modes.png",
+            "d modes (distance from the centre axis)",
+            spec.d_modes,
+        ),
+        ("fig_z_modes.png", "z modes (height)", spec.z_modes),
+    ] {
+        if modes.is_empty() {
+            continue;
+        }
+        let path = dir.join(file);
+        {
+            let root = BitMapBackend::new(&path, (1400, 1000)).into_drawing_area();
+            root.fill(&WHITE).map_err(err)?;
+            let (top, bottom) = root.split_vertically(500);
+            let position: Vec<Curve> = modes
+                .iter()
+                .map(|&k| Curve {
+                    label: spec.names[k].clone(),
+                    points: series(records, |r| (r.x_f[k] - first.x_f[k]) * 1e3),
+                })
+                .collect();
+            panel(
+                &top,
+                &format!("Position responses, {title}"),
+                "change of mode position [mm]",
+                t_end,
+                &position,
+                &spec.boundaries,
+            )?;
+            let force: Vec<Curve> = modes
+                .iter()
+                .map(|&k| Curve {
+                    label: format!("{} (RFOB)", spec.names[k]),
+                    points: series(records, |r| r.f_f[k]),
+                })
+                .collect();
+            panel(
+                &bottom,
+                &format!("Force responses, {title}"),
+                "mode force [N]",
+                t_end,
+                &force,
+                &spec.boundaries,
+            )?;
+            root.present().map_err(err)?;
+        }
+        written.push(path);
+    }
+    let path = dir.join("fig_grasp_force.png");
+    {
+        let root = BitMapBackend::new(&path, (1400, 600)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut curves = vec![Curve {
+            label: "plant: Σ normal force".into(),
+            points: series(records, |r| r.normal.iter().sum()),
+        }];
+        if let Some(g) = spec.grasp {
+            curves.push(Curve {
+                label: format!("RFOB: {}", spec.names[g]),
+                points: series(records, |r| r.f_f[g]),
+            });
+            curves.push(Curve {
+                label: "command".into(),
+                points: vec![(0.0, spec.grasp_command), (t_end, spec.grasp_command)],
+            });
+        }
+        panel(
+            &root,
+            "Grasp force",
+            "force [N]",
+            t_end,
+            &curves,
+            &spec.boundaries,
+        )?;
+        root.present().map_err(err)?;
+    }
+    written.push(path);
+    Ok(written)
+}
