@@ -350,3 +350,69 @@ fn two_runs_are_identical() {
     assert_eq!(a.plans, b.plans);
     assert_eq!(a.min_motor_speed.to_bits(), b.min_motor_speed.to_bits());
 }
+
+fn run_files(role: Role, plant: PlantParams) -> Summary {
+    let (scenario, settings) = (Scenario::paper(), RunSettings::default());
+    let out = run::<M>(
+        role.clone(),
+        plant,
+        &scenario,
+        &settings,
+        scenario.duration,
+        |_| {},
+    )
+    .unwrap();
+    summarise(
+        &role,
+        &scenario,
+        &settings,
+        &out,
+        scenario.duration,
+        ["", "", ""],
+    )
+}
+
+/// The CCR, hold-error and grasp-force targets of the experiment.
+fn assert_targets(s: &Summary, case: &str) {
+    for (id, limit) in [(1, 0.02), (3, 0.05), (4, 0.05)] {
+        let ccr = step(s, id).ccr.unwrap();
+        assert!(ccr <= limit, "{case}: step {id} CCR {ccr}");
+    }
+    let hold = step(s, 2).hold_error_m.unwrap();
+    assert!(hold <= 0.5e-3, "{case}: hold {hold}");
+    for id in 2..=4 {
+        let st = step(s, id);
+        let (mean, min) = (
+            st.grasp_force_mean_n.unwrap(),
+            st.grasp_force_min_n.unwrap(),
+        );
+        assert!(
+            (mean - 9.0).abs() <= 0.9 && min >= 4.5,
+            "{case}: step {id} grip {mean} (min {min})"
+        );
+    }
+}
+
+/// The targets hold with motors whose inertia and friction are 30 % above the nominal model (J_n ≤ J: the safer
+/// side, SPEC §1).
+#[test]
+fn targets_hold_with_motor_inertia_and_friction_30_percent_off() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../plants/mismatch-motors-30.toml"
+    );
+    let plant = PlantParams::load(std::path::Path::new(path)).unwrap();
+    assert_eq!(plant.motors.inertia, 2.6e-5);
+    assert_targets(&run_files(Role::paper(), plant), "motors +30 %");
+}
+
+/// The targets hold with both observer cutoffs multiplied by 2π.
+#[test]
+fn targets_hold_with_cutoffs_times_two_pi() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../roles/paper-cutoffs-2pi.toml"
+    );
+    let role = Role::load(std::path::Path::new(path)).unwrap();
+    assert_targets(&run_files(role, PlantParams::paper()), "cutoffs × 2π");
+}
