@@ -1,6 +1,7 @@
 //! Plant parameters from TOML. The defaults are SPEC §3–4's values and are compiled in; a plant file changes any
 //! of them, so the plant can differ from the controller's nominal model. Unknown keys are refused.
 
+use rt_core::config::{RobotSection, RobotSectionError, toml_error};
 use rt_core::model::{LinkMasses, Robot};
 use serde::Deserialize;
 
@@ -29,7 +30,7 @@ pub enum PlantError {
     #[error("{origin}: {source}")]
     Robot {
         origin: String,
-        source: rt_core::model::RobotError,
+        source: RobotSectionError,
     },
 }
 
@@ -124,44 +125,6 @@ impl Default for ObjectParams {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields, default)]
-struct RobotSection {
-    arms: usize,
-    link1: f64,
-    link2: f64,
-    base_radius: f64,
-    base_height: f64,
-    gear_ratio: f64,
-    nominal_joints: [f64; 3],
-    link1_mass: f64,
-    link2_mass: f64,
-    tip_mass: f64,
-    yaw_inertia: f64,
-    gravity: f64,
-}
-
-impl Default for RobotSection {
-    fn default() -> Self {
-        let r = Robot::paper(3);
-        let m = LinkMasses::paper();
-        RobotSection {
-            arms: r.arms,
-            link1: r.link1,
-            link2: r.link2,
-            base_radius: r.base_radius,
-            base_height: r.base_height,
-            gear_ratio: r.gear_ratio,
-            nominal_joints: r.nominal_joints,
-            link1_mass: m.link1,
-            link2_mass: m.link2,
-            tip_mass: m.tip,
-            yaw_inertia: m.yaw_inertia,
-            gravity: m.gravity,
-        }
-    }
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields, default)]
 struct IntegratorSection {
     substeps: usize,
 }
@@ -215,38 +178,24 @@ impl PlantParams {
 
     /// Parses and validates plant TOML; `origin` names it in messages.
     pub fn from_toml(text: &str, origin: &str) -> Result<PlantParams, PlantError> {
+        let o = || origin.to_string();
         let file: PlantFile = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map_or((0, 0), |s| {
-                let before = &text[..s.start.min(text.len())];
-                (
-                    before.matches('\n').count() + 1,
-                    before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1,
-                )
-            });
+            let (line, column, message) = toml_error(text, &e);
             PlantError::Syntax {
-                origin: origin.to_string(),
+                origin: o(),
                 line,
                 column,
-                message: e.message().replace('\n', " ").trim().to_string(),
+                message,
             }
         })?;
-        let o = || origin.to_string();
-        let r = &file.robot;
-        let robot = Robot {
-            arms: r.arms,
-            link1: r.link1,
-            link2: r.link2,
-            base_radius: r.base_radius,
-            base_height: r.base_height,
-            gear_ratio: r.gear_ratio,
-            nominal_joints: r.nominal_joints,
-        };
-        robot.validate().map_err(|source| PlantError::Robot {
-            origin: o(),
-            source,
-        })?;
-        let m = &file.motors;
-        let ob = &file.object;
+        let (robot, masses) = file
+            .robot
+            .into_parts()
+            .map_err(|source| PlantError::Robot {
+                origin: o(),
+                source,
+            })?;
+        let (m, ob) = (&file.motors, &file.object);
         let positive: [(&'static str, f64); 9] = [
             ("motors.inertia", m.inertia),
             ("motors.stribeck_speed", m.stribeck_speed),
@@ -268,7 +217,7 @@ impl PlantParams {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 13] = [
+        let non_negative: [(&'static str, f64); 9] = [
             ("motors.coulomb", m.coulomb),
             ("motors.stribeck", m.stribeck),
             ("motors.viscous", m.viscous),
@@ -278,10 +227,6 @@ impl PlantParams {
             ("object.friction", ob.friction),
             ("object.hand_stiffness", ob.hand_stiffness),
             ("object.hand_damping", ob.hand_damping),
-            ("robot.link1_mass", r.link1_mass),
-            ("robot.link2_mass", r.link2_mass),
-            ("robot.tip_mass", r.tip_mass),
-            ("robot.yaw_inertia", r.yaw_inertia),
         ];
         for (field, value) in non_negative {
             if !(value.is_finite() && value >= 0.0) {
@@ -292,14 +237,6 @@ impl PlantParams {
                     expected: "must be finite and >= 0",
                 });
             }
-        }
-        if !(r.gravity.is_finite() && r.gravity >= 0.0) {
-            return Err(PlantError::Value {
-                origin: o(),
-                field: "robot.gravity",
-                value: r.gravity,
-                expected: "must be finite and >= 0",
-            });
         }
         let substeps = file.integrator.substeps;
         if !(1..=100).contains(&substeps) {
@@ -312,13 +249,7 @@ impl PlantParams {
         }
         Ok(PlantParams {
             robot,
-            masses: LinkMasses {
-                link1: r.link1_mass,
-                link2: r.link2_mass,
-                tip: r.tip_mass,
-                yaw_inertia: r.yaw_inertia,
-                gravity: r.gravity,
-            },
+            masses,
             motors: file.motors,
             object: file.object,
             substeps,

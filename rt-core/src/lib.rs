@@ -7,11 +7,13 @@
 //!   never called from the cycle.
 //! - [`kernel`]: one control cycle — disturbance and reaction-force observers, function laws, torque superposition
 //!   (eq. 8). No allocation, no solver, no panic path.
+//! - [`config`]: the `[robot]` section that role and plant files share, and TOML error positions.
 //! - [`platform`]: what the machine must offer (the build targets x86-64-v3).
 //!
 //! This crate depends on neither the plant nor the supervisor; both depend on it.
 
 pub mod abi;
+pub mod config;
 pub mod kernel;
 pub mod model;
 pub mod platform;

@@ -7,7 +7,8 @@ use crate::coordinate::parse_coordinate;
 use crate::linalg::{Svd, svd};
 use nalgebra::DMatrix;
 use rt_core::abi::Law;
-use rt_core::model::{LinkMasses, Robot, RobotError, cooperative_jacobian};
+use rt_core::config::{RobotSection, RobotSectionError, toml_error};
+use rt_core::model::{LinkMasses, Robot, cooperative_jacobian};
 use serde::Deserialize;
 use std::collections::HashSet;
 use std::path::Path;
@@ -28,7 +29,10 @@ pub enum RoleError {
         message: String,
     },
     #[error("{origin}: {source}")]
-    Robot { origin: String, source: RobotError },
+    Robot {
+        origin: String,
+        source: RobotSectionError,
+    },
     #[error("{origin}: {field} = {value}: {expected}")]
     Parameter {
         origin: String,
@@ -83,44 +87,6 @@ struct RoleFile {
     gains: GainSection,
     #[serde(default)]
     step: Vec<StepSection>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RobotSection {
-    arms: usize,
-    link1: f64,
-    link2: f64,
-    base_radius: f64,
-    base_height: f64,
-    gear_ratio: f64,
-    nominal_joints: [f64; 3],
-    link1_mass: f64,
-    link2_mass: f64,
-    tip_mass: f64,
-    yaw_inertia: f64,
-    gravity: f64,
-}
-
-impl Default for RobotSection {
-    fn default() -> Self {
-        let r = Robot::paper(3);
-        let m = LinkMasses::paper();
-        RobotSection {
-            link1_mass: m.link1,
-            link2_mass: m.link2,
-            tip_mass: m.tip,
-            yaw_inertia: m.yaw_inertia,
-            gravity: m.gravity,
-            arms: r.arms,
-            link1: r.link1,
-            link2: r.link2,
-            base_radius: r.base_radius,
-            base_height: r.base_height,
-            gear_ratio: r.gear_ratio,
-            nominal_joints: r.nominal_joints,
-        }
-    }
 }
 
 #[derive(Deserialize)]
@@ -344,23 +310,6 @@ pub struct Role {
     pub steps: Vec<Step>,
 }
 
-fn line_column(text: &str, offset: usize) -> (usize, usize) {
-    let before = &text[..offset.min(text.len())];
-    let line = before.matches('\n').count() + 1;
-    let column = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
-    (line, column)
-}
-
-/// A TOML error as one line: `origin:line:column: message`.
-pub(crate) fn syntax_error(text: &str, e: &toml::de::Error) -> (usize, usize, String) {
-    let (line, column) = e.span().map_or((0, 0), |s| line_column(text, s.start));
-    (
-        line,
-        column,
-        e.message().replace('\n', " ").trim().to_string(),
-    )
-}
-
 impl Role {
     /// The paper's role, compiled in.
     pub fn paper() -> Role {
@@ -382,7 +331,7 @@ impl Role {
     /// Parses and validates a role from TOML text; `origin` names it in messages.
     pub fn from_toml(text: &str, origin: &str) -> Result<Role, RoleError> {
         let file: RoleFile = toml::from_str(text).map_err(|e| {
-            let (line, column, message) = syntax_error(text, &e);
+            let (line, column, message) = toml_error(text, &e);
             RoleError::Syntax {
                 origin: origin.to_string(),
                 line,
@@ -395,20 +344,14 @@ impl Role {
 
     fn from_file(file: RoleFile, origin: &str) -> Result<Role, RoleError> {
         let o = || origin.to_string();
-        let r = &file.robot;
-        let robot = Robot {
-            arms: r.arms,
-            link1: r.link1,
-            link2: r.link2,
-            base_radius: r.base_radius,
-            base_height: r.base_height,
-            gear_ratio: r.gear_ratio,
-            nominal_joints: r.nominal_joints,
-        };
-        robot.validate().map_err(|source| RoleError::Robot {
-            origin: o(),
-            source,
-        })?;
+        let (robot, masses) =
+            file.robot
+                .clone()
+                .into_parts()
+                .map_err(|source| RoleError::Robot {
+                    origin: o(),
+                    source,
+                })?;
 
         let positive = |field: &str, value: f64| -> Result<(), RoleError> {
             if value.is_finite() && value > 0.0 {
@@ -433,22 +376,6 @@ impl Role {
                     expected: "must be finite and >= 0",
                 })
             }
-        };
-        for (f, v) in [
-            ("robot.link1_mass", r.link1_mass),
-            ("robot.link2_mass", r.link2_mass),
-            ("robot.tip_mass", r.tip_mass),
-            ("robot.yaw_inertia", r.yaw_inertia),
-            ("robot.gravity", r.gravity),
-        ] {
-            non_negative(f, v)?;
-        }
-        let masses = LinkMasses {
-            link1: r.link1_mass,
-            link2: r.link2_mass,
-            tip: r.tip_mass,
-            yaw_inertia: r.yaw_inertia,
-            gravity: r.gravity,
         };
         let m = &file.motors;
         positive("motors.inertia", m.inertia)?;

@@ -154,18 +154,12 @@ impl Scenario {
     /// Parses scenario TOML and checks what can be checked without the role.
     pub fn from_toml(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
         let f: ScenarioFile = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map_or((0, 0), |s| {
-                let before = &text[..s.start.min(text.len())];
-                (
-                    before.matches('\n').count() + 1,
-                    before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1,
-                )
-            });
+            let (line, column, message) = rt_core::config::toml_error(text, &e);
             ScenarioError::Syntax {
                 origin: origin.to_string(),
                 line,
                 column,
-                message: e.message().replace('\n', " ").trim().to_string(),
+                message,
             }
         })?;
         let bad = |what: String, problem: &str| ScenarioError::Value {
