@@ -47,6 +47,7 @@ pub enum RunError {
     ArmCount { role: usize, plant: usize },
     #[error("{0}")]
     Scenario(#[from] crate::scenario::ScenarioError),
+    /// The start or a step switch could not build its plan.
     #[error("at t = {t:.4} s: {source}")]
     Plan { t: f64, source: PlanBuildError },
 }
@@ -153,8 +154,9 @@ pub fn run<const M: usize>(
             switched = true;
         }
         if !switched && k > 0 && k % plan_ticks == 0 {
-            soft.refresh(&state, t)
-                .map_err(|source| RunError::Plan { t, source })?;
+            // A refused plan (say, a singular pose) leaves the plan in force, as in the real-time supervisor; the
+            // soft loop counts it and the summary reports it.
+            let _ = soft.refresh(&state, t);
         }
         cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
         if t >= 0.2 {
