@@ -315,8 +315,14 @@ pub struct MotorParams<const M: usize> {
     /// Known configuration-dependent torque at the linearisation point (gravity mapped to the motors) [N·m],
     /// removed from the RFOB.
     pub known_bias: [f64; M],
-    /// Derived by [`Plan::seal`]: J_n / T_s, the factor of the speed difference in the observers.
+    /// Derived by [`Plan::seal`]: J_n / T_s, the factor of the speed difference in the DOB.
     pub inertia_rate: [f64; M],
+    /// The inertia J_f the RFOB removes [kg·m²]. At or below the true inertia, the RFOB's inertial error
+    /// (J − J_f) ẍ adds virtual mass to the force-controlled modes; above it, it subtracts, and once it exceeds
+    /// 1/K_f they become unstable.
+    pub rfob_inertia: [f64; M],
+    /// Derived by [`Plan::seal`]: J_f / T_s.
+    pub rfob_inertia_rate: [f64; M],
 }
 
 /// A plan: everything the hard loop needs to run the current system role, built and certified by the supervisor.
@@ -406,56 +412,116 @@ impl<const M: usize> Plan<M> {
         unsafe { b.assume_init() }
     }
 
-    /// xxh3-64 over every field except `header.checksum`, in declaration order.
+    /// xxh3-64 over every field except `header.checksum`, in declaration order. Every struct is destructured
+    /// exhaustively, so a field added to the contract and not hashed here does not compile.
     pub fn compute_checksum(&self) -> u64 {
         let mut h = Xxh3::new();
-        let hd = &self.header;
+        let Plan {
+            header,
+            certificate,
+            observer,
+            theta0,
+            x_f0,
+            jacobian,
+            gain,
+            force_map,
+            functions,
+            motors,
+        } = self;
+        let PlanHeader {
+            abi_version,
+            motors: n,
+            version,
+            checksum: _,
+            step,
+            substitutions,
+            linearised_tick,
+            built_ns,
+        } = header;
         for w in [
-            hd.abi_version as u64,
-            hd.motors as u64,
-            hd.version,
-            hd.step as u64,
-            hd.substitutions as u64,
+            *abi_version as u64,
+            *n as u64,
+            *version,
+            *step as u64,
+            *substitutions as u64,
+            *linearised_tick,
+            *built_ns,
         ] {
             h.update(&w.to_le_bytes());
         }
-        h.update(&hd.linearised_tick.to_le_bytes());
-        h.update(&hd.built_ns.to_le_bytes());
-        let c = &self.certificate;
-        h.update(&(c.rank as u64 | (c.functions as u64) << 32).to_le_bytes());
-        hash_f64s(&mut h, &[c.sigma_max, c.sigma_min, c.condition]);
-        let o = &self.observer;
+        let Certificate {
+            rank,
+            functions: rows,
+            sigma_max,
+            sigma_min,
+            condition,
+        } = certificate;
+        h.update(&(*rank as u64 | (*rows as u64) << 32).to_le_bytes());
+        hash_f64s(&mut h, &[*sigma_max, *sigma_min, *condition]);
+        let ObserverParams {
+            sample_period_s,
+            inv_sample_period,
+            dob_cutoff,
+            rfob_cutoff,
+            dob_alpha,
+            rfob_alpha,
+            dob_gain,
+            friction_inv_epsilon,
+        } = observer;
         hash_f64s(
             &mut h,
             &[
-                o.sample_period_s,
-                o.inv_sample_period,
-                o.dob_cutoff,
-                o.rfob_cutoff,
-                o.dob_alpha,
-                o.rfob_alpha,
-                o.dob_gain,
-                o.friction_inv_epsilon,
+                *sample_period_s,
+                *inv_sample_period,
+                *dob_cutoff,
+                *rfob_cutoff,
+                *dob_alpha,
+                *rfob_alpha,
+                *dob_gain,
+                *friction_inv_epsilon,
             ],
         );
-        hash_f64s(&mut h, &self.theta0);
-        hash_f64s(&mut h, &self.x_f0);
-        hash_f64s(&mut h, self.jacobian.as_flat());
-        hash_f64s(&mut h, self.gain.as_flat());
-        hash_f64s(&mut h, self.force_map.as_flat());
-        let f = &self.functions;
-        hash_u32s(&mut h, &f.law);
-        hash_u32s(&mut h, &f.priority);
-        for a in [&f.a_ff, &f.kp, &f.kv, &f.kf, &f.x_ref, &f.v_ref, &f.f_ref] {
+        hash_f64s(&mut h, theta0);
+        hash_f64s(&mut h, x_f0);
+        for m in [jacobian, gain, force_map] {
+            hash_f64s(&mut h, m.as_flat());
+        }
+        let FunctionTable {
+            law,
+            priority,
+            a_ff,
+            kp,
+            kv,
+            kf,
+            x_ref,
+            v_ref,
+            f_ref,
+            u_bias,
+        } = functions;
+        hash_u32s(&mut h, law);
+        hash_u32s(&mut h, priority);
+        for a in [a_ff, kp, kv, kf, x_ref, v_ref, f_ref, u_bias] {
             hash_f64s(&mut h, a);
         }
-        let m = &self.motors;
+        let MotorParams {
+            inertia,
+            tau_max,
+            coulomb,
+            viscous,
+            known_bias,
+            inertia_rate,
+            rfob_inertia,
+            rfob_inertia_rate,
+        } = motors;
         for a in [
-            &m.inertia,
-            &m.tau_max,
-            &m.coulomb,
-            &m.viscous,
-            &m.known_bias,
+            inertia,
+            tau_max,
+            coulomb,
+            viscous,
+            known_bias,
+            inertia_rate,
+            rfob_inertia,
+            rfob_inertia_rate,
         ] {
             hash_f64s(&mut h, a);
         }
@@ -471,13 +537,10 @@ impl<const M: usize> Plan<M> {
         o.dob_alpha = low_pass_alpha(o.dob_cutoff, ts);
         o.rfob_alpha = low_pass_alpha(o.rfob_cutoff, ts);
         let inv_ts = o.inv_sample_period;
-        for (r, &j) in self
-            .motors
-            .inertia_rate
-            .iter_mut()
-            .zip(&self.motors.inertia)
-        {
-            *r = j * inv_ts;
+        let m = &mut self.motors;
+        for j in 0..M {
+            m.inertia_rate[j] = m.inertia[j] * inv_ts;
+            m.rfob_inertia_rate[j] = m.rfob_inertia[j] * inv_ts;
         }
         let f = &mut self.functions;
         for i in 0..M {
@@ -596,6 +659,8 @@ impl<const M: usize> Plan<M> {
             ("viscous", &m.viscous),
             ("known_bias", &m.known_bias),
             ("inertia_rate", &m.inertia_rate),
+            ("rfob_inertia", &m.rfob_inertia),
+            ("rfob_inertia_rate", &m.rfob_inertia_rate),
         ] {
             finite(name, a)?;
         }
@@ -695,7 +760,22 @@ impl<const M: usize> Plan<M> {
                 });
             }
         }
+        for i in 0..M {
+            if !derived(
+                m.rfob_inertia_rate[i],
+                m.rfob_inertia[i] * o.inv_sample_period,
+            ) {
+                let expected = "rfob_inertia / sample_period_s";
+                return Err(PlanError::OutOfRange {
+                    field: "rfob_inertia_rate",
+                    index: i,
+                    value: m.rfob_inertia_rate[i],
+                    expected,
+                });
+            }
+        }
         each("inertia", &m.inertia, "> 0", |x| x > 0.0)?;
+        each("rfob_inertia", &m.rfob_inertia, ">= 0", |x| x >= 0.0)?;
         each("tau_max", &m.tau_max, "> 0", |x| x > 0.0)?;
         each("coulomb", &m.coulomb, ">= 0", |x| x >= 0.0)?;
         each("viscous", &m.viscous, ">= 0", |x| x >= 0.0)?;

@@ -15,6 +15,8 @@ use rt_core::model::{arm_to_motor_transform, cooperative_jacobian, times_block_d
 /// Why no plan was built. Nothing is published; the running plan stays in force.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanBuildError {
+    #[error("the built plan failed its own validation: {0}")]
+    Invalid(rt_core::abi::PlanError),
     #[error("role \"{role}\" has {role_motors} motors but the plan type holds {plan_motors}")]
     MotorCount {
         role: String,
@@ -291,6 +293,7 @@ impl PlanBuilder {
         }
         let mp = &mut plan.motors;
         mp.inertia = [mo.inertia; M];
+        mp.rfob_inertia = [mo.inertia * role.observer.rfob_inertia_scale; M];
         mp.tau_max = [mo.tau_max; M];
         mp.coulomb = [mo.coulomb; M];
         mp.viscous = [mo.viscous; M];

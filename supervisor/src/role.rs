@@ -117,6 +117,7 @@ struct ObserverSection {
     dob_cutoff: f64,
     rfob_cutoff: f64,
     force_map: ForceMap,
+    rfob_inertia_scale: f64,
 }
 
 impl Default for ObserverSection {
@@ -125,6 +126,7 @@ impl Default for ObserverSection {
             dob_cutoff: 30.0,
             rfob_cutoff: 15.0,
             force_map: ForceMap::Paper,
+            rfob_inertia_scale: 1.0,
         }
     }
 }
@@ -224,6 +226,8 @@ pub struct ObserverModel {
     /// g_f [rad/s].
     pub rfob_cutoff: f64,
     pub force_map: ForceMap,
+    /// J_f / J_n: the fraction of the nominal inertia the RFOB removes.
+    pub rfob_inertia_scale: f64,
 }
 
 /// A function of one step, with its gains resolved against the role's defaults.
@@ -386,6 +390,7 @@ impl Role {
         let ob = &file.observer;
         positive("observer.dob_cutoff", ob.dob_cutoff)?;
         positive("observer.rfob_cutoff", ob.rfob_cutoff)?;
+        positive("observer.rfob_inertia_scale", ob.rfob_inertia_scale)?;
         let g = &file.gains;
         for (f, v) in [
             ("gains.kp", g.kp),
@@ -443,6 +448,7 @@ impl Role {
                 dob_cutoff: ob.dob_cutoff,
                 rfob_cutoff: ob.rfob_cutoff,
                 force_map: ob.force_map,
+                rfob_inertia_scale: ob.rfob_inertia_scale,
             },
             steps,
         })

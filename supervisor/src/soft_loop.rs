@@ -172,6 +172,8 @@ impl<const M: usize> SoftLoop<M> {
             built_ns: 0,
         };
         let report = self.builder.build(&req, plan)?;
+        // The soft loop publishes only what rt-core would accept: a defect in plan building stops here.
+        plan.validate().map_err(PlanBuildError::Invalid)?;
         self.next_version += 1;
         let st = &mut self.stats;
         st.plans_built += 1;

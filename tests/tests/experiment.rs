@@ -416,3 +416,20 @@ fn targets_hold_with_cutoffs_times_two_pi() {
     let role = Role::load(std::path::Path::new(path)).unwrap();
     assert_targets(&run_files(role, PlantParams::paper()), "cutoffs × 2π");
 }
+
+/// With the motors' inertia 30 % below the nominal model, the RFOB's inertial error takes virtual mass away from
+/// the force-controlled modes, and with J_f = J_n they run away. An RFOB inertia at or below the true one
+/// (rfob_inertia_scale = 0.7) restores every target.
+#[test]
+fn targets_hold_with_lighter_motors_when_the_rfob_inertia_is_conservative() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../plants/mismatch-motors-minus-30.toml"
+    );
+    let plant = PlantParams::load(std::path::Path::new(path)).unwrap();
+    assert_eq!(plant.motors.inertia, 1.4e-5);
+    let text = PAPER_ROLE_TOML.replace("rfob_inertia_scale = 1.0 ", "rfob_inertia_scale = 0.7 ");
+    let role = Role::from_toml(&text, "conservative RFOB inertia").unwrap();
+    assert_eq!(role.observer.rfob_inertia_scale, 0.7);
+    assert_targets(&run_files(role, plant), "motors −30 %, J_f = 0.7 J_n");
+}

@@ -241,3 +241,46 @@ fn plan_building_refuses_singular_pose_and_bad_input() {
         })
     ));
 }
+
+/// The checksum covers every field: changing any one array element (not resealed) is caught.
+#[test]
+fn checksum_covers_every_field() {
+    type Poke = fn(&mut Plan<M>);
+    let pokes: [(&str, Poke); 24] = [
+        ("theta0", |p| p.theta0[3] += 1e-9),
+        ("x_f0", |p| p.x_f0[3] += 1e-9),
+        ("jacobian", |p| p.jacobian.cols[5][2] += 1e-12),
+        ("gain", |p| p.gain.cols[5][2] += 1e-12),
+        ("force_map", |p| p.force_map.cols[5][2] += 1e-12),
+        ("law", |p| p.functions.law[4] = 2),
+        ("priority", |p| p.functions.priority[4] += 1),
+        ("a_ff", |p| p.functions.a_ff[4] += 1e-9),
+        ("kp", |p| p.functions.kp[4] += 1e-9),
+        ("kv", |p| p.functions.kv[4] += 1e-9),
+        ("kf", |p| p.functions.kf[4] += 1e-9),
+        ("x_ref", |p| p.functions.x_ref[4] += 1e-9),
+        ("v_ref", |p| p.functions.v_ref[4] += 1e-9),
+        ("f_ref", |p| p.functions.f_ref[4] += 1e-9),
+        ("u_bias", |p| p.functions.u_bias[4] += 1e-9),
+        ("inertia", |p| p.motors.inertia[7] *= 1.0 + 1e-12),
+        ("tau_max", |p| p.motors.tau_max[7] *= 1.0 + 1e-12),
+        ("coulomb", |p| p.motors.coulomb[7] *= 1.0 + 1e-12),
+        ("viscous", |p| p.motors.viscous[7] *= 1.0 + 1e-12),
+        ("known_bias", |p| p.motors.known_bias[7] += 1e-12),
+        ("inertia_rate", |p| p.motors.inertia_rate[7] *= 1.0 + 1e-12),
+        ("rfob_inertia", |p| p.motors.rfob_inertia[7] *= 1.0 + 1e-12),
+        ("rfob_inertia_rate", |p| {
+            p.motors.rfob_inertia_rate[7] *= 1.0 + 1e-12
+        }),
+        ("observer", |p| p.observer.dob_gain = 0.0),
+    ];
+    for (name, poke) in pokes {
+        let mut p = valid();
+        poke(&mut p);
+        assert!(
+            matches!(p.validate(), Err(PlanError::Checksum { .. })),
+            "{name}: {:?}",
+            p.validate()
+        );
+    }
+}

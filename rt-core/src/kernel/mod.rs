@@ -73,7 +73,8 @@ impl<const M: usize> ObserverState<M> {
 ///   (w = τ_ref + g J_n ω, backward-Euler low-pass, τ̂ = y − g J_n ω) rearranged so that it needs no
 ///   pseudo-derivative state; for a nominal plant driven through a zero-order hold, e is zero to rounding, so the
 ///   estimate is too.
-/// - RFOB: the same recursion with g_f on e − τ_known, τ_known = F̂_c sat(ω/ε) + B̂ω + (gravity at θ0).
+/// - RFOB: the same recursion with g_f on e_f − τ_known, where e_f uses the RFOB's own nominal inertia J_f
+///   (default J_n) and τ_known = F̂_c sat(ω/ε) + B̂ω + (gravity at θ0).
 ///
 /// Then x_f = x_f0 + T(θ − θ0), ẋ_f = Tω (eq. 5), f_f = F τ̂_reac (eq. 4), the laws
 /// u = a_ff + K_p(x_ref − x) + K_v(v_ref − ẋ) + K_f(f − f_ref), and τ = K u + τ̂_dis (eq. 8), saturated.
@@ -119,11 +120,13 @@ pub fn cycle<const M: usize>(
         let (t, w) = (state.theta[j], state.omega[j]);
         finite &= is_finite(t) & is_finite(w);
         dtheta[j] = t - plan.theta0[j];
-        let e = obs.tau_prev[j] - mp.inertia_rate[j] * (w - obs.omega_prev[j]);
+        let dw = w - obs.omega_prev[j];
+        let e = obs.tau_prev[j] - mp.inertia_rate[j] * dw;
         tau_dis[j] = obs.tau_dis[j] + o.dob_alpha * (e - obs.tau_dis[j]);
         let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
         let known = mp.coulomb[j] * sign + mp.viscous[j] * w + mp.known_bias[j];
-        tau_reac[j] = obs.tau_reac[j] + o.rfob_alpha * (e - known - obs.tau_reac[j]);
+        let e_f = obs.tau_prev[j] - mp.rfob_inertia_rate[j] * dw;
+        tau_reac[j] = obs.tau_reac[j] + o.rfob_alpha * (e_f - known - obs.tau_reac[j]);
     }
     if !finite {
         safe_output(cmd, tel);
