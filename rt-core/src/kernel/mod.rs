@@ -114,8 +114,7 @@ pub fn cycle<const M: usize>(
     let mp = &plan.motors;
     let mut finite = true;
     let mut dtheta = [0.0; M];
-    let mut tau_dis = [0.0; M];
-    let mut tau_reac = [0.0; M];
+    let (tau_dis, tau_reac) = (&mut tel.tau_dis, &mut tel.tau_reac);
     for j in 0..M {
         let (t, w) = (state.theta[j], state.omega[j]);
         finite &= is_finite(t) & is_finite(w);
@@ -133,28 +132,27 @@ pub fn cycle<const M: usize>(
         return;
     }
 
-    // Intermediate vectors stay in locals; the telemetry record is written once at the end, so nothing the cycle
-    // stores is loaded back from it (a store-to-load round trip through the record cost more than the laws).
-    let (mut x_f, mut v_f, mut f_f) = ([0.0; M], [0.0; M], [0.0; M]);
+    // The intermediate vectors are computed straight into the telemetry record, which the cycle has to fill anyway.
     linalg::mat_vec_pair(
         &plan.jacobian,
         &plan.x_f0,
         &dtheta,
         &state.omega,
-        &mut x_f,
-        &mut v_f,
+        &mut tel.x_f,
+        &mut tel.v_f,
     );
-    linalg::mat_vec(&plan.force_map, &tau_reac, &mut f_f);
+    linalg::mat_vec(&plan.force_map, &tel.tau_reac, &mut tel.f_f);
 
     let f = &plan.functions;
-    let mut u_f = [0.0; M];
     for i in 0..M {
         // = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the constant part folded into u_bias
-        u_f[i] = f.u_bias[i] - f.kp[i] * x_f[i] - f.kv[i] * v_f[i] + f.kf[i] * f_f[i];
+        tel.u_f[i] =
+            f.u_bias[i] - f.kp[i] * tel.x_f[i] - f.kv[i] * tel.v_f[i] + f.kf[i] * tel.f_f[i];
     }
 
     let mut tau = [0.0; M];
-    linalg::mat_vec(&plan.gain, &u_f, &mut tau);
+    linalg::mat_vec(&plan.gain, &tel.u_f, &mut tau);
+    let tau_dis = &tel.tau_dis;
     let mut saturated = false;
     let mut finite = true;
     for j in 0..M {
@@ -174,19 +172,13 @@ pub fn cycle<const M: usize>(
 
     let status = if saturated { STATUS_SATURATED } else { 0 }
         | if o.dob_gain == 0.0 { STATUS_DOB_OFF } else { 0 };
-    obs.tau_dis = tau_dis;
-    obs.tau_reac = tau_reac;
+    obs.tau_dis = tel.tau_dis;
+    obs.tau_reac = tel.tau_reac;
     obs.omega_prev = state.omega;
     obs.tau_prev = tau;
     cmd.tau = tau;
     cmd.status = status;
-    tel.x_f = x_f;
-    tel.v_f = v_f;
-    tel.f_f = f_f;
-    tel.u_f = u_f;
     tel.tau = tau;
-    tel.tau_dis = tau_dis;
-    tel.tau_reac = tau_reac;
     tel.status = status;
 }
 
