@@ -749,27 +749,27 @@ impl<const M: usize> Plan<M> {
             }
         }
         let m = &self.motors;
-        for i in 0..M {
-            if !derived(m.inertia_rate[i], m.inertia[i] * o.inv_sample_period) {
-                let expected = "inertia / sample_period_s";
+        for (field, stored, source, expected) in [
+            (
+                "inertia_rate",
+                &m.inertia_rate,
+                &m.inertia,
+                "inertia / sample_period_s",
+            ),
+            (
+                "rfob_inertia_rate",
+                &m.rfob_inertia_rate,
+                &m.rfob_inertia,
+                "rfob_inertia / sample_period_s",
+            ),
+        ] {
+            if let Some(index) =
+                (0..M).find(|&i| !derived(stored[i], source[i] * o.inv_sample_period))
+            {
                 return Err(PlanError::OutOfRange {
-                    field: "inertia_rate",
-                    index: i,
-                    value: m.inertia_rate[i],
-                    expected,
-                });
-            }
-        }
-        for i in 0..M {
-            if !derived(
-                m.rfob_inertia_rate[i],
-                m.rfob_inertia[i] * o.inv_sample_period,
-            ) {
-                let expected = "rfob_inertia / sample_period_s";
-                return Err(PlanError::OutOfRange {
-                    field: "rfob_inertia_rate",
-                    index: i,
-                    value: m.rfob_inertia_rate[i],
+                    field,
+                    index,
+                    value: stored[index],
                     expected,
                 });
             }
