@@ -109,7 +109,8 @@ pub fn cycle<const M: usize>(
     }
 
     // One pass over the state: finiteness, θ − θ0, and both observers. The finiteness test is a non-short-circuit
-    // AND (vectorised integer work, no branch per element); the observers' results are only kept if it holds.
+    // AND of packed compares, with no branch per element. The new estimates go into the telemetry record; they
+    // become the observers' state only at the end of a cycle that produced a finite torque.
     let o = &plan.observer;
     let mp = &plan.motors;
     let mut finite = true;
