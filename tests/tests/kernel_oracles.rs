@@ -96,6 +96,11 @@ fn ideal_dob_decouples_every_function_to_machine_precision() {
     );
 }
 
+/// Rotor inertias alternately 30 % above and below `nominal`.
+fn inertia_30_percent_off(nominal: f64) -> [f64; M] {
+    std::array::from_fn(|j| nominal * if j % 2 == 0 { 1.3 } else { 0.7 })
+}
+
 /// The same experiment with the DOB switched off and inertias 30 % off nominal: the functions couple. This is
 /// what the DOB removes, and what makes the test above able to fail.
 #[test]
@@ -103,11 +108,7 @@ fn without_dob_mismatched_inertia_couples_the_functions() {
     let builder = paper_builder().with_dob(false);
     let role = builder.role();
     let theta0 = role.robot.nominal_motor_angles();
-    let jn = role.motors.inertia;
-    let mut inertia = [0.0; M];
-    for (j, v) in inertia.iter_mut().enumerate() {
-        *v = jn * if j % 2 == 0 { 1.3 } else { 0.7 };
-    }
+    let inertia = inertia_30_percent_off(role.motors.inertia);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, unit(1));
     let mut lp = Loop::new(Rotors::at_rest(inertia, &theta0));
@@ -130,11 +131,7 @@ fn dob_restores_nominal_response_under_inertia_error() {
     let builder = paper_builder();
     let role = builder.role();
     let theta0 = role.robot.nominal_motor_angles();
-    let jn = role.motors.inertia;
-    let mut inertia = [0.0; M];
-    for (j, v) in inertia.iter_mut().enumerate() {
-        *v = jn * if j % 2 == 0 { 1.3 } else { 0.7 };
-    }
+    let inertia = inertia_30_percent_off(role.motors.inertia);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, unit(6)); // the up-down mode z1
     let t = jacobian(&plan);

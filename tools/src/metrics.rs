@@ -76,8 +76,9 @@ fn window(records: &[Record], t0: f64, t1: f64) -> impl Iterator<Item = &Record>
         .filter(move |r| r.t >= t0 - 1e-9 && r.t < t1 - 1e-9)
 }
 
-fn max_delta(records: &[Record], t0: f64, t1: f64, i: usize, scale: f64) -> f64 {
-    let mut it = window(records, t0, t1);
+/// max |x_i(t) − x_i(t_from)| over the records from `from` on, times `scale`.
+fn max_delta(records: &[&Record], from: f64, i: usize, scale: f64) -> f64 {
+    let mut it = records.iter().filter(|r| r.t >= from - 1e-9);
     let Some(first) = it.next() else { return 0.0 };
     let x0 = first.x_f[i];
     it.fold(0.0f64, |m, r| m.max((r.x_f[i] - x0).abs())) * scale
@@ -100,10 +101,9 @@ pub fn summarise(
             continue;
         }
         let Ok(step) = role.step(id) else { continue };
-        let recs: Vec<&Record> = window(&out.records, t0, t1)
+        let owned: Vec<&Record> = window(&out.records, t0, t1)
             .filter(|r| r.step == id)
             .collect();
-        let owned: Vec<Record> = recs.iter().map(|r| (*r).clone()).collect();
         let mut delta = BTreeMap::new();
         let (mut held, mut compliant, mut grasp) = (Vec::new(), Vec::new(), Vec::new());
         for (i, f) in step.functions.iter().enumerate() {
@@ -111,7 +111,7 @@ pub fn summarise(
                 continue;
             };
             let scale = if angular { r0 } else { 1.0 };
-            delta.insert(f.name.clone(), max_delta(&owned, t0, t1, i, scale));
+            delta.insert(f.name.clone(), max_delta(&owned, t0, i, scale));
             match f.law {
                 Law::RigidCoupling => held.push((i, scale)),
                 Law::SpringCoupling => compliant.push((i, scale)),
@@ -161,23 +161,21 @@ pub fn summarise(
                 .fold(f64::INFINITY, f64::min);
             onset.is_finite().then(|| {
                 held.iter()
-                    .map(|&(i, s)| max_delta(&owned, onset, t1, i, s))
+                    .map(|&(i, s)| max_delta(&owned, onset, i, s))
                     .fold(0.0, f64::max)
             })
         } else {
             None
         };
-        let object_in =
-            owned.iter().any(|r| r.normal.iter().any(|&n| n > 0.0)) || !grasp.is_empty();
-        let (gmean, gmin, grfob) = if object_in && !grasp.is_empty() {
+        let (gmean, gmin, grfob) = if !grasp.is_empty() {
             let half = 0.5 * (t0 + t1);
             let total = |r: &Record| r.normal.iter().sum::<f64>();
-            let second: Vec<&Record> = owned.iter().filter(|r| r.t >= half).collect();
+            let second: Vec<&Record> = owned.iter().copied().filter(|r| r.t >= half).collect();
             let mean = second.iter().map(|r| total(r)).sum::<f64>() / second.len().max(1) as f64;
             let min = owned
                 .iter()
                 .filter(|r| r.t >= t0 + 0.5)
-                .map(total)
+                .map(|r| total(r))
                 .fold(f64::INFINITY, f64::min);
             let rfob =
                 second.iter().map(|r| r.f_f[grasp[0]]).sum::<f64>() / second.len().max(1) as f64;
