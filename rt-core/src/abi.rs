@@ -26,7 +26,7 @@ pub const STATUS_DOB_OFF: u64 = 1 << 2;
 
 /// A column-major M×M matrix.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct ColMajor<const M: usize> {
     /// `cols[j]` is column j.
     pub cols: [[f64; M]; M],
@@ -62,11 +62,12 @@ impl<const M: usize> ColMajor<M> {
 
 /// The drives' state at one tick, published by the hardware (hal-sim) and read by rt-core and the supervisor.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct MotorState<const M: usize> {
     /// Tick counter of the hardware clock.
     pub tick: u64,
-    /// CLOCK_MONOTONIC time at which the state was sampled [ns].
+    /// CLOCK_MONOTONIC time at which the state was sampled [ns]: the tick's instant on the hardware clock's grid
+    /// (`tick` periods after the grid's origin), not the time it was published.
     pub stamp_ns: u64,
     /// Real motor angles x_r [rad].
     pub theta: [f64; M],
@@ -88,7 +89,7 @@ impl<const M: usize> MotorState<M> {
 
 /// Motor torques for one tick, published by rt-core and applied by the hardware at the next tick.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct TorqueCommand<const M: usize> {
     /// The tick of the state this command answers.
     pub tick: u64,
@@ -114,7 +115,7 @@ impl<const M: usize> TorqueCommand<M> {
 
 /// Everything one cycle computed, for recording, plotting and the supervisor's force latches.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct Telemetry<const M: usize> {
     /// The tick of the state the cycle used.
     pub tick: u64,
@@ -128,6 +129,14 @@ pub struct Telemetry<const M: usize> {
     pub command_stamp_ns: u64,
     /// Time the cycle's arithmetic took [ns]; 0 where not measured.
     pub compute_ns: u64,
+    /// When rt-core saw the state [ns, CLOCK_MONOTONIC]; 0 in the in-process runner.
+    pub received_ns: u64,
+    /// Role step of the plan the cycle used.
+    pub step: u64,
+    /// Plans refused by validation since rt-core started.
+    pub plans_refused: u64,
+    /// Heap allocations the hard-loop thread made since its first cycle (0 is the contract).
+    pub heap_allocs: u64,
     /// Function positions x_f = x_f0 + T(θ − θ0).
     pub x_f: [f64; M],
     /// Function velocities ẋ_f = T ω (eq. 5).
@@ -154,6 +163,10 @@ impl<const M: usize> Telemetry<M> {
             state_stamp_ns: 0,
             command_stamp_ns: 0,
             compute_ns: 0,
+            received_ns: 0,
+            step: 0,
+            plans_refused: 0,
+            heap_allocs: 0,
             x_f: [0.0; M],
             v_f: [0.0; M],
             f_f: [0.0; M],
@@ -162,6 +175,164 @@ impl<const M: usize> Telemetry<M> {
             tau_dis: [0.0; M],
             tau_reac: [0.0; M],
         }
+    }
+}
+
+/// [`HalStatus::mode`]: brakes on, the plant frozen at tick 0 until the first command answers it.
+pub const HAL_WAITING: u64 = 0;
+/// [`HalStatus::mode`]: commands arrive and are applied.
+pub const HAL_RUNNING: u64 = 1;
+/// [`HalStatus::mode`]: too many consecutive misses; zero torque and damping until told to resume.
+pub const HAL_SAFE_STOP: u64 = 2;
+
+/// What the simulated hardware did at one tick: its timing, its deadline accounting and the plant's ground truth.
+/// Published every tick next to [`MotorState`], for the launcher's recording, the supervisor and rt-jitter.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct HalStatus<const M: usize> {
+    pub tick: u64,
+    /// Absolute deadline of this tick [ns, CLOCK_MONOTONIC].
+    pub deadline_ns: u64,
+    /// When the clock thread actually woke [ns]; `wake_ns − deadline_ns` is the wake-up lateness.
+    pub wake_ns: u64,
+    /// When the motor state of this tick was published [ns].
+    pub stamp_ns: u64,
+    /// `HAL_WAITING`, `HAL_RUNNING` or `HAL_SAFE_STOP`.
+    pub mode: u64,
+    /// Ticks whose command was missing or late, since start.
+    pub misses: u64,
+    /// Current run of consecutive misses.
+    pub consecutive_misses: u64,
+    /// Safe stops entered since start.
+    pub safe_stops: u64,
+    /// Tick of the state the applied command answered (`tick − 1` when on time).
+    pub command_tick: u64,
+    /// 1 while the object is in the hand or the grasp.
+    pub object_present: u64,
+    /// Simulated time of this tick, `tick · T_s` [s].
+    pub time_s: f64,
+    pub theta: [f64; M],
+    pub omega: [f64; M],
+    /// Torque the drives applied over the last period [N·m].
+    pub tau_applied: [f64; M],
+    /// The plant's normal contact force per tip (entries past the arm count are zero) [N].
+    pub normal: [f64; M],
+}
+
+impl<const M: usize> HalStatus<M> {
+    /// All zeros.
+    pub const fn zeroed() -> Self {
+        HalStatus {
+            tick: 0,
+            deadline_ns: 0,
+            wake_ns: 0,
+            stamp_ns: 0,
+            mode: HAL_WAITING,
+            misses: 0,
+            consecutive_misses: 0,
+            safe_stops: 0,
+            command_tick: 0,
+            object_present: 0,
+            time_s: 0.0,
+            theta: [0.0; M],
+            omega: [0.0; M],
+            tau_applied: [0.0; M],
+            normal: [0.0; M],
+        }
+    }
+}
+
+/// [`HalRequest::op`]: schedule an operator push.
+pub const HAL_OP_PUSH: u64 = 1;
+/// [`HalRequest::op`]: insert the object.
+pub const HAL_OP_INSERT: u64 = 2;
+/// [`HalRequest::op`]: leave the safe stop.
+pub const HAL_OP_RESUME: u64 = 3;
+/// [`HalRequest::op`]: stop the process.
+pub const HAL_OP_SHUTDOWN: u64 = 4;
+/// [`HalRequest::op`]: drop every scheduled or active push.
+pub const HAL_OP_CLEAR_PUSHES: u64 = 5;
+/// [`HalRequest::op`]: report the status as JSON.
+pub const HAL_OP_STATUS: u64 = 6;
+
+/// A request to hal-sim's control service (`hal/control`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct HalRequest {
+    /// `HAL_OP_*`.
+    pub op: u64,
+    /// Arm index for a push.
+    pub arm: u64,
+    /// 1: `at_s` is an absolute simulated time; 0: as soon as received.
+    pub scheduled: u64,
+    /// Push profile: 0 raised cosine, 1 constant.
+    pub profile: u64,
+    /// Simulated time at which the push or insertion takes effect [s].
+    pub at_s: f64,
+    /// Push duration [s].
+    pub duration_s: f64,
+    /// Push peak force [N].
+    pub peak: f64,
+    /// Push direction in the arm's (r, θ, z) frame (normalised by hal-sim).
+    pub direction: [f64; 3],
+    /// Time over which the hand releases the inserted object [s].
+    pub release_s: f64,
+}
+
+/// [`CliRequest::op`]: switch to `step`.
+pub const CLI_OP_STEP: u64 = 1;
+/// [`CliRequest::op`]: report the status as JSON.
+pub const CLI_OP_STATUS: u64 = 2;
+/// [`CliRequest::op`]: stop the daemon.
+pub const CLI_OP_SHUTDOWN: u64 = 3;
+
+/// A request to the supervisor daemon (`supervisor/cli`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct CliRequest {
+    /// `CLI_OP_*`.
+    pub op: u64,
+    /// Target step of `CLI_OP_STEP`.
+    pub step: u64,
+    /// 1: switch at simulated time `at_s` (the state's tick time); 0: at once.
+    pub scheduled: u64,
+    pub at_s: f64,
+}
+
+/// Longest reply text.
+pub const REPLY_BYTES: usize = 16 * 1024;
+
+/// A reply of either control service: success or failure with one line of text, or a JSON document.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct TextReply {
+    /// 1 when the request was carried out.
+    pub ok: u64,
+    /// Bytes of `text` in use.
+    pub len: u64,
+    pub text: [u8; REPLY_BYTES],
+}
+
+impl TextReply {
+    /// A reply carrying `text`, cut at [`REPLY_BYTES`] on a character boundary.
+    pub fn new(ok: bool, text: &str) -> TextReply {
+        let mut end = text.len().min(REPLY_BYTES);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut r = TextReply {
+            ok: ok as u64,
+            len: end as u64,
+            text: [0; REPLY_BYTES],
+        };
+        r.text[..end].copy_from_slice(&text.as_bytes()[..end]);
+        r
+    }
+
+    /// The text, or a placeholder when it is not UTF-8.
+    pub fn text(&self) -> &str {
+        let n = (self.len as usize).min(REPLY_BYTES);
+        std::str::from_utf8(&self.text[..n]).unwrap_or("(reply is not UTF-8)")
     }
 }
 
@@ -213,7 +384,7 @@ impl Law {
 
 /// Plan identity and provenance.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct PlanHeader {
     /// [`ABI_VERSION`] of the build that wrote it.
     pub abi_version: u32,
@@ -235,7 +406,7 @@ pub struct PlanHeader {
 
 /// The rank and conditioning certificate of condition (9), from the singular values of T.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct Certificate {
     /// Numerical rank of T (singular values above eps · M · σ_max).
     pub rank: u32,
@@ -252,7 +423,7 @@ pub struct Certificate {
 /// Discrete-time observer parameters. The derived coefficients are computed by [`Plan::seal`] and checked against
 /// their sources by validation, so the cycle does no division.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct ObserverParams {
     /// Control period T_s [s].
     pub sample_period_s: f64,
@@ -275,7 +446,7 @@ pub struct ObserverParams {
 /// Per-function law parameters. Every law is u_i = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref),
 /// so the cycle has no branch on the law.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct FunctionTable<const M: usize> {
     /// [`Law`] code per row (for reporting; the kernel ignores it).
     pub law: [u32; M],
@@ -302,7 +473,7 @@ pub struct FunctionTable<const M: usize> {
 
 /// Per-motor nominal parameters.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct MotorParams<const M: usize> {
     /// Nominal inertia J_n, the diagonal of M_n [kg·m²].
     pub inertia: [f64; M],
@@ -327,7 +498,7 @@ pub struct MotorParams<const M: usize> {
 
 /// A plan: everything the hard loop needs to run the current system role, built and certified by the supervisor.
 #[repr(C)]
-#[derive(Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct Plan<const M: usize> {
     pub header: PlanHeader,
     pub certificate: Certificate,

@@ -8,12 +8,19 @@
 //! - [`kernel`]: one control cycle — disturbance and reaction-force observers, function laws, torque superposition
 //!   (eq. 8). No allocation, no solver, no panic path.
 //! - [`config`]: the `[robot]` section that role and plant files share, and TOML error positions.
-//! - [`platform`]: what the machine must offer (the build targets x86-64-v3).
+//! - [`platform`]: what the machine must offer (the build targets x86-64-v3), and the real-time set-up, clock and
+//!   signals of the process binaries.
+//! - [`ipc`]: the iceoryx2 instance, the services and their QoS, clean-up after dead processes.
+//! - [`rt_alloc`]: the hard-loop process's allocator (a lock-free block pool for iceoryx2's per-loan `Rc`).
+//! - [`hard_loop`]: the rt-core process's loop: wait for the state, validate and swap plans, run the cycle, publish.
 //!
 //! This crate depends on neither the plant nor the supervisor; both depend on it.
 
 pub mod abi;
 pub mod config;
+pub mod hard_loop;
+pub mod ipc;
 pub mod kernel;
 pub mod model;
 pub mod platform;
+pub mod rt_alloc;

@@ -22,3 +22,280 @@ pub fn check_cpu() -> Result<(), String> {
     }
     Ok(())
 }
+
+/// CLOCK_MONOTONIC now [ns]. Served by the vDSO: no syscall.
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` (`clock_nanosleep`, `TIMER_ABSTIME`), so that a
+/// periodic loop does not drift by its own wake-up latency. Restarts after a signal.
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
+        let rc = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+        if rc != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// What a real-time process asks of the machine.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RealtimeRequest {
+    /// SCHED_FIFO priority (1–99); `None` keeps the normal scheduler.
+    pub priority: Option<i32>,
+    /// CPU to pin the calling thread to.
+    pub cpu: Option<usize>,
+    /// Lock all current and future pages (`mlockall`), and prefault this much stack [bytes].
+    pub lock_memory: bool,
+    pub prefault_stack: usize,
+}
+
+/// What the machine granted, item by item: `Err` carries the reason.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RealtimeGrant {
+    pub priority: Option<Result<i32, String>>,
+    pub cpu: Option<Result<usize, String>>,
+    pub memory_locked: Option<Result<(), String>>,
+    /// Timer slack of the thread after setting it to 1 ns [ns].
+    pub timer_slack_ns: u64,
+    /// `/proc/sys/kernel/sched_rt_runtime_us` (950000: a FIFO thread is stopped 50 ms in every second once it
+    /// uses the whole CPU; −1: no throttling).
+    pub rt_runtime_us: Option<i64>,
+    /// The kernel's release string (`uname -r`).
+    pub kernel: String,
+}
+
+impl RealtimeGrant {
+    /// Every requested item that was not granted, as one line each.
+    pub fn shortfalls(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(Err(e)) = &self.priority {
+            out.push(format!("SCHED_FIFO not granted: {e}"));
+        }
+        if let Some(Err(e)) = &self.cpu {
+            out.push(format!("CPU pinning not granted: {e}"));
+        }
+        if let Some(Err(e)) = &self.memory_locked {
+            out.push(format!("memory not locked: {e}"));
+        }
+        out
+    }
+
+    /// One line saying what the thread runs with.
+    pub fn describe(&self) -> String {
+        let prio = match &self.priority {
+            Some(Ok(p)) => format!("SCHED_FIFO {p}"),
+            Some(Err(_)) => "SCHED_OTHER (FIFO refused)".to_string(),
+            None => "SCHED_OTHER".to_string(),
+        };
+        let cpu = match &self.cpu {
+            Some(Ok(c)) => format!("CPU {c}"),
+            Some(Err(_)) => "unpinned (refused)".to_string(),
+            None => "unpinned".to_string(),
+        };
+        let mem = match &self.memory_locked {
+            Some(Ok(())) => "memory locked",
+            Some(Err(_)) => "memory NOT locked (refused)",
+            None => "memory not locked",
+        };
+        let rt = self
+            .rt_runtime_us
+            .map_or("unknown".to_string(), |v| v.to_string());
+        format!(
+            "{prio}, {cpu}, {mem}, timer slack {} ns, sched_rt_runtime_us {rt}, kernel {}",
+            self.timer_slack_ns, self.kernel
+        )
+    }
+}
+
+/// Applies `req` to the calling thread (and, for memory, the process) and says what it got.
+pub fn apply_realtime(req: &RealtimeRequest) -> RealtimeGrant {
+    let memory_locked = req.lock_memory.then(|| {
+        // SAFETY: plain syscall with flag arguments.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error().to_string())
+        }
+    });
+    if req.prefault_stack > 0 {
+        prefault_stack(req.prefault_stack);
+    }
+    let cpu = req.cpu.map(|c| {
+        // SAFETY: `set` is a zeroed cpu_set_t, filled with CPU_SET and passed by pointer with its size.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(c, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+                Ok(c)
+            } else {
+                Err(std::io::Error::last_os_error().to_string())
+            }
+        }
+    });
+    let priority = req.priority.map(|p| {
+        let param = libc::sched_param { sched_priority: p };
+        // SAFETY: `param` is a valid sched_param; 0 is the calling thread.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            Ok(p)
+        } else {
+            Err(std::io::Error::last_os_error().to_string())
+        }
+    });
+    // A normal thread's sleeps are rounded up by its timer slack (50 µs by default): half a 10-kHz period.
+    // SAFETY: prctl with integer arguments.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+    // SAFETY: as above; PR_GET_TIMERSLACK returns the value.
+    let slack = unsafe { libc::prctl(libc::PR_GET_TIMERSLACK, 0, 0, 0, 0) };
+    RealtimeGrant {
+        priority,
+        cpu,
+        memory_locked,
+        timer_slack_ns: slack.max(0) as u64,
+        rt_runtime_us: std::fs::read_to_string("/proc/sys/kernel/sched_rt_runtime_us")
+            .ok()
+            .and_then(|s| s.trim().parse().ok()),
+        kernel: kernel_release(),
+    }
+}
+
+/// Touches `bytes` of stack below the caller, so that the hard loop's deepest frames are resident (and, after
+/// `mlockall`, locked) before the first cycle.
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) {
+    const CHUNK: usize = 4096;
+    fn touch(left: usize) {
+        let mut page = [0u8; CHUNK];
+        // black_box keeps the write, and the recursion, from being optimised away.
+        std::hint::black_box(&mut page);
+        if left > CHUNK {
+            touch(left - CHUNK);
+        }
+        std::hint::black_box(&page);
+    }
+    touch(bytes);
+}
+
+/// The kernel release, as `uname -r` prints it.
+pub fn kernel_release() -> String {
+    // SAFETY: `u` is a zeroed utsname that uname fills; release is NUL-terminated.
+    unsafe {
+        let mut u: libc::utsname = std::mem::zeroed();
+        if libc::uname(&mut u) != 0 {
+            return "unknown".into();
+        }
+        std::ffi::CStr::from_ptr(u.release.as_ptr())
+            .to_string_lossy()
+            .into_owned()
+    }
+}
+
+/// Minor and major page faults of the whole process so far (`getrusage`).
+pub fn page_faults() -> (u64, u64) {
+    // SAFETY: `u` is a zeroed rusage that getrusage fills.
+    unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut u);
+        (u.ru_minflt as u64, u.ru_majflt as u64)
+    }
+}
+
+/// User plus system CPU time of the whole process so far [s].
+pub fn cpu_time_s() -> f64 {
+    // SAFETY: as in `page_faults`.
+    unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_SELF, &mut u);
+        let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+        tv(u.ru_utime) + tv(u.ru_stime)
+    }
+}
+
+/// Resident set size of the process [bytes], from `/proc/self/statm`.
+pub fn resident_bytes() -> Option<u64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    // SAFETY: sysconf with a constant name.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
+    Some(pages * page)
+}
+
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    STOP.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Turns SIGINT and SIGTERM into a flag the process's loops poll, so that every process ends by the same path: it
+/// drops its iceoryx2 ports and node, which removes their shared memory.
+pub fn install_stop_flag() -> &'static std::sync::atomic::AtomicBool {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_stop_signal as *const () as libc::sighandler_t;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(sig, &sa, std::ptr::null_mut());
+        }
+    }
+    &STOP
+}
+
+/// Asks the kernel to send SIGTERM to this process when its parent dies, so that a launcher killed with
+/// `kill -9` leaves no orphans driving the robot. A parent that died before the call is caught too.
+pub fn terminate_with_parent(expected_parent: Option<u32>) {
+    // SAFETY: prctl with integer arguments; getppid cannot fail.
+    unsafe {
+        libc::prctl(
+            libc::PR_SET_PDEATHSIG,
+            libc::SIGTERM as libc::c_ulong,
+            0,
+            0,
+            0,
+        );
+        if let Some(p) = expected_parent
+            && libc::getppid() as u32 != p
+        {
+            libc::raise(libc::SIGTERM);
+        }
+    }
+}
+
+/// Logging for a process binary: `<process>: <message>` lines on stderr, at `info` unless `RUST_LOG` says
+/// otherwise (warnings and errors carry their level).
+pub fn init_logging(process: &'static str) {
+    use std::io::Write;
+    let _ = env_logger::Builder::new()
+        .filter_level(log::LevelFilter::Info)
+        .parse_default_env()
+        .format(move |buf, record| match record.level() {
+            log::Level::Info => writeln!(buf, "{process}: {}", record.args()),
+            level => writeln!(
+                buf,
+                "{process}: {}: {}",
+                level.as_str().to_lowercase(),
+                record.args()
+            ),
+        })
+        .try_init();
+}

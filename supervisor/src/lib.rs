@@ -6,9 +6,11 @@
 //! - [`plan`]: plan building — exact kinematics at the linearisation point, fT_r (eq. 7), its pseudo-inverse by
 //!   SVD, K = M_n fT_r⁺ (eq. 8), the force map (eq. 4), the rank/condition certificate (condition (9)).
 //! - [`soft_loop`]: the active step, bumpless step switching, and the plan refreshed every soft-loop period.
+//! - [`daemon`]: `supervisor run` — the soft loop over iceoryx2: plans published every period, the CLI served.
 //! - [`linalg`]: faer's SVD behind a small interface.
 
 pub mod coordinate;
+pub mod daemon;
 pub mod linalg;
 pub mod plan;
 pub mod role;

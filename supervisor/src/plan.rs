@@ -102,6 +102,7 @@ pub struct PlanRequest<'a> {
 }
 
 /// Builds plans for one role at one sample period.
+#[derive(Clone)]
 pub struct PlanBuilder {
     role: Role,
     sample_period_s: f64,

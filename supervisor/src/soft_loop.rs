@@ -50,6 +50,18 @@ impl<const M: usize> SoftLoop<M> {
         state: &MotorState<M>,
         t: f64,
     ) -> Result<Self, PlanBuildError> {
+        Self::start_at_version(builder, step, state, t, 1)
+    }
+
+    /// Like [`SoftLoop::start`], numbering plans from `first_version`: a supervisor that takes over from one that
+    /// died continues above the version rt-core runs, which rt-core would otherwise refuse as stale.
+    pub fn start_at_version(
+        builder: PlanBuilder,
+        step: u32,
+        state: &MotorState<M>,
+        t: f64,
+        first_version: u64,
+    ) -> Result<Self, PlanBuildError> {
         let mut s = SoftLoop {
             builder,
             step,
@@ -58,7 +70,7 @@ impl<const M: usize> SoftLoop<M> {
                 f_ref: vec![0.0; M],
             },
             grasp_since: vec![None; M],
-            next_version: 1,
+            next_version: first_version.max(1),
             plan: Plan::<M>::boxed_zeroed(),
             stats: SoftLoopStats {
                 plans_built: 0,

@@ -77,6 +77,12 @@ pub struct Record {
 /// What a run produced.
 #[derive(Debug, Clone)]
 pub struct RunOutput {
+    /// `in-process` or `realtime`.
+    pub mode: String,
+    /// Ticks whose command was missing or late (always 0 in-process).
+    pub deadline_misses: u64,
+    /// What the real-time processes reported (timing, counters, what they were granted); `None` in-process.
+    pub realtime: Option<serde_json::Value>,
     pub records: Vec<Record>,
     pub ticks: u64,
     pub plans: SoftLoopStats,
@@ -171,6 +177,9 @@ pub fn run<const M: usize>(
         }
     }
     Ok(RunOutput {
+        mode: "in-process".into(),
+        deadline_misses: 0,
+        realtime: None,
         records,
         ticks,
         plans: soft.stats(),
@@ -188,9 +197,38 @@ fn record<const M: usize>(
     scenario: &Scenario,
     t: f64,
 ) -> Record {
-    let builder = soft.builder();
+    make_record(
+        soft.builder(),
+        soft.step(),
+        &state.theta,
+        &state.omega,
+        tel,
+        &cmd.tau,
+        plant.truth().normal_force.clone(),
+        scenario,
+        t,
+    )
+}
+
+/// One record from what a tick produced: the state's angles and speeds, the cycle's telemetry and torques, the
+/// plant's normal forces. Shared by the in-process runner and the real-time launcher, so both record alike.
+#[allow(clippy::too_many_arguments)]
+pub fn make_record<const M: usize>(
+    builder: &PlanBuilder,
+    step_id: u32,
+    theta: &[f64; M],
+    omega: &[f64; M],
+    tel: &Telemetry<M>,
+    tau: &[f64; M],
+    normal: Vec<f64>,
+    scenario: &Scenario,
+    t: f64,
+) -> Record {
     let role = builder.role();
-    let step = role.step(soft.step()).expect("the soft loop's step exists");
+    let step = role
+        .step(step_id)
+        .or_else(|_| role.step(scenario.initial_step))
+        .expect("the recorded step exists in the role");
     let robot = &role.robot;
     // the operator's force as generalised tip forces (d, θ, z): f_d = F·e_r, f_θ = d F·e_θ, f_z = F_z
     let mut f_a = DVector::zeros(M);
@@ -199,7 +237,7 @@ fn record<const M: usize>(
         if f == Vector3::zeros() {
             continue;
         }
-        let tip = robot.arm(arm).tip(robot.joint_angles(&state.theta, arm));
+        let tip = robot.arm(arm).tip(robot.joint_angles(theta, arm));
         let (s, c) = tip.theta.sin_cos();
         let base = ARM_COORDINATES * arm;
         f_a[base + 3] = f.x * c + f.y * s;
@@ -209,14 +247,14 @@ fn record<const M: usize>(
     let operator_f = (&step.function_matrix * f_a).as_slice().to_vec();
     Record {
         t,
-        step: soft.step(),
+        step: step.id,
         plan_version: tel.plan_version,
-        x_f: builder.function_coordinates(step, &state.theta),
+        x_f: builder.function_coordinates(step, theta),
         f_f: tel.f_f.to_vec(),
         operator_f,
         u_f: tel.u_f.to_vec(),
-        tau: cmd.tau.to_vec(),
-        omega: state.omega.to_vec(),
-        normal: plant.truth().normal_force.clone(),
+        tau: tau.to_vec(),
+        omega: omega.to_vec(),
+        normal,
     }
 }

@@ -2,6 +2,8 @@
 //!
 //! - [`scenario`]: scenario files — timelines of step changes, operator pushes and object insertion.
 //! - [`in_process`]: the in-process runner, plant → kernel → supervisor in one thread.
+//! - [`realtime`]: the real-time mode — hal-sim, supervisor and rt-core as processes over iceoryx2, the scenario
+//!   played into them, the run recorded from their telemetry.
 //! - [`metrics`]: the metrics contract of SPEC §8, `summary.json`.
 //! - [`recording`]: the run's recording (MCAP and CSV).
 //! - [`figures`]: PNG figures in the manner of the paper's Figs. 9 and 10.
@@ -10,6 +12,7 @@
 pub mod figures;
 pub mod in_process;
 pub mod metrics;
+pub mod realtime;
 pub mod recording;
 pub mod scenario;
 

@@ -53,6 +53,9 @@ pub struct Summary {
     pub scenario: String,
     pub steps: Vec<StepMetrics>,
     pub exceptions: Vec<serde_json::Value>,
+    /// The real-time processes' own report (timing, misses, plans refused, what each was granted).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub realtime: Option<serde_json::Value>,
 }
 
 /// Whether a function's coordinate is a tip mode (no sum motors), and whether it involves an azimuth.
@@ -203,7 +206,7 @@ pub fn summarise(
         });
     }
     Summary {
-        mode: "in-process".into(),
+        mode: out.mode.clone(),
         dob: settings.dob,
         rate_hz: settings.rate_hz,
         plan_period_s: settings.plan_period_s,
@@ -212,7 +215,7 @@ pub fn summarise(
         ticks: out.ticks,
         plans_built: out.plans.plans_built,
         plans_refused: out.plans.plans_refused,
-        deadline_misses: 0,
+        deadline_misses: out.deadline_misses,
         rank_min: out.plans.rank_min,
         cond_min: out.plans.condition_min,
         cond_max: out.plans.condition_max,
@@ -222,5 +225,6 @@ pub fn summarise(
         scenario: sources[2].to_string(),
         steps,
         exceptions: Vec::new(),
+        realtime: out.realtime.clone(),
     }
 }

@@ -6,6 +6,8 @@ use nalgebra::Vector3;
 use rt_core::model::{ArmName, Robot};
 use serde::Deserialize;
 
+pub use hal_sim::operator::{Profile, Push};
+
 /// The default scenario.
 pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/paper.toml");
 
@@ -77,45 +79,6 @@ struct PushSection {
     direction: [f64; 3],
     #[serde(default)]
     profile: Profile,
-}
-
-/// The time course of a push.
-#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[serde(rename_all = "kebab-case")]
-pub enum Profile {
-    /// ½(1 − cos 2πu) over the duration: smooth onset and end.
-    #[default]
-    RaisedCosine,
-    /// Constant over the duration.
-    Constant,
-}
-
-/// An operator push on one arm's tip.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Push {
-    /// Index of the arm.
-    pub arm: usize,
-    pub start: f64,
-    pub duration: f64,
-    /// Peak force [N].
-    pub peak: f64,
-    /// Unit direction in the arm's (r, θ, z) frame.
-    pub direction: [f64; 3],
-    pub profile: Profile,
-}
-
-impl Push {
-    /// Force magnitude at time `t`.
-    pub fn magnitude(&self, t: f64) -> f64 {
-        let u = (t - self.start) / self.duration;
-        if !(0.0..=1.0).contains(&u) {
-            return 0.0;
-        }
-        match self.profile {
-            Profile::RaisedCosine => self.peak * 0.5 * (1.0 - (std::f64::consts::TAU * u).cos()),
-            Profile::Constant => self.peak,
-        }
-    }
 }
 
 /// A validated scenario.
@@ -297,20 +260,7 @@ impl Scenario {
 
     /// The operator's Cartesian force on arm `arm`'s tip at time `t` (the sum of its active pushes).
     pub fn operator_force(&self, robot: &Robot, arm: usize, t: f64) -> Vector3<f64> {
-        let psi = robot.arm(arm).azimuth;
-        let (s, c) = psi.sin_cos();
-        let (er, et, ez) = (
-            Vector3::new(c, s, 0.0),
-            Vector3::new(-s, c, 0.0),
-            Vector3::z(),
-        );
-        self.pushes
-            .iter()
-            .filter(|p| p.arm == arm)
-            .fold(Vector3::zeros(), |acc, p| {
-                let [r, th, z] = p.direction;
-                acc + p.magnitude(t) * (r * er + th * et + z * ez)
-            })
+        hal_sim::operator::force_on(robot, &self.pushes, arm, t)
     }
 
     /// The step in force at time `t`.

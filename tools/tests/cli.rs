@@ -17,7 +17,7 @@ fn scratch(name: &str) -> PathBuf {
 fn writes_summary_recordings_and_figures() {
     let out = scratch("run");
     let status = rt_launch()
-        .args(["--duration", "1.5", "--out"])
+        .args(["--mode", "in-process", "--duration", "1.5", "--out"])
         .arg(&out)
         .output()
         .unwrap();
@@ -84,21 +84,26 @@ fn bad_arguments_and_files_get_one_line_and_exit_2() {
         (vec!["--rate-hz".to_string(), "5".to_string()], "rate 5 Hz"),
         (vec!["--duration=-1".to_string()], "duration"),
     ] {
-        let o = rt_launch()
-            .args(&args)
-            .arg("--out")
-            .arg(dir.join("o"))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(needle), "{args:?}: {err}");
-        assert_eq!(
-            err.trim_end().lines().count(),
-            1,
-            "{args:?}: one line, got {err}"
-        );
-        assert!(!err.contains("panicked"), "{err}");
+        for mode in ["in-process", "realtime"] {
+            let o = rt_launch()
+                .args(["--mode", mode])
+                .args(&args)
+                .arg("--out")
+                .arg(dir.join("o"))
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{mode} {args:?}: {err}");
+            assert!(err.contains(needle), "{mode} {args:?}: {err}");
+            assert_eq!(
+                err.trim_end().lines().count(),
+                1,
+                "{mode} {args:?}: one line, got {err}"
+            );
+            assert!(!err.contains("panicked"), "{err}");
+            // refused before anything started: no logs, no processes
+            assert!(!dir.join("o").join("logs").exists(), "{mode} {args:?}");
+        }
     }
     let o = rt_launch().arg("--mode").arg("warp").output().unwrap();
     assert_eq!(o.status.code(), Some(2));

@@ -23,6 +23,8 @@ pub struct ObserverState<const M: usize> {
     pub tau_reac: [f64; M],
     omega_prev: [f64; M],
     tau_prev: [f64; M],
+    /// Tick of the last state the observers took in.
+    last_tick: u64,
     primed: bool,
 }
 
@@ -40,6 +42,7 @@ impl<const M: usize> ObserverState<M> {
             tau_reac: [0.0; M],
             omega_prev: [0.0; M],
             tau_prev: [0.0; M],
+            last_tick: 0,
             primed: false,
         }
     }
@@ -52,6 +55,7 @@ impl<const M: usize> ObserverState<M> {
         self.tau_prev = [0.0; M];
         self.tau_dis = *tau_dis;
         self.tau_reac = [0.0; M];
+        self.last_tick = state.tick;
         self.primed = true;
     }
 
@@ -92,6 +96,7 @@ pub fn cycle<const M: usize>(
     cmd.plan_version = plan.header.version;
     tel.tick = state.tick;
     tel.plan_version = plan.header.version;
+    tel.step = plan.header.step as u64;
     tel.state_stamp_ns = state.stamp_ns;
 
     if !obs.primed {
@@ -113,6 +118,15 @@ pub fn cycle<const M: usize>(
     // become the observers' state only at the end of a cycle that produced a finite torque.
     let o = &plan.observer;
     let mp = &plan.motors;
+    // States that never reached the kernel (a stall, a missed tick) leave a gap of n periods, over which the drives
+    // held the last torque: the speed change spans n T_s, not one. Without this, a 1-ms stall reads as a tenfold
+    // disturbance and the estimate kicks the machine when the loop resumes.
+    let gap = state.tick.wrapping_sub(obs.last_tick);
+    let per_period = if gap > 1 && gap < 1 << 20 {
+        1.0 / gap as f64
+    } else {
+        1.0
+    };
     let mut finite = true;
     let mut dtheta = [0.0; M];
     let (tau_dis, tau_reac) = (&mut tel.tau_dis, &mut tel.tau_reac);
@@ -120,7 +134,7 @@ pub fn cycle<const M: usize>(
         let (t, w) = (state.theta[j], state.omega[j]);
         finite &= is_finite(t) & is_finite(w);
         dtheta[j] = t - plan.theta0[j];
-        let dw = w - obs.omega_prev[j];
+        let dw = (w - obs.omega_prev[j]) * per_period;
         let e = obs.tau_prev[j] - mp.inertia_rate[j] * dw;
         tau_dis[j] = obs.tau_dis[j] + o.dob_alpha * (e - obs.tau_dis[j]);
         let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
@@ -177,6 +191,7 @@ pub fn cycle<const M: usize>(
     obs.tau_reac = tel.tau_reac;
     obs.omega_prev = state.omega;
     obs.tau_prev = tau;
+    obs.last_tick = state.tick;
     cmd.tau = tau;
     cmd.status = status;
     tel.tau = tau;

@@ -1,23 +1,69 @@
 //! `supervisor`: fbc's soft process and its command line.
 //!
-//! `supervisor role` checks a role file — every step's functions, laws, gains and priorities, and condition (9)
-//! (rank and condition number of the cooperative Jacobian at the nominal pose) — and prints it as a table.
+//! `supervisor run` is the daemon; `supervisor step`, `status` and `shutdown` talk to it. `supervisor role` checks a
+//! role file — every step's functions, laws, gains and priorities, and condition (9) (rank and condition number of
+//! the cooperative Jacobian at the nominal pose) — and prints it as a table.
 
 use clap::{Parser, Subcommand};
-use rt_core::abi::Law;
+use rt_core::abi::{CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, Law};
+use rt_core::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
+use rt_core::platform;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
+use supervisor::daemon::{self, DaemonEvent, DaemonSettings};
+use supervisor::plan::PlanBuilder;
 use supervisor::role::{Role, paper_pattern_toml};
 
 #[derive(Parser)]
 #[command(name = "supervisor", version, about = "fbc's soft loop: roles, plans, exception handling", long_about = None)]
 struct Cli {
+    /// Instance (isolation domain) to run in or talk to.
+    #[arg(long, global = true, default_value = DEFAULT_INSTANCE, value_name = "NAME")]
+    instance: String,
     #[command(subcommand)]
     command: Command,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the daemon: a plan every --plan-period from the latest motor state, published to rt-core.
+    ///
+    /// Waits for hal-sim's first motor state. If an rt-core is already running (a previous supervisor died), the
+    /// daemon takes over its step and continues the plan numbering above the version it runs.
+    Run {
+        /// Role file (TOML). Default: the paper's role, compiled in.
+        #[arg(long, value_name = "FILE")]
+        role: Option<PathBuf>,
+        /// Step to start in.
+        #[arg(long, default_value_t = 1, value_name = "N")]
+        step: u32,
+        /// Soft-loop period [s].
+        #[arg(long, default_value_t = 1e-3, value_name = "S")]
+        plan_period: f64,
+        /// The control rate the plans are built for [Hz]; must be hal-sim's.
+        #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
+        rate_hz: f64,
+        /// Build plans that do not feed the disturbance observer back (the paper's ablation).
+        #[arg(long)]
+        no_dob: bool,
+    },
+    /// Switch the running daemon to step N, bumpless (references latched at the switch).
+    Step {
+        /// Step number, as in the role.
+        step: u32,
+        /// Switch at this simulated time [s] instead of at once.
+        #[arg(long, value_name = "S")]
+        at: Option<f64>,
+    },
+    /// Show the daemon's state: step, functions, plan version and age, rank and condition, counters.
+    Status {
+        /// Print the status as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Stop the running daemon.
+    Shutdown,
     /// Check a role and print its function table with the rank and condition of each step.
     ///
     /// Without --role, the paper's role (Tables I and II, compiled in) is shown.
@@ -36,17 +82,113 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match rt_core::platform::check_cpu().and_then(|()| run(cli)) {
+    platform::init_logging("supervisor");
+    match platform::check_cpu().and_then(|()| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
-            eprintln!("supervisor: {message}");
+            log::error!("{message}");
             ExitCode::from(2)
         }
     }
 }
 
+fn request(op: u64, step: u64, at: Option<f64>) -> CliRequest {
+    CliRequest {
+        op,
+        step,
+        scheduled: at.is_some() as u64,
+        at_s: at.unwrap_or(0.0),
+    }
+}
+
+fn call(instance: &str, req: CliRequest) -> Result<String, String> {
+    let instance = Instance::new(instance).map_err(|e| e.to_string())?;
+    let node = instance
+        .client_node("supervisor-cli", "supervisor")
+        .map_err(|e| e.to_string())?;
+    let factory = instance.supervisor_cli(&node).map_err(|e| e.to_string())?;
+    let reply = ipc::call(
+        &instance,
+        &factory,
+        "supervisor",
+        req,
+        Duration::from_secs(2),
+    )
+    .map_err(|e| e.to_string())?;
+    if reply.ok == 1 {
+        Ok(reply.text().to_string())
+    } else {
+        Err(reply.text().to_string())
+    }
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
+        Command::Run {
+            role,
+            step,
+            plan_period,
+            rate_hz,
+            no_dob,
+        } => {
+            let role = match role {
+                Some(path) => Role::load(&path).map_err(|e| e.to_string())?,
+                None => Role::paper(),
+            };
+            if !(rate_hz.is_finite() && (100.0..=100_000.0).contains(&rate_hz)) {
+                return Err(format!("--rate-hz {rate_hz}: must be 100 to 100000"));
+            }
+            let builder = PlanBuilder::new(role, 1.0 / rate_hz)
+                .map_err(|e| e.to_string())?
+                .with_dob(!no_dob);
+            let instance = Instance::new(&cli.instance).map_err(|e| e.to_string())?;
+            platform::terminate_with_parent(None);
+            let stop = platform::install_stop_flag();
+            let settings = DaemonSettings {
+                initial_step: step,
+                plan_period_s: plan_period,
+                rate_hz,
+            };
+            daemon::run::<MOTORS>(&instance, builder, &settings, stop, |event| match event {
+                DaemonEvent::WaitingForState => log::info!(
+                    "instance {}: waiting for hal-sim's motor state",
+                    instance.name()
+                ),
+                DaemonEvent::Started {
+                    step,
+                    first_version,
+                    took_over: true,
+                } => log::info!(
+                    "took over a running rt-core in step {step}; plans continue from v{first_version}"
+                ),
+                DaemonEvent::Started { step, .. } => log::info!("step {step}: publishing plans"),
+                DaemonEvent::Switched { step, t } => log::info!("step {step} from t = {t:.4} s"),
+                DaemonEvent::Refused(e) => log::warn!("refused: {e}"),
+                DaemonEvent::RefreshRefused(e) => {
+                    log::warn!("plan refresh refused, the plan in force stays: {e}")
+                }
+            })
+            .map_err(|e| e.to_string())?;
+            log::info!("stopped");
+            Ok(())
+        }
+        Command::Step { step, at } => {
+            let text = call(&cli.instance, request(CLI_OP_STEP, step as u64, at))?;
+            emit(&format!("{text}\n"))
+        }
+        Command::Status { json } => {
+            let text = call(&cli.instance, request(CLI_OP_STATUS, 0, None))?;
+            if json {
+                return emit(&format!("{text}\n"));
+            }
+            let v: serde_json::Value =
+                serde_json::from_str(&text).map_err(|e| format!("malformed status reply: {e}"))?;
+            emit(&render_status(&v))
+        }
+        Command::Shutdown => {
+            let text = call(&cli.instance, request(CLI_OP_SHUTDOWN, 0, None))?;
+            emit(&format!("{text}\n"))
+        }
         Command::Role {
             role,
             paper_arms,
@@ -80,6 +222,92 @@ fn emit(text: &str) -> Result<(), String> {
         }
         _ => Ok(()),
     }
+}
+
+fn render_status(v: &serde_json::Value) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let num = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+    let _ = writeln!(
+        out,
+        "role {} ({}), step {} of {}",
+        v["role"],
+        v["role_origin"].as_str().unwrap_or("?"),
+        v["step"],
+        v["steps"]
+    );
+    let p = &v["plan"];
+    if !p.is_null() {
+        let _ = writeln!(
+            out,
+            "plan v{}, age {:.2} ms, rank {}/{}, condition {:.1}, σ_min {:.3e}",
+            p["version"],
+            num(&p["age_ms"]),
+            p["rank"],
+            p["functions"],
+            num(&p["condition"]),
+            num(&p["sigma_min"])
+        );
+    }
+    let s = &v["soft_loop"];
+    if !s.is_null() {
+        let _ = writeln!(
+            out,
+            "soft loop: {} plans built, {} refused, {} published, worst condition {:.1}",
+            s["plans_built"],
+            s["plans_refused"],
+            s["published"],
+            num(&s["condition_max"])
+        );
+    }
+    let r = &v["rt_core"];
+    match r.is_null() {
+        true => {
+            let _ = writeln!(out, "rt-core: no telemetry");
+        }
+        false => {
+            let _ = writeln!(
+                out,
+                "rt-core: plan v{} in use (step {}), {} plans refused, {} heap allocations, last cycle {:.2} ms ago",
+                r["plan_version"],
+                r["step"],
+                r["plans_refused"],
+                r["heap_allocs"],
+                num(&r["age_ms"])
+            );
+        }
+    }
+    let h = &v["hal_sim"];
+    match h.is_null() {
+        true => {
+            let _ = writeln!(out, "hal-sim: no status");
+        }
+        false => {
+            let _ = writeln!(
+                out,
+                "hal-sim: {}, tick {}, t = {:.3} s, {} deadline misses, {} safe stops",
+                h["mode"].as_str().unwrap_or("?"),
+                h["tick"],
+                num(&h["time_s"]),
+                h["deadline_misses"],
+                h["safe_stops"]
+            );
+        }
+    }
+    if let Some(fs) = v["functions"].as_array() {
+        let _ = writeln!(out, "  prio  function law  coordinate");
+        for f in fs {
+            let _ = writeln!(
+                out,
+                "  {:>4}  {:<8} {:<3}  {}",
+                f["priority"],
+                f["name"].as_str().unwrap_or("?"),
+                f["law"].as_str().unwrap_or("?"),
+                f["coordinate"].as_str().unwrap_or("?")
+            );
+        }
+    }
+    out
 }
 
 fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {

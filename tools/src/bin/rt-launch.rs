@@ -4,6 +4,7 @@
 use clap::{Parser, ValueEnum};
 use fbc_tools::in_process::{RunOutput, RunSettings, run};
 use fbc_tools::metrics::summarise;
+use fbc_tools::realtime::{self, RealtimeSettings, Sources};
 use fbc_tools::scenario::Scenario;
 use hal_sim::params::PlantParams;
 use std::io::Write;
@@ -13,8 +14,17 @@ use supervisor::role::Role;
 
 #[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
 enum Mode {
+    /// hal-sim, supervisor and rt-core as separate processes over iceoryx2 shared memory, in real time.
+    Realtime,
     /// Plant, kernel and supervisor stepped in one thread: deterministic, faster than real time.
     InProcess,
+}
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum Wait {
+    Spin,
+    Hybrid,
+    Event,
 }
 
 /// Runs fbc's experiment: the default role, plant and scenario reproduce the paper's Figs. 9 and 10.
@@ -22,8 +32,34 @@ enum Mode {
 #[command(name = "rt-launch", version, about, long_about = None)]
 struct Cli {
     /// How the components run.
-    #[arg(long, value_enum, default_value = "in-process")]
+    #[arg(long, value_enum, default_value = "realtime")]
     mode: Mode,
+    /// Realtime: start the system with no scenario and leave it running until Ctrl-C, to drive it from another
+    /// terminal (`supervisor step N`, `hal-sim push …`, `supervisor status`).
+    #[arg(long)]
+    interactive: bool,
+    /// Realtime: instance name (default: a fresh one per run; `fbc` is what the CLIs talk to by default).
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Realtime: how rt-core waits for each motor state.
+    #[arg(long, value_enum, default_value = "hybrid")]
+    wait: Wait,
+    /// Realtime: SCHED_FIFO priority of rt-core; hal-sim's clock runs 5 above it. Where FIFO is not permitted the
+    /// processes run degraded and their logs say so.
+    #[arg(long, default_value_t = 80, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=94))]
+    priority: i32,
+    /// Realtime: pin hal-sim to CPU H and rt-core to CPU R. Default: the last two CPUs.
+    #[arg(long, value_name = "H,R", value_delimiter = ',')]
+    cpus: Option<Vec<usize>>,
+    /// Realtime: run every process at normal priority, unpinned (no SCHED_FIFO, no pinning).
+    #[arg(long)]
+    normal_scheduling: bool,
+    /// Realtime: consecutive deadline misses before hal-sim's safe stop.
+    #[arg(long, default_value_t = 20, value_name = "N")]
+    max_misses: u32,
+    /// Realtime: folder with the hal-sim, supervisor and rt-core binaries (default: beside rt-launch).
+    #[arg(long, value_name = "DIR")]
+    bin_dir: Option<PathBuf>,
     /// Role file (TOML). Default: the paper's role, compiled in.
     #[arg(long, value_name = "FILE")]
     role: Option<PathBuf>,
@@ -107,39 +143,97 @@ fn launch(cli: Cli) -> Result<(), String> {
             }
         }
     };
-    let motors = role.motors();
-    let out: RunOutput = match motors {
-        18 => run::<18>(
-            role.clone(),
-            plant,
-            &scenario,
-            &settings,
-            duration,
-            progress,
-        ),
-        72 => run::<72>(
-            role.clone(),
-            plant,
-            &scenario,
-            &settings,
-            duration,
-            progress,
-        ),
-        288 => run::<288>(
-            role.clone(),
-            plant,
-            &scenario,
-            &settings,
-            duration,
-            progress,
-        ),
-        n => {
-            return Err(format!(
-                "{n} motors: this build runs 18, 72 or 288 (3, 12 or 48 arms)"
-            ));
+    let out: RunOutput = match cli.mode {
+        Mode::Realtime => {
+            if let Some(c) = &cli.cpus
+                && c.len() != 2
+            {
+                return Err(format!(
+                    "--cpus takes two CPU numbers, hal-sim's and rt-core's (e.g. 0,1); got {c:?}"
+                ));
+            }
+            let stop = rt_core::platform::install_stop_flag();
+            let rt = RealtimeSettings {
+                rate_hz: cli.rate_hz,
+                plan_period_s: cli.plan_period,
+                dob: !cli.no_dob,
+                wait: format!("{:?}", cli.wait).to_lowercase(),
+                max_misses: cli.max_misses,
+                priorities: (!cli.normal_scheduling).then_some((cli.priority + 5, cli.priority)),
+                cpus: match &cli.cpus {
+                    _ if cli.normal_scheduling => None,
+                    Some(c) => Some((c[0], c[1])),
+                    None => {
+                        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+                        (n >= 2).then_some((n - 2, n - 1))
+                    }
+                },
+                bin_dir: cli.bin_dir.clone(),
+                log_dir: cli.out.join("logs"),
+                instance: cli.instance.clone(),
+                interactive: cli.interactive,
+                ..RealtimeSettings::default()
+            };
+            let sources = Sources {
+                role: cli.role.clone(),
+                plant: cli.plant.clone(),
+            };
+            if cli.interactive {
+                let name = rt
+                    .instance
+                    .clone()
+                    .unwrap_or_else(realtime::fresh_instance_name);
+                eprintln!(
+                    "rt-launch: instance {name}: drive it from another terminal, e.g.\n  \
+                     supervisor --instance {name} status\n  supervisor --instance {name} step 2\n  \
+                     hal-sim --instance {name} insert-object\n  \
+                     hal-sim --instance {name} push --arm A --force 5 --duration 1\n\
+                     Ctrl-C stops everything; logs in {}",
+                    rt.log_dir.display()
+                );
+                let rt = RealtimeSettings {
+                    instance: Some(name),
+                    ..rt
+                };
+                realtime::run(&role, &sources, &scenario, &rt, f64::MAX, stop, |_| {})?;
+                eprintln!("rt-launch: stopped");
+                return Ok(());
+            }
+            realtime::run(&role, &sources, &scenario, &rt, duration, stop, progress)?
         }
-    }
-    .map_err(|e| e.to_string())?;
+        Mode::InProcess => match role.motors() {
+            18 => run::<18>(
+                role.clone(),
+                plant,
+                &scenario,
+                &settings,
+                duration,
+                progress,
+            ),
+            72 => run::<72>(
+                role.clone(),
+                plant,
+                &scenario,
+                &settings,
+                duration,
+                progress,
+            ),
+            288 => run::<288>(
+                role.clone(),
+                plant,
+                &scenario,
+                &settings,
+                duration,
+                progress,
+            ),
+            n => {
+                return Err(format!(
+                    "{n} motors: this build runs 18, 72 or 288 (3, 12 or 48 arms)"
+                ));
+            }
+        }
+        .map_err(|e| e.to_string())?,
+    };
     if terminal && started.elapsed().as_secs_f64() >= 1.0 {
         eprintln!();
     }
@@ -192,6 +286,31 @@ fn launch(cli: Cli) -> Result<(), String> {
         );
     }
     println!("minimum motor speed {:.1} rad/s", out.min_motor_speed);
+    if let Some(rt) = &out.realtime {
+        let f = |k: &str| rt[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "realtime ({} wait): {} deadline misses, {} safe stops, {} late wake-ups (> T/2); hal-sim wake-up \
+             lateness p50 {:.1} µs p99 {:.1} µs; rt-core response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
+             {} plans refused by rt-core; {} heap allocations in rt-core's loop",
+            rt["wait"].as_str().unwrap_or("?"),
+            rt["deadline_misses"],
+            rt["safe_stops"],
+            rt["late_wakeups"],
+            f("hal_wake_late_p50_us"),
+            f("hal_wake_late_p99_us"),
+            f("response_p50_us"),
+            f("response_p99_us"),
+            f("response_max_us"),
+            rt["plans_refused_by_rt_core"],
+            rt["rt_core_heap_allocs"],
+        );
+        if let Some(left) = rt["leftover_files"].as_array().filter(|l| !l.is_empty()) {
+            println!("warning: shared-memory files left behind: {left:?}");
+        }
+        if rt["stopped_by_user"].as_bool() == Some(true) {
+            println!("stopped by the user: the outputs cover the run up to then");
+        }
+    }
     println!("summary   {}", path.display());
     println!(
         "recording {} (Foxglove, Rerun) and {}",

@@ -1,0 +1,273 @@
+//! `hal-sim`: the simulated hardware. `hal-sim run` is the plant behind an absolute-time clock; the other
+//! subcommands talk to a running one (operator pushes, object insertion, leaving the safe stop).
+
+use clap::{Parser, Subcommand, ValueEnum};
+use hal_sim::hardware::{self, HardwareEvent, HardwareSettings};
+use hal_sim::params::PlantParams;
+use rt_core::abi::{
+    HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SHUTDOWN, HAL_OP_STATUS,
+    HalRequest,
+};
+use rt_core::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
+use rt_core::model::ArmName;
+use rt_core::platform::{self, RealtimeRequest};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// fbc's simulated hardware: 18 motors on three twin-drive arms, a cylinder to grasp, an operator who pushes.
+#[derive(Parser, Debug)]
+#[command(name = "hal-sim", version, about, long_about = None)]
+struct Cli {
+    /// Instance (isolation domain) to run in or talk to.
+    #[arg(long, global = true, default_value = DEFAULT_INSTANCE, value_name = "NAME")]
+    instance: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum ProfileArg {
+    RaisedCosine,
+    Constant,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run the plant at --rate-hz until stopped (Ctrl-C, `hal-sim shutdown`, or --duration).
+    ///
+    /// The brakes stay on (the plant frozen at tick 0) until rt-core's first command. A missing or late command is
+    /// a deadline miss: the last torque is held. After --max-misses consecutive misses the drives go to a safe
+    /// stop (zero torque, damping) until `hal-sim resume`.
+    Run {
+        /// Plant file (TOML). Default: SPEC §3–4's plant, compiled in.
+        #[arg(long, value_name = "FILE")]
+        plant: Option<PathBuf>,
+        /// Clock rate [Hz].
+        #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
+        rate_hz: f64,
+        /// Consecutive deadline misses that trigger the safe stop.
+        #[arg(long, default_value_t = 20, value_name = "N")]
+        max_misses: u32,
+        /// Initial speed of every sum motor [rad/s].
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            value_name = "RAD_S",
+            allow_negative_numbers = true
+        )]
+        sum_speed: f64,
+        /// Safe-stop damping per motor [N·m·s/rad].
+        #[arg(long, default_value_t = 0.05, value_name = "B")]
+        damping: f64,
+        /// Stop after this much simulated time [s].
+        #[arg(long, value_name = "S")]
+        duration: Option<f64>,
+        /// Run the clock at SCHED_FIFO with this priority (1–99).
+        #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
+        priority: Option<i32>,
+        /// Pin the clock to this CPU.
+        #[arg(long, value_name = "N")]
+        cpu: Option<usize>,
+        /// Lock memory (mlockall).
+        #[arg(long)]
+        mlock: bool,
+        /// Run even if the priority, pinning or memory lock asked for was refused.
+        #[arg(long)]
+        allow_degraded: bool,
+    },
+    /// Push on an arm's tip.
+    Push {
+        /// Arm: A, B, C, …
+        #[arg(long, value_name = "ARM")]
+        arm: String,
+        /// Peak force [N].
+        #[arg(long, value_name = "N", allow_negative_numbers = true)]
+        force: f64,
+        /// Direction in the arm's (r, θ, z) frame, e.g. 0,1,0 for tangential.
+        #[arg(long, value_name = "R,T,Z", value_delimiter = ',', num_args = 3, allow_negative_numbers = true, default_values_t = [0.0, 1.0, 0.0])]
+        direction: Vec<f64>,
+        /// Duration [s].
+        #[arg(long, default_value_t = 1.0, value_name = "S")]
+        duration: f64,
+        /// Start at this simulated time [s]; default: now.
+        #[arg(long, value_name = "S")]
+        at: Option<f64>,
+        #[arg(long, value_enum, default_value = "raised-cosine")]
+        profile: ProfileArg,
+    },
+    /// Drop every scheduled or active push.
+    ClearPushes,
+    /// Put the cylinder between the tips, held by a hand that lets go over --release.
+    InsertObject {
+        /// Release time [s].
+        #[arg(long, default_value_t = 0.3, value_name = "S")]
+        release: f64,
+        /// Insert at this simulated time [s]; default: now.
+        #[arg(long, value_name = "S")]
+        at: Option<f64>,
+    },
+    /// Leave the safe stop (commands must be arriving again).
+    Resume,
+    /// Print the clock's state as JSON.
+    Status,
+    /// Stop a running hal-sim.
+    Shutdown,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    platform::init_logging("hal-sim");
+    match platform::check_cpu().and_then(|()| run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            log::error!("{message}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn request(op: u64) -> HalRequest {
+    HalRequest {
+        op,
+        arm: 0,
+        scheduled: 0,
+        profile: 0,
+        at_s: 0.0,
+        duration_s: 0.0,
+        peak: 0.0,
+        direction: [0.0; 3],
+        release_s: 0.0,
+    }
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    let instance = Instance::new(&cli.instance).map_err(|e| e.to_string())?;
+    let req = match cli.command {
+        Command::Run {
+            plant,
+            rate_hz,
+            max_misses,
+            sum_speed,
+            damping,
+            duration,
+            priority,
+            cpu,
+            mlock,
+            allow_degraded,
+        } => {
+            let params = match plant {
+                Some(p) => PlantParams::load(&p).map_err(|e| e.to_string())?,
+                None => PlantParams::paper(),
+            };
+            if let Some(d) = duration
+                && !(d.is_finite() && d > 0.0)
+            {
+                return Err(format!("--duration {d}: must be finite and > 0"));
+            }
+            if !sum_speed.is_finite() {
+                return Err(format!("--sum-speed {sum_speed}: must be finite"));
+            }
+            platform::terminate_with_parent(None);
+            let stop = platform::install_stop_flag();
+            let settings = HardwareSettings {
+                rate_hz,
+                max_misses,
+                sum_speed,
+                damping,
+                realtime: RealtimeRequest {
+                    priority,
+                    cpu,
+                    lock_memory: mlock,
+                    prefault_stack: 0,
+                },
+                allow_degraded,
+                duration,
+                ..HardwareSettings::default()
+            };
+            let summary =
+                hardware::run::<MOTORS>(&instance, params, &settings, stop, |event| match event {
+                    HardwareEvent::Ready(grant) => log::info!(
+                        "instance {}, {rate_hz} Hz, brakes on until the first command; {}",
+                        instance.name(),
+                        grant.describe()
+                    ),
+                    HardwareEvent::Engaged { tick } => {
+                        log::info!("first command at tick {tick}: running")
+                    }
+                    HardwareEvent::SafeStop { tick, misses } => log::warn!(
+                        "{misses} consecutive deadline misses at tick {tick}: SAFE STOP (zero torque, damping); \
+                         `hal-sim resume` when rt-core is back"
+                    ),
+                    HardwareEvent::Resumed { tick } => log::info!("resumed at tick {tick}"),
+                    HardwareEvent::Request { ok: true, text } => log::info!("{text}"),
+                    HardwareEvent::Request { ok: false, text } => {
+                        log::warn!("request refused: {text}")
+                    }
+                })
+                .map_err(|e| e.to_string())?;
+            log::info!(
+                "stopped at tick {}: {} deadline misses, {} safe stops, {} wake-ups later than half a period; \
+                 plant step mean {:.1} µs, max {:.1} µs",
+                summary.ticks,
+                summary.misses,
+                summary.safe_stops,
+                summary.late_wakeups,
+                summary.work_mean_ns as f64 / 1e3,
+                summary.work_max_ns as f64 / 1e3
+            );
+            return Ok(());
+        }
+        Command::Push {
+            arm,
+            force,
+            direction,
+            duration,
+            at,
+            profile,
+        } => {
+            let index = ArmName::parse(&arm)
+                .ok_or_else(|| format!("--arm {arm:?}: an arm name, A, B, C, …"))?;
+            HalRequest {
+                arm: index as u64,
+                scheduled: at.is_some() as u64,
+                at_s: at.unwrap_or(0.0),
+                duration_s: duration,
+                peak: force,
+                direction: [direction[0], direction[1], direction[2]],
+                profile: match profile {
+                    ProfileArg::RaisedCosine => 0,
+                    ProfileArg::Constant => 1,
+                },
+                ..request(HAL_OP_PUSH)
+            }
+        }
+        Command::ClearPushes => request(HAL_OP_CLEAR_PUSHES),
+        Command::InsertObject { release, at } => HalRequest {
+            scheduled: at.is_some() as u64,
+            at_s: at.unwrap_or(0.0),
+            release_s: release,
+            ..request(HAL_OP_INSERT)
+        },
+        Command::Resume => request(HAL_OP_RESUME),
+        Command::Status => request(HAL_OP_STATUS),
+        Command::Shutdown => request(HAL_OP_SHUTDOWN),
+    };
+    let reply = send(&instance, req)?;
+    println!("{}", reply);
+    Ok(())
+}
+
+fn send(instance: &Instance, req: HalRequest) -> Result<String, String> {
+    let node = instance
+        .client_node("hal-sim-cli", "hal-sim")
+        .map_err(|e| e.to_string())?;
+    let factory = instance.hal_control(&node).map_err(|e| e.to_string())?;
+    let reply = ipc::call(instance, &factory, "hal-sim", req, Duration::from_secs(2))
+        .map_err(|e| e.to_string())?;
+    if reply.ok == 1 {
+        Ok(reply.text().to_string())
+    } else {
+        Err(reply.text().to_string())
+    }
+}

@@ -1,0 +1,74 @@
+//! The operator: pushes on the arm tips, each a force of a given direction and time course. The scenario runner
+//! (in-process) and hal-sim's control service (real-time) evaluate the same pushes here, so both modes apply the
+//! same force at the same simulated time.
+
+use nalgebra::Vector3;
+use rt_core::model::Robot;
+use serde::Deserialize;
+
+/// The time course of a push.
+#[derive(Deserialize, Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Profile {
+    /// ½(1 − cos 2πu) over the duration: smooth onset and end.
+    #[default]
+    RaisedCosine,
+    /// Constant over the duration.
+    Constant,
+}
+
+/// An operator push on one arm's tip.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Push {
+    /// Index of the arm.
+    pub arm: usize,
+    pub start: f64,
+    pub duration: f64,
+    /// Peak force [N].
+    pub peak: f64,
+    /// Unit direction in the arm's (r, θ, z) frame.
+    pub direction: [f64; 3],
+    pub profile: Profile,
+}
+
+impl Push {
+    /// Force magnitude at time `t`.
+    pub fn magnitude(&self, t: f64) -> f64 {
+        let u = (t - self.start) / self.duration;
+        if !(0.0..=1.0).contains(&u) {
+            return 0.0;
+        }
+        match self.profile {
+            Profile::RaisedCosine => self.peak * 0.5 * (1.0 - (std::f64::consts::TAU * u).cos()),
+            Profile::Constant => self.peak,
+        }
+    }
+
+    /// Whether the push is over at time `t`.
+    pub fn is_over(&self, t: f64) -> bool {
+        t > self.start + self.duration
+    }
+}
+
+/// The Cartesian force of `pushes` on arm `arm`'s tip at time `t` (the sum of its active pushes).
+pub fn force_on<'a>(
+    robot: &Robot,
+    pushes: impl IntoIterator<Item = &'a Push>,
+    arm: usize,
+    t: f64,
+) -> Vector3<f64> {
+    let psi = robot.arm(arm).azimuth;
+    let (s, c) = psi.sin_cos();
+    let (er, et, ez) = (
+        Vector3::new(c, s, 0.0),
+        Vector3::new(-s, c, 0.0),
+        Vector3::z(),
+    );
+    pushes
+        .into_iter()
+        .filter(|p| p.arm == arm)
+        .fold(Vector3::zeros(), |acc, p| {
+            let [r, th, z] = p.direction;
+            acc + p.magnitude(t) * (r * er + th * et + z * ez)
+        })
+}

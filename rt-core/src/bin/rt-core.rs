@@ -1,0 +1,204 @@
+//! `rt-core`: fbc's hard-loop process. Waits for each motor state from the hardware, runs one control cycle with the
+//! supervisor's current plan, publishes the torque command and a telemetry record.
+
+use clap::{Parser, ValueEnum};
+use rt_core::hard_loop::{self, HardLoopSettings, LoopEvent, LoopShared, WaitStrategy};
+use rt_core::ipc::{DEFAULT_INSTANCE, Instance, MOTORS};
+use rt_core::platform::{self, RealtimeRequest};
+use rt_core::rt_alloc;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+// iceoryx2 0.10 allocates on every publisher loan; the pool serves those from locked static memory (see rt_alloc).
+#[global_allocator]
+static ALLOCATOR: rt_alloc::RtAllocator = rt_alloc::RtAllocator;
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum Wait {
+    /// Poll without pause (a whole CPU; throttled at SCHED_FIFO by sched_rt_runtime_us).
+    Spin,
+    /// Sleep until shortly before the next state is due, then poll.
+    Hybrid,
+    /// Block on hal-sim's per-tick event (least CPU, most latency).
+    Event,
+}
+
+/// fbc's hard loop: DOB, RFOB and torque superposition from the supervisor's plans, over iceoryx2.
+///
+/// It starts once a supervisor has published a valid plan, and then answers every motor state hal-sim publishes.
+/// Statistics (cycles, response time, plans, heap allocations and page faults of the loop) go to stderr every
+/// --stats-every seconds.
+#[derive(Parser, Debug)]
+#[command(name = "rt-core", version, about, long_about)]
+struct Cli {
+    /// Instance (isolation domain) to join.
+    #[arg(long, default_value = DEFAULT_INSTANCE, value_name = "NAME")]
+    instance: String,
+    /// How to wait for the next motor state.
+    #[arg(long, value_enum, default_value = "hybrid")]
+    wait: Wait,
+    /// The hardware clock's rate [Hz], for the hybrid wait's prediction and the stale-state timeout.
+    #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
+    rate_hz: f64,
+    /// Hybrid wait: start polling this long before the next state is due [µs].
+    #[arg(long, default_value_t = 30, value_name = "US")]
+    spin_margin_us: u64,
+    /// Run the loop at SCHED_FIFO with this priority (1–99).
+    #[arg(long, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=99))]
+    priority: Option<i32>,
+    /// Pin the loop to this CPU.
+    #[arg(long, value_name = "N")]
+    cpu: Option<usize>,
+    /// Do not lock memory (mlockall); by default it is locked and the stack prefaulted.
+    #[arg(long)]
+    no_mlock: bool,
+    /// Run even if the priority, pinning or memory lock asked for was refused.
+    #[arg(long)]
+    allow_degraded: bool,
+    /// Periods without a new state after which hal-sim counts as gone.
+    #[arg(long, default_value_t = 50, value_name = "N")]
+    stale_after: u32,
+    /// Seconds between statistics lines (0: only the final one).
+    #[arg(long, default_value_t = 1.0, value_name = "S")]
+    stats_every: f64,
+    /// Stop after this many cycles.
+    #[arg(long, value_name = "N")]
+    cycles: Option<u64>,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    platform::init_logging("rt-core");
+    match platform::check_cpu().and_then(|()| run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            log::error!("{message}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    if !(cli.stats_every.is_finite() && cli.stats_every >= 0.0) {
+        return Err(format!("--stats-every {}: must be ≥ 0", cli.stats_every));
+    }
+    platform::terminate_with_parent(None);
+    let stop = platform::install_stop_flag();
+    let instance = Instance::new(&cli.instance).map_err(|e| e.to_string())?;
+    let settings = HardLoopSettings {
+        wait: match cli.wait {
+            Wait::Spin => WaitStrategy::Spin,
+            Wait::Hybrid => WaitStrategy::Hybrid,
+            Wait::Event => WaitStrategy::Event,
+        },
+        rate_hz: cli.rate_hz,
+        spin_margin_ns: cli.spin_margin_us * 1000,
+        stale_after: cli.stale_after,
+        realtime: RealtimeRequest {
+            priority: cli.priority,
+            cpu: cli.cpu,
+            lock_memory: !cli.no_mlock,
+            prefault_stack: if cli.no_mlock { 0 } else { 512 * 1024 },
+        },
+        allow_degraded: cli.allow_degraded,
+        max_cycles: cli.cycles,
+    };
+    let shared = LoopShared::default();
+    let done = AtomicBool::new(false);
+    log::info!(
+        "instance {}, {MOTORS} motors, wait {}, waiting for the supervisor's first plan",
+        instance.name(),
+        settings.wait.name()
+    );
+    let result = std::thread::scope(|scope| {
+        scope.spawn(|| report(&shared, &done, stop, cli.stats_every));
+        let r = hard_loop::run::<MOTORS>(&instance, &settings, &shared, stop, |grant| {
+            log::info!("running: {}", grant.describe());
+            for s in grant.shortfalls() {
+                log::warn!("degraded: {s}");
+            }
+        });
+        done.store(true, Ordering::Relaxed);
+        r
+    });
+    let summary = result.map_err(|e| e.to_string())?;
+    log::info!(
+        "stopped after {} cycles: {} plans used, {} refused, {} heap allocations in the loop after its first cycle",
+        summary.cycles,
+        summary.plans_accepted,
+        summary.plans_refused,
+        summary.heap_allocs
+    );
+    Ok(())
+}
+
+/// The reporter thread: events as they happen, statistics every `every` seconds.
+fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64) {
+    let c = &shared.counters;
+    let mut last = Instant::now();
+    let mut last_cycles = 0u64;
+    let mut last_sum = 0u64;
+    let mut last_faults = platform::page_faults().0;
+    let mut last_cpu = platform::cpu_time_s();
+    let mut last_dropped = 0u64;
+    while !done.load(Ordering::Relaxed) && !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(10));
+        while let Some(event) = shared.take_event() {
+            match event {
+                LoopEvent::PlanRefused { version, error } => {
+                    log::warn!("plan v{version} refused, the running plan stays: {error}")
+                }
+                LoopEvent::StateLost { last_tick } => log::warn!(
+                    "no motor state since tick {last_tick}: hal-sim is gone; commands stop until it is back"
+                ),
+                LoopEvent::StateResumed { tick, reprimed } => log::info!(
+                    "motor state back at tick {tick}{}",
+                    if reprimed {
+                        " (a new hal-sim: observers re-primed from the measured state)"
+                    } else {
+                        ""
+                    }
+                ),
+            }
+        }
+        let dropped = shared.dropped_events();
+        if dropped > last_dropped {
+            log::warn!(
+                "{} events not shown (the reporter fell behind); the counters include them",
+                dropped - last_dropped
+            );
+            last_dropped = dropped;
+        }
+        let elapsed = last.elapsed().as_secs_f64();
+        if every > 0.0 && elapsed >= every {
+            let cycles = c.cycles.load(Ordering::Relaxed);
+            let sum = c.response_ns_sum.load(Ordering::Relaxed);
+            let faults = platform::page_faults().0;
+            let cpu = platform::cpu_time_s();
+            let n = cycles - last_cycles;
+            let mean_us = if n > 0 {
+                (sum - last_sum) as f64 / n as f64 / 1e3
+            } else {
+                0.0
+            };
+            log::info!(
+                "{:.0} cycles/s, response mean {mean_us:.2} µs max {:.2} µs, plan v{}, {} refused, heap allocs {}, \
+                 page faults +{}, RSS {:.1} MiB, CPU {:.0} %",
+                n as f64 / elapsed,
+                c.max_response_ns.swap(0, Ordering::Relaxed) as f64 / 1e3,
+                c.plan_version.load(Ordering::Relaxed),
+                c.plans_refused.load(Ordering::Relaxed),
+                c.heap_allocs.load(Ordering::Relaxed),
+                faults - last_faults,
+                platform::resident_bytes().unwrap_or(0) as f64 / (1024.0 * 1024.0),
+                100.0 * (cpu - last_cpu) / elapsed,
+            );
+            last = Instant::now();
+            last_cycles = cycles;
+            last_sum = sum;
+            last_faults = faults;
+            last_cpu = cpu;
+        }
+    }
+}

@@ -1,0 +1,490 @@
+//! The rt-core process: the kernel's cycle in a loop over iceoryx2.
+//!
+//! Per tick: wait for the motor state (spin, hybrid or event), take a new plan if one arrived and passes
+//! validation (so plans change only between cycles), run [`cycle`], publish the command and a telemetry record.
+//! Everything that can allocate, block or print — opening ports, the real-time set-up, waiting for the first plan,
+//! reporting — happens before the loop or on the reporter thread, which reads the loop's atomics once a second.
+//!
+//! The loop never panics on input: a non-finite state gives the kernel's safe output, a refused plan leaves the
+//! old plan in force, a failed publish is counted. A silent hal-sim is detected after [`HardLoopSettings::stale_after`]
+//! periods; rt-core then stops answering, says so, and re-primes its observers from the first state of a hal-sim
+//! that comes back.
+
+use crate::abi::{MotorState, Plan, PlanError, Telemetry, TorqueCommand};
+use crate::ipc::{Instance, IpcError, Sample};
+use crate::kernel::{ObserverState, cycle};
+use crate::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
+use crate::rt_alloc;
+use iceoryx2::port::update_connections::UpdateConnections;
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+/// How the loop waits for the next motor state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitStrategy {
+    /// Poll the subscriber without pause: lowest latency, a whole CPU, and at SCHED_FIFO the kernel's RT throttling
+    /// (50 ms in every second with the default `sched_rt_runtime_us`).
+    Spin,
+    /// Sleep (`clock_nanosleep`, absolute) until shortly before the next state is due, then poll: the latency of
+    /// spinning for a fraction of the CPU.
+    Hybrid,
+    /// Block on hal-sim's per-tick event: least CPU, tens of µs of wake-up latency and several syscalls a cycle.
+    Event,
+}
+
+impl WaitStrategy {
+    /// The name the command line uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitStrategy::Spin => "spin",
+            WaitStrategy::Hybrid => "hybrid",
+            WaitStrategy::Event => "event",
+        }
+    }
+}
+
+/// How rt-core runs.
+#[derive(Debug, Clone)]
+pub struct HardLoopSettings {
+    pub wait: WaitStrategy,
+    /// The hardware clock's rate [Hz]: the period the hybrid wait predicts the next state with, and the unit of the
+    /// stale-state timeout.
+    pub rate_hz: f64,
+    /// Hybrid wait: start polling this long before the next state is due [ns].
+    pub spin_margin_ns: u64,
+    /// Periods without a new state after which hal-sim counts as gone.
+    pub stale_after: u32,
+    pub realtime: RealtimeRequest,
+    /// Run even when the real-time request was not fully granted.
+    pub allow_degraded: bool,
+    /// Stop after this many cycles (tests and benchmarks); `None` runs until told to stop.
+    pub max_cycles: Option<u64>,
+}
+
+impl Default for HardLoopSettings {
+    fn default() -> Self {
+        HardLoopSettings {
+            wait: WaitStrategy::Hybrid,
+            rate_hz: 10_000.0,
+            spin_margin_ns: 30_000,
+            stale_after: 50,
+            realtime: RealtimeRequest::default(),
+            allow_degraded: false,
+            max_cycles: None,
+        }
+    }
+}
+
+/// Why rt-core could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HardLoopError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("{0}")]
+    Settings(String),
+    #[error(
+        "the real-time request was not granted ({0}); fix the permissions or limits, or run with --allow-degraded"
+    )]
+    Degraded(String),
+}
+
+/// Something the reporter thread tells the user about.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LoopEvent {
+    /// A plan failed validation and was not used.
+    PlanRefused { version: u64, error: PlanError },
+    /// No new state for the stale timeout: hal-sim is gone; rt-core stopped answering.
+    StateLost { last_tick: u64 },
+    /// States arrive again (a new hal-sim, or the old one back); the observers were re-primed if the tick restarted.
+    StateResumed { tick: u64, reprimed: bool },
+}
+
+/// A single-producer, single-consumer ring of events: the loop pushes without blocking or allocating, the reporter
+/// pops. When the reporter falls [`EVENT_RING`] events behind, further events are counted in `dropped` instead.
+struct EventRing {
+    slots: [UnsafeCell<Option<LoopEvent>>; EVENT_RING],
+    head: AtomicU64,
+    tail: AtomicU64,
+    dropped: AtomicU64,
+}
+
+/// Events the reporter may fall behind by.
+pub const EVENT_RING: usize = 32;
+
+// SAFETY: slot `i mod N` is written only by the producer while `head − tail < N` says the consumer is not reading
+// it, and read only by the consumer while `tail < head`; Release/Acquire on head and tail order the accesses.
+unsafe impl Sync for EventRing {}
+
+impl EventRing {
+    fn new() -> Self {
+        EventRing {
+            slots: std::array::from_fn(|_| UnsafeCell::new(None)),
+            head: AtomicU64::new(0),
+            tail: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+        }
+    }
+
+    fn put(&self, event: LoopEvent) {
+        let head = self.head.load(Ordering::Relaxed);
+        if head - self.tail.load(Ordering::Acquire) >= EVENT_RING as u64 {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        // SAFETY: the consumer is behind this slot (see the Sync impl).
+        unsafe { *self.slots[head as usize % EVENT_RING].get() = Some(event) };
+        self.head.store(head + 1, Ordering::Release);
+    }
+
+    fn take(&self) -> Option<LoopEvent> {
+        let tail = self.tail.load(Ordering::Relaxed);
+        if tail == self.head.load(Ordering::Acquire) {
+            return None;
+        }
+        // SAFETY: the producer has published this slot and will not touch it until tail moves past it.
+        let e = unsafe { (*self.slots[tail as usize % EVENT_RING].get()).take() };
+        self.tail.store(tail + 1, Ordering::Release);
+        e
+    }
+}
+
+/// Counters the loop keeps and the reporter reads, all updated with relaxed stores (no fence in the cycle).
+#[derive(Default)]
+pub struct LoopCounters {
+    pub cycles: AtomicU64,
+    pub plans_accepted: AtomicU64,
+    pub plans_refused: AtomicU64,
+    pub plan_version: AtomicU64,
+    pub publish_errors: AtomicU64,
+    pub safe_outputs: AtomicU64,
+    /// Heap allocations of the loop thread after its first cycle.
+    pub heap_allocs: AtomicU64,
+    /// Longest cycle (state seen → command published) since the last report [ns].
+    pub max_response_ns: AtomicU64,
+    /// Sum of the cycles' response times since start [ns], for the mean.
+    pub response_ns_sum: AtomicU64,
+    /// 1 while no state arrives.
+    pub stale: AtomicU64,
+}
+
+/// The loop's shared state with the reporter thread.
+pub struct LoopShared {
+    pub counters: LoopCounters,
+    events: EventRing,
+}
+
+impl Default for LoopShared {
+    fn default() -> Self {
+        LoopShared {
+            counters: LoopCounters::default(),
+            events: EventRing::new(),
+        }
+    }
+}
+
+impl LoopShared {
+    /// The next event, if one is pending.
+    pub fn take_event(&self) -> Option<LoopEvent> {
+        self.events.take()
+    }
+
+    /// Events lost because the reporter fell behind.
+    pub fn dropped_events(&self) -> u64 {
+        self.events.dropped.load(Ordering::Relaxed)
+    }
+}
+
+/// What a finished run did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HardLoopSummary {
+    pub grant: RealtimeGrant,
+    pub cycles: u64,
+    pub plans_accepted: u64,
+    pub plans_refused: u64,
+    pub heap_allocs: u64,
+}
+
+/// The shortest delay from a state's sampling instant to its arrival, over windows of [`PublishDelay::WINDOW`]
+/// states: the last complete window's minimum is the estimate, so a slow spell ages out.
+#[derive(Default)]
+struct PublishDelay {
+    estimate: u64,
+    current: Option<u64>,
+    seen: u32,
+}
+
+impl PublishDelay {
+    const WINDOW: u32 = 1000;
+
+    fn observe(&mut self, delay_ns: u64, period_ns: u64) {
+        // A delay over a period is a state that waited for us (we were late), not hal-sim's publish delay.
+        if delay_ns < period_ns {
+            self.current = Some(self.current.map_or(delay_ns, |c| c.min(delay_ns)));
+        }
+        self.seen += 1;
+        if self.seen >= Self::WINDOW {
+            self.estimate = self.current.unwrap_or(0);
+            self.current = None;
+            self.seen = 0;
+        }
+    }
+
+    fn earliest(&self) -> u64 {
+        self.estimate
+    }
+}
+
+fn new_state<const M: usize>(
+    sub: &crate::ipc::Subscriber<MotorState<M>>,
+    last: Option<(u64, u64)>,
+) -> Option<MotorState<M>> {
+    let mut newest = None;
+    while let Ok(Some(s)) = sub.receive() {
+        newest = Some(*s);
+    }
+    // A state is new when its tick or its stamp differs from the last one answered; a restarted hal-sim starts its
+    // ticks at 0 again, which is new too.
+    newest.filter(|s: &MotorState<M>| last != Some((s.tick, s.stamp_ns)))
+}
+
+/// Runs rt-core until `stop` is set (or `max_cycles`): opens the ports, waits for the first valid plan, applies the
+/// real-time request, and loops. `on_ready` is called once with the grant, before the first cycle.
+pub fn run<const M: usize>(
+    instance: &Instance,
+    settings: &HardLoopSettings,
+    shared: &LoopShared,
+    stop: &AtomicBool,
+    on_ready: impl FnOnce(&RealtimeGrant),
+) -> Result<HardLoopSummary, HardLoopError> {
+    if !(settings.rate_hz.is_finite() && (100.0..=100_000.0).contains(&settings.rate_hz)) {
+        return Err(HardLoopError::Settings(format!(
+            "rate {} Hz: must be 100 to 100000",
+            settings.rate_hz
+        )));
+    }
+    let period_ns = (1e9 / settings.rate_hz) as u64;
+    let node = instance.node("rt-core")?;
+    let state_sub = instance
+        .motor_state::<M>(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| instance.port_error("motor-state subscriber", e))?;
+    let plan_sub = instance
+        .plan::<M>(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| instance.port_error("plan subscriber", e))?;
+    let torque_pub = instance
+        .torque::<M>(&node)?
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| instance.port_error("torque publisher", e))?;
+    let tel_pub = instance
+        .telemetry::<M>(&node)?
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| instance.port_error("telemetry publisher", e))?;
+    let listener = match settings.wait {
+        WaitStrategy::Event => Some(
+            instance
+                .state_event(&node)?
+                .listener_builder()
+                .create()
+                .map_err(|e| instance.port_error("state-event listener", e))?,
+        ),
+        _ => None,
+    };
+    let counters = &shared.counters;
+
+    // The first plan: validated like every later one, waited for without any real-time constraint.
+    let mut plan: Sample<Plan<M>> = loop {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(HardLoopSummary {
+                grant: platform::apply_realtime(&RealtimeRequest::default()),
+                cycles: 0,
+                plans_accepted: 0,
+                plans_refused: counters.plans_refused.load(Ordering::Relaxed),
+                heap_allocs: 0,
+            });
+        }
+        match plan_sub.receive() {
+            Ok(Some(p)) => match p.validate() {
+                Ok(()) => break p,
+                Err(error) => {
+                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
+                    shared.events.put(LoopEvent::PlanRefused {
+                        version: p.header.version,
+                        error,
+                    });
+                }
+            },
+            Ok(None) => std::thread::sleep(Duration::from_millis(1)),
+            Err(e) => return Err(instance.port_error("plan subscriber", e).into()),
+        }
+    };
+    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
+    counters
+        .plan_version
+        .store(plan.header.version, Ordering::Relaxed);
+
+    let grant = platform::apply_realtime(&settings.realtime);
+    let shortfalls = grant.shortfalls();
+    if !shortfalls.is_empty() && !settings.allow_degraded {
+        return Err(HardLoopError::Degraded(shortfalls.join("; ")));
+    }
+    // Connections are made now, not on the first send (which would mmap in the cycle).
+    let _ = torque_pub.update_connections();
+    let _ = tel_pub.update_connections();
+    on_ready(&grant);
+
+    let mut obs = ObserverState::<M>::new();
+    let mut cmd = TorqueCommand::<M>::zeroed();
+    let mut tel = Telemetry::<M>::zeroed();
+    let mut last: Option<(u64, u64)> = None;
+    let mut last_seen_ns = monotonic_ns();
+    let mut stale = false;
+    let stale_ns = period_ns * settings.stale_after.max(2) as u64;
+    let mut cycles = 0u64;
+    let mut delay = PublishDelay::default();
+    let mut heap_baseline: Option<u64> = None;
+    rt_alloc::enter_hard_loop();
+
+    while !stop.load(Ordering::Relaxed) && settings.max_cycles.is_none_or(|m| cycles < m) {
+        // 1. Wait for the next state.
+        if settings.wait == WaitStrategy::Hybrid && !stale {
+            // The next state is sampled one period after this one and arrives after hal-sim's own delay, of which
+            // the shortest seen over the last window is the earliest it is likely to be; wake `margin` before that.
+            let due = last.map_or(0, |(_, stamp)| stamp + period_ns + delay.earliest());
+            let wake = due.saturating_sub(settings.spin_margin_ns);
+            if wake > monotonic_ns() {
+                platform::sleep_until_ns(wake);
+            }
+        }
+        let state = loop {
+            if let Some(s) = new_state(&state_sub, last) {
+                break Some(s);
+            }
+            if let Some(l) = &listener {
+                let _ = l.timed_wait(|_| {}, Duration::from_millis(1));
+            } else if stale {
+                // Nobody to answer: do not burn the CPU at real-time priority.
+                platform::sleep_until_ns(monotonic_ns() + 200_000);
+            } else {
+                std::hint::spin_loop();
+            }
+            if stop.load(Ordering::Relaxed) {
+                break None;
+            }
+            let now = monotonic_ns();
+            if !stale && now - last_seen_ns > stale_ns {
+                stale = true;
+                counters.stale.store(1, Ordering::Relaxed);
+                shared.events.put(LoopEvent::StateLost {
+                    last_tick: last.map_or(0, |l| l.0),
+                });
+            }
+        };
+        let Some(state) = state else { break };
+        let received = monotonic_ns();
+        last_seen_ns = received;
+        delay.observe(received.saturating_sub(state.stamp_ns), period_ns);
+        // A tick that went backwards is a new hal-sim: its motors are where they are, not where the old one left
+        // them, so the observers start again from the measured state.
+        let restarted = last.is_some_and(|(tick, _)| state.tick < tick);
+        if restarted {
+            obs = ObserverState::new();
+        }
+        if stale {
+            stale = false;
+            counters.stale.store(0, Ordering::Relaxed);
+            shared.events.put(LoopEvent::StateResumed {
+                tick: state.tick,
+                reprimed: restarted,
+            });
+        }
+        last = Some((state.tick, state.stamp_ns));
+
+        // 2. A new plan is taken here, between cycles, and only after it passed validation.
+        while let Ok(Some(p)) = plan_sub.receive() {
+            match p.validate_successor(Some(plan.header.version)) {
+                Ok(()) => {
+                    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
+                    counters
+                        .plan_version
+                        .store(p.header.version, Ordering::Relaxed);
+                    plan = p;
+                }
+                Err(error) => {
+                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
+                    shared.events.put(LoopEvent::PlanRefused {
+                        version: p.header.version,
+                        error,
+                    });
+                }
+            }
+        }
+
+        // 3. The cycle.
+        cycle(&state, &plan, &mut obs, &mut cmd, &mut tel);
+        let computed = monotonic_ns();
+        if tel.status & crate::abi::STATUS_SAFE_OUTPUT != 0 {
+            counters.safe_outputs.fetch_add(1, Ordering::Relaxed);
+        }
+
+        // 4. Publish. The loans' Rc comes from rt_alloc's pool (see there).
+        match torque_pub.loan_uninit() {
+            Ok(s) => {
+                if s.write_payload(cmd).send().is_err() {
+                    counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Err(_) => {
+                counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        let published = monotonic_ns();
+        // Counted from the end of the first cycle: what start-up allocates lazily is not the steady state.
+        let heap = rt_alloc::hard_loop_heap_allocations();
+        let baseline = heap_baseline.unwrap_or(heap);
+        tel.received_ns = received;
+        tel.compute_ns = computed - received;
+        tel.command_stamp_ns = published;
+        tel.plans_refused = counters.plans_refused.load(Ordering::Relaxed);
+        tel.heap_allocs = heap - baseline;
+        match tel_pub.loan_uninit() {
+            Ok(s) => {
+                if s.write_payload(tel).send().is_err() {
+                    counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Err(_) => {
+                counters.publish_errors.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        if heap_baseline.is_none() {
+            heap_baseline = Some(rt_alloc::hard_loop_heap_allocations());
+        }
+        cycles += 1;
+        let response = published - received;
+        counters.cycles.store(cycles, Ordering::Relaxed);
+        counters
+            .heap_allocs
+            .store(heap - baseline, Ordering::Relaxed);
+        counters
+            .response_ns_sum
+            .fetch_add(response, Ordering::Relaxed);
+        counters
+            .max_response_ns
+            .fetch_max(response, Ordering::Relaxed);
+    }
+    Ok(HardLoopSummary {
+        grant,
+        cycles,
+        plans_accepted: counters.plans_accepted.load(Ordering::Relaxed),
+        plans_refused: counters.plans_refused.load(Ordering::Relaxed),
+        heap_allocs: counters.heap_allocs.load(Ordering::Relaxed),
+    })
+}

@@ -1,0 +1,389 @@
+//! The iceoryx2 wiring every fbc process shares: the instance (an isolation domain), the services with their QoS,
+//! and the clean-up of what dead processes left behind.
+//!
+//! Each service is opened by exactly one function here, so every process asks for the same QoS and whichever comes
+//! first creates it. Payloads are the [`crate::abi`] types; their type names carry `M`, so a process built for
+//! another motor count is refused at open (`IncompatibleTypes`) rather than misreading memory.
+//!
+//! | service | payload | from → to | QoS, and why |
+//! | --- | --- | --- | --- |
+//! | `fbc/motor_state` | [`MotorState`] | hal-sim → rt-core, supervisor | history 1, buffer 1: only the latest matters |
+//! | `fbc/motor_state_event` | event | hal-sim → rt-core (`--wait event`) | one notification per tick |
+//! | `fbc/torque` | [`TorqueCommand`] | rt-core → hal-sim | buffer 1, safe overflow: never blocks rt-core |
+//! | `fbc/telemetry` | [`Telemetry`] | rt-core → supervisor, launcher, rt-jitter | buffer up to 1024: recorders read every cycle in batches |
+//! | `fbc/plan` | [`Plan`] | supervisor → rt-core | history 1, buffer 1: latest wins; a late rt-core gets it at once |
+//! | `hal/status` | [`HalStatus`] | hal-sim → launcher, supervisor, rt-jitter | like telemetry |
+//! | `hal/control` | [`HalRequest`] → [`TextReply`] | CLI, launcher → hal-sim | request-response |
+//! | `supervisor/cli` | [`CliRequest`] → [`TextReply`] | CLI, launcher → supervisor | request-response |
+
+use crate::abi::{
+    CliRequest, HalRequest, HalStatus, MotorState, Plan, Telemetry, TextReply, TorqueCommand,
+};
+use iceoryx2::node::{NodeState, NodeView};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use std::path::PathBuf;
+
+/// The motor count of the process binaries: the paper's three arms. The libraries are generic in `M`; the binaries
+/// are built for this one.
+pub const MOTORS: usize = 18;
+
+/// Default instance name of the CLIs.
+pub const DEFAULT_INSTANCE: &str = "fbc";
+
+/// Most records a recorder's subscriber buffers between two reads (0.1 s at 10 kHz).
+pub const RECORD_BUFFER: usize = 1024;
+
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+pub type Sample<T> = iceoryx2::sample::Sample<ipc::Service, T, ()>;
+pub type Server<Req> = iceoryx2::port::server::Server<ipc::Service, Req, (), TextReply, ()>;
+pub type Client<Req> = iceoryx2::port::client::Client<ipc::Service, Req, (), TextReply, ()>;
+pub type PubSub<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;
+pub type ReqRes<Req> = request_response::PortFactory<ipc::Service, Req, (), TextReply, ()>;
+
+/// Why an IPC operation failed; one line, naming the instance or service.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IpcError {
+    #[error("instance name {0:?}: use 1 to 40 characters from A–Z, a–z, 0–9, '-' and '_'")]
+    InstanceName(String),
+    #[error("instance {instance}: cannot create the node: {reason}")]
+    Node { instance: String, reason: String },
+    #[error("instance {instance}: service {service}: {reason}")]
+    Service {
+        instance: String,
+        service: &'static str,
+        reason: String,
+    },
+    #[error("instance {instance}: {what}: {reason}")]
+    Port {
+        instance: String,
+        what: String,
+        reason: String,
+    },
+    #[error("instance {instance:?} has no running {peer} (start it, or pass --instance)")]
+    NotRunning {
+        instance: String,
+        peer: &'static str,
+    },
+    #[error("instance {instance}: no reply from {peer} within {timeout_ms} ms")]
+    Timeout {
+        instance: String,
+        peer: &'static str,
+        timeout_ms: u64,
+    },
+}
+
+/// One fbc system: a name, and the iceoryx2 configuration whose prefix keeps its shared memory apart from every
+/// other instance's.
+#[derive(Debug, Clone)]
+pub struct Instance {
+    name: String,
+    config: Config,
+}
+
+impl Instance {
+    /// The instance `name`; its files in `/dev/shm` and `/tmp/iceoryx2` start with `fbc_<name>_`.
+    pub fn new(name: &str) -> Result<Instance, IpcError> {
+        let valid = (1..=40).contains(&name.len())
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+        if !valid {
+            return Err(IpcError::InstanceName(name.to_string()));
+        }
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(Self::prefix_of(name).as_bytes())
+            .map_err(|_| IpcError::InstanceName(name.to_string()))?;
+        Ok(Instance {
+            name: name.to_string(),
+            config,
+        })
+    }
+
+    fn prefix_of(name: &str) -> String {
+        format!("fbc_{name}_")
+    }
+
+    /// The instance's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The iceoryx2 configuration of the instance.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// A node of this instance. Signal handling stays with the process (the binaries turn SIGINT/SIGTERM into an
+    /// orderly stop), and creating it removes what dead nodes of the instance left behind.
+    pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        let err = |reason: String| IpcError::Node {
+            instance: self.name.clone(),
+            reason,
+        };
+        let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&self.config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| err(format!("{e:?}")))?;
+        self.remove_dead_nodes();
+        Ok(node)
+    }
+
+    /// Removes the resources of nodes of this instance whose process died; returns how many were removed.
+    pub fn remove_dead_nodes(&self) -> usize {
+        let mut dead = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Dead(view) = state {
+                dead.push(view);
+            }
+            CallbackProgression::Continue
+        });
+        dead.into_iter()
+            .filter(|view| view.clone().try_remove_stale_resources().is_ok())
+            .count()
+    }
+
+    /// Names of the live nodes of this instance (`hal-sim`, `rt-core`, `supervisor`, …).
+    pub fn live_nodes(&self) -> Vec<String> {
+        let mut names = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().to_string())
+                    .unwrap_or_default();
+                names.push(name);
+            }
+            CallbackProgression::Continue
+        });
+        names
+    }
+
+    /// A node for a command-line client of `peer` (the node name of the process it talks to). Refuses, creating
+    /// nothing in shared memory, when no live `peer` runs in this instance.
+    pub fn client_node(
+        &self,
+        name: &str,
+        peer: &'static str,
+    ) -> Result<Node<ipc::Service>, IpcError> {
+        if !self.live_nodes().iter().any(|n| n == peer) {
+            return Err(IpcError::NotRunning {
+                instance: self.name.clone(),
+                peer,
+            });
+        }
+        self.node(name)
+    }
+
+    /// Removes the instance's last shared-memory segment (iceoryx2 keeps one management segment per prefix by
+    /// design). Only call it when no process of the instance runs any more.
+    pub fn remove_management_segment(&self) {
+        // SAFETY: the caller guarantees no process of this instance (prefix) is running.
+        let _ =
+            unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&self.config) };
+    }
+
+    /// Files of this instance still present in `/dev/shm` and iceoryx2's root folder.
+    pub fn leftover_files(&self) -> Vec<PathBuf> {
+        let prefix = Self::prefix_of(&self.name);
+        let root = PathBuf::from(self.config.global.root_path().to_string());
+        let mut out = Vec::new();
+        for dir in [
+            PathBuf::from("/dev/shm"),
+            root.clone(),
+            root.join("services"),
+            root.join("nodes"),
+        ] {
+            if let Ok(entries) = std::fs::read_dir(&dir) {
+                for e in entries.flatten() {
+                    if e.file_name().to_string_lossy().starts_with(&prefix) {
+                        out.push(e.path());
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn service_error(&self, service: &'static str, reason: impl std::fmt::Debug) -> IpcError {
+        IpcError::Service {
+            instance: self.name.clone(),
+            service,
+            reason: format!("{reason:?}"),
+        }
+    }
+
+    /// A port-creation error naming `what`.
+    pub fn port_error(&self, what: &str, reason: impl std::fmt::Debug) -> IpcError {
+        IpcError::Port {
+            instance: self.name.clone(),
+            what: what.to_string(),
+            reason: format!("{reason:?}"),
+        }
+    }
+
+    fn latest<T: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        node: &Node<ipc::Service>,
+        service: &'static str,
+        buffer: usize,
+    ) -> Result<PubSub<T>, IpcError> {
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| self.service_error(service, e))?;
+        node.service_builder(&name)
+            .publish_subscribe::<T>()
+            .max_publishers(2)
+            .max_subscribers(6)
+            .max_nodes(16)
+            .history_size(1)
+            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| self.service_error(service, e))
+    }
+
+    /// `fbc/motor_state`.
+    pub fn motor_state<const M: usize>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<MotorState<M>>, IpcError> {
+        self.latest(node, "fbc/motor_state", 1)
+    }
+
+    /// `fbc/torque`.
+    pub fn torque<const M: usize>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<TorqueCommand<M>>, IpcError> {
+        self.latest(node, "fbc/torque", 1)
+    }
+
+    /// `fbc/plan`.
+    pub fn plan<const M: usize>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<Plan<M>>, IpcError> {
+        self.latest(node, "fbc/plan", 1)
+    }
+
+    /// `fbc/telemetry`.
+    pub fn telemetry<const M: usize>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<Telemetry<M>>, IpcError> {
+        self.latest(node, "fbc/telemetry", RECORD_BUFFER)
+    }
+
+    /// `hal/status`.
+    pub fn hal_status<const M: usize>(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<HalStatus<M>>, IpcError> {
+        self.latest(node, "hal/status", RECORD_BUFFER)
+    }
+
+    /// `fbc/motor_state_event`: hal-sim notifies after each state, for `rt-core --wait event`.
+    pub fn state_event(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
+        let service = "fbc/motor_state_event";
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| self.service_error(service, e))?;
+        node.service_builder(&name)
+            .event()
+            .max_notifiers(2)
+            .max_listeners(4)
+            .open_or_create()
+            .map_err(|e| self.service_error(service, e))
+    }
+
+    fn control<Req: std::fmt::Debug + ZeroCopySend + 'static>(
+        &self,
+        node: &Node<ipc::Service>,
+        service: &'static str,
+    ) -> Result<ReqRes<Req>, IpcError> {
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| self.service_error(service, e))?;
+        node.service_builder(&name)
+            .request_response::<Req, TextReply>()
+            .max_servers(1)
+            .max_clients(8)
+            .max_nodes(16)
+            .max_active_requests_per_client(2)
+            .max_response_buffer_size(1)
+            .enable_fire_and_forget_requests(false)
+            .open_or_create()
+            .map_err(|e| self.service_error(service, e))
+    }
+
+    /// `hal/control`.
+    pub fn hal_control(&self, node: &Node<ipc::Service>) -> Result<ReqRes<HalRequest>, IpcError> {
+        self.control(node, "hal/control")
+    }
+
+    /// `supervisor/cli`.
+    pub fn supervisor_cli(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<ReqRes<CliRequest>, IpcError> {
+        self.control(node, "supervisor/cli")
+    }
+}
+
+/// Sends `request` through a fresh client of `factory` and waits up to `timeout` for the reply. For the CLIs and
+/// the launcher, never the hard loop.
+pub fn call<Req: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    instance: &Instance,
+    factory: &ReqRes<Req>,
+    peer: &'static str,
+    request: Req,
+    timeout: std::time::Duration,
+) -> Result<TextReply, IpcError> {
+    let client = factory
+        .client_builder()
+        .create()
+        .map_err(|e| instance.port_error("control client", e))?;
+    let started = std::time::Instant::now();
+    // A server that has not connected yet would never see the request: wait for it first.
+    let pending = loop {
+        let pending = client
+            .send_copy(request)
+            .map_err(|e| instance.port_error("control request", e))?;
+        if pending.number_of_server_connections() > 0 {
+            break pending;
+        }
+        if started.elapsed() > timeout {
+            return Err(IpcError::NotRunning {
+                instance: instance.name().to_string(),
+                peer,
+            });
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    };
+    loop {
+        if let Some(reply) = pending
+            .receive()
+            .map_err(|e| instance.port_error("control reply", e))?
+        {
+            return Ok(*reply);
+        }
+        if started.elapsed() > timeout {
+            return Err(IpcError::Timeout {
+                instance: instance.name().to_string(),
+                peer,
+                timeout_ms: timeout.as_millis() as u64,
+            });
+        }
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+}

@@ -1,0 +1,688 @@
+//! The real-time run mode: hal-sim, supervisor and rt-core as child processes over iceoryx2 under a fresh instance,
+//! the scenario played into them, the run recorded from their telemetry and hal-sim's ground truth.
+//!
+//! The scenario's pushes and insertions go to hal-sim, and its step changes to the supervisor, as requests
+//! scheduled at their simulated times before the brakes come off, so they take effect at the same ticks as in the
+//! in-process runner (a step change within one plan period of its time). Records pair rt-core's telemetry of tick
+//! k with hal-sim's status of tick k, through the same [`make_record`] as in-process.
+//!
+//! Every child is asked to stop (a request, then SIGTERM, then SIGKILL after a grace period), and told by the
+//! kernel to die with the launcher (`PR_SET_PDEATHSIG`). The instance's shared memory is removed at the end and
+//! checked: what is left is reported.
+
+use crate::in_process::{Record, RunOutput, make_record};
+use crate::scenario::{Profile, Scenario};
+use rt_core::abi::{
+    CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HAL_OP_INSERT, HAL_OP_PUSH,
+    HAL_OP_SHUTDOWN, HalRequest, HalStatus, Telemetry,
+};
+use rt_core::ipc::{self, Instance, MOTORS};
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use supervisor::plan::PlanBuilder;
+use supervisor::role::Role;
+
+/// How the processes are started.
+#[derive(Debug, Clone)]
+pub struct RealtimeSettings {
+    pub rate_hz: f64,
+    pub plan_period_s: f64,
+    pub dob: bool,
+    /// Record every this many ticks.
+    pub record_every: u64,
+    /// rt-core's wait strategy (`spin`, `hybrid`, `event`).
+    pub wait: String,
+    /// hal-sim's consecutive-miss limit.
+    pub max_misses: u32,
+    /// SCHED_FIFO priorities of hal-sim's clock and rt-core's loop; `None`: normal scheduling.
+    pub priorities: Option<(i32, i32)>,
+    /// CPUs for hal-sim and rt-core.
+    pub cpus: Option<(usize, usize)>,
+    /// Where the hal-sim, supervisor and rt-core binaries are; default: beside the running executable.
+    pub bin_dir: Option<PathBuf>,
+    /// Where the children's logs go.
+    pub log_dir: PathBuf,
+    /// Instance name; default: a fresh one.
+    pub instance: Option<String>,
+    /// Leave the system running with no scenario until `stop`; nothing is recorded.
+    pub interactive: bool,
+}
+
+impl Default for RealtimeSettings {
+    fn default() -> Self {
+        RealtimeSettings {
+            rate_hz: 10_000.0,
+            plan_period_s: 1e-3,
+            dob: true,
+            record_every: 10,
+            wait: "hybrid".into(),
+            max_misses: 20,
+            priorities: None,
+            cpus: None,
+            bin_dir: None,
+            log_dir: PathBuf::from("out/logs"),
+            instance: None,
+            interactive: false,
+        }
+    }
+}
+
+/// The files the children load; `None` is the compiled-in default.
+#[derive(Debug, Clone, Default)]
+pub struct Sources {
+    pub role: Option<PathBuf>,
+    pub plant: Option<PathBuf>,
+}
+
+/// One child process.
+struct Proc {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(6)..].join("\n    ")
+    }
+
+    fn signal(&self, sig: libc::c_int) {
+        // SAFETY: kill with the pid of our own child, which we have not reaped yet.
+        unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+    }
+}
+
+/// The system's processes, stopped and reaped on drop whatever happened.
+struct System {
+    instance: Instance,
+    procs: Vec<Proc>,
+}
+
+impl System {
+    fn spawn(
+        &mut self,
+        name: &'static str,
+        bin: &Path,
+        args: &[String],
+        log_dir: &Path,
+    ) -> Result<(), String> {
+        let log = log_dir.join(format!("{name}.log"));
+        let file = std::fs::File::create(&log)
+            .map_err(|e| format!("cannot create {}: {e}", log.display()))?;
+        let parent = std::process::id();
+        let mut cmd = Command::new(bin);
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(file.try_clone().map_err(|e| e.to_string())?)
+            .stderr(file);
+        // The child dies with us even if we are killed with SIGKILL.
+        // SAFETY: prctl and getppid are async-signal-safe, as pre_exec requires.
+        unsafe {
+            use std::os::unix::process::CommandExt;
+            cmd.pre_exec(move || {
+                // Its own process group: a Ctrl-C at the terminal reaches the launcher only, which stops the
+                // children in order.
+                libc::setpgid(0, 0);
+                libc::prctl(
+                    libc::PR_SET_PDEATHSIG,
+                    libc::SIGTERM as libc::c_ulong,
+                    0,
+                    0,
+                    0,
+                );
+                if libc::getppid() as u32 != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| format!("cannot start {}: {e}", bin.display()))?;
+        self.procs.push(Proc { name, child, log });
+        Ok(())
+    }
+
+    /// The first child that exited, with its status and the end of its log.
+    fn dead_child(&mut self) -> Option<String> {
+        for p in &mut self.procs {
+            if let Ok(Some(status)) = p.child.try_wait() {
+                return Some(format!(
+                    "{} exited ({status}); its log ({}) ends:\n    {}",
+                    p.name,
+                    p.log.display(),
+                    p.tail()
+                ));
+            }
+        }
+        None
+    }
+
+    /// Asks every process to stop, waits, and kills what is left after `grace`.
+    fn stop(&mut self, grace: Duration) {
+        if let Ok(node) = self.instance.node("rt-launch-stop") {
+            if let Ok(f) = self.instance.supervisor_cli(&node) {
+                let _ = ipc::call(
+                    &self.instance,
+                    &f,
+                    "supervisor",
+                    cli(CLI_OP_SHUTDOWN, 0, None),
+                    Duration::from_millis(300),
+                );
+            }
+            if let Ok(f) = self.instance.hal_control(&node) {
+                let _ = ipc::call(
+                    &self.instance,
+                    &f,
+                    "hal-sim",
+                    hal(HAL_OP_SHUTDOWN),
+                    Duration::from_millis(300),
+                );
+            }
+        }
+        for p in &self.procs {
+            p.signal(libc::SIGTERM);
+        }
+        let started = Instant::now();
+        for p in &mut self.procs {
+            loop {
+                match p.child.try_wait() {
+                    Ok(Some(_)) | Err(_) => break,
+                    Ok(None) if started.elapsed() > grace => {
+                        let _ = p.child.kill();
+                        let _ = p.child.wait();
+                        break;
+                    }
+                    Ok(None) => std::thread::sleep(Duration::from_millis(5)),
+                }
+            }
+        }
+        self.procs.clear();
+    }
+}
+
+impl Drop for System {
+    fn drop(&mut self) {
+        if !self.procs.is_empty() {
+            self.stop(Duration::from_secs(2));
+        }
+        self.instance.remove_dead_nodes();
+    }
+}
+
+fn cli(op: u64, step: u64, at: Option<f64>) -> CliRequest {
+    CliRequest {
+        op,
+        step,
+        scheduled: at.is_some() as u64,
+        at_s: at.unwrap_or(0.0),
+    }
+}
+
+fn hal(op: u64) -> HalRequest {
+    HalRequest {
+        op,
+        arm: 0,
+        scheduled: 0,
+        profile: 0,
+        at_s: 0.0,
+        duration_s: 0.0,
+        peak: 0.0,
+        direction: [0.0; 3],
+        release_s: 0.0,
+    }
+}
+
+/// Where the process binaries are: `dir`, or beside the running executable.
+pub fn binaries(dir: Option<&Path>) -> Result<[PathBuf; 3], String> {
+    let dir = match dir {
+        Some(d) => d.to_path_buf(),
+        None => std::env::current_exe()
+            .map_err(|e| format!("cannot locate the running executable: {e}"))?
+            .parent()
+            .map(Path::to_path_buf)
+            .ok_or("the running executable has no folder")?,
+    };
+    let bins = ["hal-sim", "supervisor", "rt-core"].map(|n| dir.join(n));
+    if let Some(missing) = bins.iter().find(|b| !b.is_file()) {
+        return Err(format!(
+            "{} not found: build the process binaries first (`cargo build --release --workspace`), or pass \
+             --bin-dir, or use --mode in-process",
+            missing.display()
+        ));
+    }
+    Ok(bins)
+}
+
+/// A fresh instance name for one run.
+pub fn fresh_instance_name() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.subsec_nanos());
+    format!("run-{}-{:08x}", std::process::id(), nanos)
+}
+
+/// What the real-time run saw of its processes, for the summary and the console.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RealtimeReport {
+    pub instance: String,
+    pub wait: String,
+    pub deadline_misses: u64,
+    pub safe_stops: u64,
+    /// hal-sim wake-ups later than half a period.
+    pub late_wakeups: u64,
+    pub hal_wake_late_p50_us: f64,
+    pub hal_wake_late_p99_us: f64,
+    /// State published → command published, from the processes' own stamps.
+    pub response_p50_us: f64,
+    pub response_p99_us: f64,
+    pub response_max_us: f64,
+    pub compute_p50_us: f64,
+    pub plans_refused_by_rt_core: u64,
+    pub rt_core_heap_allocs: u64,
+    pub ticks_without_telemetry: u64,
+    pub leftover_files: Vec<String>,
+    pub stopped_by_user: bool,
+}
+
+fn percentile(sorted: &[u64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i] as f64 / 1e3
+}
+
+/// Runs `scenario` for `duration` simulated seconds on the real processes. `progress(t)` is called about every
+/// 0.1 s of simulated time; `stop` (Ctrl-C) ends the run early with what was recorded so far.
+pub fn run(
+    role: &Role,
+    sources: &Sources,
+    scenario: &Scenario,
+    settings: &RealtimeSettings,
+    duration: f64,
+    stop: &AtomicBool,
+    mut progress: impl FnMut(f64),
+) -> Result<RunOutput, String> {
+    let started = Instant::now();
+    if role.motors() != MOTORS {
+        return Err(format!(
+            "the real-time processes are built for {MOTORS} motors; this role has {} (use --mode in-process)",
+            role.motors()
+        ));
+    }
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(format!("duration {duration} s: must be finite and > 0"));
+    }
+    if !(settings.rate_hz.is_finite() && (100.0..=100_000.0).contains(&settings.rate_hz)) {
+        return Err(format!(
+            "rate {} Hz: must be 100 to 100000",
+            settings.rate_hz
+        ));
+    }
+    let plan_ticks = settings.plan_period_s * settings.rate_hz;
+    if !(plan_ticks.is_finite() && plan_ticks >= 0.999 && settings.plan_period_s <= 1.0) {
+        return Err(format!(
+            "plan period {} s: must be at least one control period ({} s) and at most 1 s",
+            settings.plan_period_s,
+            1.0 / settings.rate_hz
+        ));
+    }
+    scenario.check_against(role).map_err(|e| e.to_string())?;
+    let [hal_bin, sup_bin, rt_bin] = binaries(settings.bin_dir.as_deref())?;
+    std::fs::create_dir_all(&settings.log_dir)
+        .map_err(|e| format!("cannot create {}: {e}", settings.log_dir.display()))?;
+    let name = settings
+        .instance
+        .clone()
+        .unwrap_or_else(fresh_instance_name);
+    let instance = Instance::new(&name).map_err(|e| e.to_string())?;
+    let builder =
+        PlanBuilder::new(role.clone(), 1.0 / settings.rate_hz).map_err(|e| e.to_string())?;
+
+    let mut sys = System {
+        instance: instance.clone(),
+        procs: Vec::new(),
+    };
+    let rate = settings.rate_hz.to_string();
+    let inst = ["--instance".to_string(), name.clone()];
+    let mut hal_args: Vec<String> = inst.to_vec();
+    hal_args.extend(
+        [
+            "run",
+            "--rate-hz",
+            &rate,
+            "--max-misses",
+            &settings.max_misses.to_string(),
+            "--sum-speed",
+            &scenario.sum_speed.to_string(),
+            "--allow-degraded",
+        ]
+        .map(String::from),
+    );
+    if let Some(p) = &sources.plant {
+        hal_args.extend(["--plant".into(), p.display().to_string()]);
+    }
+    let mut rt_args: Vec<String> = inst.to_vec();
+    rt_args.extend(
+        [
+            "--wait",
+            &settings.wait,
+            "--rate-hz",
+            &rate,
+            "--allow-degraded",
+            "--stats-every",
+            "1",
+        ]
+        .map(String::from),
+    );
+    if let Some((hp, rp)) = settings.priorities {
+        hal_args.extend(["--priority".into(), hp.to_string(), "--mlock".into()]);
+        rt_args.extend(["--priority".into(), rp.to_string()]);
+    }
+    if let Some((hc, rc)) = settings.cpus {
+        hal_args.extend(["--cpu".into(), hc.to_string()]);
+        rt_args.extend(["--cpu".into(), rc.to_string()]);
+    }
+    let mut sup_args: Vec<String> = inst.to_vec();
+    sup_args.extend(
+        [
+            "run",
+            "--step",
+            &scenario.initial_step.to_string(),
+            "--plan-period",
+            &settings.plan_period_s.to_string(),
+            "--rate-hz",
+            &rate,
+        ]
+        .map(String::from),
+    );
+    if let Some(p) = &sources.role {
+        sup_args.extend(["--role".into(), p.display().to_string()]);
+    }
+    if !settings.dob {
+        sup_args.push("--no-dob".into());
+    }
+
+    // The launcher's own ports exist before the children, so no record is lost at the start.
+    let node = instance.node("rt-launch").map_err(|e| e.to_string())?;
+    let tel_sub = instance
+        .telemetry::<MOTORS>(&node)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .buffer_size(ipc::RECORD_BUFFER)
+        .create()
+        .map_err(|e| instance.port_error("telemetry subscriber", e).to_string())?;
+    let hal_sub = instance
+        .hal_status::<MOTORS>(&node)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .buffer_size(ipc::RECORD_BUFFER)
+        .create()
+        .map_err(|e| instance.port_error("hal-status subscriber", e).to_string())?;
+    let hal_ctl = instance.hal_control(&node).map_err(|e| e.to_string())?;
+    let sup_ctl = instance.supervisor_cli(&node).map_err(|e| e.to_string())?;
+
+    sys.spawn("hal-sim", &hal_bin, &hal_args, &settings.log_dir)?;
+    sys.spawn("supervisor", &sup_bin, &sup_args, &settings.log_dir)?;
+
+    // The scenario, scheduled before rt-core starts and so before the brakes come off.
+    let startup = Duration::from_secs(20);
+    let request_hal = |req: HalRequest| -> Result<(), String> {
+        let reply =
+            ipc::call(&instance, &hal_ctl, "hal-sim", req, startup).map_err(|e| e.to_string())?;
+        if reply.ok == 1 {
+            Ok(())
+        } else {
+            Err(format!("hal-sim refused the scenario: {}", reply.text()))
+        }
+    };
+    let scenario_pushes = if settings.interactive {
+        &[][..]
+    } else {
+        &scenario.pushes[..]
+    };
+    let scenario_inserts = if settings.interactive {
+        &[][..]
+    } else {
+        &scenario.inserts[..]
+    };
+    let scenario_steps = if settings.interactive {
+        &[][..]
+    } else {
+        &scenario.steps[..]
+    };
+    for p in scenario_pushes {
+        request_hal(HalRequest {
+            arm: p.arm as u64,
+            scheduled: 1,
+            profile: match p.profile {
+                Profile::RaisedCosine => 0,
+                Profile::Constant => 1,
+            },
+            at_s: p.start,
+            duration_s: p.duration,
+            peak: p.peak,
+            direction: p.direction,
+            ..hal(HAL_OP_PUSH)
+        })
+        .map_err(|e| with_dead(&mut sys, e))?;
+    }
+    for i in scenario_inserts {
+        request_hal(HalRequest {
+            scheduled: 1,
+            at_s: i.t,
+            release_s: i.release_s,
+            ..hal(HAL_OP_INSERT)
+        })
+        .map_err(|e| with_dead(&mut sys, e))?;
+    }
+    for s in scenario_steps {
+        let reply = ipc::call(
+            &instance,
+            &sup_ctl,
+            "supervisor",
+            cli(CLI_OP_STEP, s.step as u64, Some(s.t)),
+            startup,
+        )
+        .map_err(|e| with_dead(&mut sys, e.to_string()))?;
+        if reply.ok != 1 {
+            return Err(format!(
+                "the supervisor refused the scenario: {}",
+                reply.text()
+            ));
+        }
+    }
+    sys.spawn("rt-core", &rt_bin, &rt_args, &settings.log_dir)?;
+
+    let ts = 1.0 / settings.rate_hz;
+    let ticks_total = if settings.interactive {
+        0
+    } else {
+        (duration * settings.rate_hz).round() as u64
+    };
+    let mut records: Vec<Record> =
+        Vec::with_capacity((ticks_total / settings.record_every.max(1)) as usize + 1);
+    let mut pending: VecDeque<HalStatus<MOTORS>> = VecDeque::new();
+    let mut tels: VecDeque<Telemetry<MOTORS>> = VecDeque::new();
+    let mut report = RealtimeReport {
+        instance: name.clone(),
+        wait: settings.wait.clone(),
+        ..RealtimeReport::default()
+    };
+    let mut wake_late: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
+    let mut response: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
+    let mut compute: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
+    let mut hal_publish: VecDeque<(u64, u64)> = VecDeque::new();
+    let mut min_speed = f64::INFINITY;
+    let mut last_hal: Option<HalStatus<MOTORS>> = None;
+    let mut last_tel_tick = 0u64;
+    let mut last_progress = 0.0;
+    let mut last_activity = Instant::now();
+    let record_every = settings.record_every.max(1);
+    loop {
+        std::thread::sleep(Duration::from_millis(1));
+        let mut got = false;
+        while let Ok(Some(h)) = hal_sub.receive() {
+            let h = *h;
+            got = true;
+            if h.mode != rt_core::abi::HAL_WAITING {
+                // Interactive runs are open-ended: they keep counters, not samples.
+                if !settings.interactive {
+                    wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
+                    hal_publish.push_back((h.tick, h.stamp_ns));
+                }
+                if h.mode == rt_core::abi::HAL_RUNNING
+                    && h.time_s >= 0.2 - 1e-9
+                    && h.time_s < duration - 0.5 * ts
+                {
+                    min_speed = h.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
+                }
+                if h.tick % record_every == 0 && !settings.interactive {
+                    pending.push_back(h);
+                }
+            }
+            last_hal = Some(h);
+        }
+        while let Ok(Some(t)) = tel_sub.receive() {
+            let t = *t;
+            last_tel_tick = t.tick;
+            if !settings.interactive {
+                compute.push(t.compute_ns);
+            }
+            report.plans_refused_by_rt_core = t.plans_refused;
+            report.rt_core_heap_allocs = t.heap_allocs;
+            while hal_publish.front().is_some_and(|&(k, _)| k < t.tick) {
+                hal_publish.pop_front();
+            }
+            if let Some(&(k, stamp)) = hal_publish.front()
+                && k == t.tick
+            {
+                response.push(t.command_stamp_ns.saturating_sub(stamp));
+            }
+            if t.tick % record_every == 0 && !settings.interactive {
+                tels.push_back(t);
+            }
+        }
+        // Pair the telemetry of tick k with hal-sim's status of tick k.
+        while let (Some(h), Some(t)) = (pending.front(), tels.front()) {
+            if h.tick < t.tick {
+                pending.pop_front();
+                report.ticks_without_telemetry += record_every;
+            } else if t.tick < h.tick {
+                tels.pop_front();
+            } else {
+                let t_s = h.time_s;
+                if t_s < duration - 0.5 * ts && !settings.interactive {
+                    let normal = h.normal[..role.robot.arms].to_vec();
+                    records.push(make_record(
+                        &builder,
+                        t.step as u32,
+                        &h.theta,
+                        &h.omega,
+                        t,
+                        &t.tau,
+                        normal,
+                        scenario,
+                        t_s,
+                    ));
+                }
+                pending.pop_front();
+                tels.pop_front();
+            }
+        }
+        if got {
+            last_activity = Instant::now();
+        }
+        let t_now = last_hal.map_or(0.0, |h| h.time_s);
+        if t_now - last_progress >= 0.1 {
+            last_progress = t_now;
+            progress(t_now);
+        }
+        if let Some(h) = last_hal {
+            report.deadline_misses = h.misses;
+            report.safe_stops = h.safe_stops;
+        }
+        if !settings.interactive && t_now >= duration && last_tel_tick + 1 >= ticks_total {
+            break;
+        }
+        if stop.load(Ordering::Relaxed) {
+            report.stopped_by_user = true;
+            break;
+        }
+        if let Some(dead) = sys.dead_child() {
+            return Err(format!("the run stopped at t = {t_now:.3} s: {dead}"));
+        }
+        if last_activity.elapsed() > startup {
+            return Err(format!(
+                "no status from hal-sim for {} s (logs in {})",
+                startup.as_secs(),
+                settings.log_dir.display()
+            ));
+        }
+    }
+    // Final counters from the supervisor before everything stops.
+    let sup_status = ipc::call(
+        &instance,
+        &sup_ctl,
+        "supervisor",
+        cli(CLI_OP_STATUS, 0, None),
+        Duration::from_secs(2),
+    )
+    .ok()
+    .and_then(|r| serde_json::from_str::<serde_json::Value>(r.text()).ok());
+    drop((tel_sub, hal_sub, hal_ctl, sup_ctl));
+    sys.stop(Duration::from_secs(3));
+    drop(node);
+    instance.remove_dead_nodes();
+    instance.remove_management_segment();
+    report.leftover_files = instance
+        .leftover_files()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let late_half = (0.5 * ts * 1e9) as u64;
+    report.late_wakeups = wake_late.iter().filter(|&&l| l > late_half).count() as u64;
+    for v in [&mut wake_late, &mut response, &mut compute] {
+        v.sort_unstable();
+    }
+    report.hal_wake_late_p50_us = percentile(&wake_late, 0.5);
+    report.hal_wake_late_p99_us = percentile(&wake_late, 0.99);
+    report.response_p50_us = percentile(&response, 0.5);
+    report.response_p99_us = percentile(&response, 0.99);
+    report.response_max_us = response.last().map_or(0.0, |&v| v as f64 / 1e3);
+    report.compute_p50_us = percentile(&compute, 0.5);
+
+    let soft = sup_status.as_ref().map(|s| &s["soft_loop"]);
+    let num = |k: &str| soft.and_then(|s| s[k].as_f64());
+    let plans = supervisor::soft_loop::SoftLoopStats {
+        plans_built: num("plans_built").unwrap_or(0.0) as u64,
+        plans_refused: num("plans_refused").unwrap_or(0.0) as u64,
+        rank_min: num("rank_min").unwrap_or(0.0) as u32,
+        condition_min: num("condition_min").unwrap_or(f64::NAN),
+        condition_max: num("condition_max").unwrap_or(f64::NAN),
+    };
+    let ticks = last_hal.map_or(0, |h| h.tick);
+    Ok(RunOutput {
+        mode: "realtime".into(),
+        deadline_misses: report.deadline_misses,
+        realtime: serde_json::to_value(&report).ok(),
+        records,
+        ticks,
+        plans,
+        min_motor_speed: min_speed,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn with_dead(sys: &mut System, error: String) -> String {
+    match sys.dead_child() {
+        Some(dead) => format!("{error}; {dead}"),
+        None => error,
+    }
+}

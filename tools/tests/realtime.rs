@@ -1,0 +1,597 @@
+//! The real-time split end to end: hal-sim, supervisor and rt-core started as processes (the binaries cargo built
+//! for this test run), talking over iceoryx2 shared memory.
+//!
+//! The tests run one at a time (they share two CPUs), each under its own instance, and check that nothing of it is
+//! left in shared memory afterwards. The binaries are found beside `rt-launch`; `cargo test --workspace` builds
+//! them (every process package has integration tests, so cargo builds its binary).
+
+use rt_core::abi::{Plan, Telemetry};
+use rt_core::ipc::{Instance, MOTORS};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use supervisor::plan::PlanBuilder;
+use supervisor::role::Role;
+use supervisor::soft_loop::SoftLoop;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn bin_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_BIN_EXE_rt-launch"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    for b in ["hal-sim", "supervisor", "rt-core"] {
+        assert!(
+            dir.join(b).is_file(),
+            "{} is missing: run the tests with `cargo test --workspace`, which builds every process binary",
+            dir.join(b).display()
+        );
+    }
+    dir
+}
+
+fn bin(name: &str) -> Command {
+    Command::new(bin_dir().join(name))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("fbc-rt-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn instance_name(tag: &str) -> String {
+    format!("t{}-{tag}", std::process::id())
+}
+
+/// A started process, killed (SIGTERM, then SIGKILL) and reaped when dropped.
+struct Proc(Child);
+
+impl Proc {
+    fn start(name: &str, args: &[&str], log: &Path) -> Proc {
+        let f = std::fs::File::create(log).unwrap();
+        Proc(
+            bin(name)
+                .args(args)
+                .stdin(Stdio::null())
+                .stdout(f.try_clone().unwrap())
+                .stderr(f)
+                .spawn()
+                .unwrap(),
+        )
+    }
+
+    fn terminate(&mut self) {
+        // SAFETY: signal to our own, not yet reaped child.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            self.terminate();
+        }
+    }
+}
+
+/// hal-sim, supervisor and rt-core of one instance.
+struct Trio {
+    instance: Instance,
+    procs: Vec<Proc>,
+    dir: PathBuf,
+}
+
+impl Trio {
+    fn start(tag: &str, extra_hal: &[&str]) -> Trio {
+        let name = instance_name(tag);
+        let dir = scratch(tag);
+        let mut hal = vec![
+            "--instance",
+            &name,
+            "run",
+            "--max-misses",
+            "1000000",
+            "--allow-degraded",
+        ];
+        hal.extend_from_slice(extra_hal);
+        let procs = vec![
+            Proc::start("hal-sim", &hal, &dir.join("hal-sim.log")),
+            Proc::start(
+                "supervisor",
+                &["--instance", &name, "run"],
+                &dir.join("supervisor.log"),
+            ),
+            Proc::start(
+                "rt-core",
+                &[
+                    "--instance",
+                    &name,
+                    "--allow-degraded",
+                    "--stats-every",
+                    "0",
+                ],
+                &dir.join("rt-core.log"),
+            ),
+        ];
+        let t = Trio {
+            instance: Instance::new(&name).unwrap(),
+            procs,
+            dir,
+        };
+        t.wait_for(|s| s["rt_core"]["tick"].as_u64().unwrap_or(0) > 100);
+        t
+    }
+
+    fn name(&self) -> &str {
+        self.instance.name()
+    }
+
+    fn cli(&self, args: &[&str]) -> Output {
+        bin("supervisor")
+            .arg("--instance")
+            .arg(self.name())
+            .args(args)
+            .output()
+            .unwrap()
+    }
+
+    fn status(&self) -> serde_json::Value {
+        let o = self.cli(&["status", "--json"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    }
+
+    fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default()
+    }
+
+    fn wait_for(&self, mut ok: impl FnMut(&serde_json::Value) -> bool) -> serde_json::Value {
+        let t0 = Instant::now();
+        loop {
+            let o = self.cli(&["status", "--json"]);
+            if o.status.success() {
+                let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+                if ok(&v) {
+                    return v;
+                }
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "timed out; logs:\n{}\n{}\n{}",
+                self.log("hal-sim"),
+                self.log("supervisor"),
+                self.log("rt-core")
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn stop(mut self) {
+        self.shut_down();
+        assert_eq!(self.instance.leftover_files(), Vec::<PathBuf>::new());
+    }
+
+    fn shut_down(&mut self) {
+        for p in self.procs.iter_mut().rev() {
+            p.terminate();
+        }
+        self.procs.clear();
+        self.instance.remove_dead_nodes();
+        self.instance.remove_management_segment();
+    }
+}
+
+impl Drop for Trio {
+    // A failed test still stops its processes and clears its shared memory.
+    fn drop(&mut self) {
+        self.shut_down();
+    }
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+fn close(a: &serde_json::Value, b: &serde_json::Value, abs: f64, rel: f64, what: &str) {
+    let (a, b) = (a.as_f64(), b.as_f64());
+    match (a, b) {
+        (Some(a), Some(b)) => assert!(
+            (a - b).abs() <= abs + rel * b.abs(),
+            "{what}: realtime {a} vs in-process {b} (tolerance {abs} + {rel}·|b|)"
+        ),
+        (None, None) => {}
+        _ => panic!("{what}: realtime {a:?} vs in-process {b:?}"),
+    }
+}
+
+/// The default scenario through the real processes gives the in-process result. The tolerance covers a step change
+/// taking effect up to one plan period (1 ms) later than in-process, and held torques over deadline misses on a
+/// shared VM; where nothing was missed the two agree to the printed digits. `--max-misses` is raised so that a
+/// host stall of a few ms (measured here with cyclictest) does not end the comparison in a safe stop.
+#[test]
+fn realtime_run_matches_in_process() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("scenario");
+    let name = instance_name("scenario");
+    let rt = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+        .args([
+            "--mode",
+            "realtime",
+            "--max-misses",
+            "200",
+            "--instance",
+            &name,
+            "--out",
+        ])
+        .arg(dir.join("rt"))
+        .output()
+        .unwrap();
+    assert!(
+        rt.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&rt.stdout),
+        String::from_utf8_lossy(&rt.stderr)
+    );
+    let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+        .args(["--mode", "in-process", "--out"])
+        .arg(dir.join("ip"))
+        .output()
+        .unwrap();
+    assert!(
+        ip.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ip.stderr)
+    );
+    let (r, i) = (summary(&dir.join("rt")), summary(&dir.join("ip")));
+    assert_eq!(r["mode"], "realtime");
+    assert_eq!(r["rank_min"], 18);
+    let report = &r["realtime"];
+    let hal_log = std::fs::read_to_string(dir.join("rt/logs/hal-sim.log")).unwrap_or_default();
+    assert_eq!(report["safe_stops"], 0, "{report}\n{hal_log}");
+    assert_eq!(report["rt_core_heap_allocs"], 0, "{report}");
+    assert_eq!(report["plans_refused_by_rt_core"], 0, "{report}");
+    assert_eq!(report["leftover_files"], serde_json::json!([]), "{report}");
+    let ticks = r["ticks"].as_f64().unwrap();
+    assert!(ticks >= 130_000.0, "{ticks}");
+    // Misses are counted and bounded: fewer than 2 % of the ticks (measured: 0.1–0.4 % on the 2-vCPU VM).
+    let misses = r["deadline_misses"].as_f64().unwrap();
+    assert!(misses < 0.02 * ticks, "{misses} misses in {ticks} ticks");
+    let (rs, is) = (
+        r["steps"].as_array().unwrap(),
+        i["steps"].as_array().unwrap(),
+    );
+    assert_eq!(rs.len(), is.len());
+    for (a, b) in rs.iter().zip(is) {
+        let s = &b["step"];
+        close(&a["ccr"], &b["ccr"], 0.01, 0.3, &format!("step {s} CCR"));
+        close(
+            &a["compliance_ratio"],
+            &b["compliance_ratio"],
+            0.05,
+            0.1,
+            &format!("step {s} compliance"),
+        );
+        close(
+            &a["return_m"],
+            &b["return_m"],
+            0.5e-3,
+            0.0,
+            &format!("step {s} return"),
+        );
+        close(
+            &a["hold_error_m"],
+            &b["hold_error_m"],
+            0.05e-3,
+            0.2,
+            &format!("step {s} hold"),
+        );
+        close(
+            &a["grasp_force_mean_n"],
+            &b["grasp_force_mean_n"],
+            0.1,
+            0.03,
+            &format!("step {s} grip"),
+        );
+    }
+    close(
+        &r["min_motor_speed_rad_s"],
+        &i["min_motor_speed_rad_s"],
+        1.0,
+        0.05,
+        "min motor speed",
+    );
+    for f in [
+        "telemetry.csv",
+        "telemetry.mcap",
+        "fig_d_modes.png",
+        "logs/rt-core.log",
+    ] {
+        assert!(dir.join("rt").join(f).is_file(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `supervisor step` switches the running system, bumpless; a step the role lacks, a garbage argument and a
+/// request to an instance that does not run get one clear line and change nothing.
+#[test]
+fn step_changes_through_the_cli_and_bad_requests_are_refused() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let trio = Trio::start("cli", &[]);
+    let before = trio.status();
+    assert_eq!(before["step"], 1);
+    assert_eq!(before["plan"]["rank"], 18);
+    assert_eq!(before["hal_sim"]["mode"], "running");
+
+    let o = trio.cli(&["step", "2"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("step 2 in force"));
+    let after = trio.wait_for(|s| s["rt_core"]["step"] == 2);
+    assert_eq!(after["step"], 2);
+    assert!(after["plan"]["version"].as_u64() > before["plan"]["version"].as_u64());
+
+    for (args, needle) in [
+        (vec!["step", "9"], "has no step 9"),
+        (vec!["step", "two"], "invalid value"),
+    ] {
+        let o = trio.cli(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let o = trio.cli(&["step", "9"]);
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr)
+            .trim_end()
+            .lines()
+            .count(),
+        1
+    );
+    assert_eq!(
+        trio.status()["step"],
+        2,
+        "a refused request changes nothing"
+    );
+
+    // An instance nobody runs: refused, and nothing is created for it in shared memory.
+    let ghost = Instance::new(&instance_name("ghost")).unwrap();
+    let o = bin("supervisor")
+        .args(["--instance", ghost.name(), "step", "2"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("no running supervisor"), "{err}");
+    let o = bin("hal-sim")
+        .args([
+            "--instance",
+            ghost.name(),
+            "push",
+            "--arm",
+            "A",
+            "--force",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no running hal-sim"));
+    assert_eq!(ghost.leftover_files(), Vec::<PathBuf>::new());
+
+    // hal-sim's own requests: a push on an arm that does not exist is refused, a good one accepted.
+    let hal = |args: &[&str]| {
+        bin("hal-sim")
+            .args(["--instance", trio.name()])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let o = hal(&["push", "--arm", "D", "--force", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("the robot has 3 arms"));
+    let o = hal(&["push", "--arm", "B", "--force", "1", "--duration", "0.05"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = hal(&["resume"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not in the safe stop"));
+    trio.stop();
+}
+
+fn latest_telemetry(sub: &rt_core::ipc::Subscriber<Telemetry<MOTORS>>) -> Vec<Telemetry<MOTORS>> {
+    let mut out = Vec::new();
+    while let Ok(Some(t)) = sub.receive() {
+        out.push(*t);
+    }
+    out
+}
+
+/// Plans that fail validation — a NaN, a bad checksum, a wrong motor count, an old version — are refused while the
+/// old plan stays in force; a valid successor is used from a cycle boundary on; a plan type of another size cannot
+/// even be published on the service.
+#[test]
+fn malformed_plans_are_refused_and_the_old_plan_stays() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let trio = Trio::start("plans", &[]);
+    // The supervisor goes, so that only this test publishes plans from now on.
+    let o = trio.cli(&["shutdown"]);
+    assert!(o.status.success());
+    std::thread::sleep(Duration::from_millis(200));
+
+    let node = trio.instance.node("test-publisher").unwrap();
+    let plans = trio.instance.plan::<MOTORS>(&node).unwrap();
+    let publisher = plans.publisher_builder().create().unwrap();
+    let states = trio
+        .instance
+        .motor_state::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let tel = trio
+        .instance
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let wait_tel = |pred: &dyn Fn(&Telemetry<MOTORS>) -> bool| -> Vec<Telemetry<MOTORS>> {
+        let t0 = Instant::now();
+        let mut seen = Vec::new();
+        loop {
+            let batch = latest_telemetry(&tel);
+            let done = batch.iter().any(pred);
+            seen.extend(batch);
+            if done {
+                return seen;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(5),
+                "timed out: {}",
+                trio.log("rt-core")
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let last = *wait_tel(&|_| true).last().unwrap();
+    let refused_before = last.plans_refused;
+    let state = {
+        let t0 = Instant::now();
+        loop {
+            if let Ok(Some(s)) = states.receive() {
+                break *s;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(5), "no motor state");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    };
+    // A valid plan of our own, built like the supervisor's at the current state, continuing its numbering.
+    let builder = PlanBuilder::new(Role::paper(), 1e-4).unwrap();
+    let soft = SoftLoop::<MOTORS>::start_at_version(
+        builder,
+        1,
+        &state,
+        state.tick as f64 * 1e-4,
+        last.plan_version + 1,
+    )
+    .unwrap();
+    let running = Box::new(*soft.plan());
+    running.validate().unwrap();
+    let v0 = running.header.version;
+    let publish = |p: &Plan<MOTORS>| {
+        let s = publisher.loan_uninit().unwrap();
+        s.write_payload(*p).send().unwrap();
+    };
+    publish(&running);
+    wait_tel(&|t| t.plan_version == v0);
+
+    let mut bad: Vec<(&str, Box<Plan<MOTORS>>)> = Vec::new();
+    let mut p = running.clone();
+    p.header.version = v0 + 1;
+    p.gain.cols[3][4] = f64::NAN;
+    p.seal();
+    bad.push(("a NaN in K", p));
+    let mut p = running.clone();
+    p.header.version = v0 + 1;
+    p.seal();
+    p.gain.cols[0][0] += 1.0;
+    bad.push(("a bad checksum", p));
+    let mut p = running.clone();
+    p.header.version = v0 + 1;
+    p.header.motors = 12;
+    p.seal();
+    bad.push(("a wrong motor count", p));
+    let mut p = running.clone();
+    p.header.version = v0;
+    p.seal();
+    bad.push(("an old version", p));
+    for (k, (what, plan)) in bad.iter().enumerate() {
+        publish(plan);
+        let want = refused_before + k as u64 + 1;
+        let seen = wait_tel(&|t| t.plans_refused >= want);
+        assert!(
+            seen.iter().all(|t| t.plan_version == v0),
+            "{what}: the old plan must stay in force"
+        );
+    }
+    // The reporter thread writes the refusals within its 10-ms poll.
+    let t0 = Instant::now();
+    let needles = ["not finite", "checksum", "motors", "not newer"];
+    let log = loop {
+        let log = trio.log("rt-core");
+        if needles.iter().all(|n| log.contains(n)) || t0.elapsed() > Duration::from_secs(3) {
+            break log;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    for needle in needles {
+        assert!(
+            log.contains(needle),
+            "rt-core's log names the refusal ({needle}):\n{log}"
+        );
+    }
+
+    // A valid successor: every record is either the old plan or the new, and once new, new.
+    let mut good = running.clone();
+    good.header.version = v0 + 7;
+    good.seal();
+    good.validate().unwrap();
+    publish(&good);
+    let seen = wait_tel(&|t| t.plan_version == v0 + 7);
+    let first_new = seen.iter().position(|t| t.plan_version == v0 + 7).unwrap();
+    assert!(seen[..first_new].iter().all(|t| t.plan_version == v0));
+    let more = wait_tel(&|t| t.tick > seen.last().unwrap().tick + 100);
+    assert!(more.iter().all(|t| t.plan_version == v0 + 7));
+    assert!(
+        more.iter().all(|t| t.heap_allocs == 0),
+        "the loop allocates nothing"
+    );
+
+    // Another plan size is another type: the service refuses it at open.
+    assert!(trio.instance.plan::<12>(&node).is_err());
+    drop((states, publisher, tel, plans, node));
+    trio.stop();
+}
+
+/// After every process of an instance is killed with SIGKILL, a new launch under the same name starts cleanly,
+/// and a second instance beside it does not see the first.
+#[test]
+fn a_launch_after_kill_9_starts_cleanly_and_instances_do_not_cross() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut trio = Trio::start("kill9", &[]);
+    for p in &mut trio.procs {
+        let _ = p.0.kill();
+        let _ = p.0.wait();
+    }
+    trio.procs.clear();
+    let name = trio.name().to_string();
+    drop(trio);
+    let again = Trio::start("kill9", &[]);
+    assert_eq!(again.name(), name);
+    assert_eq!(again.status()["hal_sim"]["mode"], "running");
+    let other = Trio::start("beside", &[]);
+    let (a, b) = (again.status(), other.status());
+    assert_eq!(a["step"], 1);
+    assert_eq!(b["step"], 1);
+    let o = other.cli(&["step", "3"]);
+    assert!(o.status.success());
+    other.wait_for(|s| s["rt_core"]["step"] == 3);
+    assert_eq!(
+        again.status()["step"],
+        1,
+        "the step change of one instance is not seen by the other"
+    );
+    other.stop();
+    again.stop();
+}
