@@ -1,0 +1,391 @@
+//! The real-time split's targets, measured in one run on one machine:
+//!
+//! 1. a bare iceoryx2 ping-pong between two processes at the control rate — the floor for "state published →
+//!    command published";
+//! 2. the system (hal-sim, supervisor, rt-core) at 10 kHz with each wait strategy: rt-core's response time from
+//!    the processes' own stamps, deadline misses, hal-sim's wake-up lateness, rt-core's CPU use and resident
+//!    memory at the start and the end;
+//! 3. `supervisor step` latency: request sent → first cycle that runs the new step.
+//!
+//! `cargo build --release --workspace && cargo bench -p fbc-tools --bench realtime` (the process binaries must be
+//! built). `FBC_BENCH_SECONDS` sets the length of each system run (default 10); `FBC_BENCH_WAITS` the strategies
+//! (default `hybrid,spin,event`). SCHED_FIFO and pinning are requested as rt-launch does (rt-core 80 on the last
+//! CPU, hal-sim 85 on the one before, the ping-pong likewise) and the figures say what was granted.
+
+use rt_core::abi::{CLI_OP_STEP, CliRequest, HalStatus, MotorState, Telemetry, TorqueCommand};
+use rt_core::ipc::{self, Instance, MOTORS, RECORD_BUFFER};
+use rt_core::platform::{self, RealtimeRequest, monotonic_ns};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const PERIOD_NS: u64 = 100_000;
+
+fn cpus() -> (Option<usize>, Option<usize>) {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if n >= 2 {
+        (Some(n - 2), Some(n - 1))
+    } else {
+        (None, None)
+    }
+}
+
+fn pct(v: &mut [u64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_unstable();
+    v[((v.len() - 1) as f64 * q).round() as usize] as f64 / 1e3
+}
+
+fn pong(instance: &str) {
+    let inst = Instance::new(instance).unwrap();
+    let node = inst.node("pong").unwrap();
+    let sub = inst
+        .motor_state::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let publ = inst
+        .torque::<MOTORS>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    platform::apply_realtime(&RealtimeRequest {
+        priority: Some(80),
+        cpu: cpus().1,
+        lock_memory: true,
+        prefault_stack: 0,
+    });
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(120) {
+        if let Ok(Some(s)) = sub.receive() {
+            if s.tick == u64::MAX {
+                return;
+            }
+            let mut c = TorqueCommand::<MOTORS>::zeroed();
+            c.tick = s.tick;
+            c.status = monotonic_ns();
+            let _ = publ.loan_uninit().map(|l| l.write_payload(c).send());
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// Ping at the control rate; returns one-way times "ping published → pong published" [ns].
+fn ping_pong(n: u64) -> (Vec<u64>, String) {
+    let name = format!("bench-pp-{}", std::process::id());
+    let inst = Instance::new(&name).unwrap();
+    let node = inst.node("ping").unwrap();
+    let publ = inst
+        .motor_state::<MOTORS>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let sub = inst
+        .torque::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .env("FBC_BENCH_PONG", &name)
+        .spawn()
+        .unwrap();
+    let grant = platform::apply_realtime(&RealtimeRequest {
+        priority: Some(85),
+        cpu: cpus().0,
+        lock_memory: true,
+        prefault_stack: 0,
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    let mut out = Vec::with_capacity(n as usize);
+    let mut deadline = monotonic_ns() + PERIOD_NS;
+    for k in 1..=n + 2000 {
+        platform::sleep_until_ns(deadline);
+        deadline += PERIOD_NS;
+        let mut s = MotorState::<MOTORS>::zeroed();
+        s.tick = k;
+        let sent = monotonic_ns();
+        let _ = publ.loan_uninit().map(|l| l.write_payload(s).send());
+        let t0 = monotonic_ns();
+        loop {
+            if let Ok(Some(c)) = sub.receive()
+                && c.tick == k
+            {
+                if k > 2000 {
+                    out.push(c.status.saturating_sub(sent));
+                }
+                break;
+            }
+            if monotonic_ns() - t0 > 50 * PERIOD_NS {
+                break;
+            }
+        }
+    }
+    let mut s = MotorState::<MOTORS>::zeroed();
+    s.tick = u64::MAX;
+    let _ = publ.loan_uninit().map(|l| l.write_payload(s).send());
+    let _ = child.wait();
+    drop((publ, sub, node));
+    inst.remove_dead_nodes();
+    inst.remove_management_segment();
+    (out, grant.describe())
+}
+
+fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let release = exe.parent().unwrap().parent().unwrap().to_path_buf();
+    let p = release.join(name);
+    assert!(
+        p.is_file(),
+        "{} not found: run `cargo build --release --workspace` first",
+        p.display()
+    );
+    p
+}
+
+fn proc_cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // SAFETY: sysconf with a constant name.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    (ticks(11) + ticks(12)) / hz
+}
+
+fn proc_rss_kib(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find(|l| l.starts_with("VmRSS:"))
+        .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        .unwrap_or(0)
+}
+
+struct Kill(Vec<Child>);
+impl Drop for Kill {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            // SAFETY: our own child.
+            unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
+        }
+        for c in &mut self.0 {
+            let _ = c.wait();
+        }
+    }
+}
+
+fn system(wait: &str, seconds: f64, step_trials: usize) {
+    let name = format!("bench-{wait}-{}", std::process::id());
+    let inst = Instance::new(&name).unwrap();
+    let (hc, rc) = cpus();
+    let log = |n: &str| {
+        std::fs::File::create(std::env::temp_dir().join(format!("{name}-{n}.log"))).unwrap()
+    };
+    let mut hal = vec![
+        "--instance".to_string(),
+        name.clone(),
+        "run".into(),
+        "--priority".into(),
+        "85".into(),
+        "--mlock".into(),
+        "--allow-degraded".into(),
+        "--max-misses".into(),
+        "1000000".into(),
+    ];
+    let mut rt = vec![
+        "--instance".to_string(),
+        name.clone(),
+        "--wait".into(),
+        wait.into(),
+        "--priority".into(),
+        "80".into(),
+        "--allow-degraded".into(),
+        "--stats-every".into(),
+        "0".into(),
+    ];
+    if let (Some(h), Some(r)) = (hc, rc) {
+        hal.extend(["--cpu".into(), h.to_string()]);
+        rt.extend(["--cpu".into(), r.to_string()]);
+    }
+    let node = inst.node("bench").unwrap();
+    let tel = inst
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let hs = inst
+        .hal_status::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let sup_ctl = inst.supervisor_cli(&node).unwrap();
+    let spawn = |b: &str, args: &[String], l: &str| {
+        Command::new(bin(b))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(log(l))
+            .stderr(log(l))
+            .spawn()
+            .unwrap()
+    };
+    let mut kids = Kill(Vec::new());
+    kids.0.push(spawn("hal-sim", &hal, "hal-sim"));
+    kids.0.push(spawn(
+        "supervisor",
+        &["--instance".to_string(), name.clone(), "run".into()],
+        "supervisor",
+    ));
+    kids.0.push(spawn("rt-core", &rt, "rt-core"));
+    let rt_pid = kids.0[2].id();
+
+    let drain = |tels: &mut Vec<Telemetry<MOTORS>>, hals: &mut Vec<HalStatus<MOTORS>>| {
+        while let Ok(Some(t)) = tel.receive() {
+            tels.push(*t);
+        }
+        while let Ok(Some(h)) = hs.receive() {
+            hals.push(*h);
+        }
+    };
+    // warm up: 1 s of running
+    let (mut tels, mut hals) = (Vec::new(), Vec::new());
+    let t0 = Instant::now();
+    while hals
+        .last()
+        .is_none_or(|h: &HalStatus<MOTORS>| h.time_s < 1.0)
+    {
+        drain(&mut tels, &mut hals);
+        std::thread::sleep(Duration::from_millis(1));
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the system did not start ({name})"
+        );
+    }
+    tels.clear();
+    let misses0 = hals.last().unwrap().misses;
+    hals.clear();
+    let rss0 = proc_rss_kib(rt_pid);
+    let cpu0 = proc_cpu_s(rt_pid);
+    let w0 = Instant::now();
+    while w0.elapsed().as_secs_f64() < seconds {
+        drain(&mut tels, &mut hals);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let wall = w0.elapsed().as_secs_f64();
+    let cpu = (proc_cpu_s(rt_pid) - cpu0) / wall;
+    let rss1 = proc_rss_kib(rt_pid);
+    let publish: std::collections::HashMap<u64, u64> =
+        hals.iter().map(|h| (h.tick, h.stamp_ns)).collect();
+    let mut response: Vec<u64> = tels
+        .iter()
+        .filter_map(|t| {
+            publish
+                .get(&t.tick)
+                .map(|&p| t.command_stamp_ns.saturating_sub(p))
+        })
+        .collect();
+    let mut late: Vec<u64> = hals
+        .iter()
+        .map(|h| h.wake_ns.saturating_sub(h.deadline_ns))
+        .collect();
+    let ticks = hals.len() as u64;
+    let misses = hals.last().map_or(0, |h| h.misses) - misses0;
+    let late_half = late.iter().filter(|&&l| l > PERIOD_NS / 2).count();
+    let heap = tels.last().map_or(0, |t| t.heap_allocs);
+
+    // Step latency: request sent → the first telemetry record of a cycle that ran the new step.
+    let mut step_lat: Vec<u64> = Vec::new();
+    for k in 0..step_trials {
+        let target = if k % 2 == 0 { 2 } else { 1 };
+        drain(&mut tels, &mut hals);
+        tels.clear();
+        hals.clear();
+        let sent = monotonic_ns();
+        let r = ipc::call(
+            &inst,
+            &sup_ctl,
+            "supervisor",
+            CliRequest {
+                op: CLI_OP_STEP,
+                step: target,
+                scheduled: 0,
+                at_s: 0.0,
+            },
+            Duration::from_secs(2),
+        )
+        .unwrap();
+        assert_eq!(r.ok, 1, "{}", r.text());
+        let t0 = Instant::now();
+        'wait: while t0.elapsed() < Duration::from_secs(1) {
+            while let Ok(Some(t)) = tel.receive() {
+                if t.step == target {
+                    step_lat.push(t.received_ns.saturating_sub(sent));
+                    break 'wait;
+                }
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    drop(kids);
+    drop((tel, hs, sup_ctl, node));
+    std::thread::sleep(Duration::from_millis(200));
+    inst.remove_dead_nodes();
+    inst.remove_management_segment();
+    println!(
+        "system {wait:>6}: {ticks} ticks in {wall:.1} s; response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
+         hal-sim wake-up lateness p50 {:.1} µs p99 {:.1} µs, {late_half} later than T/2; {misses} misses \
+         ({:.3} %); rt-core CPU {:.0} %, RSS {rss0} → {rss1} KiB, heap allocs {heap}; step change in force \
+         after p50 {:.2} ms, max {:.2} ms ({} trials)",
+        pct(&mut response, 0.5),
+        pct(&mut response, 0.99),
+        response.last().map_or(f64::NAN, |&v| v as f64 / 1e3),
+        pct(&mut late, 0.5),
+        pct(&mut late, 0.99),
+        100.0 * misses as f64 / ticks.max(1) as f64,
+        100.0 * cpu,
+        pct(&mut step_lat, 0.5) / 1e3,
+        step_lat.iter().max().map_or(f64::NAN, |&v| v as f64 / 1e6),
+        step_lat.len(),
+    );
+}
+
+fn main() {
+    if let Ok(name) = std::env::var("FBC_BENCH_PONG") {
+        pong(&name);
+        return;
+    }
+    // cargo bench passes --bench; nothing else is expected.
+    let seconds: f64 = std::env::var("FBC_BENCH_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10.0);
+    let waits = std::env::var("FBC_BENCH_WAITS").unwrap_or_else(|_| "hybrid,spin,event".into());
+    println!(
+        "machine: {} CPUs, kernel {}",
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        platform::kernel_release()
+    );
+    // On its own thread, so that its SCHED_FIFO and pinning do not stay with the thread that watches the system.
+    let n = (seconds * 1e4) as u64;
+    let (mut pp, grant) = std::thread::spawn(move || ping_pong(n)).join().unwrap();
+    println!(
+        "ping-pong (2 processes, 10 kHz, busy-poll; {grant}): published → answer published p50 {:.2} µs \
+         p99 {:.2} µs ({} samples)",
+        pct(&mut pp, 0.5),
+        pct(&mut pp, 0.99),
+        pp.len()
+    );
+    for w in waits.split(',') {
+        system(w.trim(), seconds, 20);
+    }
+}
