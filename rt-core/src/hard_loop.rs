@@ -407,34 +407,14 @@ pub fn run<const M: usize>(
         }
         last = Some((state.tick, state.stamp_ns));
 
-        // 2. A new plan is taken here, between cycles, and only after it passed validation.
-        while let Ok(Some(p)) = plan_sub.receive() {
-            match p.validate_successor(Some(plan.header.version)) {
-                Ok(()) => {
-                    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
-                    counters
-                        .plan_version
-                        .store(p.header.version, Ordering::Relaxed);
-                    plan = p;
-                }
-                Err(error) => {
-                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
-                    shared.events.put(LoopEvent::PlanRefused {
-                        version: p.header.version,
-                        error,
-                    });
-                }
-            }
-        }
-
-        // 3. The cycle.
+        // 2. The cycle.
         cycle(&state, &plan, &mut obs, &mut cmd, &mut tel);
         let computed = monotonic_ns();
         if tel.status & crate::abi::STATUS_SAFE_OUTPUT != 0 {
             counters.safe_outputs.fetch_add(1, Ordering::Relaxed);
         }
 
-        // 4. Publish. The loans' Rc comes from rt_alloc's pool (see there).
+        // 3. Publish. The loans' Rc comes from rt_alloc's pool (see there).
         match torque_pub.loan_uninit() {
             Ok(s) => {
                 if s.write_payload(cmd).send().is_err() {
@@ -464,6 +444,27 @@ pub fn run<const M: usize>(
                 counters.publish_errors.fetch_add(1, Ordering::Relaxed);
             }
         }
+        // 4. A new plan is taken here, between cycles, and only after it passed validation: after the command is out,
+        // so that validating it (about 1.5 µs at 18 motors) does not delay the answer; it runs from the next cycle.
+        while let Ok(Some(p)) = plan_sub.receive() {
+            match p.validate_successor(Some(plan.header.version)) {
+                Ok(()) => {
+                    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
+                    counters
+                        .plan_version
+                        .store(p.header.version, Ordering::Relaxed);
+                    plan = p;
+                }
+                Err(error) => {
+                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
+                    shared.events.put(LoopEvent::PlanRefused {
+                        version: p.header.version,
+                        error,
+                    });
+                }
+            }
+        }
+
         if heap_baseline.is_none() {
             heap_baseline = Some(rt_alloc::hard_loop_heap_allocations());
         }

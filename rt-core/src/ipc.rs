@@ -353,6 +353,17 @@ pub fn call<Req: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
         .client_builder()
         .create()
         .map_err(|e| instance.port_error("control client", e))?;
+    call_on(instance, &client, peer, request, timeout)
+}
+
+/// Like [`call`], through an existing client (which a caller that sends many requests keeps).
+pub fn call_on<Req: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
+    instance: &Instance,
+    client: &Client<Req>,
+    peer: &'static str,
+    request: Req,
+    timeout: std::time::Duration,
+) -> Result<TextReply, IpcError> {
     let started = std::time::Instant::now();
     // A server that has not connected yet would never see the request: wait for it first.
     let pending = loop {
@@ -368,7 +379,8 @@ pub fn call<Req: std::fmt::Debug + ZeroCopySend + Copy + 'static>(
                 peer,
             });
         }
-        std::thread::sleep(std::time::Duration::from_millis(2));
+        // A request sent before the connection exists reaches no server, so sending it again duplicates nothing.
+        std::thread::sleep(std::time::Duration::from_micros(200));
     };
     loop {
         if let Some(reply) = pending

@@ -136,6 +136,25 @@ fn ping_pong(n: u64) -> (Vec<u64>, String) {
     (out, grant.describe())
 }
 
+/// The machine's own limit: a bare `clock_nanosleep(TIMER_ABSTIME)` loop at the control rate, at hal-sim's
+/// priority and CPU (what cyclictest measures). Returns the wake-up lateness per tick [ns].
+fn timer_baseline(n: u64) -> Vec<u64> {
+    platform::apply_realtime(&RealtimeRequest {
+        priority: Some(85),
+        cpu: cpus().0,
+        lock_memory: true,
+        prefault_stack: 0,
+    });
+    let mut out = Vec::with_capacity(n as usize);
+    let mut deadline = monotonic_ns() + PERIOD_NS;
+    for _ in 0..n {
+        platform::sleep_until_ns(deadline);
+        out.push(monotonic_ns().saturating_sub(deadline));
+        deadline += PERIOD_NS;
+    }
+    out
+}
+
 fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap();
     let release = exe.parent().unwrap().parent().unwrap().to_path_buf();
@@ -302,7 +321,9 @@ fn system(wait: &str, seconds: f64, step_trials: usize) {
     let late_half = late.iter().filter(|&&l| l > PERIOD_NS / 2).count();
     let heap = tels.last().map_or(0, |t| t.heap_allocs);
 
-    // Step latency: request sent → the first telemetry record of a cycle that ran the new step.
+    // Step latency: request sent (by a client that is already connected, as a CLI is once it has started) → the
+    // first telemetry record of a cycle that ran the new step.
+    let client = sup_ctl.client_builder().create().unwrap();
     let mut step_lat: Vec<u64> = Vec::new();
     for k in 0..step_trials {
         let target = if k % 2 == 0 { 2 } else { 1 };
@@ -310,9 +331,9 @@ fn system(wait: &str, seconds: f64, step_trials: usize) {
         tels.clear();
         hals.clear();
         let sent = monotonic_ns();
-        let r = ipc::call(
+        let r = ipc::call_on(
             &inst,
-            &sup_ctl,
+            &client,
             "supervisor",
             CliRequest {
                 op: CLI_OP_STEP,
@@ -337,7 +358,7 @@ fn system(wait: &str, seconds: f64, step_trials: usize) {
         std::thread::sleep(Duration::from_millis(30));
     }
     drop(kids);
-    drop((tel, hs, sup_ctl, node));
+    drop((client, tel, hs, sup_ctl, node));
     std::thread::sleep(Duration::from_millis(200));
     inst.remove_dead_nodes();
     inst.remove_management_segment();
@@ -375,8 +396,21 @@ fn main() {
         std::thread::available_parallelism().map_or(0, |n| n.get()),
         platform::kernel_release()
     );
-    // On its own thread, so that its SCHED_FIFO and pinning do not stay with the thread that watches the system.
     let n = (seconds * 1e4) as u64;
+    let mut base = std::thread::spawn(move || timer_baseline(n))
+        .join()
+        .unwrap();
+    let late_half = base.iter().filter(|&&l| l > PERIOD_NS / 2).count();
+    println!(
+        "timer baseline (clock_nanosleep, 10 kHz, FIFO 85): lateness p50 {:.1} µs p99 {:.1} µs p99.9 {:.1} µs \
+         max {:.1} µs, {late_half} of {n} later than T/2 ({:.3} %)",
+        pct(&mut base, 0.5),
+        pct(&mut base, 0.99),
+        pct(&mut base, 0.999),
+        base.last().map_or(f64::NAN, |&v| v as f64 / 1e3),
+        100.0 * late_half as f64 / n as f64
+    );
+    // On its own thread, so that its SCHED_FIFO and pinning do not stay with the thread that watches the system.
     let (mut pp, grant) = std::thread::spawn(move || ping_pong(n)).join().unwrap();
     println!(
         "ping-pong (2 processes, 10 kHz, busy-poll; {grant}): published → answer published p50 {:.2} µs \

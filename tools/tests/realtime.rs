@@ -219,8 +219,13 @@ fn close(a: &serde_json::Value, b: &serde_json::Value, abs: f64, rel: f64, what:
 
 /// The default scenario through the real processes gives the in-process result. The tolerance covers a step change
 /// taking effect up to one plan period (1 ms) later than in-process, and held torques over deadline misses on a
-/// shared VM; where nothing was missed the two agree to the printed digits. `--max-misses` is raised so that a
-/// host stall of a few ms (measured here with cyclictest) does not end the comparison in a safe stop.
+/// shared VM; where nothing was missed the two agree to the printed digits (measured at 10 kHz: README).
+///
+/// Both modes run at 2 kHz here. The test checks the wiring, which is the same at any rate; on the shared 2-vCPU
+/// VMs the tests run on, the bare timer's p99 wake-up lateness was measured between 15 µs and 0.6 ms from one
+/// hour to the next, and at 10 kHz the noisy hours turn a fifth of the ticks into misses, which changes the
+/// physics, not the wiring. The 10-kHz figures are the benchmark's (`cargo bench -p fbc-tools --bench realtime`).
+/// `--max-misses` is raised so that a host stall of a few ms does not end the comparison in a safe stop.
 #[test]
 fn realtime_run_matches_in_process() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -230,6 +235,8 @@ fn realtime_run_matches_in_process() {
         .args([
             "--mode",
             "realtime",
+            "--rate-hz",
+            "2000",
             "--max-misses",
             "200",
             "--instance",
@@ -246,7 +253,7 @@ fn realtime_run_matches_in_process() {
         String::from_utf8_lossy(&rt.stderr)
     );
     let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
-        .args(["--mode", "in-process", "--out"])
+        .args(["--mode", "in-process", "--rate-hz", "2000", "--out"])
         .arg(dir.join("ip"))
         .output()
         .unwrap();
@@ -265,7 +272,7 @@ fn realtime_run_matches_in_process() {
     assert_eq!(report["plans_refused_by_rt_core"], 0, "{report}");
     assert_eq!(report["leftover_files"], serde_json::json!([]), "{report}");
     let ticks = r["ticks"].as_f64().unwrap();
-    assert!(ticks >= 130_000.0, "{ticks}");
+    assert!(ticks >= 26_000.0, "{ticks}");
     // Misses are counted, not bounded here: how many there are is the machine's (the benchmark measures them).
     // Over them the last torque is held and the observers bridge the gap, which the comparison below checks.
     let misses = r["deadline_misses"].as_f64().unwrap();
