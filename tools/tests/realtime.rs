@@ -603,3 +603,77 @@ fn a_launch_after_kill_9_starts_cleanly_and_instances_do_not_cross() {
     other.stop();
     again.stop();
 }
+
+/// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every
+/// process in order and leaves nothing of the instance in shared memory.
+#[test]
+fn interactive_launch_stops_cleanly_on_ctrl_c() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("interactive");
+    let name = instance_name("interactive");
+    let mut launcher = Proc(
+        Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+            .args(["--interactive", "--instance", &name, "--out"])
+            .arg(&dir)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let instance = Instance::new(&name).unwrap();
+    let t0 = Instant::now();
+    loop {
+        let o = bin("supervisor")
+            .args(["--instance", &name, "status", "--json"])
+            .output()
+            .unwrap();
+        if o.status.success() {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            if v["rt_core"]["tick"].as_u64().unwrap_or(0) > 100 {
+                break;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the interactive system did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = bin("supervisor")
+        .args(["--instance", &name, "step", "2"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // SAFETY: SIGINT to our own child, as a terminal's Ctrl-C would send it.
+    unsafe { libc::kill(launcher.0.id() as libc::pid_t, libc::SIGINT) };
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = launcher.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(15),
+            "rt-launch did not stop on SIGINT"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    use std::io::Read;
+    launcher
+        .0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("stopped"), "{err}");
+    assert_eq!(
+        instance.live_nodes(),
+        Vec::<String>::new(),
+        "no process of the instance is left"
+    );
+    assert_eq!(instance.leftover_files(), Vec::<PathBuf>::new());
+    let _ = std::fs::remove_dir_all(&dir);
+}
