@@ -279,6 +279,23 @@ pub struct HalRequest {
     pub release_s: f64,
 }
 
+impl HalRequest {
+    /// A request for `op` with every other field zero; set the ones `op` reads with struct-update syntax.
+    pub const fn new(op: u64) -> HalRequest {
+        HalRequest {
+            op,
+            arm: 0,
+            scheduled: 0,
+            profile: 0,
+            at_s: 0.0,
+            duration_s: 0.0,
+            peak: 0.0,
+            direction: [0.0; 3],
+            release_s: 0.0,
+        }
+    }
+}
+
 /// [`CliRequest::op`]: switch to `step`.
 pub const CLI_OP_STEP: u64 = 1;
 /// [`CliRequest::op`]: report the status as JSON.
@@ -297,6 +314,18 @@ pub struct CliRequest {
     /// 1: switch at simulated time `at_s` (the state's tick time); 0: at once.
     pub scheduled: u64,
     pub at_s: f64,
+}
+
+impl CliRequest {
+    /// A request for `op`; `at` schedules it at that simulated time, `None` means at once.
+    pub fn new(op: u64, step: u64, at: Option<f64>) -> CliRequest {
+        CliRequest {
+            op,
+            step,
+            scheduled: at.is_some() as u64,
+            at_s: at.unwrap_or(0.0),
+        }
+    }
 }
 
 /// Longest reply text.

@@ -171,7 +171,7 @@ impl System {
                     &self.instance,
                     &f,
                     "supervisor",
-                    cli(CLI_OP_SHUTDOWN, 0, None),
+                    CliRequest::new(CLI_OP_SHUTDOWN, 0, None),
                     Duration::from_millis(300),
                 );
             }
@@ -180,7 +180,7 @@ impl System {
                     &self.instance,
                     &f,
                     "hal-sim",
-                    hal(HAL_OP_SHUTDOWN),
+                    HalRequest::new(HAL_OP_SHUTDOWN),
                     Duration::from_millis(300),
                 );
             }
@@ -212,29 +212,6 @@ impl Drop for System {
             self.stop(Duration::from_secs(2));
         }
         self.instance.remove_dead_nodes();
-    }
-}
-
-fn cli(op: u64, step: u64, at: Option<f64>) -> CliRequest {
-    CliRequest {
-        op,
-        step,
-        scheduled: at.is_some() as u64,
-        at_s: at.unwrap_or(0.0),
-    }
-}
-
-fn hal(op: u64) -> HalRequest {
-    HalRequest {
-        op,
-        arm: 0,
-        scheduled: 0,
-        profile: 0,
-        at_s: 0.0,
-        duration_s: 0.0,
-        peak: 0.0,
-        direction: [0.0; 3],
-        release_s: 0.0,
     }
 }
 
@@ -469,7 +446,7 @@ pub fn run(
             duration_s: p.duration,
             peak: p.peak,
             direction: p.direction,
-            ..hal(HAL_OP_PUSH)
+            ..HalRequest::new(HAL_OP_PUSH)
         })
         .map_err(|e| with_dead(&mut sys, e))?;
     }
@@ -478,7 +455,7 @@ pub fn run(
             scheduled: 1,
             at_s: i.t,
             release_s: i.release_s,
-            ..hal(HAL_OP_INSERT)
+            ..HalRequest::new(HAL_OP_INSERT)
         })
         .map_err(|e| with_dead(&mut sys, e))?;
     }
@@ -487,7 +464,7 @@ pub fn run(
             &instance,
             &sup_ctl,
             "supervisor",
-            cli(CLI_OP_STEP, s.step as u64, Some(s.t)),
+            CliRequest::new(CLI_OP_STEP, s.step as u64, Some(s.t)),
             startup,
         )
         .map_err(|e| with_dead(&mut sys, e.to_string()))?;
@@ -631,7 +608,7 @@ pub fn run(
         &instance,
         &sup_ctl,
         "supervisor",
-        cli(CLI_OP_STATUS, 0, None),
+        CliRequest::new(CLI_OP_STATUS, 0, None),
         Duration::from_secs(2),
     )
     .ok()

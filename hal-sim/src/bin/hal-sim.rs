@@ -127,20 +127,6 @@ fn main() -> ExitCode {
     }
 }
 
-fn request(op: u64) -> HalRequest {
-    HalRequest {
-        op,
-        arm: 0,
-        scheduled: 0,
-        profile: 0,
-        at_s: 0.0,
-        duration_s: 0.0,
-        peak: 0.0,
-        direction: [0.0; 3],
-        release_s: 0.0,
-    }
-}
-
 fn run(cli: Cli) -> Result<(), String> {
     let instance = Instance::new(&cli.instance).map_err(|e| e.to_string())?;
     let req = match cli.command {
@@ -239,19 +225,19 @@ fn run(cli: Cli) -> Result<(), String> {
                     ProfileArg::RaisedCosine => 0,
                     ProfileArg::Constant => 1,
                 },
-                ..request(HAL_OP_PUSH)
+                ..HalRequest::new(HAL_OP_PUSH)
             }
         }
-        Command::ClearPushes => request(HAL_OP_CLEAR_PUSHES),
+        Command::ClearPushes => HalRequest::new(HAL_OP_CLEAR_PUSHES),
         Command::InsertObject { release, at } => HalRequest {
             scheduled: at.is_some() as u64,
             at_s: at.unwrap_or(0.0),
             release_s: release,
-            ..request(HAL_OP_INSERT)
+            ..HalRequest::new(HAL_OP_INSERT)
         },
-        Command::Resume => request(HAL_OP_RESUME),
-        Command::Status => request(HAL_OP_STATUS),
-        Command::Shutdown => request(HAL_OP_SHUTDOWN),
+        Command::Resume => HalRequest::new(HAL_OP_RESUME),
+        Command::Status => HalRequest::new(HAL_OP_STATUS),
+        Command::Shutdown => HalRequest::new(HAL_OP_SHUTDOWN),
     };
     let reply = send(&instance, req)?;
     println!("{}", reply);

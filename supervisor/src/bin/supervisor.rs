@@ -92,15 +92,6 @@ fn main() -> ExitCode {
     }
 }
 
-fn request(op: u64, step: u64, at: Option<f64>) -> CliRequest {
-    CliRequest {
-        op,
-        step,
-        scheduled: at.is_some() as u64,
-        at_s: at.unwrap_or(0.0),
-    }
-}
-
 fn call(instance: &str, req: CliRequest) -> Result<String, String> {
     let instance = Instance::new(instance).map_err(|e| e.to_string())?;
     let node = instance
@@ -173,11 +164,11 @@ fn run(cli: Cli) -> Result<(), String> {
             Ok(())
         }
         Command::Step { step, at } => {
-            let text = call(&cli.instance, request(CLI_OP_STEP, step as u64, at))?;
+            let text = call(&cli.instance, CliRequest::new(CLI_OP_STEP, step as u64, at))?;
             emit(&format!("{text}\n"))
         }
         Command::Status { json } => {
-            let text = call(&cli.instance, request(CLI_OP_STATUS, 0, None))?;
+            let text = call(&cli.instance, CliRequest::new(CLI_OP_STATUS, 0, None))?;
             if json {
                 return emit(&format!("{text}\n"));
             }
@@ -186,7 +177,7 @@ fn run(cli: Cli) -> Result<(), String> {
             emit(&render_status(&v))
         }
         Command::Shutdown => {
-            let text = call(&cli.instance, request(CLI_OP_SHUTDOWN, 0, None))?;
+            let text = call(&cli.instance, CliRequest::new(CLI_OP_SHUTDOWN, 0, None))?;
             emit(&format!("{text}\n"))
         }
         Command::Role {
