@@ -14,7 +14,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 1;
+pub const ABI_VERSION: u32 = 2;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -137,6 +137,8 @@ pub struct Telemetry<const M: usize> {
     pub plans_refused: u64,
     /// Heap allocations the hard-loop thread made since its first cycle (0 is the contract).
     pub heap_allocs: u64,
+    /// Bit l set: the role's limit l was substituted in the plan the cycle used (the plan header's mask).
+    pub active_limits: u64,
     /// Function positions x_f = x_f0 + T(θ − θ0).
     pub x_f: [f64; M],
     /// Function velocities ẋ_f = T ω (eq. 5).
@@ -167,6 +169,7 @@ impl<const M: usize> Telemetry<M> {
             step: 0,
             plans_refused: 0,
             heap_allocs: 0,
+            active_limits: 0,
             x_f: [0.0; M],
             v_f: [0.0; M],
             f_f: [0.0; M],
@@ -427,6 +430,8 @@ pub struct PlanHeader {
     pub step: u32,
     /// Number of performance-limit functions substituted in.
     pub substitutions: u32,
+    /// Bit l set: the role's limit l is substituted in (so telemetry can say which limits were in force).
+    pub active_limits: u64,
     /// Tick of the motor state at which the plan was linearised.
     pub linearised_tick: u64,
     /// CLOCK_MONOTONIC time when the plan was built [ns]; 0 in the in-process runner.
@@ -635,6 +640,7 @@ impl<const M: usize> Plan<M> {
             checksum: _,
             step,
             substitutions,
+            active_limits,
             linearised_tick,
             built_ns,
         } = header;
@@ -644,6 +650,7 @@ impl<const M: usize> Plan<M> {
             *version,
             *step as u64,
             *substitutions as u64,
+            *active_limits,
             *linearised_tick,
             *built_ns,
         ] {

@@ -178,6 +178,40 @@ impl<const M: usize> Daemon<M> {
                 "condition_min": st.condition_min,
                 "condition_max": st.condition_max,
                 "published": self.publishes,
+                "substitutions": st.substitutions,
+                "refusals": st.refusals,
+                "releases": st.releases,
+            })
+        });
+        let exceptions = self.soft.as_ref().map(|s| {
+            let active: Vec<_> = s
+                .substitutions()
+                .iter()
+                .map(|sub| {
+                    let l = &role.limits[sub.limit];
+                    json!({
+                        "limit": l.name,
+                        "variable": l.variable_text,
+                        "bound": l.bound_on(sub.side),
+                        "displaced": step
+                            .and_then(|id| role.step(id).ok())
+                            .map(|st| st.functions[sub.row].name.clone()),
+                    })
+                })
+                .collect();
+            let events = s.events();
+            // the newest events; the counters above count them all
+            let recent = &events[events.len().saturating_sub(64)..];
+            json!({
+                "rule": role.policy.rule.name(),
+                "limits": role.limits.iter().map(|l| json!({
+                    "name": l.name,
+                    "variable": l.variable_text,
+                    "bound": format!("{:?}", l.bound),
+                    "hysteresis": l.hysteresis,
+                })).collect::<Vec<_>>(),
+                "active": active,
+                "events": serde_json::to_value(recent).unwrap_or_default(),
             })
         });
         let rt = self.tel.map(|t| {
@@ -187,6 +221,7 @@ impl<const M: usize> Daemon<M> {
                 "tick": t.tick,
                 "plans_refused": t.plans_refused,
                 "heap_allocs": t.heap_allocs,
+                "active_limits": t.active_limits,
                 "age_ms": now.saturating_sub(t.command_stamp_ns) as f64 / 1e6,
             })
         });
@@ -213,6 +248,7 @@ impl<const M: usize> Daemon<M> {
             "functions": functions,
             "plan": plan,
             "soft_loop": stats,
+            "exceptions": exceptions,
             "rt_core": rt,
             "hal_sim": hal,
         })
@@ -375,8 +411,9 @@ pub fn run<const M: usize>(
         let t = state.tick as f64 * d.ts;
         if let Some(soft) = d.soft.as_mut() {
             if !switched {
-                match soft.refresh(&state, t) {
-                    Ok(()) => d.refresh_failing = false,
+                let tau_reac = d.tel.map_or([0.0; M], |t| t.tau_reac);
+                match soft.refresh(&state, &tau_reac, t) {
+                    Ok(_) => d.refresh_failing = false,
                     Err(e) => {
                         if !d.refresh_failing {
                             on_event(DaemonEvent::RefreshRefused(e.to_string()));

@@ -6,6 +6,7 @@
 //! F̂_ext,a = −aT_r^{-T} τ̂_reac, SPEC §1). A plan whose T is rank-deficient is refused: condition (9) must hold
 //! for every plan that reaches the hard loop.
 
+use crate::limit::Limit;
 use crate::linalg::svd;
 use crate::role::{ForceMap, Role, Step};
 use nalgebra::{DMatrix, DVector, Matrix6};
@@ -25,6 +26,8 @@ pub enum PlanBuildError {
     },
     #[error("{0}")]
     UnknownStep(String),
+    #[error("invalid substitution: {0}")]
+    Substitution(String),
     #[error("sample period {0} s must be finite and positive")]
     SamplePeriod(f64),
     #[error("{what} has {found} entries, expected {expected}")]
@@ -87,6 +90,29 @@ pub struct PlanReport {
     pub sigma_max: f64,
 }
 
+/// A performance-limit function in place of a task function's row (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Substitution {
+    /// The row (task function) displaced.
+    pub row: usize,
+    /// Index of the limit in the role.
+    pub limit: usize,
+    /// Which side of the bound it guards (+1 an upper bound or a positive speed, −1 the other).
+    pub side: f64,
+}
+
+/// What a full build computed besides the plan, kept by the soft loop for O(M²) substitutions until the next
+/// build: the task functions' own rows at θ0, and the inverse of the plan's T.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BuildProducts {
+    /// fT_r of the step's task functions at θ0, before any substitution (eq. 7).
+    pub task_jacobian: DMatrix<f64>,
+    /// The task functions' force map at θ0 (eq. 4).
+    pub task_force_map: DMatrix<f64>,
+    /// T⁻¹ (= T⁺) of the plan as built, substitutions included.
+    pub inverse: DMatrix<f64>,
+}
+
 /// What to build.
 #[derive(Debug, Clone, Copy)]
 pub struct PlanRequest<'a> {
@@ -99,6 +125,8 @@ pub struct PlanRequest<'a> {
     pub version: u64,
     pub linearised_tick: u64,
     pub built_ns: u64,
+    /// Limit functions in place of task functions.
+    pub substitutions: &'a [Substitution],
 }
 
 /// Builds plans for one role at one sample period.
@@ -171,6 +199,7 @@ impl PlanBuilder {
             version: 1,
             linearised_tick: 0,
             built_ns: 0,
+            substitutions: &[],
         };
         self.build(&req, &mut plan)?;
         Ok(plan)
@@ -183,6 +212,15 @@ impl PlanBuilder {
         req: &PlanRequest,
         plan: &mut Plan<M>,
     ) -> Result<PlanReport, PlanBuildError> {
+        self.build_with_products(req, plan).map(|(r, _)| r)
+    }
+
+    /// [`PlanBuilder::build`], also returning what the soft loop needs for substitutions until the next build.
+    pub fn build_with_products<const M: usize>(
+        &self,
+        req: &PlanRequest,
+        plan: &mut Plan<M>,
+    ) -> Result<(PlanReport, BuildProducts), PlanBuildError> {
         let role = &self.role;
         let m = role.motors();
         if m != M {
@@ -223,8 +261,23 @@ impl PlanBuilder {
             }
         }
 
+        for sub in req.substitutions {
+            if sub.row >= m || sub.limit >= role.limits.len() || sub.side.abs() != 1.0 {
+                return Err(PlanBuildError::Substitution(format!(
+                    "row {} / limit {} / side {} out of range",
+                    sub.row, sub.limit, sub.side
+                )));
+            }
+        }
         let robot = &role.robot;
-        let t = cooperative_jacobian(&step.function_matrix, robot, req.theta0);
+        let task_t = cooperative_jacobian(&step.function_matrix, robot, req.theta0);
+        let mut t = task_t.clone();
+        for sub in req.substitutions {
+            let row = role.limits[sub.limit].variable.mode(robot, req.theta0);
+            for (c, v) in row.into_iter().enumerate() {
+                t[(sub.row, c)] = v;
+            }
+        }
         let dec = svd(&t);
         let rank = dec.rank(f64::EPSILON * m as f64 * dec.sigma_max());
         let report = PlanReport {
@@ -252,8 +305,14 @@ impl PlanBuilder {
         let to_functions = self.dual[step_index.unwrap_or(0)]
             .as_ref()
             .unwrap_or(&step.function_matrix);
-        let force_map = times_block_diagonal(to_functions, &inv_t_blocks);
-        let x_f0 = self.function_coordinates(step, req.theta0);
+        let task_force_map = times_block_diagonal(to_functions, &inv_t_blocks);
+        let mut force_map = task_force_map.clone();
+        let mut x_f0 = self.function_coordinates(step, req.theta0);
+        for sub in req.substitutions {
+            // a limit's law has no force term
+            force_map.row_mut(sub.row).fill(0.0);
+            x_f0[sub.row] = role.limits[sub.limit].variable.position(robot, req.theta0);
+        }
 
         let mo = &role.motors;
         let ts = self.sample_period_s;
@@ -261,7 +320,11 @@ impl PlanBuilder {
         plan.header.motors = M as u32;
         plan.header.version = req.version;
         plan.header.step = step.id;
-        plan.header.substitutions = 0;
+        plan.header.substitutions = req.substitutions.len() as u32;
+        plan.header.active_limits = req
+            .substitutions
+            .iter()
+            .fold(0, |mask, s| mask | 1u64 << s.limit);
         plan.header.linearised_tick = req.linearised_tick;
         plan.header.built_ns = req.built_ns;
         plan.certificate.rank = rank as u32;
@@ -278,7 +341,8 @@ impl PlanBuilder {
         plan.theta0.copy_from_slice(req.theta0);
         plan.x_f0.copy_from_slice(&x_f0);
         plan.jacobian.fill_with(|i, j| t[(i, j)]);
-        dec.pseudoinverse_into(|i, j, v| plan.gain.set(i, j, mo.inertia * v));
+        let inverse = dec.pseudoinverse();
+        plan.gain.fill_with(|i, j| mo.inertia * inverse[(i, j)]);
         plan.force_map.fill_with(|i, j| force_map[(i, j)]);
         let ft = &mut plan.functions;
         for (i, f) in step.functions.iter().enumerate() {
@@ -291,6 +355,9 @@ impl PlanBuilder {
             ft.x_ref[i] = req.references.x_ref[i];
             ft.v_ref[i] = f.v_ref;
             ft.f_ref[i] = req.references.f_ref[i];
+        }
+        for sub in req.substitutions {
+            write_limit_row(&role.limits[sub.limit], sub.side, sub.row, ft);
         }
         let mp = &mut plan.motors;
         mp.inertia = [mo.inertia; M];
@@ -310,6 +377,38 @@ impl PlanBuilder {
         }
         // seal() derives 1/T_s, the low-pass coefficients, J_n/T_s and the laws' constant terms.
         plan.seal();
-        Ok(report)
+        Ok((
+            report,
+            BuildProducts {
+                task_jacobian: task_t,
+                task_force_map,
+                inverse,
+            },
+        ))
     }
+}
+
+/// Row `row` of the function table as limit `limit`'s law on `side` (SPEC §2, performance-limit controllers).
+pub fn write_limit_row<const M: usize>(
+    limit: &Limit,
+    side: f64,
+    row: usize,
+    ft: &mut rt_core::abi::FunctionTable<M>,
+) {
+    let hold = limit.hold(side);
+    let speed = limit.variable.is_speed();
+    ft.law[row] = if speed {
+        Law::VelocityLimit
+    } else {
+        Law::PositionLimit
+    } as u32;
+    // limits rank above every task function (priorities 1… are the tasks')
+    ft.priority[row] = 0;
+    ft.a_ff[row] = 0.0;
+    ft.kp[row] = limit.kp;
+    ft.kv[row] = limit.kv;
+    ft.kf[row] = 0.0;
+    ft.x_ref[row] = if speed { 0.0 } else { hold };
+    ft.v_ref[row] = if speed { hold } else { 0.0 };
+    ft.f_ref[row] = 0.0;
 }

@@ -4,6 +4,8 @@
 //! functions are dependent on each other, a new function should be added").
 
 use crate::coordinate::parse_coordinate;
+use crate::exceptions::{Policy, Rule};
+use crate::limit::{Bound, Limit, LimitVariable};
 use crate::linalg::{Svd, svd};
 use nalgebra::DMatrix;
 use rt_core::abi::Law;
@@ -57,6 +59,12 @@ pub enum RoleError {
         function: String,
         problem: String,
     },
+    #[error("{origin}: limit \"{limit}\": {problem}")]
+    Limit {
+        origin: String,
+        limit: String,
+        problem: String,
+    },
     #[error(
         "{origin}: step {step}: functions are dependent (rank {rank} of {motors}): {} — condition (9) needs \
          independent functions; replace one of them",
@@ -87,6 +95,41 @@ struct RoleFile {
     gains: GainSection,
     #[serde(default)]
     step: Vec<StepSection>,
+    #[serde(default)]
+    exceptions: ExceptionSection,
+    #[serde(default)]
+    limit: Vec<LimitSection>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct ExceptionSection {
+    rule: Rule,
+    tolerance: f64,
+    condition_max: f64,
+}
+
+impl Default for ExceptionSection {
+    fn default() -> Self {
+        let p = Policy::default();
+        ExceptionSection {
+            rule: p.rule,
+            tolerance: p.tolerance,
+            condition_max: p.condition_max,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LimitSection {
+    name: String,
+    variable: String,
+    min: Option<f64>,
+    max: Option<f64>,
+    hysteresis: f64,
+    kp: Option<f64>,
+    kv: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -312,6 +355,10 @@ pub struct Role {
     pub motors: MotorModel,
     pub observer: ObserverModel,
     pub steps: Vec<Step>,
+    /// Performance limits, highest priority first; every one ranks above every task function.
+    pub limits: Vec<Limit>,
+    /// How a limit chooses the function it displaces.
+    pub policy: Policy,
 }
 
 impl Role {
@@ -432,6 +479,17 @@ impl Role {
             steps.push(build_step(s, &robot, g, origin)?);
         }
         steps.sort_by_key(|s| s.id);
+        let limits = build_limits(&file.limit, &robot, g, origin)?;
+        let ex = &file.exceptions;
+        positive("exceptions.tolerance", ex.tolerance)?;
+        if !(ex.condition_max.is_finite() && ex.condition_max >= 1.0) {
+            return Err(RoleError::Parameter {
+                origin: o(),
+                field: "exceptions.condition_max".into(),
+                value: ex.condition_max,
+                expected: "must be finite and >= 1",
+            });
+        }
         Ok(Role {
             name: file.name.unwrap_or_else(|| "unnamed".to_string()),
             origin: o(),
@@ -451,7 +509,18 @@ impl Role {
                 rfob_inertia_scale: ob.rfob_inertia_scale,
             },
             steps,
+            limits,
+            policy: Policy {
+                rule: ex.rule,
+                tolerance: ex.tolerance,
+                condition_max: ex.condition_max,
+            },
         })
+    }
+
+    /// The limit with this name.
+    pub fn limit(&self, name: &str) -> Option<(usize, &Limit)> {
+        self.limits.iter().enumerate().find(|(_, l)| l.name == name)
     }
 
     /// Number of motors M.
@@ -470,6 +539,108 @@ impl Role {
             )
         })
     }
+}
+
+fn build_limits(
+    sections: &[LimitSection],
+    robot: &Robot,
+    g: &GainSection,
+    origin: &str,
+) -> Result<Vec<Limit>, RoleError> {
+    let mut names = HashSet::new();
+    let mut out = Vec::with_capacity(sections.len());
+    if sections.len() > 64 {
+        return Err(RoleError::Limit {
+            origin: origin.into(),
+            limit: sections[64].name.clone(),
+            problem: "at most 64 limits (the plan marks the engaged ones in a 64-bit mask)".into(),
+        });
+    }
+    for l in sections {
+        let err = |problem: String| RoleError::Limit {
+            origin: origin.into(),
+            limit: l.name.clone(),
+            problem,
+        };
+        if l.name.is_empty()
+            || !l
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(err("a name is letters, digits, '_' or '-'".into()));
+        }
+        if !names.insert(l.name.as_str()) {
+            return Err(err("name used twice".into()));
+        }
+        let variable = LimitVariable::parse(&l.variable, robot.arms).map_err(err)?;
+        let finite = |key: &str, v: f64| {
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(err(format!("`{key}` = {v} must be finite")))
+            }
+        };
+        let bound = match (l.min, l.max, variable.is_speed()) {
+            (None, Some(v), true) if v.is_finite() && v > 0.0 => Bound::Magnitude(v),
+            (_, _, true) => {
+                return Err(err(
+                    "a speed limit takes `max` > 0 alone: it bounds |ω| on both sides".into(),
+                ));
+            }
+            (Some(x), None, false) => Bound::Lower(finite("min", x)?),
+            (None, Some(x), false) => Bound::Upper(finite("max", x)?),
+            (_, _, false) => {
+                return Err(err(
+                    "give exactly one of `min` and `max` (declare two limits to bound both sides)"
+                        .into(),
+                ));
+            }
+        };
+        if !(l.hysteresis.is_finite() && l.hysteresis > 0.0) {
+            return Err(err(format!(
+                "`hysteresis` = {} must be finite and > 0",
+                l.hysteresis
+            )));
+        }
+        if let Bound::Magnitude(v) = bound
+            && l.hysteresis >= v
+        {
+            return Err(err(format!(
+                "`hysteresis` = {} must be below the speed bound {v}",
+                l.hysteresis
+            )));
+        }
+        let kp = if variable.is_speed() {
+            if l.kp.is_some() {
+                return Err(err(
+                    "`kp` does not apply to a speed limit (its law is u = K_v (±v_max − ẋ))".into(),
+                ));
+            }
+            0.0
+        } else {
+            l.kp.unwrap_or(g.kp)
+        };
+        let kv = l.kv.unwrap_or(g.kv);
+        for (key, v) in [("kp", kp), ("kv", kv)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(err(format!("`{key}` = {v} must be finite and >= 0")));
+            }
+        }
+        if kv == 0.0 {
+            return Err(err("`kv` = 0 leaves the limit's law undamped".into()));
+        }
+        out.push(Limit {
+            name: l.name.clone(),
+            variable_text: l.variable.clone(),
+            variable,
+            bound,
+            hysteresis: l.hysteresis,
+            kp,
+            kv,
+        });
+    }
+    Ok(out)
 }
 
 fn build_step(

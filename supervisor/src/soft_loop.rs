@@ -1,8 +1,20 @@
-//! The supervisor's soft loop: the active step, its latched references, and the plan refreshed at the latest motor
-//! angles. The in-process runner and the supervisor daemon both drive this.
+//! The supervisor's soft loop: the active step, its latched references, the plan refreshed at the latest motor
+//! angles, and exception handling — performance limits watched every period, substituted in and released (paper
+//! §III-C, SPEC §5). The in-process runner and the supervisor daemon both drive this.
+//!
+//! A substitution or release is made on the plan in force with an O(M²) Sherman–Morrison update and published at
+//! once; the next period's full build (faer's SVD at the new linearisation point, with the substitutions in its
+//! request) re-syncs it, and first checks the update against a fresh pseudo-inverse at the same pose, recording the
+//! error and the exact rank and condition in the event.
 
-use crate::plan::{PlanBuildError, PlanBuilder, PlanRequest, References};
-use rt_core::abi::{MotorState, Plan};
+use crate::exceptions::{EventKind, ExceptionEvent, Refusal, coefficients, substitute};
+use crate::linalg::svd;
+use crate::plan::{
+    BuildProducts, PlanBuildError, PlanBuilder, PlanRequest, References, Substitution,
+    write_limit_row,
+};
+use nalgebra::DMatrix;
+use rt_core::abi::{Law, MotorState, Plan};
 use rt_core::kernel::linalg::mat_vec;
 
 /// Sets every GR row's force reference to its command at time `t`, its ramp having started at `since`.
@@ -27,6 +39,10 @@ pub struct SoftLoopStats {
     pub rank_min: u32,
     pub condition_min: f64,
     pub condition_max: f64,
+    /// Limit functions substituted in, substitutions refused, displaced functions released.
+    pub substitutions: u64,
+    pub refusals: u64,
+    pub releases: u64,
 }
 
 /// The soft loop of one supervisor.
@@ -40,6 +56,15 @@ pub struct SoftLoop<const M: usize> {
     next_version: u64,
     plan: Box<Plan<M>>,
     stats: SoftLoopStats,
+    /// Limit functions in the plan in force, in the order they engaged.
+    substitutions: Vec<Substitution>,
+    /// The last full build's task rows and the inverse of the plan in force.
+    products: Option<BuildProducts>,
+    /// Per limit: crossed, but refused; recorded once until the variable is back inside.
+    refused: Vec<bool>,
+    events: Vec<ExceptionEvent>,
+    /// Events whose Sherman–Morrison update the next refresh checks against a fresh SVD.
+    unverified: Vec<usize>,
 }
 
 impl<const M: usize> SoftLoop<M> {
@@ -78,8 +103,17 @@ impl<const M: usize> SoftLoop<M> {
                 rank_min: u32::MAX,
                 condition_min: f64::INFINITY,
                 condition_max: 0.0,
+                substitutions: 0,
+                refusals: 0,
+                releases: 0,
             },
+            substitutions: Vec::new(),
+            products: None,
+            refused: Vec::new(),
+            events: Vec::new(),
+            unverified: Vec::new(),
         };
+        s.refused = vec![false; s.builder.role().limits.len()];
         s.switch_step(step, state, &[0.0; M], t)?;
         Ok(s)
     }
@@ -99,6 +133,16 @@ impl<const M: usize> SoftLoop<M> {
 
     pub fn stats(&self) -> SoftLoopStats {
         self.stats
+    }
+
+    /// Every substitution, refusal and release so far, oldest first.
+    pub fn events(&self) -> &[ExceptionEvent] {
+        &self.events
+    }
+
+    /// The limit functions in the plan in force, in the order they engaged.
+    pub fn substitutions(&self) -> &[Substitution] {
+        &self.substitutions
     }
 
     /// Switches to `step` with bumpless transfer (SPEC §2): every position reference is the exact function
@@ -121,7 +165,7 @@ impl<const M: usize> SoftLoop<M> {
         let x_f = self.builder.function_coordinates(&s, &state.theta);
         let mut refs = References::latch(&s, &x_f, &[0.0; M]);
         let mut plan = Plan::<M>::boxed_zeroed();
-        self.build_into(step, state, &refs, &mut plan)?;
+        self.build_into(step, state, &refs, &[], &mut plan)?;
         let mut f_f = [0.0; M];
         mat_vec(&plan.force_map, tau_reac, &mut f_f);
         refs = References::latch(&s, &x_f, &f_f);
@@ -140,32 +184,415 @@ impl<const M: usize> SoftLoop<M> {
             })
             .collect();
         set_grasp_commands(&s, &since, t, &mut refs);
-        self.build_into(step, state, &refs, &mut plan)?;
+        let products = self.build_into(step, state, &refs, &[], &mut plan)?;
         self.step = step;
         self.references = refs;
         self.grasp_since = since;
         self.plan = plan;
+        self.products = Some(products);
+        // A limit in force stays in force across the switch: it is substituted into the new step's functions at
+        // once, by the same rule, before the plan is published.
+        let held = std::mem::take(&mut self.substitutions);
+        self.unverified.clear();
+        if !held.is_empty() {
+            let mut work = self.plan.clone();
+            let mut changed = false;
+            for sub in held {
+                changed |= self.engage(&mut work, state, t, sub.limit, sub.side);
+            }
+            if changed {
+                self.publish_update(work)?;
+            }
+        }
         Ok(())
     }
 
-    /// Rebuilds the plan at `state` (time `t`): new linearisation point, the GR command advanced along its ramp.
+    /// One soft-loop period at `state` (time `t`), `tau_reac` the RFOB's latest reaction torques:
+    /// - checks the last period's Sherman–Morrison updates against a fresh SVD;
+    /// - releases limits whose displaced function may return, and substitutes limits whose variable crossed its
+    ///   bound — each an O(M²) update of the plan in force, published as [`RefreshOutcome::Exception`];
+    /// - otherwise rebuilds the plan at the new linearisation point, the GR command advanced along its ramp.
+    ///
     /// On error the plan in force stays and the refusal is counted.
-    pub fn refresh(&mut self, state: &MotorState<M>, t: f64) -> Result<(), PlanBuildError> {
+    pub fn refresh(
+        &mut self,
+        state: &MotorState<M>,
+        tau_reac: &[f64; M],
+        t: f64,
+    ) -> Result<RefreshOutcome, PlanBuildError> {
         let s = self
             .builder
             .role()
             .step(self.step)
             .map_err(PlanBuildError::UnknownStep)?;
         set_grasp_commands(s, &self.grasp_since, t, &mut self.references);
-        let refs = self.references.clone();
-        let mut plan = std::mem::replace(&mut self.plan, Plan::<M>::boxed_zeroed());
-        let result = self.build_into(self.step, state, &refs, &mut plan);
-        if result.is_err() {
-            // a refused build leaves `plan` untouched: the plan in force stays
-            self.stats.plans_refused += 1;
+        self.verify_updates();
+        if self.handle_limits(state, tau_reac, t)? {
+            return Ok(RefreshOutcome::Exception);
         }
+        let refs = self.references.clone();
+        let subs = self.substitutions.clone();
+        let mut plan = std::mem::replace(&mut self.plan, Plan::<M>::boxed_zeroed());
+        let result = self.build_into(self.step, state, &refs, &subs, &mut plan);
         self.plan = plan;
-        result
+        match result {
+            Ok(products) => {
+                self.products = Some(products);
+                Ok(RefreshOutcome::Rebuilt)
+            }
+            Err(e) => {
+                // a refused build leaves `plan` untouched: the plan in force stays
+                self.stats.plans_refused += 1;
+                Err(e)
+            }
+        }
+    }
+
+    /// Compares the inverse the updates produced with faer's pseudo-inverse of the same T, and puts the exact rank
+    /// and condition into the events.
+    fn verify_updates(&mut self) {
+        if self.unverified.is_empty() {
+            return;
+        }
+        let Some(products) = self.products.as_ref() else {
+            return;
+        };
+        let t = DMatrix::from_fn(M, M, |i, j| self.plan.jacobian.get(i, j));
+        let dec = svd(&t);
+        let fresh = dec.pseudoinverse();
+        let scale = fresh.amax().max(f64::MIN_POSITIVE);
+        let error = (&fresh - &products.inverse).amax() / scale;
+        let rank = dec.rank(f64::EPSILON * M as f64 * dec.sigma_max());
+        let condition = dec.sigma_max() / dec.sigma_min();
+        for &k in &self.unverified {
+            let e = &mut self.events[k];
+            e.update_error = Some(error);
+            e.rank_after = rank;
+            e.cond_after = Some(condition);
+        }
+        if error > 1e-9 {
+            log::warn!(
+                "a Sherman–Morrison update is off by {error:.2e} (relative) against a fresh SVD; the rebuild this \
+                 period re-syncs it"
+            );
+        }
+        self.unverified.clear();
+    }
+
+    /// Releases, then engages, limits on the plan in force. Returns whether a new plan was made (and is in force).
+    fn handle_limits(
+        &mut self,
+        state: &MotorState<M>,
+        tau_reac: &[f64; M],
+        t: f64,
+    ) -> Result<bool, PlanBuildError> {
+        let limits = self.builder.role().limits.len();
+        if limits == 0 || self.products.is_none() {
+            return Ok(false);
+        }
+        let mut work = self.plan.clone();
+        let mut changed = false;
+        // releases first: a freed row is a candidate for a limit crossed in the same period
+        for k in (0..self.substitutions.len()).rev() {
+            changed |= self.try_release(&mut work, state, tau_reac, t, k);
+        }
+        for l in 0..limits {
+            if self.substitutions.iter().any(|s| s.limit == l) {
+                continue;
+            }
+            let role = self.builder.role();
+            let value = role.limits[l]
+                .variable
+                .value(&role.robot, &state.theta, &state.omega);
+            let Some(side) = role.limits[l].crossed(value) else {
+                self.refused[l] = false;
+                continue;
+            };
+            if self.refused[l] {
+                continue;
+            }
+            changed |= self.engage(&mut work, state, t, l, side);
+        }
+        if changed {
+            self.publish_update(work)?;
+        }
+        Ok(changed)
+    }
+
+    /// The current laws' u_f at `state` through `plan` (the kernel's formula, SPEC §2).
+    fn laws(plan: &Plan<M>, state: &MotorState<M>, tau_reac: &[f64; M]) -> [f64; M] {
+        let mut dtheta = [0.0; M];
+        for ((d, t), t0) in dtheta.iter_mut().zip(&state.theta).zip(&plan.theta0) {
+            *d = t - t0;
+        }
+        let (mut x, mut v, mut f) = ([0.0; M], [0.0; M], [0.0; M]);
+        mat_vec(&plan.jacobian, &dtheta, &mut x);
+        mat_vec(&plan.jacobian, &state.omega, &mut v);
+        mat_vec(&plan.force_map, tau_reac, &mut f);
+        let ft = &plan.functions;
+        let mut u = [0.0; M];
+        for i in 0..M {
+            let xi = plan.x_f0[i] + x[i];
+            u[i] = ft.u_bias[i] - ft.kp[i] * xi - ft.kv[i] * v[i] + ft.kf[i] * f[i];
+        }
+        u
+    }
+
+    /// Releases substitution `k` if its variable is back inside by half the hysteresis and the original function
+    /// would not drive it back toward the bound: side · t_PL · (T_orig⁻¹ u_orig) ≤ 0, with T_orig the plan's T with
+    /// the task row back and u_orig its laws, the returning function's reference latched at the current value
+    /// (RC), a spring keeping its rest position (SC).
+    fn try_release(
+        &mut self,
+        work: &mut Plan<M>,
+        state: &MotorState<M>,
+        tau_reac: &[f64; M],
+        t: f64,
+        k: usize,
+    ) -> bool {
+        let sub = self.substitutions[k];
+        let role = self.builder.role();
+        let limit = &role.limits[sub.limit];
+        let value = limit
+            .variable
+            .value(&role.robot, &state.theta, &state.omega);
+        if !limit.inside_for_release(value, sub.side) {
+            return false;
+        }
+        let Some(products) = self.products.as_mut() else {
+            return false;
+        };
+        let j = sub.row;
+        let Ok(step) = role.step(self.step) else {
+            return false;
+        };
+        let f = &step.functions[j];
+        let task_row: Vec<f64> = products.task_jacobian.row(j).iter().copied().collect();
+        let c = coefficients(&products.inverse, &task_row);
+        let threshold = role.policy.tolerance
+            * task_row.iter().map(|x| x * x).sum::<f64>().sqrt()
+            * products.inverse.column(j).norm();
+        if !crate::exceptions::at_least(c[j].abs(), threshold) {
+            return false; // the task row cannot come back at this pose without a singular T
+        }
+        let inverse = crate::exceptions::sherman_morrison(&products.inverse, j, &c);
+        // u_orig: the laws in force, with row j the task law at its release references
+        let mut u = Self::laws(work, state, tau_reac);
+        let x_now = self.builder.function_coordinates(step, &state.theta)[j];
+        let v_now: f64 = task_row.iter().zip(&state.omega).map(|(a, b)| a * b).sum();
+        let f_now: f64 = products
+            .task_force_map
+            .row(j)
+            .iter()
+            .zip(tau_reac)
+            .map(|(a, b)| a * b)
+            .sum();
+        let x_ref = if f.law == Law::RigidCoupling {
+            x_now
+        } else {
+            self.references.x_ref[j]
+        };
+        u[j] = f.kp * (x_ref - x_now)
+            + f.kv * (f.v_ref - v_now)
+            + f.kf * (f_now - self.references.f_ref[j]);
+        let t_pl: Vec<f64> = (0..M).map(|c| work.jacobian.get(j, c)).collect();
+        let terms: Vec<f64> = (0..M)
+            .map(|r| t_pl[r] * (0..M).map(|c| inverse[(r, c)] * u[c]).sum::<f64>())
+            .collect();
+        let accel: f64 = terms.iter().sum();
+        // Rounding: functions that cannot move the variable (the sum motors' VC against a difference motor) leave
+        // terms that cancel only to rounding; below that the original set does not drive it either way.
+        let rounding = 1e-9 * terms.iter().map(|x| x.abs()).sum::<f64>();
+        if sub.side * accel > rounding {
+            return false;
+        }
+        // restore row j: the task function's mode, position, force row and law
+        if f.law == Law::RigidCoupling {
+            self.references.x_ref[j] = x_now;
+        }
+        let x_f0 = self.builder.function_coordinates(step, &work.theta0)[j];
+        for (c, &v) in task_row.iter().enumerate() {
+            work.jacobian.set(j, c, v);
+            work.force_map.set(j, c, products.task_force_map[(j, c)]);
+        }
+        work.x_f0[j] = x_f0;
+        let ft = &mut work.functions;
+        ft.law[j] = f.law as u32;
+        ft.priority[j] = f.priority;
+        ft.a_ff[j] = 0.0;
+        ft.kp[j] = f.kp;
+        ft.kv[j] = f.kv;
+        ft.kf[j] = f.kf;
+        ft.x_ref[j] = self.references.x_ref[j];
+        ft.v_ref[j] = f.v_ref;
+        ft.f_ref[j] = self.references.f_ref[j];
+        products.inverse = inverse;
+        self.substitutions.remove(k);
+        self.stats.releases += 1;
+        let event = ExceptionEvent {
+            t,
+            tick: state.tick,
+            kind: EventKind::Released,
+            limit: limit.name.clone(),
+            variable: limit.variable_text.clone(),
+            value,
+            bound: limit.bound_on(sub.side),
+            displaced: Some(f.name.clone()),
+            rule: role.policy.rule,
+            coefficient: Some(c[j]),
+            rank_after: M,
+            cond_after: None,
+            update_error: None,
+            plan_version: 0,
+            reason: None,
+        };
+        self.push_event(event);
+        true
+    }
+
+    /// Substitutes limit `l` on `side` into `work` by the role's rule (or records the refusal). Returns whether
+    /// `work` changed.
+    fn engage(
+        &mut self,
+        work: &mut Plan<M>,
+        state: &MotorState<M>,
+        t: f64,
+        l: usize,
+        side: f64,
+    ) -> bool {
+        let role = self.builder.role();
+        let Ok(step) = role.step(self.step) else {
+            return false;
+        };
+        let Some(products) = self.products.as_mut() else {
+            return false;
+        };
+        let limit = &role.limits[l];
+        let robot = &role.robot;
+        let value = limit.variable.value(robot, &state.theta, &state.omega);
+        let t_pl = limit.variable.mode(robot, &work.theta0);
+        // task rows, lowest priority first; rows already held by limits are never candidates
+        let mut candidates: Vec<usize> = (0..M)
+            .filter(|&j| !self.substitutions.iter().any(|s| s.row == j))
+            .collect();
+        candidates.sort_by_key(|&j| std::cmp::Reverse(step.functions[j].priority));
+        let tm = DMatrix::from_fn(M, M, |i, j| work.jacobian.get(i, j));
+        let mut event = ExceptionEvent {
+            t,
+            tick: state.tick,
+            kind: EventKind::Substituted,
+            limit: limit.name.clone(),
+            variable: limit.variable_text.clone(),
+            value,
+            bound: limit.bound_on(side),
+            displaced: None,
+            rule: role.policy.rule,
+            coefficient: None,
+            rank_after: M,
+            cond_after: None,
+            update_error: None,
+            plan_version: 0,
+            reason: None,
+        };
+        match substitute(&role.policy, &tm, &products.inverse, &t_pl, &candidates) {
+            Ok((choice, inverse)) => {
+                let j = choice.row;
+                for (c, &v) in t_pl.iter().enumerate() {
+                    work.jacobian.set(j, c, v);
+                    work.force_map.set(j, c, 0.0);
+                }
+                work.x_f0[j] = limit.variable.position(robot, &work.theta0);
+                write_limit_row(limit, side, j, &mut work.functions);
+                products.inverse = inverse;
+                event.displaced = Some(step.functions[j].name.clone());
+                event.coefficient = Some(choice.coefficient);
+                event.cond_after = Some(choice.condition_bound);
+                self.substitutions.push(Substitution {
+                    row: j,
+                    limit: l,
+                    side,
+                });
+                self.stats.substitutions += 1;
+                self.push_event(event);
+                true
+            }
+            Err(refusal) => {
+                let row = match refusal {
+                    Refusal::Singular { row, .. }
+                    | Refusal::IllConditioned { row, .. }
+                    | Refusal::NoSafeRow { row, .. } => Some(row),
+                    _ => None,
+                };
+                event.kind = EventKind::Refused;
+                event.displaced = row.map(|j| step.functions[j].name.clone());
+                event.reason = Some(refusal.to_string());
+                log::warn!(
+                    "limit \"{}\" ({} = {value:.6}, bound {}) crossed, substitution refused: {refusal}",
+                    limit.name,
+                    limit.variable_text,
+                    limit.bound_on(side)
+                );
+                self.refused[l] = true;
+                self.stats.refusals += 1;
+                self.events.push(event);
+                false
+            }
+        }
+    }
+
+    fn push_event(&mut self, event: ExceptionEvent) {
+        log::info!(
+            "t = {:.4} s: limit \"{}\" {:?}, function {}",
+            event.t,
+            event.limit,
+            event.kind,
+            event.displaced.as_deref().unwrap_or("-")
+        );
+        self.unverified.push(self.events.len());
+        self.events.push(event);
+    }
+
+    /// Seals the updated plan — K = M_n T′⁻¹ from the inverse the updates produced, a new version, a certificate
+    /// of rank M (|c_j| passed its test, so det T′ ≠ 0) with ‖·‖_F bounds on the singular values — validates it and
+    /// puts it in force.
+    fn publish_update(&mut self, mut work: Box<Plan<M>>) -> Result<(), PlanBuildError> {
+        let Some(products) = self.products.as_ref() else {
+            return Ok(());
+        };
+        let inv = &products.inverse;
+        for i in 0..M {
+            for j in 0..M {
+                work.gain.set(i, j, work.motors.inertia[i] * inv[(i, j)]);
+            }
+        }
+        let t_norm = (0..M)
+            .flat_map(|i| (0..M).map(move |j| (i, j)))
+            .map(|(i, j)| work.jacobian.get(i, j).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let inv_norm = inv.norm();
+        work.certificate.rank = M as u32;
+        work.certificate.sigma_max = t_norm;
+        work.certificate.sigma_min = 1.0 / inv_norm;
+        work.certificate.condition = t_norm * inv_norm;
+        work.header.version = self.next_version;
+        work.header.substitutions = self.substitutions.len() as u32;
+        work.header.active_limits = self
+            .substitutions
+            .iter()
+            .fold(0, |m, s| m | 1u64 << s.limit);
+        work.seal();
+        work.validate().map_err(PlanBuildError::Invalid)?;
+        self.next_version += 1;
+        let version = work.header.version;
+        for &k in &self.unverified {
+            if self.events[k].plan_version == 0 {
+                self.events[k].plan_version = version;
+            }
+        }
+        self.plan = work;
+        self.stats.plans_built += 1;
+        Ok(())
     }
 
     fn build_into(
@@ -173,8 +600,9 @@ impl<const M: usize> SoftLoop<M> {
         step: u32,
         state: &MotorState<M>,
         refs: &References,
+        substitutions: &[Substitution],
         plan: &mut Plan<M>,
-    ) -> Result<(), PlanBuildError> {
+    ) -> Result<BuildProducts, PlanBuildError> {
         let req = PlanRequest {
             step,
             theta0: &state.theta,
@@ -182,8 +610,9 @@ impl<const M: usize> SoftLoop<M> {
             version: self.next_version,
             linearised_tick: state.tick,
             built_ns: 0,
+            substitutions,
         };
-        let report = self.builder.build(&req, plan)?;
+        let (report, products) = self.builder.build_with_products(&req, plan)?;
         // The soft loop publishes only what rt-core would accept: a defect in plan building stops here.
         plan.validate().map_err(PlanBuildError::Invalid)?;
         self.next_version += 1;
@@ -192,6 +621,15 @@ impl<const M: usize> SoftLoop<M> {
         st.rank_min = st.rank_min.min(report.rank as u32);
         st.condition_min = st.condition_min.min(report.condition);
         st.condition_max = st.condition_max.max(report.condition);
-        Ok(())
+        Ok(products)
     }
+}
+
+/// What a refresh did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RefreshOutcome {
+    /// A full build at the new linearisation point.
+    Rebuilt,
+    /// A substitution or release, by an O(M²) update of the plan in force.
+    Exception,
 }

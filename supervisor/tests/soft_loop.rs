@@ -30,7 +30,7 @@ fn grasp_command_ramps_and_continues_across_a_step_switch() {
     let mut s = soft(2);
     let state = nominal_state();
     assert_eq!(s.plan().functions.f_ref[0], 0.0); // d1 = GR starts its ramp at 0
-    s.refresh(&state, 0.1).unwrap();
+    s.refresh(&state, &[0.0; M], 0.1).unwrap();
     assert!(
         (s.plan().functions.f_ref[0] - 4.5).abs() < 1e-12,
         "half way along the 0.2 s ramp to 9 N"
@@ -41,7 +41,7 @@ fn grasp_command_ramps_and_continues_across_a_step_switch() {
         "the ramp goes on: {}",
         s.plan().functions.f_ref[0]
     );
-    s.refresh(&state, 1.0).unwrap();
+    s.refresh(&state, &[0.0; M], 1.0).unwrap();
     assert_eq!(s.plan().functions.f_ref[0], 9.0);
 }
 
@@ -71,7 +71,16 @@ fn spring_coupling_latches_the_force_it_feels_at_activation() {
 
 #[test]
 fn refused_plans_leave_the_plan_in_force() {
-    let mut s = soft(1);
+    // without its limits: the paper role's elbow limits would engage at this pose instead
+    let mut role = Role::paper();
+    role.limits.clear();
+    let mut s = SoftLoop::<M>::start(
+        PlanBuilder::new(role, 1e-4).unwrap(),
+        1,
+        &nominal_state(),
+        0.0,
+    )
+    .unwrap();
     let version = s.plan().header.version;
     let mut singular = nominal_state();
     for arm in 0..3 {
@@ -79,7 +88,7 @@ fn refused_plans_leave_the_plan_in_force() {
         singular.theta[6 * arm + 5] = 0.0;
     }
     assert!(matches!(
-        s.refresh(&singular, 0.5),
+        s.refresh(&singular, &[0.0; M], 0.5),
         Err(PlanBuildError::RankDeficient { .. })
     ));
     assert_eq!(s.plan().header.version, version);
@@ -91,6 +100,6 @@ fn refused_plans_leave_the_plan_in_force() {
         Err(PlanBuildError::UnknownStep(_))
     ));
     assert_eq!((s.step(), s.plan().header.version), (1, before));
-    s.refresh(&nominal_state(), 1.0).unwrap();
+    s.refresh(&nominal_state(), &[0.0; M], 1.0).unwrap();
     assert!(s.plan().header.version > before, "versions only increase");
 }

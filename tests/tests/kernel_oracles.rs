@@ -26,6 +26,7 @@ fn plan_at(
         version: 1,
         linearised_tick: 0,
         built_ns: 0,
+        substitutions: &[],
     };
     builder.build(&req, &mut plan).unwrap();
     open_loop(&mut plan, a_ff);

@@ -197,6 +197,7 @@ fn plan_building_refuses_singular_pose_and_bad_input() {
         version: 2,
         linearised_tick: 0,
         built_ns: 0,
+        substitutions: &[],
     };
     assert!(
         matches!(

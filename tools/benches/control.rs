@@ -68,6 +68,7 @@ fn plan_build<const M: usize>(bencher: Bencher) {
             version,
             linearised_tick: 0,
             built_ns: 0,
+            substitutions: &[],
         };
         builder.build(black_box(&req), &mut plan).unwrap()
     });

@@ -217,3 +217,160 @@ pub fn write_figures(
     written.push(path);
     Ok(written)
 }
+
+/// A limit as the limit figure draws it.
+pub struct LimitPlot {
+    pub name: String,
+    pub variable: String,
+    /// The unit the values are drawn in, and the factor from the variable's own unit to it.
+    pub unit: &'static str,
+    pub scale: f64,
+    /// The bound(s): one for a position limit, ±v for a speed limit.
+    pub bounds: Vec<f64>,
+}
+
+/// Writes `fig_limits.png`: per limit, its variable against its bound, the intervals its function was substituted
+/// in shaded, substitutions (orange), releases (green) and refusals (black) marked with the function displaced.
+pub fn write_limit_figure(
+    dir: &Path,
+    records: &[Record],
+    limits: &[LimitPlot],
+    events: &[supervisor::exceptions::ExceptionEvent],
+    boundaries: &[(f64, u32)],
+) -> Result<Option<PathBuf>, String> {
+    use supervisor::exceptions::EventKind;
+    let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    if limits.is_empty() || records.is_empty() {
+        return Ok(None);
+    }
+    let t_end = records.last().map_or(1.0, |r| r.t).max(1e-3);
+    let path = dir.join("fig_limits.png");
+    {
+        let height = 260 * limits.len() as u32 + 20;
+        let root = BitMapBackend::new(&path, (1400, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let panels = root.split_evenly((limits.len(), 1));
+        for (l, (area, lim)) in panels.iter().zip(limits).enumerate() {
+            let points: Vec<(f64, f64)> = records
+                .iter()
+                .filter_map(|r| r.limits.get(l).map(|v| (r.t, v * lim.scale)))
+                .collect();
+            let mut curves = vec![Curve {
+                label: lim.variable.clone(),
+                points,
+            }];
+            for &b in &lim.bounds {
+                curves.push(Curve {
+                    label: format!("bound {:.4}", b * lim.scale),
+                    points: vec![(0.0, b * lim.scale), (t_end, b * lim.scale)],
+                });
+            }
+            let (lo, hi) = range(&curves);
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    format!("Limit \"{}\": {}", lim.name, lim.variable),
+                    ("sans-serif", 18),
+                )
+                .margin(8)
+                .x_label_area_size(32)
+                .y_label_area_size(80)
+                .build_cartesian_2d(0f64..t_end, lo..hi)
+                .map_err(err)?;
+            chart
+                .configure_mesh()
+                .x_desc("time [s]")
+                .y_desc(lim.unit)
+                .label_style(("sans-serif", 13))
+                .axis_desc_style(("sans-serif", 14))
+                .light_line_style(WHITE.mix(0.0))
+                .draw()
+                .map_err(err)?;
+            // the intervals the limit function was in force
+            let mut start: Option<f64> = None;
+            let mut spans = Vec::new();
+            for r in records {
+                let on = r.active_limits & (1u64 << l) != 0;
+                match (on, start) {
+                    (true, None) => start = Some(r.t),
+                    (false, Some(s)) => {
+                        spans.push((s, r.t));
+                        start = None;
+                    }
+                    _ => {}
+                }
+            }
+            if let Some(s) = start {
+                spans.push((s, t_end));
+            }
+            chart
+                .draw_series(spans.iter().map(|&(a, b)| {
+                    Rectangle::new([(a, lo), (b, hi)], COLOURS[4].mix(0.15).filled())
+                }))
+                .map_err(err)?;
+            for &(t, step) in boundaries {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(t, lo), (t, hi)],
+                        BLACK.mix(0.25),
+                    )))
+                    .map_err(err)?;
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        format!("Step {step}"),
+                        (t + 0.004 * t_end, hi),
+                        ("sans-serif", 13),
+                    )))
+                    .map_err(err)?;
+            }
+            for (k, c) in curves.iter().enumerate() {
+                let colour = if k == 0 { COLOURS[0] } else { COLOURS[1] };
+                let width = if k == 0 { 2 } else { 1 };
+                chart
+                    .draw_series(LineSeries::new(
+                        c.points.iter().copied(),
+                        colour.stroke_width(width),
+                    ))
+                    .map_err(err)?
+                    .label(c.label.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                    });
+            }
+            for e in events.iter().filter(|e| e.limit == lim.name) {
+                let (colour, tag) = match e.kind {
+                    EventKind::Substituted => (COLOURS[4], "↓"),
+                    EventKind::Released => (COLOURS[2], "↑"),
+                    EventKind::Refused => (BLACK, "refused"),
+                };
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(e.t, lo), (e.t, hi)],
+                        colour.stroke_width(2),
+                    )))
+                    .map_err(err)?;
+                let text = format!("{tag} {}", e.displaced.as_deref().unwrap_or(""));
+                let y = match e.kind {
+                    EventKind::Substituted => lo + 0.85 * (hi - lo),
+                    _ => lo + 0.12 * (hi - lo),
+                };
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        text,
+                        (e.t + 0.004 * t_end, y),
+                        ("sans-serif", 13).into_font().color(&colour),
+                    )))
+                    .map_err(err)?;
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .label_font(("sans-serif", 13))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK.mix(0.5))
+                .draw()
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(Some(path))
+}

@@ -72,6 +72,10 @@ pub struct Record {
     pub omega: Vec<f64>,
     /// The plant's normal contact force per tip.
     pub normal: Vec<f64>,
+    /// Each role limit's variable, exact, from the state's angles and speeds.
+    pub limits: Vec<f64>,
+    /// Bit l set: limit l was substituted in the plan the cycle used.
+    pub active_limits: u64,
 }
 
 /// What a run produced.
@@ -86,6 +90,10 @@ pub struct RunOutput {
     pub records: Vec<Record>,
     pub ticks: u64,
     pub plans: SoftLoopStats,
+    /// Every substitution, refusal and release, oldest first.
+    pub exceptions: Vec<supervisor::exceptions::ExceptionEvent>,
+    /// Per engagement, ticks from the first state beyond the bound to the first cycle using the limit's plan.
+    pub limit_latency_ticks: Vec<u64>,
     /// Minimum |ω| over all motors after the first 0.2 s, at full rate.
     pub min_motor_speed: f64,
     pub wall_s: f64,
@@ -143,6 +151,7 @@ pub fn run<const M: usize>(
     let mut steps = scenario.steps.iter().peekable();
     let mut inserts = scenario.inserts.iter().peekable();
     let mut min_speed = f64::INFINITY;
+    let mut latency = crate::metrics::LimitLatency::new(soft.builder().role());
     let arms = robot.arms;
     for k in 0..ticks {
         let t = k as f64 * ts;
@@ -162,9 +171,10 @@ pub fn run<const M: usize>(
         if !switched && k > 0 && k % plan_ticks == 0 {
             // A refused plan (say, a singular pose) leaves the plan in force, as in the real-time supervisor; the
             // soft loop counts it and the summary reports it.
-            let _ = soft.refresh(&state, t);
+            let _ = soft.refresh(&state, &tel.tau_reac, t);
         }
         cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
+        latency.observe(k, &state.theta, &state.omega, tel.active_limits);
         if t >= 0.2 {
             min_speed = state.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
         }
@@ -183,6 +193,8 @@ pub fn run<const M: usize>(
         records,
         ticks,
         plans: soft.stats(),
+        exceptions: soft.events().to_vec(),
+        limit_latency_ticks: latency.latencies,
         min_motor_speed: min_speed,
         wall_s: started.elapsed().as_secs_f64(),
     })
@@ -256,5 +268,11 @@ pub fn make_record<const M: usize>(
         tau: tau.to_vec(),
         omega: omega.to_vec(),
         normal,
+        limits: role
+            .limits
+            .iter()
+            .map(|l| l.variable.value(robot, theta, omega))
+            .collect(),
+        active_limits: tel.active_limits,
     }
 }

@@ -53,6 +53,9 @@ pub struct Summary {
     pub scenario: String,
     pub steps: Vec<StepMetrics>,
     pub exceptions: Vec<serde_json::Value>,
+    /// From a limit crossed in the state stream to the first cycle that used the plan with it; `null` without
+    /// engagements.
+    pub exception_latency: Option<ExceptionLatency>,
     /// The real-time processes' own report (timing, misses, plans refused, what each was granted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub realtime: Option<serde_json::Value>,
@@ -224,7 +227,90 @@ pub fn summarise(
         plant: sources[1].to_string(),
         scenario: sources[2].to_string(),
         steps,
-        exceptions: Vec::new(),
+        exceptions: out
+            .exceptions
+            .iter()
+            .filter_map(|e| serde_json::to_value(e).ok())
+            .collect(),
+        exception_latency: exception_latency(
+            &out.limit_latency_ticks,
+            settings.rate_hz,
+            settings.plan_period_s,
+        ),
         realtime: out.realtime.clone(),
     }
+}
+
+/// Measures, per engagement, the time from the first state beyond a limit's bound to the first cycle that runs a
+/// plan with that limit substituted in (the issue's "limit crossed in the state stream → first rt-core cycle that
+/// uses the new plan"). Fed every tick in tick order: the state's angles and speeds and the mask of limits in the
+/// plan the cycle on that state used.
+#[derive(Debug, Clone)]
+pub struct LimitLatency {
+    robot: rt_core::model::Robot,
+    limits: Vec<supervisor::limit::Limit>,
+    pending: Vec<Option<u64>>,
+    /// Ticks from crossing to use, one per engagement.
+    pub latencies: Vec<u64>,
+}
+
+impl LimitLatency {
+    pub fn new(role: &Role) -> LimitLatency {
+        LimitLatency {
+            robot: role.robot.clone(),
+            limits: role.limits.clone(),
+            pending: vec![None; role.limits.len()],
+            latencies: Vec::new(),
+        }
+    }
+
+    /// Takes in tick `tick`: its state and the limits in force in the cycle on it.
+    pub fn observe(&mut self, tick: u64, theta: &[f64], omega: &[f64], active_limits: u64) {
+        for (l, limit) in self.limits.iter().enumerate() {
+            if active_limits & (1u64 << l) != 0 {
+                if let Some(k0) = self.pending[l].take() {
+                    self.latencies.push(tick.saturating_sub(k0));
+                }
+            } else if limit
+                .crossed(limit.variable.value(&self.robot, theta, omega))
+                .is_some()
+            {
+                self.pending[l].get_or_insert(tick);
+            } else {
+                // back inside before anything was done: too brief to act on
+                self.pending[l] = None;
+            }
+        }
+    }
+}
+
+/// The crossing-to-use latency over a run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ExceptionLatency {
+    pub engagements: usize,
+    pub p50_s: f64,
+    pub max_s: f64,
+    /// The worst, in soft-loop periods (the target is at most 2).
+    pub max_plan_periods: f64,
+}
+
+/// Summarises latencies measured in ticks at `rate_hz` against the soft-loop period.
+pub fn exception_latency(
+    ticks: &[u64],
+    rate_hz: f64,
+    plan_period_s: f64,
+) -> Option<ExceptionLatency> {
+    if ticks.is_empty() {
+        return None;
+    }
+    let mut v = ticks.to_vec();
+    v.sort_unstable();
+    let ts = 1.0 / rate_hz;
+    let max_s = *v.last().unwrap_or(&0) as f64 * ts;
+    Some(ExceptionLatency {
+        engagements: v.len(),
+        p50_s: v[v.len() / 2] as f64 * ts,
+        max_s,
+        max_plan_periods: max_s / plan_period_s,
+    })
 }

@@ -497,6 +497,7 @@ pub fn run(
     let mut compute: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
     let mut hal_publish: VecDeque<(u64, u64)> = VecDeque::new();
     let mut min_speed = f64::INFINITY;
+    let mut latency = crate::metrics::LimitLatency::new(role);
     let mut last_hal: Option<HalStatus<MOTORS>> = None;
     let mut last_tel_tick = 0u64;
     let mut last_progress = 0.0;
@@ -520,7 +521,7 @@ pub fn run(
                 {
                     min_speed = h.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
                 }
-                if h.tick % record_every == 0 && !settings.interactive {
+                if !settings.interactive {
                     pending.push_back(h);
                 }
             }
@@ -542,7 +543,7 @@ pub fn run(
             {
                 response.push(t.command_stamp_ns.saturating_sub(stamp));
             }
-            if t.tick % record_every == 0 && !settings.interactive {
+            if !settings.interactive {
                 tels.push_back(t);
             }
         }
@@ -550,12 +551,13 @@ pub fn run(
         while let (Some(h), Some(t)) = (pending.front(), tels.front()) {
             if h.tick < t.tick {
                 pending.pop_front();
-                report.ticks_without_telemetry += record_every;
+                report.ticks_without_telemetry += 1;
             } else if t.tick < h.tick {
                 tels.pop_front();
             } else {
                 let t_s = h.time_s;
-                if t_s < duration - 0.5 * ts && !settings.interactive {
+                latency.observe(h.tick, &h.theta, &h.omega, t.active_limits);
+                if t_s < duration - 0.5 * ts && h.tick % record_every == 0 {
                     let normal = h.normal[..role.robot.arms].to_vec();
                     records.push(make_record(
                         &builder,
@@ -643,9 +645,28 @@ pub fn run(
         rank_min: num("rank_min").unwrap_or(0.0) as u32,
         condition_min: num("condition_min").unwrap_or(f64::NAN),
         condition_max: num("condition_max").unwrap_or(f64::NAN),
+        substitutions: 0,
+        refusals: 0,
+        releases: 0,
     };
+    let plans = supervisor::soft_loop::SoftLoopStats {
+        substitutions: num("substitutions").unwrap_or(0.0) as u64,
+        refusals: num("refusals").unwrap_or(0.0) as u64,
+        releases: num("releases").unwrap_or(0.0) as u64,
+        ..plans
+    };
+    // the supervisor keeps its newest 64 events in its status; the counters above count them all
+    let exceptions = sup_status
+        .as_ref()
+        .and_then(|s| s["exceptions"]["events"].as_array().cloned())
+        .unwrap_or_default()
+        .into_iter()
+        .filter_map(|e| serde_json::from_value(e).ok())
+        .collect();
     let ticks = last_hal.map_or(0, |h| h.tick);
     Ok(RunOutput {
+        exceptions,
+        limit_latency_ticks: latency.latencies,
         mode: "realtime".into(),
         deadline_misses: report.deadline_misses,
         realtime: serde_json::to_value(&report).ok(),

@@ -5,10 +5,12 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 /// Writes `records` as CSV: time, step, plan version, then per function its position, RFOB force and the
-/// operator's force in that coordinate, then the normal force at each tip and every motor's speed and torque.
+/// operator's force in that coordinate, then the normal force at each tip and every motor's speed and torque, then
+/// the mask of limits in force and each limit's variable.
 pub fn write_csv(
     path: &Path,
     names: &[String],
+    limit_names: &[String],
     arms: usize,
     records: &[Record],
 ) -> std::io::Result<()> {
@@ -23,6 +25,10 @@ pub fn write_csv(
     let motors = records.first().map_or(0, |r| r.omega.len());
     for m in 0..motors {
         write!(w, ",omega_{m},tau_{m}")?;
+    }
+    write!(w, ",active_limits")?;
+    for n in limit_names {
+        write!(w, ",limit_{n}")?;
     }
     writeln!(w)?;
     for r in records {
@@ -40,6 +46,10 @@ pub fn write_csv(
         for (o, t) in r.omega.iter().zip(&r.tau) {
             write!(w, ",{o:.6e},{t:.6e}")?;
         }
+        write!(w, ",{}", r.active_limits)?;
+        for v in &r.limits {
+            write!(w, ",{v:.9e}")?;
+        }
         writeln!(w)?;
     }
     w.flush()
@@ -50,7 +60,9 @@ const FUNCTIONS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Functions","prop
 "position":{"type":"object","description":"function coordinates, exact kinematics [m, rad]"},
 "force":{"type":"object","description":"function forces from the RFOB [N, N·m]"},
 "operator":{"type":"object","description":"operator force in function coordinates [N, N·m]"},
-"acceleration":{"type":"object","description":"u_f from the laws"}}}"#;
+"acceleration":{"type":"object","description":"u_f from the laws"},
+"active_limits":{"type":"integer","description":"bit l: the role's limit l was substituted in"},
+"limits":{"type":"object","description":"each limit's variable, exact [rad, m, rad/s]"}}}"#;
 
 const MOTORS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Motors","properties":{
 "t":{"type":"number"},"omega":{"type":"array","items":{"type":"number"},"description":"motor speeds [rad/s]"},
@@ -59,7 +71,12 @@ const MOTORS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Motors","properties
 
 /// Writes `records` as MCAP with JSON messages on two topics, `/fbc/functions` (per function: position, RFOB force,
 /// operator force, acceleration, keyed by name) and `/fbc/motors` (speeds, torques, contact forces).
-pub fn write_mcap(path: &Path, names: &[String], records: &[Record]) -> Result<(), String> {
+pub fn write_mcap(
+    path: &Path,
+    names: &[String],
+    limit_names: &[String],
+    records: &[Record],
+) -> Result<(), String> {
     use serde_json::{Map, Value, json};
     let e = |e: mcap::McapError| format!("{}: {e}", path.display());
     let file = std::fs::File::create(path).map_err(|err| format!("{}: {err}", path.display()))?;
@@ -92,6 +109,8 @@ pub fn write_mcap(path: &Path, names: &[String], records: &[Record]) -> Result<(
             "t": r.t, "step": r.step, "plan_version": r.plan_version,
             "position": by_name(&r.x_f), "force": by_name(&r.f_f),
             "operator": by_name(&r.operator_f), "acceleration": by_name(&r.u_f),
+            "active_limits": r.active_limits,
+            "limits": Value::Object(limit_names.iter().zip(&r.limits).map(|(n, &x)| (n.clone(), json!(x))).collect()),
         });
         let motors = json!({ "t": r.t, "omega": r.omega, "tau": r.tau, "normal": r.normal });
         for (channel, msg) in [(fc, functions), (mc, motors)] {

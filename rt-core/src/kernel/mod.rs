@@ -97,6 +97,7 @@ pub fn cycle<const M: usize>(
     tel.tick = state.tick;
     tel.plan_version = plan.header.version;
     tel.step = plan.header.step as u64;
+    tel.active_limits = plan.header.active_limits;
     tel.state_stamp_ns = state.stamp_ns;
 
     if !obs.primed {

@@ -250,10 +250,11 @@ fn launch(cli: Cli) -> Result<(), String> {
         .map(|s| s.functions.iter().map(|f| f.name.clone()).collect())
         .unwrap_or_default();
     let csv = cli.out.join("telemetry.csv");
-    fbc_tools::recording::write_csv(&csv, &names, role.robot.arms, &out.records)
+    let limit_names: Vec<String> = role.limits.iter().map(|l| l.name.clone()).collect();
+    fbc_tools::recording::write_csv(&csv, &names, &limit_names, role.robot.arms, &out.records)
         .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
     let mcap = cli.out.join("telemetry.mcap");
-    fbc_tools::recording::write_mcap(&mcap, &names, &out.records)?;
+    fbc_tools::recording::write_mcap(&mcap, &names, &limit_names, &out.records)?;
     let figures = write_figures_for(&cli, &role, &scenario, &names, &out)?;
     let path = cli.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
@@ -286,6 +287,39 @@ fn launch(cli: Cli) -> Result<(), String> {
         );
     }
     println!("minimum motor speed {:.1} rad/s", out.min_motor_speed);
+    if !role.limits.is_empty() {
+        let st = &out.plans;
+        let mut line = format!(
+            "exceptions ({} rule): {} substitutions, {} releases, {} refused",
+            role.policy.rule.name(),
+            st.substitutions,
+            st.releases,
+            st.refusals
+        );
+        if let Some(l) = &summary.exception_latency {
+            line += &format!(
+                "; limit crossed → plan in use p50 {:.2} ms, max {:.2} ms ({:.2} soft-loop periods)",
+                l.p50_s * 1e3,
+                l.max_s * 1e3,
+                l.max_plan_periods
+            );
+        }
+        println!("{line}");
+        for e in &out.exceptions {
+            println!(
+                "  t = {:.4} s  {:<10} {:<14} {:<8} rank {} cond {}{}",
+                e.t,
+                format!("{:?}", e.kind).to_lowercase(),
+                e.limit,
+                e.displaced.as_deref().unwrap_or("-"),
+                e.rank_after,
+                e.cond_after.map_or("-".into(), |c| format!("{c:.3e}")),
+                e.reason
+                    .as_deref()
+                    .map_or(String::new(), |r| format!("  ({r})"))
+            );
+        }
+    }
     if let Some(rt) = &out.realtime {
         let f = |k: &str| rt[k].as_f64().unwrap_or(f64::NAN);
         println!(
@@ -324,6 +358,8 @@ fn launch(cli: Cli) -> Result<(), String> {
 }
 
 /// The figures' modes: the d modes, z modes and grasping function of the initial step, by their coordinates.
+use fbc_tools::figures::LimitPlot;
+
 fn write_figures_for(
     cli: &Cli,
     role: &Role,
@@ -363,7 +399,44 @@ fn write_figures_for(
             .chain(scenario.steps.iter().map(|s| (s.t, s.step)))
             .collect(),
     };
-    fbc_tools::figures::write_figures(&cli.out, &out.records, &spec)
+    let mut written = fbc_tools::figures::write_figures(&cli.out, &out.records, &spec)?;
+    let limits: Vec<LimitPlot> = role
+        .limits
+        .iter()
+        .map(|l| {
+            use supervisor::limit::{Bound, LimitVariable};
+            let (unit, scale) = match l.variable {
+                LimitVariable::Joint { .. } => ("joint angle [rad]", 1.0),
+                LimitVariable::Tip {
+                    axis: ArmAxis::Theta,
+                    ..
+                } => ("azimuth [rad]", 1.0),
+                LimitVariable::Tip { .. } => ("tip position [mm]", 1e3),
+                LimitVariable::MotorSpeed { .. } => ("motor speed [rad/s]", 1.0),
+            };
+            let bounds = match l.bound {
+                Bound::Upper(x) | Bound::Lower(x) => vec![x],
+                Bound::Magnitude(v) => vec![v, -v],
+            };
+            LimitPlot {
+                name: l.name.clone(),
+                variable: l.variable_text.clone(),
+                unit,
+                scale,
+                bounds,
+            }
+        })
+        .collect();
+    if let Some(p) = fbc_tools::figures::write_limit_figure(
+        &cli.out,
+        &out.records,
+        &limits,
+        &out.exceptions,
+        &spec.boundaries,
+    )? {
+        written.push(p);
+    }
+    Ok(written)
 }
 
 fn plant_origin(cli: &Cli) -> String {

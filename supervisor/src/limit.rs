@@ -1,0 +1,268 @@
+//! Performance limits (paper §III-C, eqs. 10–13): the variables a role may bound, their values at a motor state,
+//! and their function modes t_PL, the row that replaces a task function's row of fT_r when the limit is hit.
+//!
+//! - `q(X,k)`: joint k of arm X, i.e. its virtual difference motor θ_2k − θ_2k+1 divided by 2·n_gear: t_PL is
+//!   row 3 + k of the arm's vT_r block, scaled by 1/(2 n_gear) (eq. 12, the elbow limit that keeps an arm off its
+//!   stretched singularity). Scaling a row changes neither which substitution keeps the rank nor the law's poles.
+//! - `d(X)`, `th(X)`, `z(X)`: a tip coordinate: t_PL is that row of aT_r = aT_v vT_r at θ (eq. 13).
+//! - `omega(X,n)`: the speed of real motor n ∈ 1…6 of arm X (motors 2k+1 and 2k+2 drive joint k): t_PL = e_k
+//!   (eq. 11).
+
+use rt_core::model::{ArmAxis, ArmName, Robot, arm_coordinate_index, arm_to_motor_transform};
+
+/// What a limit bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LimitVariable {
+    /// Joint angle q_k of an arm [rad] (eq. 12).
+    Joint { arm: usize, joint: usize },
+    /// A tip coordinate of an arm: d [m], θ [rad] or z [m] (eq. 13).
+    Tip { arm: usize, axis: ArmAxis },
+    /// Speed of one real motor [rad/s] (eq. 11).
+    MotorSpeed { motor: usize },
+}
+
+impl LimitVariable {
+    /// Parses `q(X,k)`, `d(X)`, `th(X)`, `z(X)` or `omega(X,n)` for a robot of `arms` arms.
+    pub fn parse(text: &str, arms: usize) -> Result<LimitVariable, String> {
+        let s: String = text.chars().filter(|c| !c.is_whitespace()).collect();
+        let (name, args) = s
+            .strip_suffix(')')
+            .and_then(|r| r.split_once('('))
+            .ok_or_else(|| format!("\"{text}\": write q(X,k), d(X), th(X), z(X) or omega(X,n)"))?;
+        let mut parts = args.split(',');
+        let arm_name = parts.next().unwrap_or("");
+        let arm = match ArmName::parse(arm_name) {
+            Some(i) if i < arms => i,
+            _ => {
+                return Err(format!(
+                    "\"{text}\": no arm \"{arm_name}\" (this robot's arms are A to {})",
+                    ArmName(arms.saturating_sub(1))
+                ));
+            }
+        };
+        let index = parts.next();
+        if parts.next().is_some() {
+            return Err(format!("\"{text}\": too many arguments"));
+        }
+        let numbered =
+            |range: std::ops::RangeInclusive<usize>, what: &str| -> Result<usize, String> {
+                let found = index.unwrap_or("");
+                match found.parse::<usize>() {
+                    Ok(n) if range.contains(&n) => Ok(n - 1),
+                    _ => Err(format!(
+                        "\"{text}\": {what} \"{found}\" must be {} to {}",
+                        range.start(),
+                        range.end()
+                    )),
+                }
+            };
+        let tip = |axis| {
+            if index.is_some() {
+                Err(format!("\"{text}\": a tip coordinate takes only an arm"))
+            } else {
+                Ok(LimitVariable::Tip { arm, axis })
+            }
+        };
+        match name {
+            "q" => Ok(LimitVariable::Joint {
+                arm,
+                joint: numbered(1..=3, "joint")?,
+            }),
+            "omega" => Ok(LimitVariable::MotorSpeed {
+                motor: 6 * arm + numbered(1..=6, "motor")?,
+            }),
+            "d" => tip(ArmAxis::D),
+            "th" => tip(ArmAxis::Theta),
+            "z" => tip(ArmAxis::Z),
+            _ => Err(format!(
+                "\"{text}\": unknown variable \"{name}\": use q(X,k), d(X), th(X), z(X) or omega(X,n)"
+            )),
+        }
+    }
+
+    /// Whether the variable is a speed (velocity-limit law) rather than a position (position-limit law).
+    pub fn is_speed(&self) -> bool {
+        matches!(self, LimitVariable::MotorSpeed { .. })
+    }
+
+    /// The variable's value at motor angles `theta` and speeds `omega`, with exact kinematics.
+    pub fn value(&self, robot: &Robot, theta: &[f64], omega: &[f64]) -> f64 {
+        match *self {
+            LimitVariable::Joint { arm, joint } => robot.joint_angles(theta, arm)[joint],
+            LimitVariable::Tip { arm, axis } => {
+                let tip = robot.arm(arm).tip(robot.joint_angles(theta, arm));
+                match axis {
+                    ArmAxis::D => tip.d,
+                    ArmAxis::Theta => tip.theta,
+                    _ => tip.z,
+                }
+            }
+            LimitVariable::MotorSpeed { motor } => omega[motor],
+        }
+    }
+
+    /// The position coordinate whose row is t_PL, at `theta`: for a speed limit, the motor's angle (its law has no
+    /// position term, but the kernel evaluates x_f0 + t_PL (θ − θ0) on every row).
+    pub fn position(&self, robot: &Robot, theta: &[f64]) -> f64 {
+        match *self {
+            LimitVariable::MotorSpeed { motor } => theta[motor],
+            _ => self.value(robot, theta, theta),
+        }
+    }
+
+    /// The function mode t_PL over the M real motors at `theta` (eqs. 11–13).
+    pub fn mode(&self, robot: &Robot, theta: &[f64]) -> Vec<f64> {
+        let mut row = vec![0.0; robot.motors()];
+        match *self {
+            LimitVariable::Joint { arm, joint } => {
+                let g = 1.0 / (2.0 * robot.gear_ratio);
+                row[6 * arm + 2 * joint] = g;
+                row[6 * arm + 2 * joint + 1] = -g;
+            }
+            LimitVariable::Tip { arm, axis } => {
+                // aT_r is block-diagonal: only this arm's six motors move its tip
+                let block = &arm_to_motor_transform(robot, theta)[arm];
+                let r = arm_coordinate_index(0, axis);
+                for c in 0..6 {
+                    row[6 * arm + c] = block[(r, c)];
+                }
+            }
+            LimitVariable::MotorSpeed { motor } => row[motor] = 1.0,
+        }
+        row
+    }
+}
+
+/// Which side a limit bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Bound {
+    /// value ≤ max.
+    Upper(f64),
+    /// value ≥ min.
+    Lower(f64),
+    /// |value| ≤ max (speed limits: u = K_v (±v_max − ẋ)).
+    Magnitude(f64),
+}
+
+/// A performance limit of the role: a named bound on one variable, with its hysteresis and gains.
+///
+/// Engaged when the variable crosses the bound; its law then holds the variable `hysteresis` inside the bound
+/// (u = K_p (x_hold − x) − K_v ẋ, or u = K_v (±v_hold − ẋ)); released once the variable is at least half the
+/// hysteresis inside and the original functions would not drive it back (SPEC §5, "Practical"). Engaging at the
+/// bound, holding a full margin inside it and releasing half-way leaves a dead band of h/2 against chatter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limit {
+    /// Unique among the limits; events and plots use it.
+    pub name: String,
+    /// The variable as written.
+    pub variable_text: String,
+    pub variable: LimitVariable,
+    pub bound: Bound,
+    /// Margin h > 0, in the variable's unit.
+    pub hysteresis: f64,
+    pub kp: f64,
+    pub kv: f64,
+}
+
+impl Limit {
+    /// The side of the bound `value` is beyond (+1 above an upper bound or a positive speed, −1 below a lower bound
+    /// or a negative speed), or `None` while it is inside.
+    pub fn crossed(&self, value: f64) -> Option<f64> {
+        match self.bound {
+            Bound::Upper(x) => (value > x).then_some(1.0),
+            Bound::Lower(x) => (value < x).then_some(-1.0),
+            Bound::Magnitude(v) => (value.abs() > v).then_some(value.signum()),
+        }
+    }
+
+    /// The bound on `side`.
+    pub fn bound_on(&self, side: f64) -> f64 {
+        match self.bound {
+            Bound::Upper(x) | Bound::Lower(x) => x,
+            Bound::Magnitude(v) => side * v,
+        }
+    }
+
+    /// Where the law holds the variable while engaged on `side`: a full hysteresis inside the bound.
+    pub fn hold(&self, side: f64) -> f64 {
+        self.bound_on(side) - side * self.hysteresis
+    }
+
+    /// Whether `value` is back inside by at least half the hysteresis (the first release condition).
+    pub fn inside_for_release(&self, value: f64, side: f64) -> bool {
+        side * (self.bound_on(side) - value) >= 0.5 * self.hysteresis
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_and_refuses() {
+        assert_eq!(
+            LimitVariable::parse("q(B, 3)", 3),
+            Ok(LimitVariable::Joint { arm: 1, joint: 2 })
+        );
+        assert_eq!(
+            LimitVariable::parse("omega(A,1)", 3),
+            Ok(LimitVariable::MotorSpeed { motor: 0 })
+        );
+        assert_eq!(
+            LimitVariable::parse("omega(C,6)", 3),
+            Ok(LimitVariable::MotorSpeed { motor: 17 })
+        );
+        assert_eq!(
+            LimitVariable::parse("z(A)", 3),
+            Ok(LimitVariable::Tip {
+                arm: 0,
+                axis: ArmAxis::Z
+            })
+        );
+        for (text, needle) in [
+            ("q(D,3)", "no arm \"D\""),
+            ("q(A,4)", "joint \"4\" must be 1 to 3"),
+            ("omega(A,7)", "motor \"7\" must be 1 to 6"),
+            ("z(A,1)", "takes only an arm"),
+            ("x(A)", "unknown variable"),
+            ("q A 3", "write q(X,k)"),
+        ] {
+            let e = LimitVariable::parse(text, 3).unwrap_err();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn tip_mode_is_the_derivative_of_the_value() {
+        let robot = Robot::paper(3);
+        let mut theta = robot.nominal_motor_angles();
+        theta[2] += 3.0;
+        theta[4] -= 5.0;
+        for v in [
+            LimitVariable::Tip {
+                arm: 0,
+                axis: ArmAxis::D,
+            },
+            LimitVariable::Tip {
+                arm: 0,
+                axis: ArmAxis::Z,
+            },
+            LimitVariable::Joint { arm: 0, joint: 2 },
+        ] {
+            let row = v.mode(&robot, &theta);
+            for k in 0..18 {
+                let h = 1e-4;
+                let mut p = theta.clone();
+                p[k] += h;
+                let mut n = theta.clone();
+                n[k] -= h;
+                let fd = (v.position(&robot, &p) - v.position(&robot, &n)) / (2.0 * h);
+                assert!(
+                    (fd - row[k]).abs() < 1e-8,
+                    "{v:?} motor {k}: {fd} vs {}",
+                    row[k]
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,309 @@
+//! Exception handling end to end (SPEC §5, §6.9), in-process with the real plant, kernel and supervisor: the shipped
+//! limits scenario, the paper's rule against the rank-safe rule in the soft loop, release restoring the function set.
+
+use fbc_tests::M;
+use fbc_tools::in_process::{Record, RunOutput, RunSettings, run};
+use fbc_tools::scenario::Scenario;
+use hal_sim::params::PlantParams;
+use rt_core::abi::{Law, MotorState};
+use std::sync::OnceLock;
+use supervisor::exceptions::{EventKind, ExceptionEvent};
+use supervisor::plan::PlanBuilder;
+use supervisor::role::{PAPER_ROLE_TOML, Role};
+use supervisor::soft_loop::{RefreshOutcome, SoftLoop};
+
+const LIMITS_SCENARIO: &str = include_str!("../../scenarios/limits.toml");
+
+fn limits_run() -> &'static RunOutput {
+    static RUN: OnceLock<RunOutput> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let scenario = Scenario::from_toml(LIMITS_SCENARIO, "scenarios/limits.toml").unwrap();
+        run::<M>(
+            Role::paper(),
+            PlantParams::paper(),
+            &scenario,
+            &RunSettings::default(),
+            scenario.duration,
+            |_| {},
+        )
+        .unwrap()
+    })
+}
+
+fn events<'a>(out: &'a RunOutput, limit: &str) -> Vec<&'a ExceptionEvent> {
+    out.exceptions.iter().filter(|e| e.limit == limit).collect()
+}
+
+fn limit_index(name: &str) -> usize {
+    Role::paper().limit(name).unwrap().0
+}
+
+fn values<'a>(out: &'a RunOutput, limit: &str, t0: f64, t1: f64) -> Vec<(f64, &'a Record)> {
+    let l = limit_index(limit);
+    out.records
+        .iter()
+        .filter(|r| r.t >= t0 && r.t < t1)
+        .map(|r| (r.limits[l], r))
+        .collect()
+}
+
+/// §6.9: closing the grasp in Step 1 with no object stops every elbow at its limit (small overshoot), rank 18
+/// throughout, and the rank-safe rule displaces dA − dC, dA − dB and the grasping mode, in that order.
+#[test]
+fn closing_the_grasp_without_an_object_stops_the_elbows_at_their_limit() {
+    let out = limits_run();
+    assert_eq!(out.plans.rank_min, 18, "rank 18 in every plan");
+    assert_eq!(out.plans.refusals, 0);
+    let displaced: Vec<_> = ["elbow-A", "elbow-B", "elbow-C"]
+        .iter()
+        .map(|l| {
+            let e = events(out, l);
+            assert_eq!(e.len(), 2, "{l}: one substitution and one release: {e:?}");
+            assert_eq!(e[0].kind, EventKind::Substituted);
+            assert_eq!(e[1].kind, EventKind::Released);
+            assert_eq!(e[0].rank_after, 18);
+            assert!(e[0].update_error.unwrap() < 1e-9, "{:?}", e[0].update_error);
+            assert!(e[0].t > 1.2 && e[0].t < 3.0, "during the push: {}", e[0].t);
+            e[0].displaced.clone().unwrap()
+        })
+        .collect();
+    assert_eq!(displaced, ["d3", "d2", "d1"]);
+    for l in ["elbow-A", "elbow-B", "elbow-C"] {
+        let q = values(out, l, 1.0, 3.3);
+        let peak = q.iter().map(|v| v.0).fold(f64::NEG_INFINITY, f64::max);
+        // bound −0.6 rad: the overshoot is the limit law braking the joint from the speed it crossed at
+        assert!(peak > -0.6 && peak < -0.6 + 0.02, "{l}: peak q3 {peak}");
+        // while engaged, the law holds the joint a hysteresis (0.02) inside the bound
+        let e = events(out, l);
+        let held: Vec<f64> = q
+            .iter()
+            .filter(|(_, r)| r.t > e[0].t + 0.3 && r.t < e[1].t)
+            .map(|v| v.0)
+            .collect();
+        assert!(!held.is_empty());
+        for v in held {
+            assert!((v - (-0.62)).abs() < 0.004, "{l}: held at {v}");
+        }
+    }
+}
+
+/// A short sharp push speeds motor A5 past its 165 rad/s limit: its speed limit displaces its own sum motor's VC
+/// (s3, c = 1/2, SPEC §5 case (d)) and holds the motor at the limit; then the VC returns.
+#[test]
+fn a_speed_limit_on_one_motor_engages_and_holds_its_speed() {
+    let out = limits_run();
+    let e = events(out, "speed-A5");
+    assert_eq!(e.len(), 2, "{e:?}");
+    assert_eq!(e[0].kind, EventKind::Substituted);
+    assert_eq!(e[0].displaced.as_deref(), Some("s3"));
+    assert!((e[0].coefficient.unwrap() - 0.5).abs() < 1e-9);
+    assert_eq!(e[1].kind, EventKind::Released);
+    let w = values(out, "speed-A5", 3.3, 4.0);
+    let peak = w.iter().map(|v| v.0).fold(0.0f64, f64::max);
+    assert!(peak > 165.0 && peak < 168.0, "peak {peak}");
+    // held between the hold (160) and the bound once the law has taken over
+    let held: Vec<f64> = w
+        .iter()
+        .filter(|(_, r)| r.t > e[0].t + 0.02 && r.t < e[1].t)
+        .map(|v| v.0)
+        .collect();
+    assert!(held.len() >= 20, "{} samples", held.len());
+    for v in &held {
+        assert!((155.0..=165.0).contains(v), "held at {v}");
+    }
+    // and without the speed limit the same push drives the motor far past it
+    let mut role = Role::paper();
+    role.limits.retain(|l| l.name != "speed-A5");
+    let scenario = Scenario::from_toml(LIMITS_SCENARIO, "limits").unwrap();
+    let free = run::<M>(
+        role,
+        PlantParams::paper(),
+        &scenario,
+        &RunSettings::default(),
+        4.0,
+        |_| {},
+    )
+    .unwrap();
+    let free_peak = free
+        .records
+        .iter()
+        .filter(|r| r.t > 3.3)
+        .map(|r| r.omega[4])
+        .fold(0.0f64, f64::max);
+    assert!(free_peak > 175.0, "without the limit: {free_peak}");
+}
+
+/// A push up on A's tip in Step 4 (the up-down mode spring-coupled) reaches the tip-height limit: it displaces
+/// the up-down mode z1 (SPEC §5 case (b): c = 1/3) and holds the tip, until the push ends.
+#[test]
+fn a_tip_height_limit_holds_the_tip_and_releases_after_the_push() {
+    let out = limits_run();
+    let e = events(out, "tip-A-height");
+    assert_eq!(e.len(), 2, "{e:?}");
+    assert_eq!(e[0].displaced.as_deref(), Some("z1"));
+    assert!((e[0].coefficient.unwrap() - 1.0 / 3.0).abs() < 1e-9);
+    assert!(
+        e[1].t > 6.8,
+        "released after the push ends (6.8 s): {}",
+        e[1].t
+    );
+    let z = values(out, "tip-A-height", 5.2, 8.0);
+    let peak = z.iter().map(|v| v.0).fold(f64::NEG_INFINITY, f64::max);
+    assert!(peak < 0.12 + 0.0005, "peak {peak}");
+    // every limit was released by the end: the plan runs the original functions again
+    assert_eq!(out.records.last().unwrap().active_limits, 0);
+}
+
+/// The latency target of the issue, in-process: a crossing is acted on at the next soft-loop period.
+#[test]
+fn a_crossing_is_acted_on_within_one_soft_loop_period_in_process() {
+    let out = limits_run();
+    assert_eq!(
+        out.limit_latency_ticks.len(),
+        5,
+        "{:?}",
+        out.limit_latency_ticks
+    );
+    for &k in &out.limit_latency_ticks {
+        assert!(k <= 10, "{k} ticks");
+    }
+}
+
+fn state_with_elbow(q3: f64) -> MotorState<M> {
+    let role = Role::paper();
+    let mut s = MotorState::<M>::zeroed();
+    s.theta.copy_from_slice(&role.robot.nominal_motor_angles());
+    // q = (θ1 − θ2)/(2N): arm A's joint 3, and joint 2 at −q3/2, which keeps the tip at the base height (the
+    // symmetric pose z = h0 of SPEC §5 case (a)) so that no other limit is involved
+    for (k, q) in [(1, -0.5 * q3), (2, q3)] {
+        let half = role.robot.gear_ratio * q;
+        s.theta[2 * k] = half;
+        s.theta[2 * k + 1] = -half;
+    }
+    s.tick = 100;
+    s
+}
+
+fn role_with_rule(rule: &str) -> Role {
+    let text = PAPER_ROLE_TOML.replace("rule = \"rank-safe\"", &format!("rule = \"{rule}\""));
+    Role::from_toml(&text, "test").unwrap()
+}
+
+/// The paper's rule in the soft loop, at the symmetric pose (the paper's flagship case): it would displace z1,
+/// which leaves fT_r with rank 17. fbc refuses that substitution and publishes nothing; the rank-safe rule
+/// displaces d3 and keeps rank 18.
+#[test]
+fn paper_rule_substitution_is_refused_and_never_published() {
+    let start = state_with_elbow(-0.902_053_623_592_524_7);
+    let mut s = SoftLoop::<M>::start(
+        PlanBuilder::new(role_with_rule("paper"), 1e-4).unwrap(),
+        1,
+        &start,
+        0.0,
+    )
+    .unwrap();
+    let version = s.plan().header.version;
+    // joint 3 of arm A past its bound, everything else at the symmetric pose
+    let crossed = state_with_elbow(-0.59);
+    let outcome = s.refresh(&crossed, &[0.0; M], 0.01).unwrap();
+    let e = s.events().last().expect("an event").clone();
+    assert_eq!(e.kind, EventKind::Refused, "{e:?}");
+    assert_eq!(e.displaced.as_deref(), Some("z1"), "the paper's pick");
+    assert!(e.reason.unwrap().contains("singular"));
+    assert_eq!(outcome, RefreshOutcome::Rebuilt, "no substitution plan");
+    assert_eq!(s.plan().header.active_limits, 0);
+    assert!(s.plan().header.version > version);
+    assert_eq!(s.stats().refusals, 1);
+    // recorded once, not every period
+    s.refresh(&crossed, &[0.0; M], 0.011).unwrap();
+    assert_eq!(s.stats().refusals, 1);
+
+    let mut s = SoftLoop::<M>::start(
+        PlanBuilder::new(role_with_rule("rank-safe"), 1e-4).unwrap(),
+        1,
+        &start,
+        0.0,
+    )
+    .unwrap();
+    assert_eq!(
+        s.refresh(&crossed, &[0.0; M], 0.01).unwrap(),
+        RefreshOutcome::Exception
+    );
+    let e = s.events().last().unwrap().clone();
+    assert_eq!(
+        (e.kind, e.displaced.as_deref()),
+        (EventKind::Substituted, Some("d3"))
+    );
+    s.plan().validate().unwrap();
+    assert_eq!(s.plan().certificate.rank, 18);
+    assert_eq!(s.plan().functions.law[2], Law::PositionLimit as u32);
+    // the next period's full SVD verifies the update and stays substituted
+    s.refresh(&crossed, &[0.0; M], 0.011).unwrap();
+    let e = s.events().last().unwrap();
+    assert_eq!(e.rank_after, 18);
+    assert!(e.update_error.unwrap() < 1e-9);
+    assert_eq!(s.plan().header.active_limits, 1 << 0);
+}
+
+/// Release restores the original function set, the returning RC function latched at its current value, and a
+/// step switch while a limit is in force keeps the limit in force.
+#[test]
+fn release_restores_the_original_function_set() {
+    let start = state_with_elbow(-0.902_053_623_592_524_7);
+    let role = Role::paper();
+    let mut s = SoftLoop::<M>::start(
+        PlanBuilder::new(role.clone(), 1e-4).unwrap(),
+        1,
+        &start,
+        0.0,
+    )
+    .unwrap();
+    let original: Vec<u32> = s.plan().functions.law.to_vec();
+    s.refresh(&state_with_elbow(-0.59), &[0.0; M], 0.01)
+        .unwrap();
+    assert_eq!(s.substitutions().len(), 1);
+    // a step switch while engaged: the limit is substituted into the new step's functions at once
+    s.switch_step(2, &state_with_elbow(-0.59), &[0.0; M], 0.012)
+        .unwrap();
+    assert_eq!(s.substitutions().len(), 1);
+    assert_eq!(s.plan().header.active_limits, 1);
+    s.plan().validate().unwrap();
+    // (switching back here would latch every reference at this pose, and the springs would then hold the arm
+    // against the bound: the release test would rightly refuse to let go. Start over instead.)
+    let mut s = SoftLoop::<M>::start(
+        PlanBuilder::new(role.clone(), 1e-4).unwrap(),
+        1,
+        &start,
+        0.0,
+    )
+    .unwrap();
+    s.refresh(&state_with_elbow(-0.59), &[0.0; M], 0.01)
+        .unwrap();
+    assert_eq!(s.substitutions().len(), 1);
+    // inside by half the hysteresis only: not yet
+    let edge = state_with_elbow(-0.605);
+    s.refresh(&edge, &[0.0; M], 0.02).unwrap();
+    assert_eq!(s.substitutions().len(), 1, "inside by less than h/2");
+    // back inside, at rest: nothing drives it toward the bound, the function returns
+    let inside = state_with_elbow(-0.63);
+    assert_eq!(
+        s.refresh(&inside, &[0.0; M], 0.03).unwrap(),
+        RefreshOutcome::Exception
+    );
+    assert!(s.substitutions().is_empty());
+    let last = s.events().last().unwrap();
+    assert_eq!(
+        (last.kind, last.displaced.as_deref()),
+        (EventKind::Released, Some("d3"))
+    );
+    assert_eq!(s.plan().functions.law.to_vec(), original);
+    assert_eq!(s.plan().header.active_limits, 0);
+    s.plan().validate().unwrap();
+    // bumpless: d3's reference is where d3 is now
+    let step = role.step(1).unwrap();
+    let x = s.builder().function_coordinates(step, &inside.theta);
+    assert!((s.plan().functions.x_ref[2] - x[2]).abs() < 1e-12);
+    // and a full rebuild agrees
+    s.refresh(&inside, &[0.0; M], 0.031).unwrap();
+    assert_eq!(s.plan().functions.law.to_vec(), original);
+}
