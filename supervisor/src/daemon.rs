@@ -144,14 +144,26 @@ impl<const M: usize> Daemon<M> {
         let functions = step
             .and_then(|id| role.step(id).ok())
             .map(|s| {
+                let subs = self.soft.as_ref().map(|s| s.substitutions()).unwrap_or(&[]);
                 s.functions
                     .iter()
-                    .map(|f| {
+                    .enumerate()
+                    .map(|(i, f)| {
+                        let by = subs.iter().find(|sub| sub.row == i).map(|sub| {
+                            let l = &role.limits[sub.limit];
+                            json!({
+                                "limit": l.name,
+                                "variable": l.variable_text,
+                                "bound": l.bound_on(sub.side),
+                                "law": if l.variable.is_speed() { "PLV" } else { "PLP" },
+                            })
+                        });
                         json!({
                             "name": f.name,
                             "coordinate": f.coordinate_text,
                             "law": f.law.abbreviation(),
                             "priority": f.priority,
+                            "displaced_by": by,
                         })
                     })
                     .collect::<Vec<_>>()

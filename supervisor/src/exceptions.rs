@@ -62,7 +62,8 @@ pub struct Choice {
     pub coefficient: f64,
     /// t_PL · t_j, the paper's test.
     pub dot: f64,
-    /// cond(T′) as bounded by ‖T′‖_F ‖T′⁻¹‖_F (≥ the 2-norm condition number).
+    /// cond(T′): the bound ‖T′‖_F ‖T′⁻¹‖_F (≥ the 2-norm condition number) where that is within the cap, else
+    /// σ_max/σ_min from an SVD of T′.
     pub condition_bound: f64,
 }
 
@@ -172,11 +173,20 @@ pub fn substitute(
         let row_sq: f64 = t.row(j).iter().map(|x| x * x).sum();
         let t_f = (t_norm_sq - row_sq + t_pl_norm * t_pl_norm).max(0.0).sqrt();
         let inv_f = norm(inv.iter().copied());
+        let mut condition = t_f * inv_f;
+        if !at_least(policy.condition_max, condition) {
+            // The F-norm bound can exceed κ₂ by up to a factor M; before refusing, take the exact κ₂ (an SVD, only
+            // in this borderline case).
+            let mut t2 = t.clone();
+            t2.row_mut(j).copy_from_slice(t_pl);
+            let d = crate::linalg::svd(&t2);
+            condition = d.sigma_max() / d.sigma_min();
+        }
         let choice = Choice {
             row: j,
             coefficient: c[j],
             dot: dot(j),
-            condition_bound: t_f * inv_f,
+            condition_bound: condition,
         };
         (choice, inv)
     };
@@ -221,7 +231,7 @@ pub fn substitute(
                     continue;
                 }
                 let (choice, inv) = evaluate(j);
-                if choice.condition_bound <= policy.condition_max {
+                if at_least(policy.condition_max, choice.condition_bound) {
                     return Ok((choice, inv));
                 }
             }

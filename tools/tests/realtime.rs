@@ -332,6 +332,66 @@ fn realtime_run_matches_in_process() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The shipped limits scenario in the real-time processes: the supervisor daemon substitutes and releases the same
+/// limits for the same functions as the in-process run, rt-core runs the substituted plans (the limit mask in its
+/// telemetry), and every event is in `summary.json`.
+#[test]
+fn limits_scenario_substitutes_and_releases_alike_in_both_modes() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("limits");
+    let name = instance_name("limits");
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/limits.toml");
+    let launch = |mode: &str, out: &str| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_rt-launch"));
+        c.args(["--mode", mode, "--rate-hz", "2000", "--scenario"])
+            .arg(&scenario)
+            .arg("--out")
+            .arg(dir.join(out));
+        if mode == "realtime" {
+            c.args(["--max-misses", "200", "--instance", &name]);
+        }
+        let o = c.output().unwrap();
+        assert!(
+            o.status.success(),
+            "{mode}: {}\n{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        summary(&dir.join(out))
+    };
+    let (r, i) = (launch("realtime", "rt"), launch("in-process", "ip"));
+    let events = |s: &serde_json::Value| {
+        let mut v: Vec<(String, String, String)> = s["exceptions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                (
+                    e["kind"].as_str().unwrap().to_string(),
+                    e["limit"].as_str().unwrap().to_string(),
+                    e["displaced"].as_str().unwrap_or("-").to_string(),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    let (re, ie) = (events(&r), events(&i));
+    assert_eq!(ie.len(), 10, "{ie:?}");
+    assert_eq!(re, ie, "the same substitutions and releases");
+    for e in r["exceptions"].as_array().unwrap() {
+        assert_eq!(e["rank_after"], 18, "{e}");
+        assert!(e["plan_version"].as_u64().unwrap() > 0, "{e}");
+    }
+    assert_eq!(r["realtime"]["plans_refused_by_rt_core"], 0);
+    // rt-core ran the plans with the limits in: every engagement was seen in its telemetry
+    let latency = &r["exception_latency"];
+    assert_eq!(latency["engagements"], 5, "{latency}");
+    eprintln!("realtime: limit crossed → plan in use {latency}");
+    assert!(dir.join("rt/fig_limits.png").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// `supervisor step` switches the running system, bumpless; a step the role lacks, a garbage argument and a
 /// request to an instance that does not run get one clear line and change nothing.
 #[test]

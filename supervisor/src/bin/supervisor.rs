@@ -288,13 +288,54 @@ fn render_status(v: &serde_json::Value) -> String {
     if let Some(fs) = v["functions"].as_array() {
         let _ = writeln!(out, "  prio  function law  coordinate");
         for f in fs {
+            let by = &f["displaced_by"];
+            let displaced = if by.is_null() {
+                String::new()
+            } else {
+                format!(
+                    "   ← displaced by limit {} ({} {} at {})",
+                    by["limit"].as_str().unwrap_or("?"),
+                    by["law"].as_str().unwrap_or("?"),
+                    by["variable"].as_str().unwrap_or("?"),
+                    by["bound"]
+                )
+            };
             let _ = writeln!(
                 out,
-                "  {:>4}  {:<8} {:<3}  {}",
+                "  {:>4}  {:<8} {:<3}  {}{displaced}",
                 f["priority"],
                 f["name"].as_str().unwrap_or("?"),
                 f["law"].as_str().unwrap_or("?"),
                 f["coordinate"].as_str().unwrap_or("?")
+            );
+        }
+    }
+    let x = &v["exceptions"];
+    if !x.is_null() {
+        let _ = writeln!(
+            out,
+            "exceptions ({} rule, {} limits): {} substitutions, {} releases, {} refused; {} in force",
+            x["rule"].as_str().unwrap_or("?"),
+            x["limits"].as_array().map_or(0, |l| l.len()),
+            s["substitutions"],
+            s["releases"],
+            s["refusals"],
+            x["active"].as_array().map_or(0, |a| a.len())
+        );
+        let events = x["events"].as_array().cloned().unwrap_or_default();
+        for e in &events[events.len().saturating_sub(8)..] {
+            let _ = writeln!(
+                out,
+                "  t = {:.4} s  {:<10} {:<14} {:<6} rank {} cond {:.3e}{}",
+                num(&e["t"]),
+                e["kind"].as_str().unwrap_or("?"),
+                e["limit"].as_str().unwrap_or("?"),
+                e["displaced"].as_str().unwrap_or("-"),
+                e["rank_after"],
+                num(&e["cond_after"]),
+                e["reason"]
+                    .as_str()
+                    .map_or(String::new(), |r| format!("  ({r})"))
             );
         }
     }
@@ -400,6 +441,35 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
                 f.name,
                 f.law.abbreviation(),
                 f.coordinate_text
+            );
+        }
+    }
+    if !role.limits.is_empty() {
+        let _ = writeln!(out);
+        let p = &role.policy;
+        let _ = writeln!(
+            out,
+            "performance limits (rank above every task function, in this order): rule {}, tolerance {:e}, κ_max {:e}",
+            p.rule.name(),
+            p.tolerance,
+            p.condition_max
+        );
+        for l in &role.limits {
+            use supervisor::limit::Bound;
+            let bound = match l.bound {
+                Bound::Upper(x) => format!("≤ {x}"),
+                Bound::Lower(x) => format!("≥ {x}"),
+                Bound::Magnitude(v) => format!("|·| ≤ {v}"),
+            };
+            let (law, gains) = if l.variable.is_speed() {
+                ("PLV", format!("kv {}", l.kv))
+            } else {
+                ("PLP", format!("kp {}  kv {}", l.kp, l.kv))
+            };
+            let _ = writeln!(
+                out,
+                "  {:<14} {law}  {:<12} {bound:<14} hysteresis {}  {gains}",
+                l.name, l.variable_text, l.hysteresis
             );
         }
     }
