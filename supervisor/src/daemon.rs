@@ -131,13 +131,25 @@ impl<const M: usize> Daemon<M> {
                     Err(e) => (false, e),
                 }
             }
-            CLI_OP_STATUS => (true, self.status().to_string()),
+            CLI_OP_STATUS => (true, self.status_text()),
             CLI_OP_SHUTDOWN => (true, "shutting down".into()),
             op => (false, format!("unknown request code {op}")),
         }
     }
 
-    fn status(&self) -> serde_json::Value {
+    /// The status as JSON that fits one reply: the newest events, as many as fit (the counters count them all).
+    fn status_text(&self) -> String {
+        let mut events = 64;
+        loop {
+            let text = self.status(events).to_string();
+            if text.len() <= rt_core::abi::REPLY_BYTES || events == 0 {
+                return text;
+            }
+            events /= 2;
+        }
+    }
+
+    fn status(&self, max_events: usize) -> serde_json::Value {
         let role = self.builder.role();
         let now = monotonic_ns();
         let step = self.soft.as_ref().map(|s| s.step());
@@ -213,7 +225,7 @@ impl<const M: usize> Daemon<M> {
                 .collect();
             let events = s.events();
             // the newest events; the counters above count them all
-            let recent = &events[events.len().saturating_sub(64)..];
+            let recent = &events[events.len().saturating_sub(max_events)..];
             json!({
                 "rule": role.policy.rule.name(),
                 "limits": role.limits.iter().map(|l| json!({

@@ -290,6 +290,30 @@ impl<const M: usize> SoftLoop<M> {
         if limits == 0 || self.products.is_none() {
             return Ok(false);
         }
+        // Most periods nothing is near a bound: find that out before copying the plan (2 MB at 288 motors).
+        let role = self.builder.role();
+        let value = |l: usize| {
+            role.limits[l]
+                .variable
+                .value(&role.robot, &state.theta, &state.omega)
+        };
+        let may_release = self
+            .substitutions
+            .iter()
+            .any(|s| role.limits[s.limit].inside_for_release(value(s.limit), s.side));
+        let may_engage = (0..limits).any(|l| {
+            !self.substitutions.iter().any(|s| s.limit == l)
+                && !self.refused[l]
+                && role.limits[l].crossed(value(l)).is_some()
+        });
+        if !(may_release || may_engage) {
+            for l in 0..limits {
+                if self.refused[l] && role.limits[l].crossed(value(l)).is_none() {
+                    self.refused[l] = false;
+                }
+            }
+            return Ok(false);
+        }
         let mut work = self.plan.clone();
         let mut changed = false;
         // releases first: a freed row is a candidate for a limit crossed in the same period

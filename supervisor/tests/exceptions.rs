@@ -304,7 +304,7 @@ fn limits_on_missing_coordinates_or_with_bad_values_are_refused_at_load() {
         ),
         ("rule = \"rank-safe\"", "rule = \"best\"", "unknown variant"),
         (
-            "condition_max = 1e5",
+            "condition_max = 2e4",
             "condition_max = nan",
             "exceptions.condition_max",
         ),

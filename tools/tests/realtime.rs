@@ -410,6 +410,41 @@ fn step_changes_through_the_cli_and_bad_requests_are_refused() {
     assert_eq!(after["step"], 2);
     assert!(after["plan"]["version"].as_u64() > before["plan"]["version"].as_u64());
 
+    // Step 2 grips with nothing to grip: the grasp closes until the elbows reach their limits, which displace the
+    // d modes (the grasp last, SPEC §6.9) and hold the arms off their stretched pose, rank 18.
+    let engaged = trio.wait_for(|s| {
+        s["exceptions"]["active"]
+            .as_array()
+            .is_some_and(|a| a.iter().any(|x| x["limit"] == "elbow-C"))
+    });
+    let x = &engaged["exceptions"];
+    assert_eq!(x["rule"], "rank-safe");
+    let c = x["active"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["limit"] == "elbow-C")
+        .unwrap();
+    assert_eq!(c["displaced"], "d1", "{x}");
+    assert_eq!(engaged["plan"]["rank"], 18);
+    let events = x["events"].as_array().unwrap();
+    assert!(
+        events
+            .iter()
+            .any(|e| e["kind"] == "substitute" && e["limit"] == "elbow-C"),
+        "{x}"
+    );
+    let o = trio.cli(&["status"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("d1") && text.contains("displaced by limit elbow-C"),
+        "{text}"
+    );
+    assert!(
+        text.contains("exceptions (rank-safe rule, 5 limits)"),
+        "{text}"
+    );
+
     for (args, needle) in [
         (vec!["step", "9"], "has no step 9"),
         (vec!["step", "two"], "invalid value"),
