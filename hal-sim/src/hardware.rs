@@ -402,10 +402,15 @@ pub fn run<const M: usize>(
         // The state's stamp is its sampling instant on the clock's grid, so a reader can predict the next one
         // (rt-core's hybrid wait) however late this one was published; the publish time goes into the status.
         state.stamp_ns = deadline;
+        // The publish stamp is taken just before the send, as the bare ping-pong baseline stamps its ping, so that
+        // rt-core's response (this stamp → its command's) and the baseline measure the same interval. Stamped after
+        // the send, a spinning rt-core could answer before hal-sim's send returned: a response of "0".
+        let mut stamp = monotonic_ns();
         if let Ok(s) = state_pub.loan_uninit() {
-            let _ = s.write_payload(state).send();
+            let s = s.write_payload(state);
+            stamp = monotonic_ns();
+            let _ = s.send();
         }
-        let stamp = monotonic_ns();
         work_sum += stamp - wake;
         work_max = work_max.max(stamp - wake);
         let _ = notifier.notify();

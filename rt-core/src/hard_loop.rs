@@ -414,10 +414,15 @@ pub fn run<const M: usize>(
             counters.safe_outputs.fetch_add(1, Ordering::Relaxed);
         }
 
-        // 3. Publish. The loans' Rc comes from rt_alloc's pool (see there).
+        // 3. Publish. The loans' Rc comes from rt_alloc's pool (see there). "Published" is the instant the send is
+        // issued, as hal-sim stamps its state and the bare ping-pong its messages: rt-core's response and the
+        // baseline then measure the same interval.
+        let mut published = monotonic_ns();
         match torque_pub.loan_uninit() {
             Ok(s) => {
-                if s.write_payload(cmd).send().is_err() {
+                let s = s.write_payload(cmd);
+                published = monotonic_ns();
+                if s.send().is_err() {
                     counters.publish_errors.fetch_add(1, Ordering::Relaxed);
                 }
             }
@@ -425,7 +430,6 @@ pub fn run<const M: usize>(
                 counters.publish_errors.fetch_add(1, Ordering::Relaxed);
             }
         }
-        let published = monotonic_ns();
         // Counted from the end of the first cycle: what start-up allocates lazily is not the steady state.
         let heap = rt_alloc::hard_loop_heap_allocations();
         let baseline = heap_baseline.unwrap_or(heap);

@@ -164,6 +164,24 @@ impl Instance {
         names
     }
 
+    /// The live nodes of this instance with the process id of each (where iceoryx2 knows it).
+    pub fn live_node_processes(&self) -> Vec<(String, Option<i32>)> {
+        let mut out = Vec::new();
+        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+            if let NodeState::Alive(view) = state {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().to_string())
+                    .unwrap_or_default();
+                let pid = view.id().pid::<ipc::Service>().ok().map(|p| p.value());
+                out.push((name, pid));
+            }
+            CallbackProgression::Continue
+        });
+        out
+    }
+
     /// A node for a command-line client of `peer` (the node name of the process it talks to). Refuses, creating
     /// nothing in shared memory, when no live `peer` runs in this instance.
     pub fn client_node(

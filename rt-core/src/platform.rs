@@ -299,3 +299,66 @@ pub fn init_logging(process: &'static str) {
         })
         .try_init();
 }
+
+/// What a running process got, read from `/proc`: its most real-time thread's policy, priority and allowed CPUs,
+/// and how much of its memory is locked. How `rt-jitter attach` says what the measured system actually ran with.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct ProcessRealtime {
+    pub pid: i32,
+    /// `SCHED_FIFO`, `SCHED_RR` or `SCHED_OTHER` (or the number of another policy).
+    pub policy: String,
+    /// Real-time priority (0 for SCHED_OTHER).
+    pub priority: u32,
+    /// `Cpus_allowed_list` of that thread.
+    pub cpus: String,
+    /// `VmLck` of the process [KiB].
+    pub locked_kib: u64,
+}
+
+/// [`ProcessRealtime`] of process `pid`, `None` if it is gone or `/proc` cannot be read.
+pub fn process_realtime(pid: i32) -> Option<ProcessRealtime> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    let mut best: Option<(u32, u32, String)> = None; // (priority, policy, tid)
+    for t in tasks.flatten() {
+        let tid = t.file_name().to_string_lossy().to_string();
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")) else {
+            continue;
+        };
+        // fields after the command name, which may hold spaces and ends with ')': field 3 is index 0
+        let after = stat.rsplit_once(')').map_or("", |(_, a)| a);
+        let f: Vec<&str> = after.split_whitespace().collect();
+        let num = |i: usize| f.get(i).and_then(|v| v.parse::<u32>().ok()).unwrap_or(0);
+        let (prio, policy) = (num(37), num(38));
+        if best.as_ref().is_none_or(|b| prio > b.0) {
+            best = Some((prio, policy, tid));
+        }
+    }
+    let (priority, policy, tid) = best?;
+    let status = |path: String, key: &str| -> Option<String> {
+        std::fs::read_to_string(path)
+            .ok()?
+            .lines()
+            .find(|l| l.starts_with(key))
+            .map(|l| l[key.len()..].trim().to_string())
+    };
+    let cpus = status(
+        format!("/proc/{pid}/task/{tid}/status"),
+        "Cpus_allowed_list:",
+    )
+    .unwrap_or_default();
+    let locked_kib = status(format!("/proc/{pid}/status"), "VmLck:")
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0);
+    Some(ProcessRealtime {
+        pid,
+        policy: match policy {
+            0 => "SCHED_OTHER".into(),
+            1 => "SCHED_FIFO".into(),
+            2 => "SCHED_RR".into(),
+            p => format!("policy {p}"),
+        },
+        priority,
+        cpus,
+        locked_kib,
+    })
+}

@@ -374,3 +374,109 @@ pub fn write_limit_figure(
     }
     Ok(Some(path))
 }
+
+/// One panel of [`write_histogram`]: a measured distribution (bars) and its baseline (a step line over them).
+pub struct HistogramPanel<'a> {
+    pub title: String,
+    pub measured: (String, &'a crate::jitter::Histogram),
+    pub baseline: Option<(String, &'a crate::jitter::Histogram)>,
+}
+
+/// Writes a histogram PNG, one panel per figure: 1-µs bins, counts on a log axis, the measured distribution as
+/// bars and the machine's baseline overlaid as a line.
+pub fn write_histogram(path: &Path, panels: &[HistogramPanel]) -> Result<(), String> {
+    let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    if panels.is_empty() {
+        return Ok(());
+    }
+    let root = BitMapBackend::new(path, (1400, 420 * panels.len() as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let areas = root.split_evenly((panels.len(), 1));
+    for (area, p) in areas.iter().zip(panels) {
+        let hists: Vec<&crate::jitter::Histogram> = std::iter::once(p.measured.1)
+            .chain(p.baseline.as_ref().map(|b| b.1))
+            .collect();
+        let last = hists
+            .iter()
+            .filter_map(|h| h.counts.iter().rposition(|&c| c > 0))
+            .max()
+            .unwrap_or(9)
+            .max(9)
+            + 1;
+        let top = hists
+            .iter()
+            .flat_map(|h| h.counts.iter().copied())
+            .max()
+            .unwrap_or(1)
+            .max(1) as f64;
+        let mut chart = ChartBuilder::on(area)
+            .caption(&p.title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(80)
+            .build_cartesian_2d(0f64..last as f64, (0.8f64..top * 2.0).log_scale())
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("latency [µs], 1-µs bins")
+            .y_desc("count (log)")
+            .label_style(("sans-serif", 13))
+            .axis_desc_style(("sans-serif", 14))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(err)?;
+        let beyond = |h: &crate::jitter::Histogram| {
+            if h.overflow > 0 {
+                format!(" ({} beyond {} µs)", h.overflow, h.counts.len())
+            } else {
+                String::new()
+            }
+        };
+        let (label, h) = &p.measured;
+        let blue = COLOURS[0];
+        chart
+            .draw_series(
+                h.counts
+                    .iter()
+                    .take(last)
+                    .enumerate()
+                    .filter(|(_, c)| **c > 0)
+                    .map(|(i, &c)| {
+                        Rectangle::new(
+                            [(i as f64, 0.8), (i as f64 + h.bin_us, c as f64)],
+                            blue.mix(0.6).filled(),
+                        )
+                    }),
+            )
+            .map_err(err)?
+            .label(format!("{label}{}", beyond(h)))
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], blue.filled()));
+        if let Some((label, b)) = &p.baseline {
+            let red = COLOURS[1];
+            // a step outline: each bin's count held across the bin, empty bins at the floor
+            let mut pts = Vec::with_capacity(2 * last);
+            for (i, &c) in b.counts.iter().take(last).enumerate() {
+                let y = (c as f64).max(0.8);
+                pts.push((i as f64, y));
+                pts.push((i as f64 + b.bin_us, y));
+            }
+            chart
+                .draw_series(LineSeries::new(pts, red.stroke_width(2)))
+                .map_err(err)?
+                .label(format!("{label}{}", beyond(b)))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], red.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font(("sans-serif", 13))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.5))
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}

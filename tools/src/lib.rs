@@ -6,11 +6,13 @@
 //!   played into them, the run recorded from their telemetry.
 //! - [`metrics`]: the metrics contract of SPEC §8, `summary.json`.
 //! - [`recording`]: the run's recording (MCAP and CSV).
+//! - [`jitter`]: `rt-jitter`'s measurements — statistics, the machine's baselines, attaching to a running system.
 //! - [`figures`]: PNG figures in the manner of the paper's Figs. 9 and 10.
 //! - [`fixtures`]: the paper's system at any number of arms in a known state, for benchmarks.
 
 pub mod figures;
 pub mod in_process;
+pub mod jitter;
 pub mod metrics;
 pub mod realtime;
 pub mod recording;

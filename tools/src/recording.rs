@@ -64,18 +64,25 @@ const FUNCTIONS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Functions","prop
 "active_limits":{"type":"integer","description":"bit l: the role's limit l was substituted in"},
 "limits":{"type":"object","description":"each limit's variable, exact [rad, m, rad/s]"}}}"#;
 
+const EXCEPTION_SCHEMA: &str = r#"{"type":"object","title":"fbc.Exception","properties":{
+"t":{"type":"number"},"kind":{"type":"string","description":"substitute, refuse or release"},
+"limit":{"type":"string"},"displaced":{"type":["string","null"]},"rule":{"type":"string"},
+"rank_after":{"type":"integer"},"cond_after":{"type":["number","null"]}}}"#;
+
 const MOTORS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Motors","properties":{
 "t":{"type":"number"},"omega":{"type":"array","items":{"type":"number"},"description":"motor speeds [rad/s]"},
 "tau":{"type":"array","items":{"type":"number"},"description":"motor torques [N·m]"},
 "normal":{"type":"array","items":{"type":"number"},"description":"normal contact force per tip [N]"}}}"#;
 
-/// Writes `records` as MCAP with JSON messages on two topics, `/fbc/functions` (per function: position, RFOB force,
-/// operator force, acceleration, keyed by name) and `/fbc/motors` (speeds, torques, contact forces).
+/// Writes `records` as MCAP with JSON messages on `/fbc/functions` (per function: position, RFOB force, operator
+/// force, acceleration, keyed by name; the limits in force and each limit's variable) and `/fbc/motors` (speeds,
+/// torques, contact forces), and every substitution, refusal and release on `/fbc/exceptions`.
 pub fn write_mcap(
     path: &Path,
     names: &[String],
     limit_names: &[String],
     records: &[Record],
+    exceptions: &[supervisor::exceptions::ExceptionEvent],
 ) -> Result<(), String> {
     use serde_json::{Map, Value, json};
     let e = |e: mcap::McapError| format!("{}: {e}", path.display());
@@ -94,6 +101,24 @@ pub fn write_mcap(
     let mc = out
         .add_channel(ms, "/fbc/motors", "json", &none)
         .map_err(e)?;
+    let es = out
+        .add_schema("fbc.Exception", "jsonschema", EXCEPTION_SCHEMA.as_bytes())
+        .map_err(e)?;
+    let ec = out
+        .add_channel(es, "/fbc/exceptions", "json", &none)
+        .map_err(e)?;
+    for (seq, ev) in exceptions.iter().enumerate() {
+        let time = (ev.t * 1e9).round() as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id: ec,
+            sequence: seq as u32,
+            log_time: time,
+            publish_time: time,
+        };
+        let msg = serde_json::to_string(ev).map_err(|err| err.to_string())?;
+        out.write_to_known_channel(&header, msg.as_bytes())
+            .map_err(e)?;
+    }
     let by_name = |v: &[f64]| -> Value {
         Value::Object(
             names

@@ -109,3 +109,68 @@ fn bad_arguments_and_files_get_one_line_and_exit_2() {
     assert_eq!(o.status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `rt-jitter`: bad arguments and a missing instance get one clear line, exit 2, and start nothing.
+#[test]
+fn rt_jitter_refuses_bad_arguments() {
+    let jitter = || Command::new(env!("CARGO_BIN_EXE_rt-jitter"));
+    for (args, needle) in [
+        (vec!["run"], "--duration"),
+        (vec!["run", "--duration", "0"], "--duration 0: must be > 0"),
+        (vec!["run", "--duration", "nan"], "must be > 0"),
+        (
+            vec!["run", "--duration", "1", "--rate-hz", "5"],
+            "--rate-hz 5: must be 100 to 100000",
+        ),
+        (
+            vec!["run", "--duration", "1", "--wait", "nap"],
+            "invalid value 'nap'",
+        ),
+        (
+            vec!["run", "--duration", "1", "--cpus", "7"],
+            "write two CPU numbers",
+        ),
+        (
+            vec!["run", "--duration", "1", "--cpus", "0,99"],
+            "this machine has CPUs 0 to",
+        ),
+        (
+            vec!["run", "--duration", "1", "--priority", "99"],
+            "must be 1 to 94",
+        ),
+        (
+            vec!["baseline", "--duration", "1", "--priority", "0"],
+            "priorities are 1 to 99",
+        ),
+        (
+            vec!["baseline", "--duration", "1", "--cpu", "99"],
+            "this machine has CPUs 0 to",
+        ),
+        (
+            vec![
+                "attach",
+                "--instance",
+                "no-such-instance-x",
+                "--duration",
+                "1",
+            ],
+            "no running hal-sim",
+        ),
+        (
+            vec!["attach", "--instance", "bad name!", "--duration", "1"],
+            "instance",
+        ),
+        (vec!["fly"], "unrecognized subcommand"),
+    ] {
+        let o = jitter().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    let o = jitter().arg("--help").output().unwrap();
+    let help = String::from_utf8_lossy(&o.stdout);
+    for sub in ["attach", "baseline", "run", "suite"] {
+        assert!(help.contains(sub), "{help}");
+    }
+}

@@ -392,6 +392,85 @@ fn limits_scenario_substitutes_and_releases_alike_in_both_modes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `rt-jitter attach` against a running system: a well-formed report from the processes' own stamps, the JSON
+/// and the histogram written, and nothing of the observer left in shared memory.
+#[test]
+fn rt_jitter_attach_reports_the_running_system() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let trio = Trio::start("jitter", &[]);
+    let json = trio.dir.join("jitter.json");
+    let png = trio.dir.join("jitter.png");
+    let o = Command::new(env!("CARGO_BIN_EXE_rt-jitter"))
+        .args([
+            "attach",
+            "--instance",
+            trio.name(),
+            "--duration",
+            "1.5",
+            "--json",
+        ])
+        .arg(&json)
+        .arg("--histogram")
+        .arg(&png)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for needle in [
+        "T: hal-sim wake-up lateness",
+        "R: rt-core response",
+        "C: rt-core compute per cycle",
+        "E: end to end",
+        "Min",
+        "p99.99",
+        "deadline misses",
+        "rt-core: SCHED_",
+    ] {
+        assert!(out.contains(needle), "{needle}: {out}");
+    }
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let sys = &r["system"];
+    let ticks = sys["ticks"].as_u64().unwrap();
+    // 1.5 s at 10 kHz is 15 000 ticks; a loaded machine (a debug build beside other tests) runs fewer, and the
+    // observer may drop statuses it reads too late: the report must say so consistently, not reach a number
+    assert!((3_000..=16_000).contains(&ticks), "{ticks}");
+    let samples = sys["hal_wake_late"]["count"].as_u64().unwrap();
+    assert!(
+        samples <= ticks && samples > 0,
+        "{samples} samples for {ticks} ticks"
+    );
+    assert!((sys["rate_hz"].as_f64().unwrap() - 10_000.0).abs() < 1.0);
+    for k in [
+        "hal_wake_late",
+        "rt_core_response",
+        "rt_core_compute",
+        "end_to_end",
+    ] {
+        let s = &sys[k];
+        let (min, p50, p99, max) = (
+            s["min_us"].as_f64().unwrap(),
+            s["p50_us"].as_f64().unwrap(),
+            s["p99_us"].as_f64().unwrap(),
+            s["max_us"].as_f64().unwrap(),
+        );
+        assert!(min <= p50 && p50 <= p99 && p99 <= max, "{k}: {s}");
+        assert!(s["count"].as_u64().unwrap() > 1_000, "{k}: {s}");
+    }
+    // the response is the processes' own interval: positive, and far below a period at the median
+    assert!(sys["rt_core_response"]["p50_us"].as_f64().unwrap() < 100.0);
+    // the supervisor refreshes the plan every millisecond: a swap every 10 ticks
+    assert!(sys["plan_swaps"].as_u64().unwrap() > ticks / 40, "{sys}");
+    assert!(r["granted"]["rt-core"]["policy"].is_string(), "{r}");
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    trio.stop();
+}
+
 /// `supervisor step` switches the running system, bumpless; a step the role lacks, a garbage argument and a
 /// request to an instance that does not run get one clear line and change nothing.
 #[test]

@@ -254,7 +254,7 @@ fn launch(cli: Cli) -> Result<(), String> {
     fbc_tools::recording::write_csv(&csv, &names, &limit_names, role.robot.arms, &out.records)
         .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
     let mcap = cli.out.join("telemetry.mcap");
-    fbc_tools::recording::write_mcap(&mcap, &names, &limit_names, &out.records)?;
+    fbc_tools::recording::write_mcap(&mcap, &names, &limit_names, &out.records, &out.exceptions)?;
     let figures = write_figures_for(&cli, &role, &scenario, &names, &out)?;
     let path = cli.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
