@@ -239,10 +239,12 @@ fn new_state<const M: usize>(
     sub: &crate::ipc::Subscriber<MotorState<M>>,
     last: Option<(u64, u64)>,
 ) -> Option<MotorState<M>> {
-    let mut newest = None;
-    while let Ok(Some(s)) = sub.receive() {
-        newest = Some(*s);
-    }
+    // The service keeps one sample per subscriber with safe overflow (ipc::motor_state): one receive returns the
+    // newest, and a second, to drain, would only add its cost to every response.
+    let newest = match sub.receive() {
+        Ok(Some(s)) => Some(*s),
+        _ => None,
+    };
     // A state is new when its tick or its stamp differs from the last one answered; a restarted hal-sim starts its
     // ticks at 0 again, which is new too.
     newest.filter(|s: &MotorState<M>| last != Some((s.tick, s.stamp_ns)))
