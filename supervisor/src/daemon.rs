@@ -382,13 +382,23 @@ pub fn run<const M: usize>(
                 } else {
                     settings.initial_step
                 };
-                let soft = SoftLoop::<M>::start_at_version(
-                    d.builder.clone(),
-                    step,
-                    &state,
-                    t,
-                    first_version,
-                )
+                let soft = match d.tel {
+                    Some(tel) if took_over && tel.step as u32 == step => SoftLoop::<M>::take_over(
+                        d.builder.clone(),
+                        step,
+                        &state,
+                        &tel,
+                        t,
+                        first_version,
+                    ),
+                    _ => SoftLoop::<M>::start_at_version(
+                        d.builder.clone(),
+                        step,
+                        &state,
+                        t,
+                        first_version,
+                    ),
+                }
                 .map_err(|e| DaemonError::FirstPlan(e.to_string()))?;
                 d.soft = Some(soft);
                 switched = true;

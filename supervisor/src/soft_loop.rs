@@ -118,6 +118,69 @@ impl<const M: usize> SoftLoop<M> {
         Ok(s)
     }
 
+    /// Takes over a running rt-core whose supervisor died, from its latest telemetry `tel` (of the same `step`):
+    /// plans numbered from `first_version`, references latched at the measured state, every SC force reference at
+    /// the force the RFOB measures now, and every GR command where the running plan had it — inferred from the
+    /// cycle's own law u = K_f (f − f_cmd) − K_v ẋ — so that its ramp neither restarts (the grip would drop to
+    /// zero) nor jumps. Where a limit was substituted in the running plan the rows may not be the step's, and GR
+    /// resumes at its full command.
+    pub fn take_over(
+        builder: PlanBuilder,
+        step: u32,
+        state: &MotorState<M>,
+        tel: &rt_core::abi::Telemetry<M>,
+        t: f64,
+        first_version: u64,
+    ) -> Result<Self, PlanBuildError> {
+        let mut s = Self::start_at_version(builder, step, state, t, first_version)?;
+        let st = s
+            .builder
+            .role()
+            .step(step)
+            .map_err(PlanBuildError::UnknownStep)?
+            .clone();
+        for (i, f) in st.functions.iter().enumerate() {
+            let Some(g) = f.grasp else { continue };
+            let frac = if tel.active_limits == 0 && f.kf > 0.0 && g.force != 0.0 {
+                let cmd = tel.f_f[i] - (tel.u_f[i] + f.kv * tel.v_f[i]) / f.kf;
+                if cmd.is_finite() {
+                    (cmd / g.force).clamp(0.0, 1.0)
+                } else {
+                    1.0
+                }
+            } else {
+                1.0
+            };
+            s.grasp_since[i] = Some(t - frac * g.ramp_s);
+        }
+        // The limits the running plan has in force stay in force: the switch below substitutes them again, by
+        // the role's rule, before the first plan is published. (Their variables sit inside the bound, held there;
+        // waiting for a new crossing would let the task functions push them back over it first.)
+        let role = s.builder.role();
+        for (l, limit) in role.limits.iter().enumerate() {
+            if tel.active_limits & (1u64 << l) == 0 {
+                continue;
+            }
+            let side = match limit.bound {
+                crate::limit::Bound::Upper(_) => 1.0,
+                crate::limit::Bound::Lower(_) => -1.0,
+                crate::limit::Bound::Magnitude(_) => {
+                    let v = limit
+                        .variable
+                        .value(&role.robot, &state.theta, &state.omega);
+                    if v < 0.0 { -1.0 } else { 1.0 }
+                }
+            };
+            s.substitutions.push(Substitution {
+                row: usize::MAX,
+                limit: l,
+                side,
+            });
+        }
+        s.switch_step(step, state, &tel.tau_reac, t)?;
+        Ok(s)
+    }
+
     pub fn builder(&self) -> &PlanBuilder {
         &self.builder
     }

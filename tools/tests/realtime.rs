@@ -778,6 +778,115 @@ fn a_launch_after_kill_9_starts_cleanly_and_instances_do_not_cross() {
     again.stop();
 }
 
+/// Issue 7 item 1: the supervisor killed with SIGKILL mid-run. rt-core keeps running on the last valid plan
+/// (hal-sim stays running, the plan version stands still); a restarted supervisor rejoins the same instance, takes
+/// over the step rt-core runs, publishes above its version, and the torque does not jump at the handover.
+#[test]
+fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut trio = Trio::start("supkill", &[]);
+    let o = trio.cli(&["step", "3"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    trio.wait_for(|s| s["rt_core"]["step"] == 3);
+    let node = trio.instance.node("observer").unwrap();
+    let tel = trio
+        .instance
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    latest_telemetry(&tel);
+    let before = trio.status();
+    let safe_stops = before["hal_sim"]["safe_stops"].as_u64().unwrap();
+
+    // kill -9 the supervisor (our own child, by its pid)
+    latest_telemetry(&tel);
+    let sup = &mut trio.procs[1].0;
+    let _ = sup.kill();
+    let _ = sup.wait();
+    let mut orphaned = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(800) {
+        orphaned.extend(latest_telemetry(&tel));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(
+        orphaned.len() > 1000,
+        "rt-core kept cycling: {}",
+        orphaned.len()
+    );
+    // (the first records may still carry plans published just before the kill reached it)
+    let settled = &orphaned[500..];
+    let version = settled[0].plan_version;
+    assert!(
+        settled
+            .iter()
+            .all(|t| t.plan_version == version && t.step == 3),
+        "the last valid plan stays in force"
+    );
+    assert!(orphaned.windows(2).all(|w| w[1].tick > w[0].tick));
+
+    // a new supervisor on the same instance
+    let log = trio.dir.join("supervisor-2.log");
+    trio.procs[1] = Proc::start("supervisor", &["--instance", trio.name(), "run"], &log);
+    let mut records: Vec<Telemetry<MOTORS>> = orphaned[orphaned.len() - 200..].to_vec();
+    let t0 = Instant::now();
+    let first_new = loop {
+        records.extend(latest_telemetry(&tel));
+        if let Some(k) = records.iter().position(|t| t.plan_version > version) {
+            break k;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no plan from the new supervisor; its log:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    // 50 cycles after the handover, to see its effect
+    let t1 = Instant::now();
+    while records.len() < first_new + 50 && t1.elapsed() < Duration::from_secs(5) {
+        records.extend(latest_telemetry(&tel));
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let after = trio.wait_for(|s| s["plan"]["version"].as_u64() > Some(version));
+    assert_eq!(
+        after["step"], 3,
+        "the new supervisor took over rt-core's step"
+    );
+    assert_eq!(after["hal_sim"]["safe_stops"].as_u64().unwrap(), safe_stops);
+    let jump = |range: std::ops::Range<usize>| -> f64 {
+        records[range]
+            .windows(2)
+            .map(|w| {
+                w[0].tau
+                    .iter()
+                    .zip(&w[1].tau)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f64, f64::max)
+            })
+            .fold(0.0f64, f64::max)
+    };
+    let before_jump = jump(first_new - 100..first_new);
+    let handover = jump(first_new - 1..(first_new + 50).min(records.len()));
+    eprintln!(
+        "largest torque step between cycles: {before_jump:.2e} N·m before, {handover:.2e} N·m at the handover"
+    );
+    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 6e-6. Before the
+    // takeover inherited the GR command and the limits in force it was 2.6e-3 (the grip's ramp restarted at 0)
+    // and, with the GR command kept but the limits dropped, 0.11 (saturated: the grip pulled the empty hand into
+    // the elbows' stretched pose).
+    assert!(
+        handover < 1e-4,
+        "torque jump {handover} N·m at the handover"
+    );
+    drop((tel, node));
+    trio.stop();
+}
+
 /// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every
 /// process in order and leaves nothing of the instance in shared memory.
 #[test]
