@@ -887,6 +887,91 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     trio.stop();
 }
 
+/// Issue 7 item 3: hal-sim killed with SIGKILL mid-run. rt-core sees the state stop, says so, and publishes no
+/// command that nobody would read; a new hal-sim on the same instance (its ticks start again at 0) is answered at
+/// once, the observers re-primed from its measured state.
+#[test]
+fn a_killed_hal_sim_stops_the_commands_and_a_new_one_is_answered() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut trio = Trio::start("halkill", &[]);
+    let node = trio.instance.node("observer").unwrap();
+    let tel = trio
+        .instance
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    latest_telemetry(&tel);
+    let hal = &mut trio.procs[0].0;
+    let _ = hal.kill();
+    let _ = hal.wait();
+    // what was in flight when it died
+    std::thread::sleep(Duration::from_millis(300));
+    let last_tick = latest_telemetry(&tel).last().map(|t| t.tick);
+    // then nothing: rt-core answers states, and none come
+    std::thread::sleep(Duration::from_millis(300));
+    let silent = latest_telemetry(&tel);
+    assert!(
+        silent.is_empty(),
+        "{} commands with no hal-sim",
+        silent.len()
+    );
+    assert!(
+        trio.procs[2].0.try_wait().unwrap().is_none(),
+        "rt-core keeps running"
+    );
+    let log = trio.log("rt-core");
+    assert!(log.contains("no motor state since tick"), "{log}");
+
+    let hal_log = trio.dir.join("hal-sim-2.log");
+    trio.procs[0] = Proc::start(
+        "hal-sim",
+        &[
+            "--instance",
+            trio.name(),
+            "run",
+            "--max-misses",
+            "1000000",
+            "--allow-degraded",
+        ],
+        &hal_log,
+    );
+    let t0 = Instant::now();
+    let resumed = loop {
+        let t = latest_telemetry(&tel);
+        if let Some(r) = t.iter().find(|r| last_tick.is_none_or(|k| r.tick < k)) {
+            break *r;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "rt-core did not answer the new hal-sim; logs:\n{}\n{}",
+            trio.log("rt-core"),
+            std::fs::read_to_string(&hal_log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert!(resumed.tau.iter().all(|t| t.is_finite()));
+    let t1 = Instant::now();
+    while !trio.log("rt-core").contains("re-primed") && t1.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        trio.log("rt-core").contains("motor state back at tick"),
+        "{}",
+        trio.log("rt-core")
+    );
+    assert!(
+        trio.log("rt-core").contains("re-primed"),
+        "{}",
+        trio.log("rt-core")
+    );
+    drop((tel, node));
+    trio.stop();
+}
+
 /// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every
 /// process in order and leaves nothing of the instance in shared memory.
 #[test]
