@@ -149,19 +149,10 @@ impl Instance {
 
     /// Names of the live nodes of this instance (`hal-sim`, `rt-core`, `supervisor`, …).
     pub fn live_nodes(&self) -> Vec<String> {
-        let mut names = Vec::new();
-        let _ = Node::<ipc::Service>::list(&self.config, |state| {
-            if let NodeState::Alive(view) = state {
-                let name = view
-                    .details()
-                    .as_ref()
-                    .map(|d| d.name().to_string())
-                    .unwrap_or_default();
-                names.push(name);
-            }
-            CallbackProgression::Continue
-        });
-        names
+        self.live_node_processes()
+            .into_iter()
+            .map(|(name, _)| name)
+            .collect()
     }
 
     /// The live nodes of this instance with the process id of each (where iceoryx2 knows it).

@@ -62,17 +62,7 @@ impl Svd {
         (0..u.nrows()).map(|i| u[(i, k)]).collect()
     }
 
-    /// The pseudo-inverse V Σ⁺ Uᵀ (cut-off eps · max(m, n) · σ_max), as `out[(i, j)]` via the callback.
-    pub fn pseudoinverse_into(&self, mut out: impl FnMut(usize, usize, f64)) {
-        let p = self.inner.pseudoinverse();
-        for j in 0..p.ncols() {
-            for i in 0..p.nrows() {
-                out(i, j, p[(i, j)]);
-            }
-        }
-    }
-
-    /// The pseudo-inverse as a matrix.
+    /// The pseudo-inverse V Σ⁺ Uᵀ (cut-off eps · max(m, n) · σ_max).
     pub fn pseudoinverse(&self) -> DMatrix<f64> {
         let p = self.inner.pseudoinverse();
         DMatrix::from_fn(p.nrows(), p.ncols(), |i, j| p[(i, j)])

@@ -346,15 +346,7 @@ impl PlanBuilder {
         plan.force_map.fill_with(|i, j| force_map[(i, j)]);
         let ft = &mut plan.functions;
         for (i, f) in step.functions.iter().enumerate() {
-            ft.law[i] = f.law as u32;
-            ft.priority[i] = f.priority;
-            ft.a_ff[i] = 0.0;
-            ft.kp[i] = f.kp;
-            ft.kv[i] = f.kv;
-            ft.kf[i] = f.kf;
-            ft.x_ref[i] = req.references.x_ref[i];
-            ft.v_ref[i] = f.v_ref;
-            ft.f_ref[i] = req.references.f_ref[i];
+            write_task_row(f, req.references, i, ft);
         }
         for sub in req.substitutions {
             write_limit_row(&role.limits[sub.limit], sub.side, sub.row, ft);
@@ -386,6 +378,24 @@ impl PlanBuilder {
             },
         ))
     }
+}
+
+/// Row `row` of the function table as task function `f`'s law, at the references in `refs`.
+pub fn write_task_row<const M: usize>(
+    f: &crate::role::Function,
+    refs: &References,
+    row: usize,
+    ft: &mut rt_core::abi::FunctionTable<M>,
+) {
+    ft.law[row] = f.law as u32;
+    ft.priority[row] = f.priority;
+    ft.a_ff[row] = 0.0;
+    ft.kp[row] = f.kp;
+    ft.kv[row] = f.kv;
+    ft.kf[row] = f.kf;
+    ft.x_ref[row] = refs.x_ref[row];
+    ft.v_ref[row] = f.v_ref;
+    ft.f_ref[row] = refs.f_ref[row];
 }
 
 /// Row `row` of the function table as limit `limit`'s law on `side` (SPEC §2, performance-limit controllers).

@@ -11,7 +11,7 @@ use crate::exceptions::{EventKind, ExceptionEvent, Refusal, coefficients, substi
 use crate::linalg::svd;
 use crate::plan::{
     BuildProducts, PlanBuildError, PlanBuilder, PlanRequest, References, Substitution,
-    write_limit_row,
+    write_limit_row, write_task_row,
 };
 use nalgebra::DMatrix;
 use rt_core::abi::{Law, MotorState, Plan};
@@ -503,16 +503,7 @@ impl<const M: usize> SoftLoop<M> {
             work.force_map.set(j, c, products.task_force_map[(j, c)]);
         }
         work.x_f0[j] = x_f0;
-        let ft = &mut work.functions;
-        ft.law[j] = f.law as u32;
-        ft.priority[j] = f.priority;
-        ft.a_ff[j] = 0.0;
-        ft.kp[j] = f.kp;
-        ft.kv[j] = f.kv;
-        ft.kf[j] = f.kf;
-        ft.x_ref[j] = self.references.x_ref[j];
-        ft.v_ref[j] = f.v_ref;
-        ft.f_ref[j] = self.references.f_ref[j];
+        write_task_row(f, &self.references, j, &mut work.functions);
         products.inverse = inverse;
         self.substitutions.remove(k);
         self.stats.releases += 1;

@@ -18,7 +18,10 @@ struct Case {
 }
 
 fn case(step: u32, theta: &[f64], limit: &str) -> Case {
-    let role = Role::paper();
+    case_of(Role::paper(), step, theta, limit)
+}
+
+fn case_of(role: Role, step: u32, theta: &[f64], limit: &str) -> Case {
     let s = role.step(step).unwrap();
     let t = rt_core::model::cooperative_jacobian(&s.function_matrix, &role.robot, theta);
     let inverse = t.clone().try_inverse().unwrap();
@@ -176,23 +179,7 @@ fn tip_distance_limit_case_c() {
         supervisor::role::PAPER_ROLE_TOML
     );
     let role = Role::from_toml(&toml, "test").unwrap();
-    let s = role.step(1).unwrap();
-    let theta = nominal();
-    let t = rt_core::model::cooperative_jacobian(&s.function_matrix, &role.robot, &theta);
-    let inverse = t.clone().try_inverse().unwrap();
-    let (_, l) = role
-        .limit("tip-B-distance")
-        .expect("the test role has the d(B) limit");
-    let t_pl = l.variable.mode(&role.robot, &theta);
-    let mut candidates: Vec<usize> = (0..M).collect();
-    candidates.sort_by_key(|&j| std::cmp::Reverse(s.functions[j].priority));
-    let c = Case {
-        role: role.clone(),
-        t,
-        inverse,
-        t_pl,
-        candidates,
-    };
+    let c = case_of(role.clone(), 1, &nominal(), "tip-B-distance");
     match substitute(
         &policy(Rule::Paper),
         &c.t,
@@ -223,17 +210,14 @@ fn motor_speed_limit_case_d_both_rules_agree() {
     let toml = supervisor::role::PAPER_ROLE_TOML
         .replace("variable = \"omega(A,5)\"", "variable = \"omega(A,1)\"");
     let role = Role::from_toml(&toml, "test").unwrap();
-    let s = role.step(1).unwrap();
-    let theta = nominal();
-    let t = rt_core::model::cooperative_jacobian(&s.function_matrix, &role.robot, &theta);
-    let inverse = t.clone().try_inverse().unwrap();
-    let (_, l) = role.limit("speed-A5").unwrap();
-    assert_eq!(l.variable_text, "omega(A,1)");
-    let t_pl = l.variable.mode(&role.robot, &theta);
-    let mut candidates: Vec<usize> = (0..M).collect();
-    candidates.sort_by_key(|&j| std::cmp::Reverse(s.functions[j].priority));
+    assert_eq!(
+        role.limit("speed-A5").unwrap().1.variable_text,
+        "omega(A,1)"
+    );
+    let c = case_of(role.clone(), 1, &nominal(), "speed-A5");
     for rule in [Rule::Paper, Rule::RankSafe] {
-        let (choice, _) = substitute(&policy(rule), &t, &inverse, &t_pl, &candidates).unwrap();
+        let (choice, _) =
+            substitute(&policy(rule), &c.t, &c.inverse, &c.t_pl, &c.candidates).unwrap();
         assert_eq!(choice.row, row_of(&role, 1, "s1"), "{rule:?}");
         assert!(
             (choice.coefficient - 0.5).abs() < 1e-12,
