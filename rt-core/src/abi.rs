@@ -14,7 +14,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 2;
+pub const ABI_VERSION: u32 = 3;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -139,6 +139,10 @@ pub struct Telemetry<const M: usize> {
     pub heap_allocs: u64,
     /// Bit l set: the role's limit l was substituted in the plan the cycle used (the plan header's mask).
     pub active_limits: u64,
+    /// Per row, the plan's [`FunctionTable::limit`]: 0 for a task function, l + 1 for the role's limit l. With
+    /// the rows' laws this is what a supervisor that takes over a running rt-core needs to rebuild the plan in
+    /// force: which rows the limits displaced, and (from u_f, x_f, ẋ_f, f_f) every task law's constant term.
+    pub row_limit: [u32; M],
     /// Function positions x_f = x_f0 + T(θ − θ0).
     pub x_f: [f64; M],
     /// Function velocities ẋ_f = T ω (eq. 5).
@@ -170,6 +174,7 @@ impl<const M: usize> Telemetry<M> {
             plans_refused: 0,
             heap_allocs: 0,
             active_limits: 0,
+            row_limit: [0; M],
             x_f: [0.0; M],
             v_f: [0.0; M],
             f_f: [0.0; M],
@@ -486,6 +491,9 @@ pub struct FunctionTable<const M: usize> {
     pub law: [u32; M],
     /// Priority per row, 1 the highest.
     pub priority: [u32; M],
+    /// 0 for a task function's row, l + 1 for the row of the role's limit l (a zeroed table is all tasks).
+    /// Validation holds it to the header: the limit rows are exactly the bits of `active_limits`, once each.
+    pub limit: [u32; M],
     /// Feed-forward acceleration a_ff.
     pub a_ff: [f64; M],
     /// Position gain K_p (K_s for SC) [1/s²].
@@ -577,6 +585,10 @@ pub enum PlanError {
     },
     #[error("plan row {row} has unknown law code {code}")]
     UnknownLaw { row: usize, code: u32 },
+    #[error(
+        "plan rows name the limits {rows:#x} ({count} rows) but its header says {header:#x}: the substitutions do not add up"
+    )]
+    LimitRows { rows: u64, count: u32, header: u64 },
     #[error("plan certificate says rank {rank} for {motors} motors: condition (9) does not hold")]
     RankDeficient { rank: u32, motors: u32 },
     #[error("plan certificate has {functions} functions for {motors} motors")]
@@ -696,6 +708,7 @@ impl<const M: usize> Plan<M> {
         let FunctionTable {
             law,
             priority,
+            limit,
             a_ff,
             kp,
             kv,
@@ -707,6 +720,7 @@ impl<const M: usize> Plan<M> {
         } = functions;
         hash_u32s(&mut h, law);
         hash_u32s(&mut h, priority);
+        hash_u32s(&mut h, limit);
         for a in [a_ff, kp, kv, kf, x_ref, v_ref, f_ref, u_bias] {
             hash_f64s(&mut h, a);
         }
@@ -781,6 +795,7 @@ impl<const M: usize> Plan<M> {
         }
         self.check_finite()?;
         self.check_ranges()?;
+        self.check_limit_rows()?;
         let c = &self.certificate;
         if c.functions as usize != M {
             return Err(PlanError::FunctionCount {
@@ -811,6 +826,32 @@ impl<const M: usize> Plan<M> {
             }),
             _ => Ok(()),
         }
+    }
+
+    /// Every limit row names a limit of the header's mask and each of them once; `substitutions` counts them.
+    fn check_limit_rows(&self) -> Result<(), PlanError> {
+        let mut rows = 0u64;
+        let mut count = 0u32;
+        let mut valid = true;
+        for &l in &self.functions.limit {
+            if l == 0 {
+                continue;
+            }
+            count += 1;
+            match 1u64.checked_shl(l - 1) {
+                Some(bit) if l <= 64 && rows & bit == 0 => rows |= bit,
+                _ => valid = false,
+            }
+        }
+        let hd = &self.header;
+        if !valid || rows != hd.active_limits || count != hd.substitutions {
+            return Err(PlanError::LimitRows {
+                rows,
+                count,
+                header: hd.active_limits,
+            });
+        }
+        Ok(())
     }
 
     fn check_finite(&self) -> Result<(), PlanError> {

@@ -350,6 +350,7 @@ pub fn run<const M: usize>(
     on_event(DaemonEvent::WaitingForState);
     let mut deadline = monotonic_ns();
     let mut shutdown = false;
+    let mut waited = 0u32;
     while !stop.load(Ordering::Relaxed) && !shutdown {
         deadline += period_ns;
         platform::sleep_until_ns(deadline);
@@ -367,6 +368,13 @@ pub fn run<const M: usize>(
             d.hal = Some(*s);
         }
         let mut switched = false;
+        // hal-sim running means an rt-core is answering it with a plan: take that rt-core over rather than start
+        // afresh, so wait (a bounded time) for its telemetry, which may arrive a period after the state.
+        let answered = d.hal.is_none_or(|h| h.mode == rt_core::abi::HAL_RUNNING);
+        if d.soft.is_none() && d.state.is_some() && d.tel.is_none() && answered && waited < 200 {
+            waited += 1;
+            continue;
+        }
         if let Some(state) = d.state {
             let t = state.tick as f64 * d.ts;
             if d.soft.is_none() {

@@ -349,7 +349,7 @@ impl PlanBuilder {
             write_task_row(f, req.references, i, ft);
         }
         for sub in req.substitutions {
-            write_limit_row(&role.limits[sub.limit], sub.side, sub.row, ft);
+            write_limit_row(&role.limits[sub.limit], sub.limit, sub.side, sub.row, ft);
         }
         let mp = &mut plan.motors;
         mp.inertia = [mo.inertia; M];
@@ -389,6 +389,7 @@ pub fn write_task_row<const M: usize>(
 ) {
     ft.law[row] = f.law as u32;
     ft.priority[row] = f.priority;
+    ft.limit[row] = 0;
     ft.a_ff[row] = 0.0;
     ft.kp[row] = f.kp;
     ft.kv[row] = f.kv;
@@ -401,6 +402,7 @@ pub fn write_task_row<const M: usize>(
 /// Row `row` of the function table as limit `limit`'s law on `side` (SPEC §2, performance-limit controllers).
 pub fn write_limit_row<const M: usize>(
     limit: &Limit,
+    index: usize,
     side: f64,
     row: usize,
     ft: &mut rt_core::abi::FunctionTable<M>,
@@ -414,6 +416,7 @@ pub fn write_limit_row<const M: usize>(
     } as u32;
     // limits rank above every task function (priorities 1… are the tasks')
     ft.priority[row] = 0;
+    ft.limit[row] = index as u32 + 1;
     ft.a_ff[row] = 0.0;
     ft.kp[row] = limit.kp;
     ft.kv[row] = limit.kv;

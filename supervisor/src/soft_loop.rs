@@ -118,12 +118,15 @@ impl<const M: usize> SoftLoop<M> {
         Ok(s)
     }
 
-    /// Takes over a running rt-core whose supervisor died, from its latest telemetry `tel` (of the same `step`):
-    /// plans numbered from `first_version`, references latched at the measured state, every SC force reference at
-    /// the force the RFOB measures now, and every GR command where the running plan had it — inferred from the
-    /// cycle's own law u = K_f (f − f_cmd) − K_v ẋ — so that its ramp neither restarts (the grip would drop to
-    /// zero) nor jumps. Where a limit was substituted in the running plan the rows may not be the step's, and GR
-    /// resumes at its full command.
+    /// Takes over a running rt-core whose supervisor died, from its latest telemetry `tel` (of the same `step`),
+    /// plans numbered from `first_version`. The plan in force is continued, not re-latched: every limit stays in
+    /// the row it holds there (`tel.row_limit`), and every task law gives, at the handover, the u_f the cycle
+    /// gave (bumpless transfer): with u = b − K_p x − K_v ẋ + K_f f, b is solved from the telemetry's u_f and the
+    /// new plan's x, ẋ and f at the same state. So RC and SC keep the errors they were correcting (latching them
+    /// afresh would drop them, and the torques they were asking for), GR keeps its command on its ramp, and the
+    /// release tests see the laws the dead supervisor had. Only the frozen plan's linearisation drift moves into
+    /// the references. SC's force reference is the force measured now, its position reference what then
+    /// reproduces u. A GR row displaced by a limit resumes at its full command.
     pub fn take_over(
         builder: PlanBuilder,
         step: u32,
@@ -133,34 +136,20 @@ impl<const M: usize> SoftLoop<M> {
         first_version: u64,
     ) -> Result<Self, PlanBuildError> {
         let mut s = Self::start_at_version(builder, step, state, t, first_version)?;
-        let st = s
-            .builder
-            .role()
-            .step(step)
-            .map_err(PlanBuildError::UnknownStep)?
-            .clone();
-        for (i, f) in st.functions.iter().enumerate() {
-            let Some(g) = f.grasp else { continue };
-            let frac = if tel.active_limits == 0 && f.kf > 0.0 && g.force != 0.0 {
-                let cmd = tel.f_f[i] - (tel.u_f[i] + f.kv * tel.v_f[i]) / f.kf;
-                if cmd.is_finite() {
-                    (cmd / g.force).clamp(0.0, 1.0)
-                } else {
-                    1.0
-                }
-            } else {
-                1.0
-            };
-            s.grasp_since[i] = Some(t - frac * g.ramp_s);
-        }
-        // The limits the running plan has in force stay in force: the switch below substitutes them again, by
-        // the role's rule, before the first plan is published. (Their variables sit inside the bound, held there;
-        // waiting for a new crossing would let the task functions push them back over it first.)
         let role = s.builder.role();
-        for (l, limit) in role.limits.iter().enumerate() {
-            if tel.active_limits & (1u64 << l) == 0 {
+        let st = role.step(step).map_err(PlanBuildError::UnknownStep)?;
+        let mut subs = Vec::new();
+        for (row, &code) in tel.row_limit.iter().enumerate() {
+            if code == 0 {
                 continue;
             }
+            let l = code as usize - 1;
+            let limit = role.limits.get(l).ok_or_else(|| {
+                PlanBuildError::Substitution(format!(
+                    "the running plan holds limit {l} in row {row}; this role has {} limits",
+                    role.limits.len()
+                ))
+            })?;
             let side = match limit.bound {
                 crate::limit::Bound::Upper(_) => 1.0,
                 crate::limit::Bound::Lower(_) => -1.0,
@@ -171,13 +160,62 @@ impl<const M: usize> SoftLoop<M> {
                     if v < 0.0 { -1.0 } else { 1.0 }
                 }
             };
-            s.substitutions.push(Substitution {
-                row: usize::MAX,
+            subs.push(Substitution {
+                row,
                 limit: l,
                 side,
             });
         }
-        s.switch_step(step, state, &tel.tau_reac, t)?;
+        // x, ẋ and f of the task rows in the new plan's terms (start_at_version built it at this state)
+        let x_new = s.builder.function_coordinates(st, &state.theta);
+        let mut v_new = [0.0; M];
+        let mut f_new = [0.0; M];
+        mat_vec(&s.plan.jacobian, &state.omega, &mut v_new);
+        mat_vec(&s.plan.force_map, &tel.tau_reac, &mut f_new);
+        let mut refs = s.references.clone();
+        let mut since = vec![None; M];
+        for (i, f) in st.functions.iter().enumerate() {
+            let displaced = tel.row_limit[i] != 0;
+            if let Some(g) = f.grasp {
+                let frac = if displaced || f.kf <= 0.0 || g.force == 0.0 {
+                    1.0
+                } else {
+                    // GR: b = K_v v_ref − K_f f_cmd
+                    let b = tel.u_f[i] + f.kv * v_new[i] - f.kf * f_new[i];
+                    let cmd = (f.kv * f.v_ref - b) / f.kf;
+                    if cmd.is_finite() {
+                        (cmd / g.force).clamp(0.0, 1.0)
+                    } else {
+                        1.0
+                    }
+                };
+                since[i] = Some(t - frac * g.ramp_s);
+                continue;
+            }
+            if displaced || f.kp <= 0.0 || f.reference.is_some() {
+                continue;
+            }
+            let b = tel.u_f[i] + f.kp * x_new[i] + f.kv * v_new[i] - f.kf * f_new[i];
+            let f_ref = if f.law == Law::SpringCoupling {
+                f_new[i]
+            } else {
+                refs.f_ref[i]
+            };
+            let x_ref = (b - f.kv * f.v_ref + f.kf * f_ref) / f.kp;
+            if x_ref.is_finite() {
+                refs.x_ref[i] = x_ref;
+                refs.f_ref[i] = f_ref;
+            }
+        }
+        set_grasp_commands(st, &since, t, &mut refs);
+        let mut plan = Plan::<M>::boxed_zeroed();
+        let products = s.build_into(step, state, &refs, &subs, &mut plan)?;
+        s.references = refs;
+        s.grasp_since = since;
+        s.substitutions = subs;
+        s.plan = plan;
+        s.products = Some(products);
+        s.unverified.clear();
         Ok(s)
     }
 
@@ -580,7 +618,7 @@ impl<const M: usize> SoftLoop<M> {
                     work.force_map.set(j, c, 0.0);
                 }
                 work.x_f0[j] = limit.variable.position(robot, &work.theta0);
-                write_limit_row(limit, side, j, &mut work.functions);
+                write_limit_row(limit, l, side, j, &mut work.functions);
                 products.inverse = inverse;
                 event.displaced = Some(step.functions[j].name.clone());
                 event.coefficient = Some(choice.coefficient);

@@ -307,3 +307,81 @@ fn release_restores_the_original_function_set() {
     s.refresh(&inside, &[0.0; M], 0.031).unwrap();
     assert_eq!(s.plan().functions.law.to_vec(), original);
 }
+
+/// A supervisor that takes over a running rt-core (its own supervisor died) continues the plan in force: each
+/// limit keeps the row it displaced, and at the handover every law gives the u_f the frozen plan gave at the same
+/// state — though the new plan is linearised afresh and the dead supervisor's references are not known to it.
+/// Latching the references afresh instead would drop the position errors the RC functions were correcting.
+#[test]
+fn a_takeover_continues_the_plan_in_force() {
+    use rt_core::abi::{Telemetry, TorqueCommand};
+    use rt_core::kernel::{ObserverState, cycle};
+    let start = state_with_elbow(-0.902_053_623_592_524_7);
+    let builder = PlanBuilder::new(Role::paper(), 1e-4).unwrap();
+    let mut s = SoftLoop::<M>::start(builder.clone(), 1, &start, 0.0).unwrap();
+    let crossed = state_with_elbow(-0.59);
+    assert_eq!(
+        s.refresh(&crossed, &[0.0; M], 0.01).unwrap(),
+        RefreshOutcome::Exception
+    );
+    s.refresh(&crossed, &[0.0; M], 0.011).unwrap();
+    let frozen = *s.plan();
+    assert_eq!(frozen.header.active_limits, 1);
+    // the robot moves on under the frozen plan: every motor off the linearisation point, and moving
+    let mut moved = crossed;
+    for j in 0..M {
+        moved.theta[j] += 2e-3 * (j as f64 - 7.5);
+        moved.omega[j] = 0.3 * (1.0 + j as f64 / M as f64);
+    }
+    let mut obs = ObserverState::<M>::new();
+    let mut cmd = TorqueCommand::<M>::zeroed();
+    let mut tel = Telemetry::<M>::zeroed();
+    for _ in 0..5 {
+        moved.tick += 1;
+        cycle(&moved, &frozen, &mut obs, &mut cmd, &mut tel);
+    }
+    let before = obs;
+    moved.tick += 1;
+    cycle(&moved, &frozen, &mut obs, &mut cmd, &mut tel);
+    assert_eq!(tel.row_limit[2], 1, "elbow-A (limit 0) holds d3's row");
+
+    let u_with = |plan: &rt_core::abi::Plan<M>| {
+        let (mut o, mut c, mut t) = (
+            before,
+            TorqueCommand::<M>::zeroed(),
+            Telemetry::<M>::zeroed(),
+        );
+        cycle(&moved, plan, &mut o, &mut c, &mut t);
+        t.u_f
+    };
+    let gap = |u: [f64; M]| {
+        u.iter()
+            .zip(&tel.u_f)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f64, f64::max)
+    };
+    let scale = tel.u_f.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+    let version = frozen.header.version + 1;
+    let new = SoftLoop::<M>::take_over(builder.clone(), 1, &moved, &tel, 0.5, version).unwrap();
+    let p = new.plan();
+    p.validate().unwrap();
+    assert!(p.header.version >= version);
+    assert_eq!(p.functions.limit, frozen.functions.limit);
+    assert_eq!(p.functions.law, frozen.functions.law);
+    assert_ne!(p.theta0, frozen.theta0, "relinearised");
+    let continued = gap(u_with(p));
+    assert!(
+        continued < 1e-9 * scale,
+        "u_f at the handover moved by {continued:.3e} (scale {scale:.3e})"
+    );
+    // what a fresh start at the same state would have done: references latched anew
+    let fresh = SoftLoop::<M>::start_at_version(builder, 1, &moved, 0.5, version).unwrap();
+    let relatched = gap(u_with(fresh.plan()));
+    eprintln!(
+        "u_f gap at the handover: continued {continued:.2e}, relatched {relatched:.2e}, scale {scale:.2e}"
+    );
+    assert!(
+        relatched > 1e3 * continued.max(1e-12),
+        "the check can tell: {relatched:.3e}"
+    );
+}

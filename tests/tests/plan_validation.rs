@@ -285,3 +285,39 @@ fn checksum_covers_every_field() {
         );
     }
 }
+
+/// The rows a plan says its limits hold must add up to its header: each limit of `active_limits` in exactly one
+/// row, `substitutions` of them. A supervisor taking over a running rt-core rebuilds the plan from those rows.
+#[test]
+fn limit_rows_that_do_not_match_the_header_refused() {
+    let refused = |p: &Plan<M>| matches!(p.validate(), Err(PlanError::LimitRows { .. }));
+    // a row names limit 0 the header does not have
+    let mut p = valid();
+    p.functions.limit[4] = 1;
+    p.seal();
+    assert!(refused(&p));
+    // the header names it, and counts it
+    p.header.active_limits = 1;
+    p.header.substitutions = 1;
+    p.seal();
+    assert_eq!(p.validate(), Ok(()));
+    // the count is off
+    p.header.substitutions = 2;
+    p.seal();
+    assert!(refused(&p));
+    // two rows hold the same limit
+    p.functions.limit[5] = 1;
+    p.seal();
+    assert!(refused(&p));
+    // a limit index beyond the 64 the mask can hold
+    let mut p = valid();
+    p.functions.limit[0] = 65;
+    p.header.substitutions = 1;
+    p.seal();
+    assert!(refused(&p));
+    // the header names a limit no row holds
+    let mut p = valid();
+    p.header.active_limits = 0b10;
+    p.seal();
+    assert!(refused(&p));
+}

@@ -875,10 +875,11 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     eprintln!(
         "largest torque step between cycles: {before_jump:.2e} N·m before, {handover:.2e} N·m at the handover"
     );
-    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 6e-6. Before the
-    // takeover inherited the GR command and the limits in force it was 2.6e-3 (the grip's ramp restarted at 0)
-    // and, with the GR command kept but the limits dropped, 0.11 (saturated: the grip pulled the empty hand into
-    // the elbows' stretched pose).
+    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 3.8e-6 to 8.3e-6 over 14
+    // runs. Before the takeover inherited the GR command and the limits in force it was 2.6e-3 (the grip's ramp
+    // restarted at 0) and, with the GR command kept but the limits dropped, 0.11 (saturated: the grip pulled the
+    // empty hand into the elbows' stretched pose). With the limits re-chosen by the rule instead of kept in their
+    // rows, and the references latched afresh, it was 0.105 in 4 of 15 runs.
     assert!(
         handover < 1e-4,
         "torque jump {handover} N·m at the handover"

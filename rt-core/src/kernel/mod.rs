@@ -98,6 +98,7 @@ pub fn cycle<const M: usize>(
     tel.plan_version = plan.header.version;
     tel.step = plan.header.step as u64;
     tel.active_limits = plan.header.active_limits;
+    tel.row_limit = plan.functions.limit;
     tel.state_stamp_ns = state.stamp_ns;
 
     if !obs.primed {
