@@ -17,8 +17,9 @@ use crate::params::PlantParams;
 use crate::plant::Plant;
 use iceoryx2::port::update_connections::UpdateConnections;
 use rt_core::abi::{
-    HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SHUTDOWN, HAL_OP_STATUS,
-    HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus, TextReply,
+    DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP, HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH,
+    HAL_OP_RESUME, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING,
+    HalRequest, HalStatus, TextReply,
 };
 use rt_core::ipc::{Instance, IpcError};
 use rt_core::model::ArmName;
@@ -402,6 +403,11 @@ pub fn run<const M: usize>(
         // The state's stamp is its sampling instant on the clock's grid, so a reader can predict the next one
         // (rt-core's hybrid wait) however late this one was published; the publish time goes into the status.
         state.stamp_ns = deadline;
+        state.drives_off = match ctl.mode {
+            HAL_RUNNING => DRIVES_ON,
+            HAL_SAFE_STOP => DRIVES_SAFE_STOP,
+            _ => DRIVES_BRAKED,
+        };
         // The publish stamp is taken just before the send, as the bare ping-pong baseline stamps its ping, so that
         // rt-core's response (this stamp → its command's) and the baseline measure the same interval. Stamped after
         // the send, a spinning rt-core could answer before hal-sim's send returned: a response of "0".

@@ -36,6 +36,7 @@ impl<const M: usize> Rotors<M> {
         MotorState {
             tick: self.tick,
             stamp_ns: (self.time * 1e9) as u64,
+            drives_off: 0,
             theta: self.theta,
             omega: self.omega,
         }

@@ -69,6 +69,12 @@ pub struct MotorState<const M: usize> {
     /// CLOCK_MONOTONIC time at which the state was sampled [ns]: the tick's instant on the hardware clock's grid
     /// (`tick` periods after the grid's origin), not the time it was published.
     pub stamp_ns: u64,
+    /// [`DRIVES_ON`], or why the drives do not apply rt-core's commands: [`DRIVES_BRAKED`] before the first
+    /// command, [`DRIVES_SAFE_STOP`]. While they do not, rt-core keeps its observers primed from the measured
+    /// state: a DOB that took its commands for applied would read the missing torque as a disturbance, wind up
+    /// to the torque limit, and kick the robot when the drives resume. In the safe stop the supervisor also
+    /// holds its references where the robot is, so that the resume starts from there.
+    pub drives_off: u64,
     /// Real motor angles x_r [rad].
     pub theta: [f64; M],
     /// Real motor speeds ẋ_r [rad/s].
@@ -81,11 +87,19 @@ impl<const M: usize> MotorState<M> {
         MotorState {
             tick: 0,
             stamp_ns: 0,
+            drives_off: 0,
             theta: [0.0; M],
             omega: [0.0; M],
         }
     }
 }
+
+/// [`MotorState::drives_off`]: the drives apply the commands.
+pub const DRIVES_ON: u64 = 0;
+/// [`MotorState::drives_off`]: brakes on until the first command.
+pub const DRIVES_BRAKED: u64 = 1;
+/// [`MotorState::drives_off`]: the safe stop after too many deadline misses (zero torque and damping).
+pub const DRIVES_SAFE_STOP: u64 = 2;
 
 /// Motor torques for one tick, published by rt-core and applied by the hardware at the next tick.
 #[repr(C)]

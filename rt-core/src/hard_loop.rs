@@ -396,7 +396,10 @@ pub fn run<const M: usize>(
         // A tick that went backwards is a new hal-sim: its motors are where they are, not where the old one left
         // them, so the observers start again from the measured state.
         let restarted = last.is_some_and(|(tick, _)| state.tick < tick);
-        if restarted {
+        // Drives that do not apply the commands (see `MotorState::drives_off`): the observers start again from
+        // every state, so that the first command the drives apply comes from observers primed on the robot as
+        // it is, not wound up.
+        if restarted || state.drives_off != 0 {
             obs = ObserverState::new();
         }
         if stale {

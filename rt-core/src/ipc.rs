@@ -61,6 +61,10 @@ pub enum IpcError {
         what: String,
         reason: String,
     },
+    #[error(
+        "instance {instance:?}: permission denied on {path}: its shared memory belongs to another user (run as that user)"
+    )]
+    PermissionDenied { instance: String, path: String },
     #[error("instance {instance:?} has no running {peer} (start it, or pass --instance)")]
     NotRunning {
         instance: String,
@@ -128,9 +132,30 @@ impl Instance {
             .config(&self.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| err(format!("{e:?}")))?;
+            .map_err(|e| self.access_error().unwrap_or_else(|| err(format!("{e:?}"))))?;
         self.remove_dead_nodes();
+        self.restrict_permissions();
         Ok(node)
+    }
+
+    /// Takes group and other permissions off the instance's files. iceoryx2 creates its resources for the owner
+    /// only (0600), except the one management segment it keeps per prefix in `/dev/shm`, which it creates 0666:
+    /// with it another user could not read the robot's state, but could corrupt the instance's bookkeeping.
+    /// Processes of an instance all run as its owner, so nothing of it needs to be shared wider.
+    fn restrict_permissions(&self) {
+        use std::os::unix::fs::{MetadataExt, PermissionsExt};
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        for path in self.leftover_files() {
+            let Ok(meta) = std::fs::symlink_metadata(&path) else {
+                continue;
+            };
+            let mode = meta.permissions().mode();
+            if meta.is_file() && meta.uid() == me && mode & 0o077 != 0 {
+                let _ =
+                    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode & 0o700));
+            }
+        }
     }
 
     /// Removes the resources of nodes of this instance whose process died; returns how many were removed.
@@ -181,12 +206,27 @@ impl Instance {
         peer: &'static str,
     ) -> Result<Node<ipc::Service>, IpcError> {
         if !self.live_nodes().iter().any(|n| n == peer) {
-            return Err(IpcError::NotRunning {
+            return Err(self.access_error().unwrap_or(IpcError::NotRunning {
                 instance: self.name.clone(),
                 peer,
-            });
+            }));
         }
         self.node(name)
+    }
+
+    /// Why this process cannot see the instance's processes at all, if that is so: iceoryx2's node folder
+    /// (owner-only) is not readable by this user. A peer that "does not run" for that reason is reported as such.
+    pub fn access_error(&self) -> Option<IpcError> {
+        let nodes = PathBuf::from(self.config.global.root_path().to_string()).join("nodes");
+        match std::fs::read_dir(&nodes) {
+            Err(e) if e.kind() == std::io::ErrorKind::PermissionDenied => {
+                Some(IpcError::PermissionDenied {
+                    instance: self.name.clone(),
+                    path: nodes.display().to_string(),
+                })
+            }
+            _ => None,
+        }
     }
 
     /// Removes the instance's last shared-memory segment (iceoryx2 keeps one management segment per prefix by

@@ -57,6 +57,8 @@ pub enum PlanBuildError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct References {
     pub x_ref: Vec<f64>,
+    /// VC's speed reference: the role's, except while it returns to it after a safe stop.
+    pub v_ref: Vec<f64>,
     pub f_ref: Vec<f64>,
 }
 
@@ -67,6 +69,7 @@ impl References {
     pub fn latch(step: &Step, x_f: &[f64], f_f: &[f64]) -> References {
         let mut r = References {
             x_ref: x_f.to_vec(),
+            v_ref: step.functions.iter().map(|f| f.v_ref).collect(),
             f_ref: vec![0.0; step.functions.len()],
         };
         for (i, f) in step.functions.iter().enumerate() {
@@ -237,6 +240,7 @@ impl PlanBuilder {
         for (what, len) in [
             ("theta0", req.theta0.len()),
             ("x_ref", req.references.x_ref.len()),
+            ("v_ref", req.references.v_ref.len()),
             ("f_ref", req.references.f_ref.len()),
         ] {
             if len != m {
@@ -254,7 +258,8 @@ impl PlanBuilder {
             });
         }
         for (i, f) in step.functions.iter().enumerate() {
-            if !(req.references.x_ref[i].is_finite() && req.references.f_ref[i].is_finite()) {
+            let r = req.references;
+            if !(r.x_ref[i].is_finite() && r.v_ref[i].is_finite() && r.f_ref[i].is_finite()) {
                 return Err(PlanBuildError::NonFiniteReference {
                     function: f.name.clone(),
                 });
@@ -395,7 +400,7 @@ pub fn write_task_row<const M: usize>(
     ft.kv[row] = f.kv;
     ft.kf[row] = f.kf;
     ft.x_ref[row] = refs.x_ref[row];
-    ft.v_ref[row] = f.v_ref;
+    ft.v_ref[row] = refs.v_ref[row];
     ft.f_ref[row] = refs.f_ref[row];
 }
 

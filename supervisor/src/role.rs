@@ -184,6 +184,7 @@ struct GainSection {
     omega_ref: f64,
     grasp_force: f64,
     grasp_ramp_s: f64,
+    resume_ramp_s: f64,
 }
 
 impl Default for GainSection {
@@ -196,6 +197,7 @@ impl Default for GainSection {
             omega_ref: 200.0,
             grasp_force: 9.0,
             grasp_ramp_s: 0.2,
+            resume_ramp_s: 0.5,
         }
     }
 }
@@ -359,6 +361,9 @@ pub struct Role {
     pub limits: Vec<Limit>,
     /// How a limit chooses the function it displaces.
     pub policy: Policy,
+    /// After a safe stop, the time over which each VC reference returns from the speed its coordinate had to its
+    /// own value [s] (0: at once).
+    pub resume_ramp_s: f64,
 }
 
 impl Role {
@@ -444,6 +449,7 @@ impl Role {
             ("gains.kv", g.kv),
             ("gains.kf", g.kf),
             ("gains.grasp_ramp_s", g.grasp_ramp_s),
+            ("gains.resume_ramp_s", g.resume_ramp_s),
         ] {
             non_negative(f, v)?;
         }
@@ -515,6 +521,7 @@ impl Role {
                 tolerance: ex.tolerance,
                 condition_max: ex.condition_max,
             },
+            resume_ramp_s: g.resume_ramp_s,
         })
     }
 

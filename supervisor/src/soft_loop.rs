@@ -31,6 +31,29 @@ fn set_grasp_commands(
     }
 }
 
+/// Sets every VC row's speed reference on its return after a safe stop: from the speed it had to the role's over
+/// `ramp_s`, linearly; a finished return is dropped.
+fn set_speed_commands(
+    step: &crate::role::Step,
+    ramp: &mut [Option<(f64, f64)>],
+    ramp_s: f64,
+    t: f64,
+    refs: &mut References,
+) {
+    for (i, f) in step.functions.iter().enumerate() {
+        let Some((t0, from)) = ramp[i] else { continue };
+        let k = if ramp_s > 0.0 {
+            ((t - t0) / ramp_s).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        refs.v_ref[i] = from + (f.v_ref - from) * k;
+        if k >= 1.0 {
+            ramp[i] = None;
+        }
+    }
+}
+
 /// Counters and extremes over the plans built.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SoftLoopStats {
@@ -53,6 +76,10 @@ pub struct SoftLoop<const M: usize> {
     /// Per function row: since when its GR law has been in force (None for other laws). A GR function that stays
     /// GR across a step switch keeps its time, so its force command does not restart its ramp.
     grasp_since: Vec<Option<f64>>,
+    /// Per VC function, the return of its speed reference after a safe stop: (start time, speed it starts from).
+    speed_ramp: Vec<Option<(f64, f64)>>,
+    /// The drives were in their safe stop at the last refresh.
+    stopped: bool,
     next_version: u64,
     plan: Box<Plan<M>>,
     stats: SoftLoopStats,
@@ -92,9 +119,12 @@ impl<const M: usize> SoftLoop<M> {
             step,
             references: References {
                 x_ref: vec![0.0; M],
+                v_ref: vec![0.0; M],
                 f_ref: vec![0.0; M],
             },
             grasp_since: vec![None; M],
+            speed_ramp: vec![None; M],
+            stopped: false,
             next_version: first_version.max(1),
             plan: Plan::<M>::boxed_zeroed(),
             stats: SoftLoopStats {
@@ -182,7 +212,7 @@ impl<const M: usize> SoftLoop<M> {
                 } else {
                     // GR: b = K_v v_ref − K_f f_cmd
                     let b = tel.u_f[i] + f.kv * v_new[i] - f.kf * f_new[i];
-                    let cmd = (f.kv * f.v_ref - b) / f.kf;
+                    let cmd = (f.kv * refs.v_ref[i] - b) / f.kf;
                     if cmd.is_finite() {
                         (cmd / g.force).clamp(0.0, 1.0)
                     } else {
@@ -192,16 +222,28 @@ impl<const M: usize> SoftLoop<M> {
                 since[i] = Some(t - frac * g.ramp_s);
                 continue;
             }
-            if displaced || f.kp <= 0.0 || f.reference.is_some() {
+            if displaced {
                 continue;
             }
             let b = tel.u_f[i] + f.kp * x_new[i] + f.kv * v_new[i] - f.kf * f_new[i];
+            if f.law == Law::VelocityControl && f.kv > 0.0 {
+                // VC: b = K_v v_ref; a speed reference still on its way back after a safe stop goes on from there
+                let v_ref = b / f.kv;
+                if v_ref.is_finite() && (v_ref - f.v_ref).abs() > 1e-9 * f.v_ref.abs().max(1.0) {
+                    refs.v_ref[i] = v_ref;
+                    s.speed_ramp[i] = Some((t, v_ref));
+                }
+                continue;
+            }
+            if f.kp <= 0.0 || f.reference.is_some() {
+                continue;
+            }
             let f_ref = if f.law == Law::SpringCoupling {
                 f_new[i]
             } else {
                 refs.f_ref[i]
             };
-            let x_ref = (b - f.kv * f.v_ref + f.kf * f_ref) / f.kp;
+            let x_ref = (b - f.kv * refs.v_ref[i] + f.kf * f_ref) / f.kp;
             if x_ref.is_finite() {
                 refs.x_ref[i] = x_ref;
                 refs.f_ref[i] = f_ref;
@@ -321,12 +363,20 @@ impl<const M: usize> SoftLoop<M> {
         tau_reac: &[f64; M],
         t: f64,
     ) -> Result<RefreshOutcome, PlanBuildError> {
+        self.follow_drives(state, tau_reac, t);
         let s = self
             .builder
             .role()
             .step(self.step)
             .map_err(PlanBuildError::UnknownStep)?;
         set_grasp_commands(s, &self.grasp_since, t, &mut self.references);
+        set_speed_commands(
+            s,
+            &mut self.speed_ramp,
+            self.builder.role().resume_ramp_s,
+            t,
+            &mut self.references,
+        );
         self.verify_updates();
         if self.handle_limits(state, tau_reac, t)? {
             return Ok(RefreshOutcome::Exception);
@@ -347,6 +397,48 @@ impl<const M: usize> SoftLoop<M> {
                 Err(e)
             }
         }
+    }
+
+    /// While the drives are in their safe stop, the references follow the robot — RC and SC positions latched at
+    /// the exact coordinates, SC forces at the force measured, VC speeds at the speed measured — so that the
+    /// resume starts from where the robot is: no position error to correct at once and no spin-up at the torque
+    /// limit. At the resume each VC speed reference returns to the role's over `resume_ramp_s`.
+    fn follow_drives(&mut self, state: &MotorState<M>, tau_reac: &[f64; M], t: f64) {
+        let stopped = state.drives_off == rt_core::abi::DRIVES_SAFE_STOP;
+        let Ok(step) = self.builder.role().step(self.step) else {
+            return;
+        };
+        if stopped {
+            let Some(products) = self.products.as_ref() else {
+                return;
+            };
+            let x = self.builder.function_coordinates(step, &state.theta);
+            for (i, f) in step.functions.iter().enumerate() {
+                let row = |m: &DMatrix<f64>, v: &[f64; M]| -> f64 {
+                    m.row(i).iter().zip(v).map(|(a, b)| a * b).sum()
+                };
+                match f.law {
+                    Law::VelocityControl => {
+                        self.references.v_ref[i] = row(&products.task_jacobian, &state.omega);
+                        self.speed_ramp[i] = None;
+                    }
+                    Law::RigidCoupling | Law::SpringCoupling if f.reference.is_none() => {
+                        self.references.x_ref[i] = x[i];
+                        if f.law == Law::SpringCoupling {
+                            self.references.f_ref[i] = row(&products.task_force_map, tau_reac);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        } else if self.stopped {
+            for (i, f) in step.functions.iter().enumerate() {
+                if f.law == Law::VelocityControl {
+                    self.speed_ramp[i] = Some((t, self.references.v_ref[i]));
+                }
+            }
+        }
+        self.stopped = stopped;
     }
 
     /// Compares the inverse the updates produced with faer's pseudo-inverse of the same T, and puts the exact rank
@@ -518,7 +610,7 @@ impl<const M: usize> SoftLoop<M> {
             self.references.x_ref[j]
         };
         u[j] = f.kp * (x_ref - x_now)
-            + f.kv * (f.v_ref - v_now)
+            + f.kv * (self.references.v_ref[j] - v_now)
             + f.kf * (f_now - self.references.f_ref[j]);
         let t_pl: Vec<f64> = (0..M).map(|c| work.jacobian.get(j, c)).collect();
         let terms: Vec<f64> = (0..M)

@@ -272,6 +272,9 @@ pub fn attach(
 ) -> Result<AttachData, String> {
     for peer in ["hal-sim", "rt-core"] {
         if !instance.live_nodes().iter().any(|n| n == peer) {
+            if let Some(e) = instance.access_error() {
+                return Err(e.to_string());
+            }
             return Err(format!(
                 "instance \"{}\": no running {peer} to attach to",
                 instance.name()

@@ -96,17 +96,26 @@ struct Trio {
 
 impl Trio {
     fn start(tag: &str, extra_hal: &[&str]) -> Trio {
+        Self::start_with(tag, extra_hal, &[])
+    }
+
+    /// With extra arguments for `hal-sim run` and for rt-core.
+    fn start_with(tag: &str, extra_hal: &[&str], extra_rt: &[&str]) -> Trio {
         let name = instance_name(tag);
         let dir = scratch(tag);
-        let mut hal = vec![
+        let mut hal = vec!["--instance", &name, "run", "--allow-degraded"];
+        if !extra_hal.contains(&"--max-misses") {
+            hal.extend_from_slice(&["--max-misses", "1000000"]);
+        }
+        hal.extend_from_slice(extra_hal);
+        let mut rt = vec![
             "--instance",
             &name,
-            "run",
-            "--max-misses",
-            "1000000",
             "--allow-degraded",
+            "--stats-every",
+            "0",
         ];
-        hal.extend_from_slice(extra_hal);
+        rt.extend_from_slice(extra_rt);
         let procs = vec![
             Proc::start("hal-sim", &hal, &dir.join("hal-sim.log")),
             Proc::start(
@@ -114,17 +123,7 @@ impl Trio {
                 &["--instance", &name, "run"],
                 &dir.join("supervisor.log"),
             ),
-            Proc::start(
-                "rt-core",
-                &[
-                    "--instance",
-                    &name,
-                    "--allow-degraded",
-                    "--stats-every",
-                    "0",
-                ],
-                &dir.join("rt-core.log"),
-            ),
+            Proc::start("rt-core", &rt, &dir.join("rt-core.log")),
         ];
         let t = Trio {
             instance: Instance::new(&name).unwrap(),
@@ -746,6 +745,194 @@ fn malformed_plans_are_refused_and_the_old_plan_stays() {
     trio.stop();
 }
 
+/// Issue 7 item 5: plans under stress. With rt-core at 10 kHz, a test publisher sends plans as fast as it can for
+/// two seconds — every fifth one defective (a NaN, a bad checksum, an old version, a torn copy) — while the
+/// telemetry is watched: every plan rt-core runs is one of the valid ones, versions only increase, the defective
+/// ones are refused, and hal-sim misses no more deadlines than in the two quiet seconds before.
+#[test]
+fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // hal-sim and rt-core at SCHED_FIFO, as they run in production, so that the publisher (an ordinary thread
+    // at 100 % of a CPU) competes for the CPUs only with what the real-time threads leave
+    let trio = Trio::start_with("stress", &["--priority", "85"], &["--priority", "80"]);
+    let o = trio.cli(&["shutdown"]);
+    assert!(o.status.success());
+    std::thread::sleep(Duration::from_millis(200));
+    let node = trio.instance.node("test-publisher").unwrap();
+    let publisher = trio
+        .instance
+        .plan::<MOTORS>(&node)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let states = trio
+        .instance
+        .motor_state::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let tel = trio
+        .instance
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let hal = trio
+        .instance
+        .hal_status::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let hal_misses = || {
+        let t0 = Instant::now();
+        loop {
+            let mut last = None;
+            while let Ok(Some(h)) = hal.receive() {
+                last = Some(h.misses);
+            }
+            if let Some(m) = last {
+                return m;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(5), "no hal status");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    };
+    let t0 = Instant::now();
+    let (state, last) = loop {
+        let batch = latest_telemetry(&tel);
+        if let (Ok(Some(s)), Some(t)) = (states.receive(), batch.last()) {
+            break (*s, *t);
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "no state or telemetry"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let builder = PlanBuilder::new(Role::paper(), 1e-4).unwrap();
+    let soft = SoftLoop::<MOTORS>::start_at_version(
+        builder,
+        1,
+        &state,
+        state.tick as f64 * 1e-4,
+        last.plan_version + 1,
+    )
+    .unwrap();
+    let mut plan = Box::new(*soft.plan());
+    plan.validate().unwrap();
+
+    // Three windows of two seconds: quiet; this thread doing the flood's work (sealing and copying plans) without
+    // publishing them, to see what its load alone costs on two shared CPUs; and the flood itself.
+    let refused_0 = last.plans_refused;
+    let mut valid = std::collections::BTreeSet::new();
+    let mut defective = std::collections::BTreeSet::new();
+    let mut records = Vec::new();
+    let mut version = plan.header.version;
+    let mut sink = plan.clone();
+    let mut window = |publish: bool| -> (u64, u64) {
+        let misses = hal_misses();
+        let mut sent = 0u64;
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(2) {
+            version += 1;
+            plan.header.version = version;
+            // a harmless, version-dependent change, so that a torn mix of two plans cannot pass as either
+            plan.header.built_ns = version.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+            plan.seal();
+            let mut p = plan.clone();
+            if version.is_multiple_of(5) {
+                match (version / 5) % 4 {
+                    0 => {
+                        p.gain.cols[2][7] = f64::NAN;
+                        p.seal();
+                    }
+                    1 => p.header.checksum ^= 1 << (version % 64),
+                    2 => {
+                        p.header.version = last.plan_version;
+                        p.seal();
+                    }
+                    _ => {
+                        // a torn copy: part of the gain from another plan
+                        for c in 9..MOTORS {
+                            p.gain.cols[c][0] += 1e-3;
+                        }
+                    }
+                }
+            }
+            if !publish {
+                *sink = **std::hint::black_box(&p);
+                continue;
+            }
+            if version.is_multiple_of(5) {
+                defective.insert(version);
+            } else {
+                valid.insert(version);
+            }
+            let s = publisher.loan_uninit().unwrap();
+            s.write_payload(*p).send().unwrap();
+            sent += 1;
+            if sent.is_multiple_of(64) {
+                records.extend(latest_telemetry(&tel));
+            }
+        }
+        (hal_misses() - misses, sent)
+    };
+    std::thread::sleep(Duration::from_secs(2));
+    let quiet = {
+        let m = hal_misses();
+        std::thread::sleep(Duration::from_secs(2));
+        hal_misses() - m
+    };
+    let (loaded, _) = window(false);
+    latest_telemetry(&tel);
+    let (flooded, sent) = window(true);
+    std::thread::sleep(Duration::from_millis(50));
+    records.extend(latest_telemetry(&tel));
+    let used: std::collections::BTreeSet<u64> = records.iter().map(|t| t.plan_version).collect();
+    let refused = records.last().unwrap().plans_refused - refused_0;
+    eprintln!(
+        "{sent} plans in 2 s ({:.0}/s), {} distinct plans run over {} cycles, {refused} refused; hal-sim misses per 2 s: {quiet} quiet, {loaded} under the load without publishing, {flooded} under the flood",
+        sent as f64 / 2.0,
+        used.len(),
+        records.len(),
+    );
+    assert!(
+        used.len() > 1000,
+        "rt-core swapped plans throughout: {}",
+        used.len()
+    );
+    assert!(
+        used.iter()
+            .all(|v| *v <= last.plan_version || valid.contains(v)),
+        "a defective plan ran: {:?}",
+        used.iter().find(|v| defective.contains(v))
+    );
+    assert!(
+        records
+            .windows(2)
+            .all(|w| w[1].plan_version >= w[0].plan_version),
+        "versions only increase"
+    );
+    assert!(
+        refused > 0,
+        "defective plans reached rt-core and were refused"
+    );
+    assert!(records.iter().all(|t| t.heap_allocs == 0));
+    // Publishing and swapping add no misses beyond what the publisher's load costs anyway: bound 2 × the loaded
+    // window's, plus 3.
+    assert!(
+        flooded <= 2 * loaded + 3,
+        "{flooded} misses under the flood against {loaded} under the same load unpublished ({quiet} quiet)"
+    );
+    drop((states, publisher, tel, hal, node));
+    trio.stop();
+}
+
 /// After every process of an instance is killed with SIGKILL, a new launch under the same name starts cleanly,
 /// and a second instance beside it does not see the first.
 #[test]
@@ -797,7 +984,10 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
         .buffer_size(rt_core::ipc::RECORD_BUFFER)
         .create()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    // Step 3 with no object: the grip closes the empty hand, the elbow limits engage (0.18 s after the switch in
+    // the in-process run) and elbow-B releases (0.48 s). The kill comes after that, so that the window below sees
+    // the handover and not a release the new supervisor makes, rightly, at once.
+    std::thread::sleep(Duration::from_millis(1000));
     latest_telemetry(&tel);
     let before = trio.status();
     let safe_stops = before["hal_sim"]["safe_stops"].as_u64().unwrap();
@@ -828,6 +1018,17 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
         "the last valid plan stays in force"
     );
     assert!(orphaned.windows(2).all(|w| w[1].tick > w[0].tick));
+    // the plan's age is reported
+    let t1 = Instant::now();
+    while !trio.log("rt-core").contains("no new plan for") && t1.elapsed() < Duration::from_secs(2)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        trio.log("rt-core").contains("no new plan for"),
+        "{}",
+        trio.log("rt-core")
+    );
 
     // a new supervisor on the same instance
     let log = trio.dir.join("supervisor-2.log");
@@ -875,11 +1076,14 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     eprintln!(
         "largest torque step between cycles: {before_jump:.2e} N·m before, {handover:.2e} N·m at the handover"
     );
-    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 3.8e-6 to 8.3e-6 over 14
-    // runs. Before the takeover inherited the GR command and the limits in force it was 2.6e-3 (the grip's ramp
-    // restarted at 0) and, with the GR command kept but the limits dropped, 0.11 (saturated: the grip pulled the
-    // empty hand into the elbows' stretched pose). With the limits re-chosen by the rule instead of kept in their
-    // rows, and the references latched afresh, it was 0.105 in 4 of 15 runs.
+    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 8.4e-11 to 3.4e-10
+    // over 6 runs with the kill 1 s after the switch (rounding: the law is continued exactly); with the kill 0.3 s
+    // after it, inside the limits' own transient, 3.8e-6 to 8.3e-6 over 14 runs, and once 1.6e-4 when the new
+    // supervisor's first release fell in the window. Before the takeover inherited the GR command and the limits
+    // in force it was 2.6e-3 (the grip's ramp restarted at 0) and, with the GR command kept but the limits
+    // dropped, 0.11 (saturated: the grip pulled the empty hand into the elbows' stretched pose). With the limits
+    // re-chosen by the rule instead of kept in their rows, and the references latched afresh, it was 0.105 in 4
+    // of 15 runs.
     assert!(
         handover < 1e-4,
         "torque jump {handover} N·m at the handover"
@@ -970,6 +1174,294 @@ fn a_killed_hal_sim_stops_the_commands_and_a_new_one_is_answered() {
         trio.log("rt-core")
     );
     drop((tel, node));
+    trio.stop();
+}
+
+/// Issue 7 item 2: rt-core killed with SIGKILL mid-run. hal-sim counts the misses and goes to its safe stop after
+/// exactly `--max-misses` of them; a restarted rt-core answers at once, with observers primed from the measured
+/// state (and kept primed while the drives are off, so they do not wind up); hal-sim stays stopped until told, and
+/// the torque the drives apply at the resume does not jump.
+#[test]
+fn a_killed_rt_core_stops_the_drives_and_a_new_one_resumes_when_told() {
+    use rt_core::abi::{HAL_RUNNING, HAL_SAFE_STOP, HalStatus};
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // 100 misses (10 ms) rather than the default 20: a host stall on the shared VM must not stop the drives
+    // before the kill does
+    let max_misses = 100u64;
+    let mut trio = Trio::start("rtkill", &["--max-misses", "100"]);
+    let node = trio.instance.node("observer").unwrap();
+    let hal_sub = trio
+        .instance
+        .hal_status::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let tel = trio
+        .instance
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let drain_hal = || {
+        let mut out: Vec<HalStatus<MOTORS>> = Vec::new();
+        while let Ok(Some(h)) = hal_sub.receive() {
+            out.push(*h);
+        }
+        out
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    drain_hal();
+    latest_telemetry(&tel);
+    let before = trio.status();
+    assert_eq!(
+        before["hal_sim"]["safe_stops"], 0,
+        "no safe stop before the kill"
+    );
+
+    let rt = &mut trio.procs[2].0;
+    let _ = rt.kill();
+    let _ = rt.wait();
+    let mut seen = Vec::new();
+    let t0 = Instant::now();
+    let stop = loop {
+        seen.extend(drain_hal());
+        if let Some(h) = seen.iter().find(|h| h.mode == HAL_SAFE_STOP) {
+            break *h;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "no safe stop; {}",
+            trio.log("hal-sim")
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    // the last command answered tick `command_tick`; every tick after it was a miss
+    let missed = stop.tick - stop.command_tick;
+    eprintln!(
+        "safe stop at tick {} after {missed} missed ticks",
+        stop.tick
+    );
+    assert_eq!(stop.consecutive_misses, max_misses);
+    assert!(missed <= max_misses + 1, "{missed} ticks");
+    let t1 = Instant::now();
+    while !trio.log("hal-sim").contains("SAFE STOP") && t1.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        trio.log("hal-sim").contains("SAFE STOP"),
+        "{}",
+        trio.log("hal-sim")
+    );
+    let damping: f64 = stop.tau_applied.iter().map(|t| t.abs()).fold(0.0, f64::max);
+
+    // a new rt-core: it answers, the drives stay off
+    std::thread::sleep(Duration::from_millis(200));
+    let log = trio.dir.join("rt-core-2.log");
+    trio.procs[2] = Proc::start(
+        "rt-core",
+        &[
+            "--instance",
+            trio.name(),
+            "--allow-degraded",
+            "--stats-every",
+            "0",
+        ],
+        &log,
+    );
+    let t0 = Instant::now();
+    let mut first = Vec::new();
+    while first.len() < 100 {
+        first.extend(latest_telemetry(&tel));
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the new rt-core did not answer: {}\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default(),
+            trio.status()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let answered = latest_telemetry(&tel);
+    let held = drain_hal();
+    assert!(
+        held.iter().all(|h| h.mode == HAL_SAFE_STOP),
+        "hal-sim resumes only when told"
+    );
+    let tau_max = 0.1;
+    let commanded: f64 = answered
+        .iter()
+        .flat_map(|t| t.tau.iter())
+        .map(|t| t.abs())
+        .fold(0.0, f64::max);
+    let estimated: f64 = answered
+        .iter()
+        .flat_map(|t| t.tau_dis.iter())
+        .map(|t| t.abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "while stopped: applied damping up to {damping:.2e} N·m, commands up to {commanded:.2e} N·m, disturbance estimates up to {estimated:.2e} N·m (τ_max {tau_max})"
+    );
+    // Measured: estimates 0 and commands 1.2e-4 N·m. Without the re-priming the DOB wound up to 0.09999 N·m.
+    assert!(
+        estimated < 0.1 * tau_max,
+        "the observers wound up while the drives were off: {estimated} N·m"
+    );
+    assert!(
+        commanded < 0.1 * tau_max,
+        "the references follow the stopped robot: commands up to {commanded} N·m"
+    );
+
+    let o = bin("hal-sim")
+        .args(["--instance", trio.name(), "resume"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut after: Vec<HalStatus<MOTORS>> = held;
+    let t0 = Instant::now();
+    let k = loop {
+        after.extend(drain_hal());
+        if let Some(k) = after.iter().position(|h| h.mode == HAL_RUNNING)
+            && after.len() > k + 50
+        {
+            break k;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "not resumed; {}",
+            trio.log("hal-sim")
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let step = |w: &[HalStatus<MOTORS>]| {
+        w[0].tau_applied
+            .iter()
+            .zip(&w[1].tau_applied)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f64, f64::max)
+    };
+    let at_resume = after[k.saturating_sub(2)..k + 50]
+        .windows(2)
+        .map(step)
+        .fold(0.0f64, f64::max);
+    eprintln!("largest applied-torque step across the resume: {at_resume:.2e} N·m");
+    // The bound: 1e-2 N·m (10 % of τ_max) between two ticks across the resume. Measured 3.9e-3 to 4.2e-3 over 6
+    // runs: the sum motors' VC speeds returning from standstill over resume_ramp_s (0.5 s). Before the supervisor
+    // held its references during the safe stop, the VC spun the motors up at the torque limit: 0.104.
+    assert!(
+        at_resume < 1e-2,
+        "torque jump {at_resume} N·m at the resume"
+    );
+    let status = trio.status();
+    assert_eq!(status["hal_sim"]["safe_stops"], 1);
+    drop((tel, hal_sub, node));
+    trio.stop();
+}
+
+/// Issue 7 item 8: who may touch the robot. Every file of a running instance — shared memory in `/dev/shm`, node,
+/// service and event files under iceoryx2's root — is the owner's alone (no group or other bits), and a client
+/// run as another, unprivileged user (`nobody`) can neither read the motor state nor send a step change, a push or
+/// a plan (a supervisor daemon of its own): each attempt ends with one line saying why and a non-zero exit, and
+/// the running system is unchanged.
+#[test]
+fn another_user_can_neither_read_the_state_nor_command_the_robot() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: running as another user needs root (setpriv)");
+        return;
+    }
+    let trio = Trio::start("perms", &[]);
+    let files = trio.instance.leftover_files();
+    assert!(files.len() > 5, "the instance's files: {files:?}");
+    for f in &files {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(f).unwrap().permissions().mode();
+        assert_eq!(
+            mode & 0o077,
+            0,
+            "{} is mode {:o}",
+            f.display(),
+            mode & 0o777
+        );
+    }
+    let as_nobody = |program: &str, args: &[&str]| {
+        let exe = bin_dir().join(program);
+        // (`timeout`: a client that got in would not stop by itself)
+        Command::new("timeout")
+            .args([
+                "10",
+                "setpriv",
+                "--reuid=nobody",
+                "--regid=nogroup",
+                "--clear-groups",
+                "--",
+            ])
+            .arg(exe)
+            .args(args)
+            .env("HOME", "/nonexistent")
+            .output()
+            .unwrap()
+    };
+    let name = trio.name().to_string();
+    let attempts: [(&str, Vec<&str>); 6] = [
+        ("supervisor", vec!["--instance", &name, "status"]),
+        // a second supervisor daemon would publish plans
+        ("supervisor", vec!["--instance", &name, "run"]),
+        ("supervisor", vec!["--instance", &name, "step", "2"]),
+        ("supervisor", vec!["--instance", &name, "shutdown"]),
+        (
+            "hal-sim",
+            vec!["--instance", &name, "push", "--arm", "A", "--force", "5"],
+        ),
+        (
+            "rt-jitter",
+            vec!["attach", "--instance", &name, "--duration", "0.2"],
+        ),
+    ];
+    for (program, args) in &attempts {
+        let o = as_nobody(program, args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        eprintln!("as nobody: {program} {}: {}", args.join(" "), err.trim());
+        assert!(
+            !o.status.success(),
+            "{program} {args:?} succeeded as nobody"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+        assert!(err.contains("permission denied"), "says why: {err}");
+        assert!(
+            o.stdout.is_empty(),
+            "nothing read: {}",
+            String::from_utf8_lossy(&o.stdout)
+        );
+    }
+    // the shared memory itself: not even readable
+    let shm: Vec<&PathBuf> = files.iter().filter(|f| f.starts_with("/dev/shm")).collect();
+    assert!(!shm.is_empty());
+    for f in shm {
+        let o = Command::new("setpriv")
+            .args([
+                "--reuid=nobody",
+                "--regid=nogroup",
+                "--clear-groups",
+                "--",
+                "cat",
+            ])
+            .arg(f)
+            .output()
+            .unwrap();
+        assert!(
+            !o.status.success() && o.stdout.is_empty(),
+            "{} readable by nobody",
+            f.display()
+        );
+    }
+    let status = trio.status();
+    assert_eq!(status["step"], 1, "no step change reached the supervisor");
+    assert_eq!(status["hal_sim"]["safe_stops"], 0);
     trio.stop();
 }
 

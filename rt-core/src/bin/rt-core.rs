@@ -10,6 +10,9 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// A plan older than this gets a warning: the supervisor refreshes it every millisecond.
+const PLAN_STALE_AFTER: Duration = Duration::from_millis(500);
+
 // iceoryx2 0.10 allocates on every publisher loan; the pool serves those from locked static memory (see rt_alloc).
 #[global_allocator]
 static ALLOCATOR: rt_alloc::RtAllocator = rt_alloc::RtAllocator;
@@ -142,8 +145,34 @@ fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64)
     let mut last_faults = platform::page_faults().0;
     let mut last_cpu = platform::cpu_time_s();
     let mut last_dropped = 0u64;
+    // The plan's age as this thread sees it (10-ms resolution): a supervisor that died leaves rt-core on its last
+    // plan, which is right, and this says so.
+    let (mut seen_version, mut seen_at, mut stale_plan) = (0u64, Instant::now(), false);
+    let mut last_safe = 0u64;
     while !done.load(Ordering::Relaxed) && !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(10));
+        let safe = c.safe_outputs.load(Ordering::Relaxed);
+        if safe > last_safe {
+            log::warn!(
+                "{} cycles with a non-finite motor state or result: zero torque, observers held",
+                safe - last_safe
+            );
+            last_safe = safe;
+        }
+        let version = c.plan_version.load(Ordering::Relaxed);
+        if version != seen_version {
+            if stale_plan {
+                log::info!("plans arrive again: v{version}");
+                stale_plan = false;
+            }
+            (seen_version, seen_at) = (version, Instant::now());
+        } else if version > 0 && !stale_plan && seen_at.elapsed() > PLAN_STALE_AFTER {
+            log::warn!(
+                "no new plan for {:.1} s (is the supervisor running?): v{version} stays in force",
+                seen_at.elapsed().as_secs_f64()
+            );
+            stale_plan = true;
+        }
         while let Some(event) = shared.take_event() {
             match event {
                 LoopEvent::PlanRefused { version, error } => {
@@ -183,11 +212,12 @@ fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64)
                 0.0
             };
             log::info!(
-                "{:.0} cycles/s, response mean {mean_us:.2} µs max {:.2} µs, plan v{}, {} refused, heap allocs {}, \
-                 page faults +{}, RSS {:.1} MiB, CPU {:.0} %",
+                "{:.0} cycles/s, response mean {mean_us:.2} µs max {:.2} µs, plan v{} (age {:.0} ms), {} refused, \
+                 heap allocs {}, page faults +{}, RSS {:.1} MiB, CPU {:.0} %",
                 n as f64 / elapsed,
                 c.max_response_ns.swap(0, Ordering::Relaxed) as f64 / 1e3,
                 c.plan_version.load(Ordering::Relaxed),
+                seen_at.elapsed().as_secs_f64() * 1e3,
                 c.plans_refused.load(Ordering::Relaxed),
                 c.heap_allocs.load(Ordering::Relaxed),
                 faults - last_faults,
