@@ -54,6 +54,9 @@ fn set_speed_commands(
     }
 }
 
+/// How many exception events a soft loop keeps (the newest; see `SoftLoop::trim_events`).
+pub const EVENT_HISTORY: usize = 4096;
+
 /// Counters and extremes over the plans built.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SoftLoopStats {
@@ -278,7 +281,8 @@ impl<const M: usize> SoftLoop<M> {
         self.stats
     }
 
-    /// Every substitution, refusal and release so far, oldest first.
+    /// The substitutions, refusals and releases so far, oldest first: all of them up to [`EVENT_HISTORY`], then
+    /// the newest.
     pub fn events(&self) -> &[ExceptionEvent] {
         &self.events
     }
@@ -742,6 +746,7 @@ impl<const M: usize> SoftLoop<M> {
                 );
                 self.refused[l] = true;
                 self.stats.refusals += 1;
+                self.trim_events();
                 self.events.push(event);
                 false
             }
@@ -756,8 +761,24 @@ impl<const M: usize> SoftLoop<M> {
             event.kind,
             event.displaced.as_deref().unwrap_or("-")
         );
+        self.trim_events();
         self.unverified.push(self.events.len());
         self.events.push(event);
+    }
+
+    /// A daemon runs for days, and a task that keeps meeting its limits makes events all along (a soak of steps
+    /// 1 → 4 with the hand empty: about 12 a second). The oldest go once there are [`EVENT_HISTORY`]; the
+    /// counters in [`SoftLoopStats`] keep the totals.
+    fn trim_events(&mut self) {
+        if self.events.len() < EVENT_HISTORY {
+            return;
+        }
+        let drop = EVENT_HISTORY / 4;
+        self.events.drain(..drop);
+        self.unverified.retain(|&k| k >= drop);
+        for k in &mut self.unverified {
+            *k -= drop;
+        }
     }
 
     /// Seals the updated plan — K = M_n T′⁻¹ from the inverse the updates produced, a new version, a certificate

@@ -139,6 +139,15 @@ fn rt_jitter_refuses_bad_arguments() {
             "must be 1 to 94",
         ),
         (
+            vec!["soak", "--duration", "1", "--step-every", "0"],
+            "--step-every 0: must be 0.1 to 600 s",
+        ),
+        (
+            vec!["soak", "--duration", "1", "--max-misses", "0"],
+            "--max-misses 0: must be at least 1",
+        ),
+        (vec!["soak", "--duration", "0"], "must be > 0"),
+        (
             vec!["baseline", "--duration", "1", "--priority", "0"],
             "priorities are 1 to 99",
         ),

@@ -1379,7 +1379,11 @@ fn another_user_can_neither_read_the_state_nor_command_the_robot() {
     assert!(files.len() > 5, "the instance's files: {files:?}");
     for f in &files {
         use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(f).unwrap().permissions().mode();
+        // (a file may go between the listing and here: a CLI's node, say, as it closes)
+        let Ok(meta) = std::fs::metadata(f) else {
+            continue;
+        };
+        let mode = meta.permissions().mode();
         assert_eq!(
             mode & 0o077,
             0,
@@ -1463,6 +1467,59 @@ fn another_user_can_neither_read_the_state_nor_command_the_robot() {
     assert_eq!(status["step"], 1, "no step change reached the supervisor");
     assert_eq!(status["hal_sim"]["safe_stops"], 0);
     trio.stop();
+}
+
+/// Issue 7 item 7, the short soak: 60 s of `rt-jitter soak` (Steps 1 → 4 in a loop, a push in each Step 2) with
+/// no safe stop, no step change refused, no plan refused, no heap allocation in the loop, and hal-sim's and
+/// rt-core's memory constant (locked and prefaulted). The long soak is the same command with `--duration 1800`.
+#[test]
+fn a_short_soak_passes() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("soak");
+    let json = dir.join("soak.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_rt-jitter"))
+        .args([
+            "soak",
+            "--duration",
+            "60",
+            "--step-every",
+            "1",
+            "--max-misses",
+            "1000",
+        ])
+        .arg("--bin-dir")
+        .arg(bin_dir())
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    eprintln!("{stdout}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (sys, soak) = (&r["system"], &r["soak"]);
+    assert_eq!(sys["safe_stops"], 0, "{sys}");
+    assert!(soak["steps"].as_u64().unwrap() >= 50, "{soak}");
+    assert_eq!(soak["steps_refused"], 0, "{soak}");
+    assert_eq!(soak["task_errors"].as_array().unwrap().len(), 0, "{soak}");
+    assert_eq!(soak["plans_refused_by_rt_core"], 0, "{soak}");
+    assert_eq!(soak["rt_core_heap_allocs"], 0, "{soak}");
+    let memory = soak["resident_memory"].as_object().unwrap();
+    for process in ["hal-sim", "rt-core"] {
+        let growth = memory[process]["growth_bytes"].as_i64().unwrap();
+        assert!(
+            growth.abs() <= 64 * 1024,
+            "{process} grew by {growth} bytes"
+        );
+    }
+    let growth = memory["supervisor"]["growth_bytes"].as_i64().unwrap();
+    assert!(growth <= 4 << 20, "supervisor grew by {growth} bytes");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every

@@ -27,7 +27,8 @@ use std::time::Duration;
         Each is printed as min / avg / max and p50 … p99.99 in µs. Long runs print a progress line every \
         second; Ctrl-C prints the report of what was measured so far.\n\n\
         Examples:\n  rt-jitter run --duration 30\n  rt-jitter attach --instance fbc --duration 10 --json j.json\n  \
-        rt-jitter baseline --rate-hz 20000 --duration 5 --priority 85 --cpu 1\n  rt-jitter suite --out bench"
+        rt-jitter baseline --rate-hz 20000 --duration 5 --priority 85 --cpu 1\n  rt-jitter suite --out bench\n  \
+        rt-jitter soak --duration 1800 --json soak.json"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -94,6 +95,25 @@ enum Command {
         /// Folder with the hal-sim, supervisor and rt-core binaries (default: beside rt-jitter).
         #[arg(long, value_name = "DIR")]
         bin_dir: Option<PathBuf>,
+    },
+    /// The soak: the system for a long time under a repeating task — Steps 1, 2, 3, 4 in a loop, a push on
+    /// arm A in each Step 2 — measured as `attach` does, with each process's memory at the start and the end,
+    /// plans refused, heap allocations, safe stops and step changes refused. The soak benchmark is
+    /// `rt-jitter soak --duration 1800`; `cargo test` runs 60 s of it.
+    Soak {
+        #[command(flatten)]
+        system: SystemArgs,
+        /// How long [s].
+        #[arg(long, value_name = "S")]
+        duration: f64,
+        /// Time in each step of the loop [s].
+        #[arg(long, value_name = "S", default_value_t = 2.0)]
+        step_every: f64,
+        /// hal-sim's consecutive-miss limit; a safe stop is reported, and the soak goes on in it.
+        #[arg(long, value_name = "N", default_value_t = 20)]
+        max_misses: u32,
+        #[command(flatten)]
+        output: Output,
     },
     /// (internal) the pong side of the ping-pong baseline.
     #[command(hide = true)]
@@ -457,13 +477,32 @@ fn ratio(a: Option<Stats>, b: Option<Stats>, f: impl Fn(&Stats) -> f64) -> Optio
 }
 
 /// The baseline and the system measured with the same settings, their ratios and the targets of issue 6.
-fn run_and_compare(
-    sys: &SystemArgs,
-    duration: Duration,
-    stop: &'static AtomicBool,
-    progress: bool,
-) -> Result<(Value, AttachData, Baseline), String> {
-    let period_ns = check_rate(sys.rate.rate_hz)?;
+/// The system launched by rt-jitter (`run`, `soak`) under a fresh instance, running interactively.
+struct Launched {
+    instance: Instance,
+    runner: std::thread::JoinHandle<Result<(), String>>,
+    system_stop: &'static AtomicBool,
+    log_dir: PathBuf,
+    priorities: Option<(i32, i32)>,
+    cpus: Option<(usize, usize)>,
+}
+
+impl Launched {
+    /// Stops the system and waits for the launcher; its error, if it failed.
+    fn stop(self) -> Result<(), String> {
+        self.system_stop.store(true, Ordering::Relaxed);
+        match self.runner.join() {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(e)) => Err(format!("the system failed: {e}")),
+            Err(_) => Err("the launcher thread failed".into()),
+        }
+    }
+}
+
+/// SCHED_FIFO priorities (hal-sim, rt-core) and CPUs (hal-sim, rt-core), each `None` where not asked for.
+type Scheduling = (Option<(i32, i32)>, Option<(usize, usize)>);
+
+fn scheduling(sys: &SystemArgs) -> Result<Scheduling, String> {
     let cpus = if sys.normal_scheduling {
         None
     } else {
@@ -479,25 +518,20 @@ fn run_and_compare(
             ));
         }
     }
-    fbc_tools::realtime::binaries(sys.bin_dir.as_deref())?;
-    let base = baseline(
-        period_ns,
-        duration,
-        priorities.map(|p| p.0),
-        cpus,
-        stop,
-        progress,
-    )?;
-    if stop.load(Ordering::Relaxed) {
-        return Err("stopped during the baseline".into());
-    }
+    Ok((priorities, cpus))
+}
+
+/// Launches hal-sim, supervisor and rt-core with no scenario and waits until they run, then 1 s more for their
+/// caches and observers to settle.
+fn launch(sys: &SystemArgs, max_misses: u32) -> Result<Launched, String> {
+    let (priorities, cpus) = scheduling(sys)?;
     let name = fbc_tools::realtime::fresh_instance_name();
     let log_dir = std::env::temp_dir().join(format!("{name}-logs"));
     std::fs::create_dir_all(&log_dir).map_err(|e| e.to_string())?;
     let settings = fbc_tools::realtime::RealtimeSettings {
         rate_hz: sys.rate.rate_hz,
         wait: sys.wait.clone(),
-        max_misses: u32::MAX,
+        max_misses,
         priorities,
         cpus,
         bin_dir: sys.bin_dir.clone(),
@@ -521,7 +555,6 @@ fn run_and_compare(
         .map(|_| ())
     });
     let instance = Instance::new(&name).map_err(|e| e.to_string())?;
-    // wait for the system to run, then 1 s more for its caches and observers to settle
     let t0 = std::time::Instant::now();
     while !["hal-sim", "rt-core", "supervisor"]
         .iter()
@@ -538,6 +571,37 @@ fn run_and_compare(
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_secs(1));
+    Ok(Launched {
+        instance,
+        runner,
+        system_stop,
+        log_dir,
+        priorities,
+        cpus,
+    })
+}
+
+fn run_and_compare(
+    sys: &SystemArgs,
+    duration: Duration,
+    stop: &'static AtomicBool,
+    progress: bool,
+) -> Result<(Value, AttachData, Baseline), String> {
+    let period_ns = check_rate(sys.rate.rate_hz)?;
+    let (priorities, cpus) = scheduling(sys)?;
+    fbc_tools::realtime::binaries(sys.bin_dir.as_deref())?;
+    let base = baseline(
+        period_ns,
+        duration,
+        priorities.map(|p| p.0),
+        cpus,
+        stop,
+        progress,
+    )?;
+    if stop.load(Ordering::Relaxed) {
+        return Err("stopped during the baseline".into());
+    }
+    let sys_run = launch(sys, u32::MAX)?;
     if progress {
         eprintln!(
             "rt-jitter: system ({} wait, {:.0} Hz) for {:.1} s …",
@@ -546,8 +610,8 @@ fn run_and_compare(
             duration.as_secs_f64()
         );
     }
-    let granted = granted(&instance);
-    let measured = jitter::attach(&instance, duration, stop, |p| {
+    let granted = granted(&sys_run.instance);
+    let measured = jitter::attach(&sys_run.instance, duration, stop, |p| {
         if progress {
             eprintln!(
                 "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
@@ -555,14 +619,8 @@ fn run_and_compare(
             );
         }
     });
-    system_stop.store(true, Ordering::Relaxed);
-    let stopped = runner
-        .join()
-        .map_err(|_| "the launcher thread failed".to_string())?;
+    sys_run.stop()?;
     let d = measured?;
-    if let Err(e) = stopped {
-        return Err(format!("the system failed: {e}"));
-    }
     let ts = Stats::from_ns(&d.wake_late);
     let rs = Stats::from_ns(&d.response);
     let bt = Stats::from_ns(&base.timer);
@@ -946,5 +1004,244 @@ fn run(cli: Cli) -> Result<(), String> {
             out,
             bin_dir,
         } => suite(duration, &out, bin_dir, stop),
+        Command::Soak {
+            system,
+            duration,
+            step_every,
+            max_misses,
+            output,
+        } => soak(&system, duration, step_every, max_misses, &output, stop),
     }
+}
+
+/// Resident memory of each live process of the instance [bytes], by node name; not this process's own (the
+/// launcher's thread and the observer, whose figures grow with the run by design).
+fn resident(instance: &Instance) -> std::collections::BTreeMap<String, u64> {
+    let mut out = std::collections::BTreeMap::new();
+    let me = std::process::id() as i32;
+    for (name, pid) in instance.live_node_processes() {
+        let Some(pid) = pid.filter(|&p| p != me) else {
+            continue;
+        };
+        let Ok(text) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
+            continue;
+        };
+        if let Some(kb) = text
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        {
+            out.insert(name, kb * 1024);
+        }
+    }
+    out
+}
+
+fn supervisor_status(instance: &Instance) -> Result<Value, String> {
+    use rt_core::abi::{CLI_OP_STATUS, CliRequest};
+    let node = instance
+        .node("rt-jitter-status")
+        .map_err(|e| e.to_string())?;
+    let factory = instance.supervisor_cli(&node).map_err(|e| e.to_string())?;
+    let reply = rt_core::ipc::call(
+        instance,
+        &factory,
+        "supervisor",
+        CliRequest::new(CLI_OP_STATUS, 0, None),
+        Duration::from_secs(2),
+    )
+    .map_err(|e| e.to_string())?;
+    serde_json::from_str(reply.text()).map_err(|e| format!("malformed status reply: {e}"))
+}
+
+/// What the soak's task loop did.
+#[derive(Default)]
+struct TaskLoop {
+    steps: u64,
+    steps_refused: u64,
+    pushes: u64,
+    errors: Vec<String>,
+}
+
+/// Steps 1 → 4 in a loop, `every` apart, with a push on arm A in each Step 2, until `done`.
+fn task_loop(name: &str, every: Duration, done: &AtomicBool) -> TaskLoop {
+    use rt_core::abi::{CLI_OP_STEP, CliRequest, HAL_OP_PUSH, HalRequest};
+    let mut r = TaskLoop::default();
+    let setup = || -> Result<_, String> {
+        let instance = Instance::new(name).map_err(|e| e.to_string())?;
+        let node = instance.node("rt-jitter-task").map_err(|e| e.to_string())?;
+        let sup = instance.supervisor_cli(&node).map_err(|e| e.to_string())?;
+        let hal = instance.hal_control(&node).map_err(|e| e.to_string())?;
+        Ok((instance, node, sup, hal))
+    };
+    let (instance, _node, sup, hal) = match setup() {
+        Ok(x) => x,
+        Err(e) => {
+            r.errors.push(e);
+            return r;
+        }
+    };
+    let timeout = Duration::from_secs(2);
+    let mut k = 0u64;
+    while !done.load(Ordering::Relaxed) {
+        let step = 1 + k % 4;
+        k += 1;
+        match rt_core::ipc::call(
+            &instance,
+            &sup,
+            "supervisor",
+            CliRequest::new(CLI_OP_STEP, step, None),
+            timeout,
+        ) {
+            Ok(reply) if reply.ok == 1 => r.steps += 1,
+            Ok(reply) => {
+                r.steps_refused += 1;
+                r.errors.push(format!("step {step}: {}", reply.text()));
+            }
+            Err(e) => r.errors.push(format!("step {step}: {e}")),
+        }
+        if step == 2 {
+            let push = HalRequest {
+                arm: 0,
+                duration_s: 0.5 * every.as_secs_f64(),
+                peak: 1.0,
+                direction: [0.0, 1.0, 0.0],
+                ..HalRequest::new(HAL_OP_PUSH)
+            };
+            match rt_core::ipc::call(&instance, &hal, "hal-sim", push, timeout) {
+                Ok(reply) if reply.ok == 1 => r.pushes += 1,
+                Ok(reply) => r.errors.push(format!("push: {}", reply.text())),
+                Err(e) => r.errors.push(format!("push: {e}")),
+            }
+        }
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < every && !done.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    r.errors.truncate(20);
+    r
+}
+
+fn soak(
+    sys: &SystemArgs,
+    duration: f64,
+    step_every: f64,
+    max_misses: u32,
+    output: &Output,
+    stop: &'static AtomicBool,
+) -> Result<(), String> {
+    let d = check_duration(duration)?;
+    check_rate(sys.rate.rate_hz)?;
+    if !(step_every.is_finite() && (0.1..=600.0).contains(&step_every)) {
+        return Err(format!("--step-every {step_every}: must be 0.1 to 600 s"));
+    }
+    if !(1..=94).contains(&sys.priority) {
+        return Err(format!(
+            "--priority {}: must be 1 to 94 (hal-sim runs 5 above)",
+            sys.priority
+        ));
+    }
+    if max_misses == 0 {
+        return Err("--max-misses 0: must be at least 1".into());
+    }
+    fbc_tools::realtime::binaries(sys.bin_dir.as_deref())?;
+    let l = launch(sys, max_misses)?;
+    let granted = granted(&l.instance);
+    let (rss_0, status_0) = (resident(&l.instance), supervisor_status(&l.instance)?);
+    let done: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
+    let name = l.instance.name().to_string();
+    let every = Duration::from_secs_f64(step_every);
+    let task = std::thread::spawn(move || task_loop(&name, every, done));
+    eprintln!(
+        "rt-jitter: soak for {:.0} s ({} wait, {:.0} Hz, a step every {step_every} s); logs in {}",
+        duration,
+        sys.wait,
+        sys.rate.rate_hz,
+        l.log_dir.display()
+    );
+    let measured = jitter::attach(&l.instance, d, stop, |p| {
+        eprintln!(
+            "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
+            p.elapsed_s, p.ticks, p.misses, p.response_p50_us, p.wake_late_max_us
+        );
+    });
+    done.store(true, Ordering::Relaxed);
+    let task = task
+        .join()
+        .map_err(|_| "the task loop failed".to_string())?;
+    let (rss_1, status_1) = (resident(&l.instance), supervisor_status(&l.instance));
+    let (priorities, cpus) = (l.priorities, l.cpus);
+    l.stop()?;
+    let data = measured?;
+    let status_1 = status_1?;
+    let counter = |s: &Value, k: &str| s["rt_core"][k].as_u64().unwrap_or(0);
+    let soft = |s: &Value, k: &str| s["soft_loop"][k].as_u64().unwrap_or(0);
+    let growth: serde_json::Map<String, Value> = rss_0
+        .iter()
+        .map(|(name, &a)| {
+            let b = rss_1.get(name).copied().unwrap_or(a);
+            (
+                name.clone(),
+                json!({"start_bytes": a, "end_bytes": b, "growth_bytes": b as i64 - a as i64}),
+            )
+        })
+        .collect();
+    let report = json!({
+        "machine": machine(),
+        "settings": {
+            "rate_hz": sys.rate.rate_hz,
+            "wait": sys.wait,
+            "priorities": priorities.map(|(h, r)| json!({"hal_sim": h, "rt_core": r})),
+            "cpus": cpus.map(|(h, r)| json!({"hal_sim": h, "rt_core": r})),
+            "duration_s": duration,
+            "step_every_s": step_every,
+            "max_misses": max_misses,
+        },
+        "granted": granted,
+        "system": attach_json(&data),
+        "soak": {
+            "steps": task.steps,
+            "steps_refused": task.steps_refused,
+            "pushes": task.pushes,
+            "task_errors": task.errors,
+            "plans_refused_by_rt_core": counter(&status_1, "plans_refused") - counter(&status_0, "plans_refused"),
+            "rt_core_heap_allocs": counter(&status_1, "heap_allocs"),
+            "plans_built": soft(&status_1, "plans_built") - soft(&status_0, "plans_built"),
+            "substitutions": soft(&status_1, "substitutions") - soft(&status_0, "substitutions"),
+            "releases": soft(&status_1, "releases") - soft(&status_0, "releases"),
+            "refusals": soft(&status_1, "refusals") - soft(&status_0, "refusals"),
+            "resident_memory": growth,
+        },
+    });
+    if stop.load(Ordering::Relaxed) {
+        println!("stopped: the report covers what was measured until then");
+    }
+    print_attach(&data, &granted);
+    let sk = &report["soak"];
+    println!(
+        "soak: {} step changes ({} refused), {} pushes, {} plans built, {} refused by rt-core, {} heap allocations in the loop",
+        sk["steps"],
+        sk["steps_refused"],
+        sk["pushes"],
+        sk["plans_built"],
+        sk["plans_refused_by_rt_core"],
+        sk["rt_core_heap_allocs"]
+    );
+    println!(
+        "limits: {} substitutions, {} releases, {} refused",
+        sk["substitutions"], sk["releases"], sk["refusals"]
+    );
+    for (name, g) in sk["resident_memory"].as_object().into_iter().flatten() {
+        println!(
+            "memory {name:<10} {:.1} MiB → {:.1} MiB ({:+} KiB)",
+            g["start_bytes"].as_f64().unwrap_or(0.0) / 1048576.0,
+            g["end_bytes"].as_f64().unwrap_or(0.0) / 1048576.0,
+            g["growth_bytes"].as_i64().unwrap_or(0) / 1024
+        );
+    }
+    for e in &task.errors {
+        println!("task: {e}");
+    }
+    write_outputs(output, &report, Some(&data), None)
 }
