@@ -319,11 +319,15 @@ pub fn attach(
             first_hal.get_or_insert(h);
             d.wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
             published.push_back((h.tick, h.wake_ns, h.stamp_ns));
+            // the smallest step between consecutive ticks' deadlines: hal-sim moves its deadline on after a stall,
+            // so one pair may be longer than a period, never shorter
             if let Some(p) = last_hal
                 && h.tick == p.tick + 1
-                && d.period_ns == 0
             {
-                d.period_ns = h.deadline_ns.saturating_sub(p.deadline_ns);
+                let step = h.deadline_ns.saturating_sub(p.deadline_ns);
+                if step > 0 && (d.period_ns == 0 || step < d.period_ns) {
+                    d.period_ns = step;
+                }
             }
             last_hal = Some(h);
         }
