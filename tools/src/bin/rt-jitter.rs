@@ -581,6 +581,14 @@ fn launch(sys: &SystemArgs, max_misses: u32) -> Result<Launched, String> {
     })
 }
 
+/// The once-a-second progress line of a measurement.
+fn print_progress(p: &jitter::Progress) {
+    eprintln!(
+        "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
+        p.elapsed_s, p.ticks, p.misses, p.response_p50_us, p.wake_late_max_us
+    );
+}
+
 fn run_and_compare(
     sys: &SystemArgs,
     duration: Duration,
@@ -613,10 +621,7 @@ fn run_and_compare(
     let granted = granted(&sys_run.instance);
     let measured = jitter::attach(&sys_run.instance, duration, stop, |p| {
         if progress {
-            eprintln!(
-                "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
-                p.elapsed_s, p.ticks, p.misses, p.response_p50_us, p.wake_late_max_us
-            );
+            print_progress(p);
         }
     });
     sys_run.stop()?;
@@ -961,10 +966,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let inst = Instance::new(&instance).map_err(|e| e.to_string())?;
             let granted = granted(&inst);
             let data = jitter::attach(&inst, d, stop, |p| {
-                eprintln!(
-                    "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
-                    p.elapsed_s, p.ticks, p.misses, p.response_p50_us, p.wake_late_max_us
-                );
+                print_progress(p);
             })?;
             if stop.load(Ordering::Relaxed) {
                 println!("stopped: the report covers what was measured until then");
@@ -1161,10 +1163,7 @@ fn soak(
         l.log_dir.display()
     );
     let measured = jitter::attach(&l.instance, d, stop, |p| {
-        eprintln!(
-            "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
-            p.elapsed_s, p.ticks, p.misses, p.response_p50_us, p.wake_late_max_us
-        );
+        print_progress(p);
     });
     done.store(true, Ordering::Relaxed);
     let task = task
