@@ -317,16 +317,26 @@ fn non_finite_state_gives_safe_output() {
     assert_eq!(cmd.status & STATUS_SAFE_OUTPUT, 0);
     assert!(cmd.tau.iter().any(|&t| t != 0.0));
     let before = (obs.tau_dis, *obs.last_torque());
-    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-        let mut s = rotors.state();
-        s.omega[11] = bad;
-        cycle(&s, &plan, &mut obs, &mut cmd, &mut tel);
-        assert_eq!(cmd.status, STATUS_SAFE_OUTPUT);
-        assert!(cmd.tau.iter().all(|&t| t == 0.0));
-        let mut s = rotors.state();
-        s.theta[0] = bad;
-        cycle(&s, &plan, &mut obs, &mut cmd, &mut tel);
-        assert_eq!(cmd.status, STATUS_SAFE_OUTPUT);
-        assert_eq!((obs.tau_dis, *obs.last_torque()), before);
+    // The kernel finds a bad state only through the torque it produces, so every entry is tried, with the DOB on
+    // and off (off, the estimates no longer carry ω into τ).
+    let mut no_dob = plan.clone();
+    no_dob.observer.dob_gain = 0.0;
+    no_dob.seal();
+    no_dob.validate().unwrap();
+    for plan in [&plan, &no_dob] {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for j in 0..M {
+                let mut s = rotors.state();
+                s.omega[j] = bad;
+                cycle(&s, plan, &mut obs, &mut cmd, &mut tel);
+                assert_eq!(cmd.status, STATUS_SAFE_OUTPUT, "ω[{j}] = {bad}");
+                assert!(cmd.tau.iter().all(|&t| t == 0.0));
+                let mut s = rotors.state();
+                s.theta[j] = bad;
+                cycle(&s, plan, &mut obs, &mut cmd, &mut tel);
+                assert_eq!(cmd.status, STATUS_SAFE_OUTPUT, "θ[{j}] = {bad}");
+                assert_eq!((obs.tau_dis, *obs.last_torque()), before);
+            }
+        }
     }
 }

@@ -115,9 +115,14 @@ pub fn cycle<const M: usize>(
         obs.prime(state, &[0.0; M]);
     }
 
-    // One pass over the state: finiteness, θ − θ0, and both observers. The finiteness test is a non-short-circuit
-    // AND of packed compares, with no branch per element. The new estimates go into the telemetry record; they
+    // One pass over the state: θ − θ0 and both observers. The new estimates go into the telemetry record; they
     // become the observers' state only at the end of a cycle that produced a finite torque.
+    //
+    // The state is not tested for finiteness here: the one test on τ at the end covers it. A NaN or ±∞ in θ_j
+    // or ω_j reaches every x_f or v_f through column j of T (0·∞ and 0·NaN are NaN, so a zero entry does not
+    // stop it), hence every u_f (K_p·NaN is NaN even for K_p = 0), hence every τ through K. With FMA in
+    // the mat-vecs, dropping the per-element test made a cycle at M = 18 take 0.94–0.97 of its former time, in
+    // interleaved A/B rounds of the two kernels in one process.
     let o = &plan.observer;
     let mp = &plan.motors;
     // States that never reached the kernel (a stall, a missed tick) leave a gap of n periods, over which the drives
@@ -129,12 +134,10 @@ pub fn cycle<const M: usize>(
     } else {
         1.0
     };
-    let mut finite = true;
     let mut dtheta = [0.0; M];
     let (tau_dis, tau_reac) = (&mut tel.tau_dis, &mut tel.tau_reac);
     for j in 0..M {
         let (t, w) = (state.theta[j], state.omega[j]);
-        finite &= is_finite(t) & is_finite(w);
         dtheta[j] = t - plan.theta0[j];
         let dw = (w - obs.omega_prev[j]) * per_period;
         let e = obs.tau_prev[j] - mp.inertia_rate[j] * dw;
@@ -144,11 +147,6 @@ pub fn cycle<const M: usize>(
         let e_f = obs.tau_prev[j] - mp.rfob_inertia_rate[j] * dw;
         tau_reac[j] = obs.tau_reac[j] + o.rfob_alpha * (e_f - known - obs.tau_reac[j]);
     }
-    if !finite {
-        safe_output(cmd, tel);
-        return;
-    }
-
     // The intermediate vectors are computed straight into the telemetry record, which the cycle has to fill anyway.
     linalg::mat_vec_pair(
         &plan.jacobian,
@@ -163,8 +161,11 @@ pub fn cycle<const M: usize>(
     let f = &plan.functions;
     for i in 0..M {
         // = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the constant part folded into u_bias
-        tel.u_f[i] =
-            f.u_bias[i] - f.kp[i] * tel.x_f[i] - f.kv[i] * tel.v_f[i] + f.kf[i] * tel.f_f[i];
+        tel.u_f[i] = linalg::mul_add(
+            f.kf[i],
+            tel.f_f[i],
+            f.u_bias[i] - f.kp[i] * tel.x_f[i] - f.kv[i] * tel.v_f[i],
+        );
     }
 
     let mut tau = [0.0; M];
