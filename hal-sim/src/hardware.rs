@@ -18,8 +18,8 @@ use crate::plant::Plant;
 use iceoryx2::port::update_connections::UpdateConnections;
 use rt_core::abi::{
     DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP, HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH,
-    HAL_OP_RESUME, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING,
-    HalRequest, HalStatus, TextReply,
+    HAL_OP_RESUME, HAL_OP_SENSOR_FAULT, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP,
+    HAL_WAITING, HalRequest, HalStatus, MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply,
 };
 use rt_core::ipc::{Instance, IpcError};
 use rt_core::model::ArmName;
@@ -108,9 +108,28 @@ pub enum HardwareEvent {
     },
 }
 
+/// A corrupted measurement, published in place of the true one until `until_s` (simulated time).
+#[derive(Debug, Clone, Copy)]
+struct SensorFault {
+    motor: usize,
+    signal: u64,
+    value: f64,
+    until_s: f64,
+}
+
+impl SensorFault {
+    fn apply<const M: usize>(&self, state: &mut MotorState<M>) {
+        match self.signal {
+            SIGNAL_ANGLE => state.theta[self.motor] = self.value,
+            _ => state.omega[self.motor] = self.value,
+        }
+    }
+}
+
 struct Control<const M: usize> {
     pushes: Vec<Push>,
     inserts: Vec<(f64, f64)>,
+    sensor_faults: Vec<SensorFault>,
     mode: u64,
     status: HalStatus<M>,
     shutdown: bool,
@@ -211,6 +230,39 @@ impl<const M: usize> Control<M> {
                     Err("not in the safe stop: nothing to resume".into())
                 }
             }
+            HAL_OP_SENSOR_FAULT => {
+                let motor = req.motor as usize;
+                if motor >= M {
+                    return Err(format!(
+                        "motor {motor}: the robot has {M} motors (0 to {})",
+                        M - 1
+                    ));
+                }
+                let signal = match req.signal {
+                    SIGNAL_ANGLE => "angle",
+                    SIGNAL_SPEED => "speed",
+                    s => return Err(format!("signal code {s}: 0 (angle) or 1 (speed)")),
+                };
+                if !(req.duration_s.is_finite() && req.duration_s > 0.0 && req.duration_s <= 3600.0)
+                {
+                    return Err(format!(
+                        "fault duration {} s: must be in (0, 3600]",
+                        req.duration_s
+                    ));
+                }
+                let start = at(req)?;
+                self.sensor_faults.push(SensorFault {
+                    motor,
+                    signal: req.signal,
+                    value: req.value,
+                    until_s: start + req.duration_s,
+                });
+                Ok(format!(
+                    "sensor fault on motor {motor}: its {signal} reads {} until t = {:.4} s",
+                    req.value,
+                    start + req.duration_s
+                ))
+            }
             HAL_OP_SHUTDOWN => {
                 self.shutdown = true;
                 Ok("shutting down".into())
@@ -227,6 +279,7 @@ impl<const M: usize> Control<M> {
                     "object_present": s.object_present == 1,
                     "pushes_scheduled": self.pushes.len(),
                     "inserts_scheduled": self.inserts.len(),
+                    "sensor_faults": self.sensor_faults.len(),
                 })
                 .to_string())
             }
@@ -320,6 +373,7 @@ pub fn run<const M: usize>(
     let mut ctl = Control::<M> {
         pushes: Vec::new(),
         inserts: Vec::new(),
+        sensor_faults: Vec::new(),
         mode: HAL_WAITING,
         status: HalStatus::zeroed(),
         shutdown: false,
@@ -411,9 +465,15 @@ pub fn run<const M: usize>(
         // The publish stamp is taken just before the send, as the bare ping-pong baseline stamps its ping, so that
         // rt-core's response (this stamp → its command's) and the baseline measure the same interval. Stamped after
         // the send, a spinning rt-core could answer before hal-sim's send returned: a response of "0".
+        let mut measured = state;
+        let now_s = state.tick as f64 * ts;
+        ctl.sensor_faults.retain(|f| f.until_s > now_s);
+        for f in &ctl.sensor_faults {
+            f.apply(&mut measured);
+        }
         let mut stamp = monotonic_ns();
         if let Ok(s) = state_pub.loan_uninit() {
-            let s = s.write_payload(state);
+            let s = s.write_payload(measured);
             stamp = monotonic_ns();
             let _ = s.send();
         }

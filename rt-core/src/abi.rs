@@ -14,7 +14,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 3;
+pub const ABI_VERSION: u32 = 4;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -276,6 +276,14 @@ pub const HAL_OP_SHUTDOWN: u64 = 4;
 pub const HAL_OP_CLEAR_PUSHES: u64 = 5;
 /// [`HalRequest::op`]: report the status as JSON.
 pub const HAL_OP_STATUS: u64 = 6;
+/// [`HalRequest::op`]: a sensor fault. For `duration_s` the published state carries `value` in place of one
+/// motor's measurement (`motor`; `signal` 0 for the angle, 1 for the speed), as a failing encoder would; the plant
+/// itself, and the ground truth in `hal/status`, are unaffected.
+pub const HAL_OP_SENSOR_FAULT: u64 = 7;
+/// [`HalRequest::signal`]: the motor angle θ.
+pub const SIGNAL_ANGLE: u64 = 0;
+/// [`HalRequest::signal`]: the motor speed ω.
+pub const SIGNAL_SPEED: u64 = 1;
 
 /// A request to hal-sim's control service (`hal/control`).
 #[repr(C)]
@@ -299,6 +307,12 @@ pub struct HalRequest {
     pub direction: [f64; 3],
     /// Time over which the hand releases the inserted object [s].
     pub release_s: f64,
+    /// Motor index for a sensor fault.
+    pub motor: u64,
+    /// `SIGNAL_*`: which measurement a sensor fault corrupts.
+    pub signal: u64,
+    /// The value a sensor fault publishes (NaN and ±∞ included).
+    pub value: f64,
 }
 
 impl HalRequest {
@@ -314,6 +328,9 @@ impl HalRequest {
             peak: 0.0,
             direction: [0.0; 3],
             release_s: 0.0,
+            motor: 0,
+            signal: 0,
+            value: 0.0,
         }
     }
 }

@@ -1174,6 +1174,117 @@ fn a_killed_hal_sim_stops_the_commands_and_a_new_one_is_answered() {
     trio.stop();
 }
 
+/// Issue 7 item 6: a non-finite motor state entering rt-core. One motor's sensor reads NaN, then +∞ and −∞ on the
+/// speed, for 50 ms each (`hal-sim sensor-fault`). rt-core answers every such state with zero torque and the
+/// safe-output flag, in time, so hal-sim keeps running; it says so in its log; its observers are held, so the
+/// first cycle after the fault starts from the estimates it had before; and nothing else changes.
+#[test]
+fn a_non_finite_motor_state_gets_zero_torque_and_is_reported() {
+    use rt_core::abi::STATUS_SAFE_OUTPUT;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let trio = Trio::start("nanstate", &[]);
+    let node = trio.instance.node("observer").unwrap();
+    let tel = trio
+        .instance
+        .telemetry::<MOTORS>(&node)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(rt_core::ipc::RECORD_BUFFER)
+        .create()
+        .unwrap();
+    let before = trio.status();
+    std::thread::sleep(Duration::from_millis(200));
+    latest_telemetry(&tel);
+    for (signal, value) in [("angle", "nan"), ("speed", "inf"), ("speed", "-inf")] {
+        let o = bin("hal-sim")
+            .args(["--instance", trio.name(), "sensor-fault", "--motor", "7"])
+            .args(["--signal", signal, "--value", value, "--for", "0.05"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // Read often enough that the subscriber's buffer (0.1 s) never overflows, until well after the fault.
+        let mut records = Vec::new();
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_millis(600) {
+            records.extend(latest_telemetry(&tel));
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let safe: Vec<usize> = (0..records.len())
+            .filter(|&i| records[i].status & STATUS_SAFE_OUTPUT != 0)
+            .collect();
+        let (Some(&first), Some(&last)) = (safe.first(), safe.last()) else {
+            panic!(
+                "{signal} = {value}: no safe output in {} records",
+                records.len()
+            );
+        };
+        assert!(
+            safe.iter().all(|&i| records[i].tau == [0.0; MOTORS]),
+            "{signal} = {value}: a safe output with torque"
+        );
+        let span = records[last].tick - records[first].tick + 1;
+        assert!(
+            span <= 500,
+            "{signal} = {value}: safe outputs over {span} ticks, the fault lasts 500"
+        );
+        assert!(
+            first > 0 && last + 1 < records.len(),
+            "the fault is inside the window"
+        );
+        let (pre, post) = (&records[first - 1], &records[last + 1]);
+        assert_eq!(post.status & STATUS_SAFE_OUTPUT, 0);
+        assert!(post.tau.iter().all(|t| t.is_finite()));
+        assert_eq!(
+            post.tau_dis, pre.tau_dis,
+            "{signal} = {value}: the observers are not held across the fault"
+        );
+        let jump = pre
+            .tau
+            .iter()
+            .zip(&post.tau)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        println!(
+            "{signal} = {value}: {} safe outputs over {span} ticks; torque before → after the fault differs by at \
+             most {jump:.3e} N·m (the robot ran 50 ms unpowered in between)",
+            safe.len()
+        );
+    }
+    let log = trio.log("rt-core");
+    assert!(
+        log.contains("cycles with a non-finite motor state"),
+        "{log}"
+    );
+    let after = trio.status();
+    assert_eq!(after["hal_sim"]["mode"], "running");
+    assert_eq!(after["hal_sim"]["safe_stops"], 0);
+    assert_eq!(after["step"], before["step"]);
+    assert_eq!(after["plan"]["rank"], 18);
+    // a motor that does not exist, and a value that is not a number, are refused
+    for (args, says) in [
+        (
+            &["--motor", "18", "--value", "nan"][..],
+            "motor 18: the robot has 18 motors",
+        ),
+        (
+            &["--motor", "3", "--value", "lots"][..],
+            "invalid value 'lots'",
+        ),
+    ] {
+        let o = bin("hal-sim")
+            .args(["--instance", trio.name(), "sensor-fault"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.lines().next().unwrap_or("").contains(says), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    drop((tel, node));
+    trio.stop();
+}
+
 /// Issue 7 item 2: rt-core killed with SIGKILL mid-run. hal-sim counts the misses and goes to its safe stop after
 /// exactly `--max-misses` of them; a restarted rt-core answers at once, with observers primed from the measured
 /// state (and kept primed while the drives are off, so they do not wind up); hal-sim stays stopped until told, and

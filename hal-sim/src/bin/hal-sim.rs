@@ -5,8 +5,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use hal_sim::hardware::{self, HardwareEvent, HardwareSettings};
 use hal_sim::params::PlantParams;
 use rt_core::abi::{
-    HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SHUTDOWN, HAL_OP_STATUS,
-    HalRequest,
+    HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
+    HAL_OP_SHUTDOWN, HAL_OP_STATUS, HalRequest, SIGNAL_ANGLE, SIGNAL_SPEED,
 };
 use rt_core::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
 use rt_core::model::ArmName;
@@ -30,6 +30,14 @@ struct Cli {
 enum ProfileArg {
     RaisedCosine,
     Constant,
+}
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum SignalArg {
+    /// The motor angle θ.
+    Angle,
+    /// The motor speed ω.
+    Speed,
 }
 
 #[derive(Subcommand, Debug)]
@@ -104,6 +112,27 @@ enum Command {
         #[arg(long, default_value_t = 0.3, value_name = "S")]
         release: f64,
         /// Insert at this simulated time [s]; default: now.
+        #[arg(long, value_name = "S")]
+        at: Option<f64>,
+    },
+    /// Make one motor's sensor read a wrong value for a while (fault injection): the published state carries
+    /// --value in place of the measurement; the plant and the ground truth in the status are unaffected.
+    ///
+    /// rt-core answers a non-finite state with zero torque and says so; e.g.
+    /// `hal-sim sensor-fault --motor 4 --value nan --for 0.05`.
+    SensorFault {
+        /// Motor index, 0 to 17.
+        #[arg(long, value_name = "N")]
+        motor: u64,
+        #[arg(long, value_enum, default_value = "angle")]
+        signal: SignalArg,
+        /// The value read instead: a number, nan, inf or -inf.
+        #[arg(long, value_name = "X", allow_hyphen_values = true)]
+        value: f64,
+        /// How long [s of simulated time].
+        #[arg(long = "for", default_value_t = 0.01, value_name = "S")]
+        duration: f64,
+        /// Start at this simulated time [s]; default: now.
         #[arg(long, value_name = "S")]
         at: Option<f64>,
     },
@@ -234,6 +263,24 @@ fn run(cli: Cli) -> Result<(), String> {
             at_s: at.unwrap_or(0.0),
             release_s: release,
             ..HalRequest::new(HAL_OP_INSERT)
+        },
+        Command::SensorFault {
+            motor,
+            signal,
+            value,
+            duration,
+            at,
+        } => HalRequest {
+            motor,
+            signal: match signal {
+                SignalArg::Angle => SIGNAL_ANGLE,
+                SignalArg::Speed => SIGNAL_SPEED,
+            },
+            value,
+            duration_s: duration,
+            scheduled: at.is_some() as u64,
+            at_s: at.unwrap_or(0.0),
+            ..HalRequest::new(HAL_OP_SENSOR_FAULT)
         },
         Command::Resume => HalRequest::new(HAL_OP_RESUME),
         Command::Status => HalRequest::new(HAL_OP_STATUS),

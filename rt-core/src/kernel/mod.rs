@@ -26,6 +26,9 @@ pub struct ObserverState<const M: usize> {
     /// Tick of the last state the observers took in.
     last_tick: u64,
     primed: bool,
+    /// A safe output went out since the observers last took a state in: the drives then applied zero, not
+    /// `tau_prev`, so the next cycle holds the estimates instead of reading the gap as a disturbance.
+    resync: bool,
 }
 
 impl<const M: usize> Default for ObserverState<M> {
@@ -44,6 +47,7 @@ impl<const M: usize> ObserverState<M> {
             tau_prev: [0.0; M],
             last_tick: 0,
             primed: false,
+            resync: false,
         }
     }
 
@@ -57,6 +61,7 @@ impl<const M: usize> ObserverState<M> {
         self.tau_reac = [0.0; M];
         self.last_tick = state.tick;
         self.primed = true;
+        self.resync = false;
     }
 
     /// Whether the observers have seen a state.
@@ -84,7 +89,9 @@ impl<const M: usize> ObserverState<M> {
 /// u = a_ff + K_p(x_ref − x) + K_v(v_ref − ẋ) + K_f(f − f_ref), and τ = K u + τ̂_dis (eq. 8), saturated.
 ///
 /// A state with a non-finite entry, or a result that is not finite, gives zero torque with
-/// [`STATUS_SAFE_OUTPUT`] and leaves the observers as they were.
+/// [`STATUS_SAFE_OUTPUT`] and leaves the observers as they were. The first cycle after a safe output holds the
+/// estimates (it cannot tell what the drives did over the gap, having commanded them zero there) and takes the
+/// new speeds in as the previous ones, so the torque resumes from the estimates held, without a kick.
 pub fn cycle<const M: usize>(
     state: &MotorState<M>,
     plan: &Plan<M>,
@@ -109,7 +116,7 @@ pub fn cycle<const M: usize>(
             .chain(&state.omega)
             .fold(true, |ok, x| ok & x.is_finite());
         if !finite {
-            safe_output(cmd, tel);
+            safe_output(obs, cmd, tel);
             return;
         }
         obs.prime(state, &[0.0; M]);
@@ -134,6 +141,12 @@ pub fn cycle<const M: usize>(
     } else {
         1.0
     };
+    // With the gains at zero the recursions below pass the held estimates through unchanged.
+    let (dob_alpha, rfob_alpha) = if obs.resync {
+        (0.0, 0.0)
+    } else {
+        (o.dob_alpha, o.rfob_alpha)
+    };
     let mut dtheta = [0.0; M];
     let (tau_dis, tau_reac) = (&mut tel.tau_dis, &mut tel.tau_reac);
     for j in 0..M {
@@ -141,11 +154,11 @@ pub fn cycle<const M: usize>(
         dtheta[j] = t - plan.theta0[j];
         let dw = (w - obs.omega_prev[j]) * per_period;
         let e = obs.tau_prev[j] - mp.inertia_rate[j] * dw;
-        tau_dis[j] = obs.tau_dis[j] + o.dob_alpha * (e - obs.tau_dis[j]);
+        tau_dis[j] = linalg::mul_add(dob_alpha, e - obs.tau_dis[j], obs.tau_dis[j]);
         let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
         let known = mp.coulomb[j] * sign + mp.viscous[j] * w + mp.known_bias[j];
         let e_f = obs.tau_prev[j] - mp.rfob_inertia_rate[j] * dw;
-        tau_reac[j] = obs.tau_reac[j] + o.rfob_alpha * (e_f - known - obs.tau_reac[j]);
+        tau_reac[j] = linalg::mul_add(rfob_alpha, e_f - known - obs.tau_reac[j], obs.tau_reac[j]);
     }
     // The intermediate vectors are computed straight into the telemetry record, which the cycle has to fill anyway.
     linalg::mat_vec_pair(
@@ -184,7 +197,7 @@ pub fn cycle<const M: usize>(
         tau[j] = if upper < -limit { -limit } else { upper };
     }
     if !finite {
-        safe_output(cmd, tel);
+        safe_output(obs, cmd, tel);
         return;
     }
 
@@ -195,6 +208,7 @@ pub fn cycle<const M: usize>(
     obs.omega_prev = state.omega;
     obs.tau_prev = tau;
     obs.last_tick = state.tick;
+    obs.resync = false;
     cmd.tau = tau;
     cmd.status = status;
     tel.tau = tau;
@@ -209,7 +223,12 @@ fn is_finite(x: f64) -> bool {
     x - x == 0.0
 }
 
-fn safe_output<const M: usize>(cmd: &mut TorqueCommand<M>, tel: &mut Telemetry<M>) {
+fn safe_output<const M: usize>(
+    obs: &mut ObserverState<M>,
+    cmd: &mut TorqueCommand<M>,
+    tel: &mut Telemetry<M>,
+) {
+    obs.resync = obs.primed;
     cmd.tau = [0.0; M];
     cmd.status = STATUS_SAFE_OUTPUT;
     tel.tau = [0.0; M];
