@@ -421,3 +421,40 @@ fn the_event_history_is_bounded_and_the_counters_are_not() {
     assert_eq!(last.kind, EventKind::Released);
     assert!((last.t - t).abs() < 1e-12, "the newest are kept");
 }
+
+/// A refresh whose build fails validation leaves the plan in force as it was, bit for bit, and publishes nothing
+/// new. The build at an arm 1e-8 rad from its stretched pose (condition 8.6e10; rank 18 by the SVD's threshold)
+/// writes the whole plan and only then fails the gain check (‖T K − M_n‖ ≈ 1.4e-5). When refresh built into the
+/// plan in force, that half-valid plan stayed there with a new version and was published (the 30-minute soak:
+/// 42 of them, each refused by rt-core).
+#[test]
+fn a_refresh_that_fails_validation_leaves_the_plan_in_force() {
+    // no limits: the refresh is a plain rebuild at the near-singular pose, not a substitution
+    let mut role = Role::paper();
+    role.limits.clear();
+    let builder = PlanBuilder::new(role, 1e-4).unwrap();
+    let mut s = SoftLoop::<M>::start(builder, 1, &state_with_elbow(-0.9), 0.0).unwrap();
+    s.refresh(&state_with_elbow(-0.85), &[0.0; M], 0.001)
+        .unwrap();
+    let before = s.plan().clone();
+    let refused = s.stats().plans_refused;
+    let err = s
+        .refresh(&state_with_elbow(-1e-8), &[0.0; M], 0.002)
+        .expect_err("the build fails its validation");
+    assert!(
+        err.to_string().contains("gain"),
+        "refused for the gain check: {err}"
+    );
+    assert_eq!(s.stats().plans_refused, refused + 1);
+    let after = s.plan();
+    assert_eq!(after.header.version, before.header.version);
+    assert_eq!(after.header.checksum, before.header.checksum);
+    assert_eq!(after.gain.cols, before.gain.cols);
+    assert_eq!(after.jacobian.cols, before.jacobian.cols);
+    after.validate().unwrap();
+    // and the next good state builds again, numbered on from the plan in force
+    s.refresh(&state_with_elbow(-0.85), &[0.0; M], 0.003)
+        .unwrap();
+    assert!(s.plan().header.version > before.header.version);
+    s.plan().validate().unwrap();
+}
