@@ -280,6 +280,23 @@ impl<const M: usize> Daemon<M> {
 }
 
 /// Runs the daemon until `stop` is set or a shutdown request.
+/// How often the daemon looks for a CLI request between two plan periods [ns].
+const CLI_POLL_NS: u64 = 200_000;
+
+/// Sleeps until `deadline_ns` in slices of `slice_ns`, and returns early, with `true`, once `ready` says so.
+fn sleep_until_or(deadline_ns: u64, slice_ns: u64, mut ready: impl FnMut() -> bool) -> bool {
+    loop {
+        if ready() {
+            return true;
+        }
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return false;
+        }
+        platform::sleep_until_ns(deadline_ns.min(now + slice_ns));
+    }
+}
+
 pub fn run<const M: usize>(
     instance: &Instance,
     builder: PlanBuilder,
@@ -351,9 +368,20 @@ pub fn run<const M: usize>(
     let mut deadline = monotonic_ns();
     let mut shutdown = false;
     let mut waited = 0u32;
+    let mut woke_early = false;
     while !stop.load(Ordering::Relaxed) && !shutdown {
-        deadline += period_ns;
-        platform::sleep_until_ns(deadline);
+        if !woke_early {
+            deadline += period_ns;
+        }
+        // A CLI request is answered at once, not at the next period: a step change then reaches rt-core within a
+        // poll slice plus one build, rather than within up to a whole plan period (which made `supervisor step`
+        // take 1.65 ms at the median and up to 10.6 ms on a noisy host, against the 2 ms it is allowed).
+        // Until the soft loop runs (the first state, the bounded wait for a running rt-core's telemetry), requests
+        // wait for the period as before: that phase does not take them, and would otherwise spin on them.
+        let answer_early = d.soft.is_some();
+        woke_early = sleep_until_or(deadline, CLI_POLL_NS.min(period_ns), || {
+            answer_early && server.has_requests().unwrap_or(false)
+        });
         let now = monotonic_ns();
         if now > deadline + 10 * period_ns {
             deadline = now;

@@ -436,7 +436,7 @@ fn a_refresh_that_fails_validation_leaves_the_plan_in_force() {
     let mut s = SoftLoop::<M>::start(builder, 1, &state_with_elbow(-0.9), 0.0).unwrap();
     s.refresh(&state_with_elbow(-0.85), &[0.0; M], 0.001)
         .unwrap();
-    let before = s.plan().clone();
+    let before = *s.plan();
     let refused = s.stats().plans_refused;
     let err = s
         .refresh(&state_with_elbow(-1e-8), &[0.0; M], 0.002)
