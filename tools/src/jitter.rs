@@ -8,6 +8,7 @@
 //! - [`attach`]: a running system, from its own CLOCK_MONOTONIC stamps: hal-sim's wake-up lateness against its
 //!   absolute deadlines, rt-core's response (state published → command published), compute time per cycle,
 //!   end-to-end (hal-sim wake-up → command published), deadline misses and plan swaps.
+//! - [`MissClassifier`]: which side used up the period in each deadline miss.
 
 use rt_core::abi::{HalStatus, MotorState, Telemetry, TorqueCommand};
 use rt_core::ipc::{Instance, MOTORS, RECORD_BUFFER};
@@ -227,6 +228,137 @@ pub fn ping(
     Ok(out)
 }
 
+/// Why the deadline misses happened. hal-sim misses at tick k+1 when rt-core's answer to state k is not there as
+/// it wakes; each miss is put down to the side that used up the period, from the processes' own stamps.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct MissCauses {
+    /// hal-sim published state k late, and mostly because it woke late: the machine's timer.
+    pub hal_woke_late: u64,
+    /// hal-sim published state k late though it woke in time: its plant step took long (it lost the CPU while
+    /// it worked).
+    pub hal_slow_step: u64,
+    /// State k was out in time, and rt-core's answer took longer than a tenth of a period.
+    pub rt_core_slow: u64,
+    /// State k was out in time, and rt-core never answered it (it was not running then, or answered a later one).
+    pub rt_core_no_answer: u64,
+    /// The observer lost hal-sim's record of the missed state, so the miss cannot be put down to either side.
+    pub unknown: u64,
+}
+
+impl MissCauses {
+    /// Every miss counted.
+    pub fn total(&self) -> u64 {
+        self.hal_woke_late
+            + self.hal_slow_step
+            + self.rt_core_slow
+            + self.rt_core_no_answer
+            + self.unknown
+    }
+}
+
+/// One published state, as hal-sim's status reported it, and rt-core's answer to it.
+#[derive(Debug, Clone, Copy)]
+struct Published {
+    tick: u64,
+    deadline_ns: u64,
+    wake_ns: u64,
+    stamp_ns: u64,
+    /// rt-core's command stamp for this state.
+    answer_ns: Option<u64>,
+    /// hal-sim counted a miss at the next tick: the answer to this state was not there.
+    missed: bool,
+}
+
+/// Sorts deadline misses into [`MissCauses`] from hal-sim's status records and rt-core's answers, as they stream
+/// in. It keeps the last [`MissClassifier::WINDOW`] states, so answers that arrive after the next state still
+/// find theirs, and memory stays bounded on a long run.
+#[derive(Debug, Default)]
+pub struct MissClassifier {
+    states: VecDeque<Published>,
+    /// hal-sim's miss counter at the last record, and the misses it counted in all.
+    last_misses: Option<u64>,
+    counted: u64,
+    causes: MissCauses,
+}
+
+impl MissClassifier {
+    /// States kept for answers to arrive (0.8 s at 10 kHz).
+    pub const WINDOW: usize = 8192;
+
+    /// Takes hal-sim's status record of a tick (records of every mode; misses are counted only while running).
+    pub fn hal(&mut self, h: &HalStatus<MOTORS>, period_ns: u64) {
+        if let Some(prev) = self.last_misses {
+            let new = h.misses.saturating_sub(prev);
+            self.counted += new;
+            if new > 0
+                && let Some(s) = self.states.back_mut()
+                && s.tick + 1 == h.tick
+            {
+                s.missed = true;
+            }
+        }
+        self.last_misses = Some(h.misses);
+        self.states.push_back(Published {
+            tick: h.tick,
+            deadline_ns: h.deadline_ns,
+            wake_ns: h.wake_ns,
+            stamp_ns: h.stamp_ns,
+            answer_ns: None,
+            missed: false,
+        });
+        while self.states.len() > Self::WINDOW {
+            if let Some(s) = self.states.pop_front() {
+                self.classify(&s, period_ns);
+            }
+        }
+    }
+
+    /// Takes rt-core's answer to the state of `tick`.
+    pub fn answer(&mut self, tick: u64, command_stamp_ns: u64) {
+        let Some(front) = self.states.front() else {
+            return;
+        };
+        let Some(i) = tick.checked_sub(front.tick) else {
+            return;
+        };
+        if let Some(s) = self.states.get_mut(i as usize)
+            && s.tick == tick
+        {
+            s.answer_ns = Some(command_stamp_ns);
+        }
+    }
+
+    fn classify(&mut self, s: &Published, period_ns: u64) {
+        if !s.missed {
+            return;
+        }
+        let c = &mut self.causes;
+        let hal_late = |c: &mut MissCauses| {
+            if s.wake_ns.saturating_sub(s.deadline_ns) >= s.stamp_ns.saturating_sub(s.wake_ns) {
+                c.hal_woke_late += 1;
+            } else {
+                c.hal_slow_step += 1;
+            }
+        };
+        match s.answer_ns {
+            // an ordinary answer that still came too late: the state was out too late
+            Some(a) if a.saturating_sub(s.stamp_ns) <= period_ns / 10 => hal_late(c),
+            Some(_) => c.rt_core_slow += 1,
+            None if s.stamp_ns.saturating_sub(s.deadline_ns) > period_ns / 2 => hal_late(c),
+            None => c.rt_core_no_answer += 1,
+        }
+    }
+
+    /// The causes of every miss counted, those still in the window included.
+    pub fn finish(mut self, period_ns: u64) -> MissCauses {
+        while let Some(s) = self.states.pop_front() {
+            self.classify(&s, period_ns);
+        }
+        self.causes.unknown = self.counted.saturating_sub(self.causes.total());
+        self.causes
+    }
+}
+
 /// What [`attach`] measured.
 #[derive(Debug, Clone, Default)]
 pub struct AttachData {
@@ -250,6 +382,8 @@ pub struct AttachData {
     pub period_ns: u64,
     /// Telemetry records lost in the observer's buffer (the figures then cover fewer ticks).
     pub telemetry_gaps: u64,
+    /// Why the misses happened.
+    pub miss_causes: MissCauses,
 }
 
 /// Once-a-second progress of [`attach`].
@@ -297,6 +431,7 @@ pub fn attach(
         .create()
         .map_err(|e| format!("{e:?}"))?;
     let mut d = AttachData::default();
+    let mut causes = MissClassifier::default();
     // hal-sim's (tick, wake, publish) waiting for rt-core's telemetry of the same tick
     let mut published: VecDeque<(u64, u64, u64)> = VecDeque::new();
     let mut first_hal: Option<HalStatus<MOTORS>> = None;
@@ -312,6 +447,7 @@ pub fn attach(
         while let Ok(Some(h)) = hal_sub.receive() {
             let h: HalStatus<MOTORS> = *h;
             got = true;
+            causes.hal(&h, d.period_ns);
             if h.mode != rt_core::abi::HAL_RUNNING {
                 last_hal = Some(h);
                 continue;
@@ -345,6 +481,7 @@ pub fn attach(
             }
             last_version = Some(t.plan_version);
             d.compute.push(t.compute_ns);
+            causes.answer(t.tick, t.command_stamp_ns);
             while published.front().is_some_and(|&(k, _, _)| k < t.tick) {
                 published.pop_front();
             }
@@ -384,6 +521,7 @@ pub fn attach(
         d.misses = b.misses.saturating_sub(a.misses);
         d.safe_stops = b.safe_stops.saturating_sub(a.safe_stops);
     }
+    d.miss_causes = causes.finish(d.period_ns);
     Ok(d)
 }
 
@@ -409,6 +547,69 @@ mod tests {
         assert!(Stats::from_ns(&[]).is_none());
         assert_eq!(nearest_rank(&[1, 2, 3, 4], 0.5), 2);
         assert_eq!(nearest_rank(&[1, 2, 3, 4], 0.51), 3);
+    }
+
+    /// Each cause from known stamps: a 100-µs period, states due every 100 µs, hal-sim's miss counter going up at
+    /// the tick after each missed state.
+    #[test]
+    fn misses_are_put_down_to_the_side_that_used_up_the_period() {
+        const T: u64 = 100_000;
+        let mut c = MissClassifier::default();
+        let mut misses = 0;
+        // (wake lateness, plant step, answer after the stamp or none, missed)
+        let ticks: [(u64, u64, Option<u64>, bool); 8] = [
+            (5_000, 40_000, Some(2_000), false), // on time
+            (70_000, 20_000, Some(2_000), true), // woke 70 µs late: the timer
+            (5_000, 40_000, Some(2_000), false),
+            (10_000, 85_000, Some(3_000), true), // woke in time, plant step 85 µs
+            (5_000, 40_000, Some(60_000), true), // answer 60 µs after an in-time state
+            (5_000, 40_000, None, true),         // no answer to an in-time state
+            (40_000, 30_000, None, true), // no answer to a state 70 µs late, mostly from the wake
+            (5_000, 40_000, Some(2_000), false),
+        ];
+        for (k, &(late, work, answer, missed)) in ticks.iter().enumerate() {
+            let mut h = HalStatus::<MOTORS>::zeroed();
+            h.tick = 10 + k as u64;
+            h.deadline_ns = 1_000_000 + k as u64 * T;
+            h.wake_ns = h.deadline_ns + late;
+            h.stamp_ns = h.wake_ns + work;
+            h.misses = misses;
+            c.hal(&h, T);
+            if let Some(a) = answer {
+                c.answer(h.tick, h.stamp_ns + a);
+            }
+            // hal-sim counts the miss of state k at tick k+1
+            if missed {
+                misses += 1;
+            }
+        }
+        let mut h = HalStatus::<MOTORS>::zeroed();
+        h.tick = 10 + ticks.len() as u64;
+        h.misses = misses;
+        c.hal(&h, T);
+        // an answer to a tick the classifier never saw changes nothing
+        c.answer(3, 0);
+        let causes = c.finish(T);
+        assert_eq!(
+            causes,
+            MissCauses {
+                hal_woke_late: 2,
+                hal_slow_step: 1,
+                rt_core_slow: 1,
+                rt_core_no_answer: 1,
+                unknown: 0,
+            }
+        );
+        assert_eq!(causes.total(), 5);
+
+        // a miss whose state record the observer lost
+        let mut c = MissClassifier::default();
+        for (tick, m) in [(1u64, 0u64), (3, 1)] {
+            let mut h = HalStatus::<MOTORS>::zeroed();
+            (h.tick, h.misses) = (tick, m);
+            c.hal(&h, T);
+        }
+        assert_eq!(c.finish(T).unknown, 1);
     }
 
     #[test]

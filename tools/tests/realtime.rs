@@ -5,8 +5,10 @@
 //! left in shared memory afterwards. The binaries are found beside `rt-launch`; `cargo test --workspace` builds
 //! them (every process package has integration tests, so cargo builds its binary).
 
-use rt_core::abi::{Plan, Telemetry};
-use rt_core::ipc::{Instance, MOTORS};
+use iceoryx2::node::Node;
+use iceoryx2::service::ipc;
+use rt_core::abi::{HalStatus, Plan, Telemetry};
+use rt_core::ipc::{Instance, MOTORS, Subscriber};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::Mutex;
@@ -136,6 +138,28 @@ impl Trio {
 
     fn name(&self) -> &str {
         self.instance.name()
+    }
+
+    /// A subscriber of `node` (the test's own) to rt-core's telemetry, buffering 0.1 s at 10 kHz.
+    fn telemetry_sub(&self, node: &Node<ipc::Service>) -> Subscriber<Telemetry<MOTORS>> {
+        self.instance
+            .telemetry::<MOTORS>(node)
+            .unwrap()
+            .subscriber_builder()
+            .buffer_size(rt_core::ipc::RECORD_BUFFER)
+            .create()
+            .unwrap()
+    }
+
+    /// A subscriber of `node` to hal-sim's per-tick status, buffering 0.1 s at 10 kHz.
+    fn hal_status_sub(&self, node: &Node<ipc::Service>) -> Subscriber<HalStatus<MOTORS>> {
+        self.instance
+            .hal_status::<MOTORS>(node)
+            .unwrap()
+            .subscriber_builder()
+            .buffer_size(rt_core::ipc::RECORD_BUFFER)
+            .create()
+            .unwrap()
     }
 
     fn cli(&self, args: &[&str]) -> Output {
@@ -464,6 +488,19 @@ fn rt_jitter_attach_reports_the_running_system() {
     assert!(sys["rt_core_response"]["p50_us"].as_f64().unwrap() < 100.0);
     // the supervisor refreshes the plan every millisecond: a swap every 10 ticks
     assert!(sys["plan_swaps"].as_u64().unwrap() > ticks / 40, "{sys}");
+    // every miss is put down to one cause
+    let causes = &sys["miss_causes"];
+    let sum: u64 = [
+        "hal_woke_late",
+        "hal_slow_step",
+        "rt_core_slow",
+        "rt_core_no_answer",
+        "unknown",
+    ]
+    .iter()
+    .map(|k| causes[k].as_u64().unwrap())
+    .sum();
+    assert_eq!(sum, sys["deadline_misses"].as_u64().unwrap(), "{sys}");
     assert!(r["granted"]["rt-core"]["policy"].is_string(), "{r}");
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[1..4], b"PNG");
@@ -619,14 +656,7 @@ fn malformed_plans_are_refused_and_the_old_plan_stays() {
         .subscriber_builder()
         .create()
         .unwrap();
-    let tel = trio
-        .instance
-        .telemetry::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
+    let tel = trio.telemetry_sub(&node);
     let wait_tel = |pred: &dyn Fn(&Telemetry<MOTORS>) -> bool| -> Vec<Telemetry<MOTORS>> {
         let t0 = Instant::now();
         let mut seen = Vec::new();
@@ -773,21 +803,8 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
         .subscriber_builder()
         .create()
         .unwrap();
-    let tel = trio
-        .instance
-        .telemetry::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
-    let hal = trio
-        .instance
-        .hal_status::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let tel = trio.telemetry_sub(&node);
+    let hal = trio.hal_status_sub(&node);
     let hal_misses = || {
         let t0 = Instant::now();
         loop {
@@ -973,14 +990,7 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     trio.wait_for(|s| s["rt_core"]["step"] == 3);
     let node = trio.instance.node("observer").unwrap();
-    let tel = trio
-        .instance
-        .telemetry::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
+    let tel = trio.telemetry_sub(&node);
     // Step 3 with no object: the grip closes the empty hand, the elbow limits engage (0.18 s after the switch in
     // the in-process run) and elbow-B releases (0.48 s). The kill comes after that, so that the window below sees
     // the handover and not a release the new supervisor makes, rightly, at once.
@@ -1097,14 +1107,7 @@ fn a_killed_hal_sim_stops_the_commands_and_a_new_one_is_answered() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut trio = Trio::start("halkill", &[]);
     let node = trio.instance.node("observer").unwrap();
-    let tel = trio
-        .instance
-        .telemetry::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
+    let tel = trio.telemetry_sub(&node);
     std::thread::sleep(Duration::from_millis(300));
     latest_telemetry(&tel);
     let hal = &mut trio.procs[0].0;
@@ -1184,14 +1187,7 @@ fn a_non_finite_motor_state_gets_zero_torque_and_is_reported() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let trio = Trio::start("nanstate", &[]);
     let node = trio.instance.node("observer").unwrap();
-    let tel = trio
-        .instance
-        .telemetry::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
+    let tel = trio.telemetry_sub(&node);
     let before = trio.status();
     std::thread::sleep(Duration::from_millis(200));
     latest_telemetry(&tel);
@@ -1298,22 +1294,8 @@ fn a_killed_rt_core_stops_the_drives_and_a_new_one_resumes_when_told() {
     let max_misses = 100u64;
     let mut trio = Trio::start("rtkill", &["--max-misses", "100"]);
     let node = trio.instance.node("observer").unwrap();
-    let hal_sub = trio
-        .instance
-        .hal_status::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
-    let tel = trio
-        .instance
-        .telemetry::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(rt_core::ipc::RECORD_BUFFER)
-        .create()
-        .unwrap();
+    let hal_sub = trio.hal_status_sub(&node);
+    let tel = trio.telemetry_sub(&node);
     let drain_hal = || {
         let mut out: Vec<HalStatus<MOTORS>> = Vec::new();
         while let Ok(Some(h)) = hal_sub.receive() {

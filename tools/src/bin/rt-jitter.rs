@@ -344,6 +344,7 @@ fn attach_json(d: &AttachData) -> Value {
         "end_to_end": stats_json(&d.end_to_end),
         "ticks": d.ticks,
         "deadline_misses": d.misses,
+        "miss_causes": d.miss_causes,
         "safe_stops": d.safe_stops,
         "plan_swaps": d.plan_swaps,
         "telemetry_gaps": d.telemetry_gaps,
@@ -372,6 +373,14 @@ fn print_attach(d: &AttachData, granted: &Value) {
             String::new()
         }
     );
+    let c = &d.miss_causes;
+    if c.total() > 0 {
+        println!(
+            "  misses put down to: hal-sim woke late {}, hal-sim's plant step slow {}, rt-core's answer slow {}, \
+             rt-core did not answer {}, unknown (records lost) {}",
+            c.hal_woke_late, c.hal_slow_step, c.rt_core_slow, c.rt_core_no_answer, c.unknown
+        );
+    }
     if let Some(o) = granted.as_object() {
         for (name, g) in o {
             if g.is_null() {
