@@ -14,7 +14,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 4;
+pub const ABI_VERSION: u32 = 5;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -151,6 +151,10 @@ pub struct Telemetry<const M: usize> {
     pub plans_refused: u64,
     /// Heap allocations the hard-loop thread made since its first cycle (0 is the contract).
     pub heap_allocs: u64,
+    /// rt-core's count of the cycles before this one: consecutive records differ by 1, so an observer can tell a
+    /// record it lost (a gap here) from a state rt-core never answered (a gap in `tick` only). 0 in the
+    /// in-process runner.
+    pub cycle: u64,
     /// Bit l set: the role's limit l was substituted in the plan the cycle used (the plan header's mask).
     pub active_limits: u64,
     /// Per row, the plan's [`FunctionTable::limit`]: 0 for a task function, l + 1 for the role's limit l. With
@@ -187,6 +191,7 @@ impl<const M: usize> Telemetry<M> {
             step: 0,
             plans_refused: 0,
             heap_allocs: 0,
+            cycle: 0,
             active_limits: 0,
             row_limit: [0; M],
             x_f: [0.0; M],

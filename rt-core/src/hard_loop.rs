@@ -443,6 +443,7 @@ pub fn run<const M: usize>(
         tel.command_stamp_ns = published;
         tel.plans_refused = counters.plans_refused.load(Ordering::Relaxed);
         tel.heap_allocs = heap - baseline;
+        tel.cycle = cycles;
         match tel_pub.loan_uninit() {
             Ok(s) => {
                 if s.write_payload(tel).send().is_err() {

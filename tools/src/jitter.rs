@@ -241,7 +241,8 @@ pub struct MissCauses {
     pub rt_core_slow: u64,
     /// State k was out in time, and rt-core never answered it (it was not running then, or answered a later one).
     pub rt_core_no_answer: u64,
-    /// The observer lost hal-sim's record of the missed state, so the miss cannot be put down to either side.
+    /// The observer lost hal-sim's record of the missed state, or rt-core's record of its answer, so the miss
+    /// cannot be put down to either side.
     pub unknown: u64,
 }
 
@@ -265,6 +266,8 @@ struct Published {
     stamp_ns: u64,
     /// rt-core's command stamp for this state.
     answer_ns: Option<u64>,
+    /// The observer lost telemetry records around this state: no answer seen does not mean none was given.
+    answer_lost: bool,
     /// hal-sim counted a miss at the next tick: the answer to this state was not there.
     missed: bool,
 }
@@ -304,6 +307,7 @@ impl MissClassifier {
             wake_ns: h.wake_ns,
             stamp_ns: h.stamp_ns,
             answer_ns: None,
+            answer_lost: false,
             missed: false,
         });
         while self.states.len() > Self::WINDOW {
@@ -315,16 +319,22 @@ impl MissClassifier {
 
     /// Takes rt-core's answer to the state of `tick`.
     pub fn answer(&mut self, tick: u64, command_stamp_ns: u64) {
-        let Some(front) = self.states.front() else {
-            return;
-        };
-        let Some(i) = tick.checked_sub(front.tick) else {
-            return;
-        };
-        if let Some(s) = self.states.get_mut(i as usize)
+        // in tick order, with a gap wherever the observer lost a status record
+        let i = self.states.partition_point(|s| s.tick < tick);
+        if let Some(s) = self.states.get_mut(i)
             && s.tick == tick
         {
             s.answer_ns = Some(command_stamp_ns);
+        }
+    }
+
+    /// Says that the observer lost the telemetry records of rt-core's answers to some of the states `ticks`.
+    pub fn answers_lost(&mut self, ticks: std::ops::Range<u64>) {
+        // the states are in tick order
+        let start = self.states.partition_point(|s| s.tick < ticks.start);
+        let end = self.states.partition_point(|s| s.tick < ticks.end);
+        for s in self.states.range_mut(start..end.max(start)) {
+            s.answer_lost = true;
         }
     }
 
@@ -345,6 +355,7 @@ impl MissClassifier {
             Some(a) if a.saturating_sub(s.stamp_ns) <= period_ns / 10 => hal_late(c),
             Some(_) => c.rt_core_slow += 1,
             None if s.stamp_ns.saturating_sub(s.deadline_ns) > period_ns / 2 => hal_late(c),
+            None if s.answer_lost => c.unknown += 1,
             None => c.rt_core_no_answer += 1,
         }
     }
@@ -354,7 +365,8 @@ impl MissClassifier {
         while let Some(s) = self.states.pop_front() {
             self.classify(&s, period_ns);
         }
-        self.causes.unknown = self.counted.saturating_sub(self.causes.total());
+        // misses whose state record the observer lost
+        self.causes.unknown += self.counted.saturating_sub(self.causes.total());
         self.causes
     }
 }
@@ -437,7 +449,7 @@ pub fn attach(
     let mut first_hal: Option<HalStatus<MOTORS>> = None;
     let mut last_hal: Option<HalStatus<MOTORS>> = None;
     let mut last_version: Option<u64> = None;
-    let mut last_tel_tick: Option<u64> = None;
+    let mut last_tel: Option<(u64, u64)> = None;
     let t0 = Instant::now();
     let mut next_progress = 1.0;
     let mut last_seen = Instant::now();
@@ -470,12 +482,15 @@ pub fn attach(
         while let Ok(Some(t)) = tel_sub.receive() {
             let t: Telemetry<MOTORS> = *t;
             got = true;
-            if let Some(prev) = last_tel_tick
-                && t.tick > prev + 1
+            // rt-core numbers its records: a gap in the numbers is records this observer lost (a gap in the ticks
+            // alone is states rt-core did not answer)
+            if let Some((prev_cycle, prev_tick)) = last_tel
+                && t.cycle > prev_cycle + 1
             {
-                d.telemetry_gaps += t.tick - prev - 1;
+                d.telemetry_gaps += t.cycle - prev_cycle - 1;
+                causes.answers_lost(prev_tick + 1..t.tick);
             }
-            last_tel_tick = Some(t.tick);
+            last_tel = Some((t.cycle, t.tick));
             if last_version.is_some_and(|v| v != t.plan_version) {
                 d.plan_swaps += 1;
             }
@@ -610,6 +625,19 @@ mod tests {
             c.hal(&h, T);
         }
         assert_eq!(c.finish(T).unknown, 1);
+
+        // no answer seen to an in-time state, but the observer lost telemetry there: unknown, not "no answer"
+        let mut c = MissClassifier::default();
+        for (tick, m) in [(1u64, 0u64), (2, 1), (3, 1)] {
+            let mut h = HalStatus::<MOTORS>::zeroed();
+            (h.tick, h.misses) = (tick, m);
+            (h.deadline_ns, h.wake_ns, h.stamp_ns) =
+                (tick * T, tick * T + 5_000, tick * T + 40_000);
+            c.hal(&h, T);
+        }
+        c.answers_lost(1..2);
+        let causes = c.finish(T);
+        assert_eq!((causes.unknown, causes.rt_core_no_answer), (1, 0));
     }
 
     #[test]
