@@ -237,6 +237,18 @@ impl Instance {
             unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&self.config) };
     }
 
+    /// For a process of this instance that is leaving, its node closed: removes dead nodes' files and, if no node
+    /// of the instance is alive any more, the management segment iceoryx2 keeps per prefix in `/dev/shm`. So a
+    /// system whose processes were started by hand leaves nothing behind when the last one stops, as one started
+    /// by `rt-launch` does. A process of the instance that starts in the instant between the check and the
+    /// removal would find the segment gone; the processes start and stop far apart for that to matter.
+    pub fn leave(&self) {
+        self.remove_dead_nodes();
+        if self.live_nodes().is_empty() {
+            self.remove_management_segment();
+        }
+    }
+
     /// Files of this instance still present in `/dev/shm` and iceoryx2's root folder.
     pub fn leftover_files(&self) -> Vec<PathBuf> {
         let prefix = Self::prefix_of(&self.name);

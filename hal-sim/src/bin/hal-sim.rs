@@ -200,8 +200,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 duration,
                 ..HardwareSettings::default()
             };
-            let summary =
-                hardware::run::<MOTORS>(&instance, params, &settings, stop, |event| match event {
+            let summary = hardware::run::<MOTORS>(&instance, params, &settings, stop, |event| {
+                match event {
                     HardwareEvent::Ready(grant) => log::info!(
                         "instance {}, {rate_hz} Hz, brakes on until the first command; {}",
                         instance.name(),
@@ -219,8 +219,10 @@ fn run(cli: Cli) -> Result<(), String> {
                     HardwareEvent::Request { ok: false, text } => {
                         log::warn!("request refused: {text}")
                     }
-                })
-                .map_err(|e| e.to_string())?;
+                }
+            });
+            instance.leave();
+            let summary = summary.map_err(|e| e.to_string())?;
             log::info!(
                 "stopped at tick {}: {} deadline misses, {} safe stops, {} wake-ups later than half a period; \
                  plant step mean {:.1} µs, max {:.1} µs",

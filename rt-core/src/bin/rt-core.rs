@@ -125,6 +125,7 @@ fn run(cli: Cli) -> Result<(), String> {
         done.store(true, Ordering::Relaxed);
         r
     });
+    instance.leave();
     let summary = result.map_err(|e| e.to_string())?;
     log::info!(
         "stopped after {} cycles: {} plans used, {} refused, {} heap allocations in the loop after its first cycle",

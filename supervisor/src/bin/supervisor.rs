@@ -140,26 +140,33 @@ fn run(cli: Cli) -> Result<(), String> {
                 plan_period_s: plan_period,
                 rate_hz,
             };
-            daemon::run::<MOTORS>(&instance, builder, &settings, stop, |event| match event {
-                DaemonEvent::WaitingForState => log::info!(
-                    "instance {}: waiting for hal-sim's motor state",
-                    instance.name()
-                ),
-                DaemonEvent::Started {
-                    step,
-                    first_version,
-                    took_over: true,
-                } => log::info!(
-                    "took over a running rt-core in step {step}; plans continue from v{first_version}"
-                ),
-                DaemonEvent::Started { step, .. } => log::info!("step {step}: publishing plans"),
-                DaemonEvent::Switched { step, t } => log::info!("step {step} from t = {t:.4} s"),
-                DaemonEvent::Refused(e) => log::warn!("refused: {e}"),
-                DaemonEvent::RefreshRefused(e) => {
-                    log::warn!("plan refresh refused, the plan in force stays: {e}")
+            let result = daemon::run::<MOTORS>(&instance, builder, &settings, stop, |event| {
+                match event {
+                    DaemonEvent::WaitingForState => log::info!(
+                        "instance {}: waiting for hal-sim's motor state",
+                        instance.name()
+                    ),
+                    DaemonEvent::Started {
+                        step,
+                        first_version,
+                        took_over: true,
+                    } => log::info!(
+                        "took over a running rt-core in step {step}; plans continue from v{first_version}"
+                    ),
+                    DaemonEvent::Started { step, .. } => {
+                        log::info!("step {step}: publishing plans")
+                    }
+                    DaemonEvent::Switched { step, t } => {
+                        log::info!("step {step} from t = {t:.4} s")
+                    }
+                    DaemonEvent::Refused(e) => log::warn!("refused: {e}"),
+                    DaemonEvent::RefreshRefused(e) => {
+                        log::warn!("plan refresh refused, the plan in force stays: {e}")
+                    }
                 }
-            })
-            .map_err(|e| e.to_string())?;
+            });
+            instance.leave();
+            result.map_err(|e| e.to_string())?;
             log::info!("stopped");
             Ok(())
         }
