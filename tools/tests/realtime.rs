@@ -988,13 +988,26 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     let mut trio = Trio::start("supkill", &[]);
     let o = trio.cli(&["step", "3"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    trio.wait_for(|s| s["rt_core"]["step"] == 3);
+    let switched = trio.wait_for(|s| s["rt_core"]["step"] == 3);
+    let tick0 = switched["rt_core"]["tick"].as_u64().unwrap();
     let node = trio.instance.node("observer").unwrap();
     let tel = trio.telemetry_sub(&node);
     // Step 3 with no object: the grip closes the empty hand, the elbow limits engage (0.18 s after the switch in
     // the in-process run) and elbow-B releases (0.48 s). The kill comes after that, so that the window below sees
-    // the handover and not a release the new supervisor makes, rightly, at once.
-    std::thread::sleep(Duration::from_millis(1000));
+    // the handover and not a release the new supervisor makes, rightly, at once: 1 s of the plant's time, not of
+    // the wall's, since on a busy host hal-sim's clock falls behind (a 1-s sleep let the kill fall inside that
+    // transient, with steps of 1.5e-4 N·m).
+    let t0 = Instant::now();
+    while latest_telemetry(&tel)
+        .last()
+        .is_none_or(|t| t.tick < tick0 + 10_000)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the plant's clock stalls"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
     latest_telemetry(&tel);
     let before = trio.status();
     let safe_stops = before["hal_sim"]["safe_stops"].as_u64().unwrap();
@@ -1083,8 +1096,10 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     eprintln!(
         "largest torque step between cycles: {before_jump:.2e} N·m before, {handover:.2e} N·m at the handover"
     );
-    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 8.4e-11 to 3.4e-10
-    // over 6 runs with the kill 1 s after the switch (rounding: the law is continued exactly); with the kill 0.3 s
+    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 4.6e-11 to 4.7e-10
+    // over 9 runs with the kill 1 s of plant time after the switch (2026-12-13, a host on which a 1-s wall-clock
+    // wait failed 4 runs in 10, at up to 2.4e-3); earlier 8.4e-11 to 3.4e-10 over 6 runs with the kill 1 s after
+    // the switch (rounding: the law is continued exactly); with the kill 0.3 s
     // after it, inside the limits' own transient, 3.8e-6 to 8.3e-6 over 14 runs, and once 1.6e-4 when the new
     // supervisor's first release fell in the window. Before the takeover inherited the GR command and the limits
     // in force it was 2.6e-3 (the grip's ramp restarted at 0) and, with the GR command kept but the limits
