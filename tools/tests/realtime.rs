@@ -1096,8 +1096,8 @@ fn a_killed_supervisor_leaves_the_last_plan_in_force_and_a_new_one_takes_over() 
     eprintln!(
         "largest torque step between cycles: {before_jump:.2e} N·m before, {handover:.2e} N·m at the handover"
     );
-    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 4.6e-11 to 4.7e-10
-    // over 9 runs with the kill 1 s of plant time after the switch (2026-12-13, a host on which a 1-s wall-clock
+    // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 4.6e-11 to 3.0e-10
+    // over 10 runs with the kill 1 s of plant time after the switch (2026-12-13, a host on which a 1-s wall-clock
     // wait failed 4 runs in 10, at up to 2.4e-3); earlier 8.4e-11 to 3.4e-10 over 6 runs with the kill 1 s after
     // the switch (rounding: the law is continued exactly); with the kill 0.3 s
     // after it, inside the limits' own transient, 3.8e-6 to 8.3e-6 over 14 runs, and once 1.6e-4 when the new
