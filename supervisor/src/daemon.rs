@@ -279,7 +279,6 @@ impl<const M: usize> Daemon<M> {
     }
 }
 
-/// Runs the daemon until `stop` is set or a shutdown request.
 /// How often the daemon looks for a CLI request between two plan periods [ns].
 const CLI_POLL_NS: u64 = 200_000;
 
@@ -297,6 +296,7 @@ fn sleep_until_or(deadline_ns: u64, slice_ns: u64, mut ready: impl FnMut() -> bo
     }
 }
 
+/// Runs the daemon until `stop` is set or a shutdown request.
 pub fn run<const M: usize>(
     instance: &Instance,
     builder: PlanBuilder,
