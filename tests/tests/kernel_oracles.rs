@@ -72,7 +72,7 @@ fn ideal_dob_decouples_every_function_to_machine_precision() {
             }
         }
         assert!(
-            lp.observers.tau_dis.iter().all(|d| d.abs() < 1e-15),
+            lp.observers.tau_dis().iter().all(|d| d.abs() < 1e-15),
             "DOB must see no disturbance"
         );
         // Through the exact kinematics the remaining coupling is Ṫ ẋ_r, which the kernel does not compensate
@@ -171,7 +171,7 @@ fn dob_step_response_matches_analytic_curve() {
     for k in 1..=10_000i32 {
         lp.run(&plan, 1, |_| disturbance);
         // The estimate of cycle k+1 sees the disturbance of the interval that just ended.
-        let est = lp.observers.tau_dis[motor];
+        let est = lp.observers.tau_dis()[motor];
         let t = (k - 1) as f64 * TS;
         let discrete = d0 * (1.0 - (1.0 + g * TS).powi(-(k - 1)));
         if k > 1 {
@@ -204,7 +204,7 @@ fn dob_step_response_matches_analytic_curve() {
         "speed {w} vs continuous {drift}"
     );
     for j in (0..M).filter(|&j| j != motor) {
-        assert_eq!(lp.observers.tau_dis[j], 0.0);
+        assert_eq!(lp.observers.tau_dis()[j], 0.0);
     }
 }
 
@@ -231,7 +231,7 @@ fn rfob_step_response_matches_analytic_curve() {
     for k in 1..=5000 {
         lp.run(&plan, 1, |_| load);
         let t = (k - 1) as f64 * TS;
-        let est = lp.observers.tau_reac[motor];
+        let est = lp.observers.tau_reac()[motor];
         worst = worst.max((est - tau_e * (1.0 - (-gf * t).exp())).abs());
         if t63.is_none() && est >= tau_e * (1.0 - (-1.0f64).exp()) {
             t63 = Some(t);
@@ -316,7 +316,7 @@ fn non_finite_state_gives_safe_output() {
     }
     assert_eq!(cmd.status & STATUS_SAFE_OUTPUT, 0);
     assert!(cmd.tau.iter().any(|&t| t != 0.0));
-    let before = (obs.tau_dis, *obs.last_torque());
+    let before = (*obs.tau_dis(), *obs.last_torque());
     // The kernel finds a bad state only through the torque it produces, so every entry is tried, with the DOB on
     // and off (off, the estimates no longer carry ω into τ).
     let mut no_dob = plan.clone();
@@ -335,7 +335,7 @@ fn non_finite_state_gives_safe_output() {
                 s.theta[j] = bad;
                 cycle(&s, plan, &mut obs, &mut cmd, &mut tel);
                 assert_eq!(cmd.status, STATUS_SAFE_OUTPUT, "θ[{j}] = {bad}");
-                assert_eq!((obs.tau_dis, *obs.last_torque()), before);
+                assert_eq!((*obs.tau_dis(), *obs.last_torque()), before);
             }
         }
     }

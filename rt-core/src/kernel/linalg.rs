@@ -12,18 +12,47 @@
 use crate::abi::ColMajor;
 
 /// y = A x.
+///
+/// Up to 32 rows the columns go in pairs into two partial sums, so each row's chain of dependent FMAs is half as
+/// long. In the cycle, F τ̂_reac and K u each wait on the step before, and the shorter chain made the whole
+/// cycle 3–8 % faster at M = 18 (interleaved A/B rounds), while a bare mat-vec ran at the same speed. Larger
+/// matrices keep one sum: there the accumulators no longer fit in registers and the second set was slower at 72.
 #[inline]
 pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
-    let mut acc = [0.0; M];
-    for (col, &xj) in a.cols.iter().zip(x) {
-        for (s, &aij) in acc.iter_mut().zip(col) {
+    if M > 32 {
+        let mut acc = [0.0; M];
+        for (col, &xj) in a.cols.iter().zip(x) {
+            for (s, &aij) in acc.iter_mut().zip(col) {
+                *s = mul_add(aij, xj, *s);
+            }
+        }
+        *y = acc;
+        return;
+    }
+    let (mut even, mut odd) = ([0.0; M], [0.0; M]);
+    let (pairs, last) = a.cols.as_chunks::<2>();
+    let (xpairs, xlast) = x.as_chunks::<2>();
+    for ([c0, c1], &[x0, x1]) in pairs.iter().zip(xpairs) {
+        for (((s0, s1), &a0), &a1) in even.iter_mut().zip(odd.iter_mut()).zip(c0).zip(c1) {
+            *s0 = mul_add(a0, x0, *s0);
+            *s1 = mul_add(a1, x1, *s1);
+        }
+    }
+    for (col, &xj) in last.iter().zip(xlast) {
+        for (s, &aij) in even.iter_mut().zip(col) {
             *s = mul_add(aij, xj, *s);
         }
     }
-    *y = acc;
+    for ((yi, &e), &o) in y.iter_mut().zip(&even).zip(&odd) {
+        *yi = e + o;
+    }
 }
 
 /// y1 = b1 + A x1 and y2 = A x2 in one pass over A: T is read once for positions and velocities.
+///
+/// With AVX2 and FMA (the build's x86-64-v3) this is written with intrinsics: left to itself, LLVM vectorised the
+/// two interleaved sums with a `vperm2f128` shuffle per column (the two accumulators sit side by side, 2 lanes out
+/// of step at M = 18). The intrinsic form made the cycle 7–11 % faster at M = 18 and gives the same bits.
 #[inline]
 pub fn mat_vec_pair<const M: usize>(
     a: &ColMajor<M>,
@@ -33,12 +62,83 @@ pub fn mat_vec_pair<const M: usize>(
     y1: &mut [f64; M],
     y2: &mut [f64; M],
 ) {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        target_feature = "fma"
+    ))]
+    if M <= 32 {
+        // SAFETY: the build enables AVX2 and FMA (cfg above); `pair_avx2` touches only the arrays it is given,
+        // within their length M.
+        unsafe { pair_avx2(a, b1, x1, x2, y1, y2) }
+        return;
+    }
+    {
+        let mut acc1 = *b1;
+        let mut acc2 = [0.0; M];
+        for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
+            for ((s1, s2), &aij) in acc1.iter_mut().zip(acc2.iter_mut()).zip(col) {
+                *s1 = mul_add(aij, x1j, *s1);
+                *s2 = mul_add(aij, x2j, *s2);
+            }
+        }
+        *y1 = acc1;
+        *y2 = acc2;
+    }
+}
+
+/// Rows in blocks of four (ymm), then a pair (xmm), then a single row; the block loop's bounds are constants of
+/// M, so LLVM unrolls it and keeps the sums in registers where they fit.
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    target_feature = "fma"
+))]
+#[inline(always)]
+unsafe fn pair_avx2<const M: usize>(
+    a: &ColMajor<M>,
+    b1: &[f64; M],
+    x1: &[f64; M],
+    x2: &[f64; M],
+    y1: &mut [f64; M],
+    y2: &mut [f64; M],
+) {
+    use std::arch::x86_64::*;
+    let (blocks, rest) = (M / 4, M % 4);
     let mut acc1 = *b1;
     let mut acc2 = [0.0; M];
+    let (p1, p2) = (acc1.as_mut_ptr(), acc2.as_mut_ptr());
     for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
-        for ((s1, s2), &aij) in acc1.iter_mut().zip(acc2.iter_mut()).zip(col) {
-            *s1 = mul_add(aij, x1j, *s1);
-            *s2 = mul_add(aij, x2j, *s2);
+        let col = col.as_ptr();
+        // SAFETY (every access below): offsets 4c..4c+3 for c < M/4, then 4·(M/4) and +1 when M % 4 ≥ 2, then the
+        // last row when M is odd: all below M, in `col`, `acc1` and `acc2` alike.
+        unsafe {
+            let (s1, s2) = (_mm256_set1_pd(x1j), _mm256_set1_pd(x2j));
+            for c in 0..blocks {
+                let v = _mm256_loadu_pd(col.add(4 * c));
+                let (q1, q2) = (p1.add(4 * c), p2.add(4 * c));
+                _mm256_storeu_pd(q1, _mm256_fmadd_pd(v, s1, _mm256_loadu_pd(q1)));
+                _mm256_storeu_pd(q2, _mm256_fmadd_pd(v, s2, _mm256_loadu_pd(q2)));
+            }
+            let mut i = 4 * blocks;
+            if rest >= 2 {
+                let v = _mm_loadu_pd(col.add(i));
+                let (q1, q2) = (p1.add(i), p2.add(i));
+                _mm_storeu_pd(
+                    q1,
+                    _mm_fmadd_pd(v, _mm256_castpd256_pd128(s1), _mm_loadu_pd(q1)),
+                );
+                _mm_storeu_pd(
+                    q2,
+                    _mm_fmadd_pd(v, _mm256_castpd256_pd128(s2), _mm_loadu_pd(q2)),
+                );
+                i += 2;
+            }
+            if rest % 2 == 1 {
+                let v = *col.add(i);
+                *p1.add(i) = v.mul_add(x1j, *p1.add(i));
+                *p2.add(i) = v.mul_add(x2j, *p2.add(i));
+            }
         }
     }
     *y1 = acc1;
@@ -57,5 +157,57 @@ pub fn mul_add(a: f64, b: f64, c: f64) -> f64 {
     #[cfg(not(target_feature = "fma"))]
     {
         a * b + c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic entries of mixed sign and magnitude.
+    fn entry(k: usize) -> f64 {
+        let k = k as f64;
+        (k * 0.618_033_988_7).fract() * 4.0 - 2.0 + (k * 0.1).sin()
+    }
+
+    fn check<const M: usize>() {
+        let mut a = ColMajor::<M> {
+            cols: [[0.0; M]; M],
+        };
+        for j in 0..M {
+            for i in 0..M {
+                a.set(i, j, entry(i * 31 + j * 7 + 1));
+            }
+        }
+        let x1: [f64; M] = std::array::from_fn(|j| entry(j + 1000));
+        let x2: [f64; M] = std::array::from_fn(|j| entry(j + 2000));
+        let b1: [f64; M] = std::array::from_fn(|j| entry(j + 3000));
+        let naive = |x: &[f64; M], b: &[f64; M]| -> [f64; M] {
+            std::array::from_fn(|i| b[i] + (0..M).map(|j| a.get(i, j) * x[j]).sum::<f64>())
+        };
+        let (want1, want2) = (naive(&x1, &b1), naive(&x2, &[0.0; M]));
+        let (mut y, mut y1, mut y2) = ([f64::NAN; M], [f64::NAN; M], [f64::NAN; M]);
+        mat_vec(&a, &x2, &mut y);
+        mat_vec_pair(&a, &b1, &x1, &x2, &mut y1, &mut y2);
+        // Summation order differs from the naive one (pairs of columns, fused multiply-adds): agreement to a few
+        // ulps of the sum of magnitudes, on every row, including the rows past the last block of four.
+        let tol = 1e-14 * (M as f64) * 4.0;
+        for i in 0..M {
+            assert!((y[i] - want2[i]).abs() <= tol, "mat_vec M={M} row {i}");
+            assert!((y1[i] - want1[i]).abs() <= tol, "pair y1 M={M} row {i}");
+            assert!((y2[i] - want2[i]).abs() <= tol, "pair y2 M={M} row {i}");
+        }
+    }
+
+    #[test]
+    fn mat_vecs_agree_with_the_definition_for_every_remainder_of_four() {
+        check::<1>();
+        check::<2>();
+        check::<3>();
+        check::<5>();
+        check::<7>();
+        check::<18>();
+        check::<33>();
+        check::<72>();
     }
 }

@@ -15,20 +15,40 @@ use crate::abi::{
 };
 
 /// The observers' memory: the only state the kernel keeps between cycles.
+///
+/// It is kept twice. A cycle reads the bank in force and writes the other as it goes; a cycle that produces a
+/// finite torque commits by flipping the index, a safe output leaves the bank in force untouched. Copying the
+/// new values over at the end instead cost four array copies per cycle (3–5 % of a cycle at M = 18).
 #[derive(Clone, Copy)]
 pub struct ObserverState<const M: usize> {
-    /// τ̂_dis per motor: the lumped disturbance estimate.
-    pub tau_dis: [f64; M],
-    /// τ̂_reac per motor: the disturbance estimate less the modelled friction and gravity, i.e. the load torque.
-    pub tau_reac: [f64; M],
-    omega_prev: [f64; M],
-    tau_prev: [f64; M],
+    banks: [ObserverBank<M>; 2],
+    /// Index of the bank in force (0 or 1).
+    current: usize,
     /// Tick of the last state the observers took in.
     last_tick: u64,
     primed: bool,
     /// A safe output went out since the observers last took a state in: the drives then applied zero, not
     /// `tau_prev`, so the next cycle holds the estimates instead of reading the gap as a disturbance.
     resync: bool,
+}
+
+#[derive(Clone, Copy)]
+struct ObserverBank<const M: usize> {
+    /// τ̂_dis per motor: the lumped disturbance estimate.
+    tau_dis: [f64; M],
+    /// τ̂_reac per motor: the disturbance estimate less the modelled friction and gravity, i.e. the load torque.
+    tau_reac: [f64; M],
+    omega_prev: [f64; M],
+    tau_prev: [f64; M],
+}
+
+impl<const M: usize> ObserverBank<M> {
+    const ZERO: Self = ObserverBank {
+        tau_dis: [0.0; M],
+        tau_reac: [0.0; M],
+        omega_prev: [0.0; M],
+        tau_prev: [0.0; M],
+    };
 }
 
 impl<const M: usize> Default for ObserverState<M> {
@@ -41,10 +61,8 @@ impl<const M: usize> ObserverState<M> {
     /// Observers not yet started: the first cycle primes them from its state.
     pub const fn new() -> Self {
         ObserverState {
-            tau_dis: [0.0; M],
-            tau_reac: [0.0; M],
-            omega_prev: [0.0; M],
-            tau_prev: [0.0; M],
+            banks: [ObserverBank::ZERO; 2],
+            current: 0,
             last_tick: 0,
             primed: false,
             resync: false,
@@ -55,10 +73,12 @@ impl<const M: usize> ObserverState<M> {
     /// sees no acceleration, rather than the jump from zero to the measured speed), with no torque applied before
     /// and the estimates at `tau_dis` (zero, or a warm start from modelled gravity and friction).
     pub fn prime(&mut self, state: &MotorState<M>, tau_dis: &[f64; M]) {
-        self.omega_prev = state.omega;
-        self.tau_prev = [0.0; M];
-        self.tau_dis = *tau_dis;
-        self.tau_reac = [0.0; M];
+        self.banks[self.current & 1] = ObserverBank {
+            tau_dis: *tau_dis,
+            tau_reac: [0.0; M],
+            omega_prev: state.omega,
+            tau_prev: [0.0; M],
+        };
         self.last_tick = state.tick;
         self.primed = true;
         self.resync = false;
@@ -69,9 +89,29 @@ impl<const M: usize> ObserverState<M> {
         self.primed
     }
 
+    /// τ̂_dis per motor: the lumped disturbance estimate in force.
+    pub fn tau_dis(&self) -> &[f64; M] {
+        &self.banks[self.current & 1].tau_dis
+    }
+
+    /// τ̂_reac per motor: the load-torque estimate in force.
+    pub fn tau_reac(&self) -> &[f64; M] {
+        &self.banks[self.current & 1].tau_reac
+    }
+
     /// The torque applied over the last interval, as the observers will use it at the next cycle.
     pub fn last_torque(&self) -> &[f64; M] {
-        &self.tau_prev
+        &self.banks[self.current & 1].tau_prev
+    }
+
+    /// (bank in force, bank being written).
+    fn banks(&mut self) -> (&ObserverBank<M>, &mut ObserverBank<M>) {
+        let [b0, b1] = &mut self.banks;
+        if self.current & 1 == 0 {
+            (b0, b1)
+        } else {
+            (b1, b0)
+        }
     }
 }
 
@@ -149,16 +189,22 @@ pub fn cycle<const M: usize>(
     };
     let mut dtheta = [0.0; M];
     let (tau_dis, tau_reac) = (&mut tel.tau_dis, &mut tel.tau_reac);
+    let (old, new) = obs.banks();
     for j in 0..M {
         let (t, w) = (state.theta[j], state.omega[j]);
         dtheta[j] = t - plan.theta0[j];
-        let dw = (w - obs.omega_prev[j]) * per_period;
-        let e = obs.tau_prev[j] - mp.inertia_rate[j] * dw;
-        tau_dis[j] = linalg::mul_add(dob_alpha, e - obs.tau_dis[j], obs.tau_dis[j]);
+        let dw = (w - old.omega_prev[j]) * per_period;
+        new.omega_prev[j] = w;
+        let e = old.tau_prev[j] - mp.inertia_rate[j] * dw;
+        let dis = linalg::mul_add(dob_alpha, e - old.tau_dis[j], old.tau_dis[j]);
+        tau_dis[j] = dis;
+        new.tau_dis[j] = dis;
         let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
         let known = mp.coulomb[j] * sign + mp.viscous[j] * w + mp.known_bias[j];
-        let e_f = obs.tau_prev[j] - mp.rfob_inertia_rate[j] * dw;
-        tau_reac[j] = linalg::mul_add(rfob_alpha, e_f - known - obs.tau_reac[j], obs.tau_reac[j]);
+        let e_f = old.tau_prev[j] - mp.rfob_inertia_rate[j] * dw;
+        let reac = linalg::mul_add(rfob_alpha, e_f - known - old.tau_reac[j], old.tau_reac[j]);
+        tau_reac[j] = reac;
+        new.tau_reac[j] = reac;
     }
     // The intermediate vectors are computed straight into the telemetry record, which the cycle has to fill anyway.
     linalg::mat_vec_pair(
@@ -194,7 +240,11 @@ pub fn cycle<const M: usize>(
         // Plain compares rather than clamp (which panics on unordered bounds) or f64::max/min (whose NaN rules cost
         // a fix-up per element); a non-finite t is caught by `finite` above.
         let upper = if t > limit { limit } else { t };
-        tau[j] = if upper < -limit { -limit } else { upper };
+        let out = if upper < -limit { -limit } else { upper };
+        // Written where it is needed, not copied there after the test below: a safe output overwrites both.
+        cmd.tau[j] = out;
+        tel.tau[j] = out;
+        new.tau_prev[j] = out;
     }
     if !finite {
         safe_output(obs, cmd, tel);
@@ -203,15 +253,10 @@ pub fn cycle<const M: usize>(
 
     let status = if saturated { STATUS_SATURATED } else { 0 }
         | if o.dob_gain == 0.0 { STATUS_DOB_OFF } else { 0 };
-    obs.tau_dis = tel.tau_dis;
-    obs.tau_reac = tel.tau_reac;
-    obs.omega_prev = state.omega;
-    obs.tau_prev = tau;
+    obs.current ^= 1;
     obs.last_tick = state.tick;
     obs.resync = false;
-    cmd.tau = tau;
     cmd.status = status;
-    tel.tau = tau;
     tel.status = status;
 }
 
