@@ -334,10 +334,28 @@ impl<const M: usize> SoftLoop<M> {
             })
             .collect();
         set_grasp_commands(&s, &since, t, &mut refs);
+        // A VC speed reference still on its way back after a safe stop goes on from where it is, toward the new
+        // step's speed, rather than jumping to it; ramps are kept by function name, since rows may differ.
+        let mut speed_ramp = vec![None; M];
+        for (i, f) in s.functions.iter().enumerate() {
+            if f.law != Law::VelocityControl {
+                continue;
+            }
+            let on_ramp = old.and_then(|o| {
+                o.functions
+                    .iter()
+                    .position(|g| g.name == f.name && g.law == Law::VelocityControl)
+            });
+            if let Some(k) = on_ramp.filter(|&k| self.speed_ramp[k].is_some()) {
+                refs.v_ref[i] = self.references.v_ref[k];
+                speed_ramp[i] = Some((t, refs.v_ref[i]));
+            }
+        }
         let products = self.build_into(step, state, &refs, &[], &mut plan)?;
         self.step = step;
         self.references = refs;
         self.grasp_since = since;
+        self.speed_ramp = speed_ramp;
         self.plan = plan;
         self.products = Some(products);
         // A limit in force stays in force across the switch: it is substituted into the new step's functions at

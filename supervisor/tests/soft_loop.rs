@@ -103,3 +103,73 @@ fn refused_plans_leave_the_plan_in_force() {
     s.refresh(&nominal_state(), &[0.0; M], 1.0).unwrap();
     assert!(s.plan().header.version > before, "versions only increase");
 }
+
+/// A step switch while the VC speed references are on their way back after a safe stop: they go on from where
+/// they are (no jump to the new step's speed), reach it one `resume_ramp_s` after the switch, and no other row's
+/// speed reference is touched.
+#[test]
+fn a_speed_reference_returning_after_a_safe_stop_goes_on_across_a_step_switch() {
+    use rt_core::abi::{DRIVES_ON, DRIVES_SAFE_STOP, Law};
+    let role = Role::paper();
+    let ramp_s = role.resume_ramp_s;
+    let mut s = soft(1);
+    let mut state = nominal_state();
+    state.omega = [10.0; M];
+    state.drives_off = DRIVES_SAFE_STOP;
+    s.refresh(&state, &[0.0; M], 0.0).unwrap();
+    state.drives_off = DRIVES_ON;
+    s.refresh(&state, &[0.0; M], 0.1).unwrap(); // the return starts here
+    let vc = |step: u32| -> Vec<usize> {
+        let st = Role::paper().step(step).unwrap().clone();
+        (0..M)
+            .filter(|&i| st.functions[i].law == Law::VelocityControl)
+            .collect()
+    };
+    let (vc1, vc2) = (vc(1), vc(2));
+    assert!(!vc1.is_empty() && !vc2.is_empty());
+    let target = |step: u32, i: usize| Role::paper().step(step).unwrap().functions[i].v_ref;
+    let from = s.plan().functions.v_ref[vc1[0]];
+    assert!(
+        (from - target(1, vc1[0])).abs() > 1.0,
+        "the reference followed the measured speed during the stop: {from}"
+    );
+    s.refresh(&state, &[0.0; M], 0.1 + ramp_s / 2.0).unwrap();
+    let before: Vec<f64> = vc1.iter().map(|&i| s.plan().functions.v_ref[i]).collect();
+    assert!(
+        before
+            .iter()
+            .zip(&vc1)
+            .all(|(v, &i)| (v - (from + target(1, i)) / 2.0).abs()
+                < 1e-9 * target(1, i).abs().max(1.0)),
+        "half way back: {before:?}"
+    );
+    let t_switch = 0.1 + ramp_s / 2.0;
+    s.switch_step(2, &state, &[0.0; M], t_switch).unwrap();
+    let names1: Vec<String> = vc1
+        .iter()
+        .map(|&i| Role::paper().step(1).unwrap().functions[i].name.clone())
+        .collect();
+    for &i in &vc2 {
+        let name = Role::paper().step(2).unwrap().functions[i].name.clone();
+        let k = names1
+            .iter()
+            .position(|n| *n == name)
+            .expect("same VC functions in both steps");
+        assert_eq!(
+            s.plan().functions.v_ref[i],
+            before[k],
+            "{name}: no jump at the switch"
+        );
+    }
+    for i in (0..M).filter(|i| !vc2.contains(i)) {
+        assert_eq!(s.plan().functions.v_ref[i], 0.0, "row {i} is not VC");
+    }
+    s.refresh(&state, &[0.0; M], t_switch + ramp_s).unwrap();
+    for &i in &vc2 {
+        assert_eq!(
+            s.plan().functions.v_ref[i],
+            target(2, i),
+            "back at the step's speed"
+        );
+    }
+}
