@@ -235,6 +235,26 @@ impl PublishDelay {
     }
 }
 
+/// How long before a state is due the loop runs the cycle once on copies (a dry run) [ns].
+///
+/// A cycle that follows 100 µs of waiting runs 2–3× slower than one run back to back (`tools/benches/cold_cycle.rs`):
+/// the vector units' upper lanes have powered down (which `platform::keep_vector_units_warm`, called in every spin
+/// iteration, prevents), and in the real processes, where the physical core is shared and other work runs
+/// during the hybrid sleep, the plan and the cycle's code have left the caches. The dry run brings them back.
+/// rt-core's compute time per cycle, p50 in `rt-jitter run` at 10 kHz with hybrid wait: 0.40–0.52 µs before,
+/// 0.34 µs with the spin's vector operation alone, 0.19–0.21 µs with both. 3 µs: late enough that nothing evicts
+/// them again, early enough that the state rarely arrives while the dry run is still going (it lasts a cycle).
+const WARM_LEAD_NS: u64 = 3_000;
+
+/// A command sample loaned and written with a zeroed command, ready for the next cycle's torques.
+fn fresh_command<const M: usize>(
+    publisher: &crate::ipc::Publisher<TorqueCommand<M>>,
+) -> Result<crate::ipc::SampleMut<TorqueCommand<M>>, iceoryx2::port::LoanError> {
+    publisher
+        .loan_uninit()
+        .map(|s| s.write_payload(TorqueCommand::zeroed()))
+}
+
 fn new_state<const M: usize>(
     sub: &crate::ipc::Subscriber<MotorState<M>>,
     last: Option<(u64, u64)>,
@@ -346,6 +366,8 @@ pub fn run<const M: usize>(
     let mut cmd = TorqueCommand::<M>::zeroed();
     let mut tel = Telemetry::<M>::zeroed();
     let mut last: Option<(u64, u64)> = None;
+    let mut warm_state: Option<MotorState<M>> = None;
+    let mut next_command = fresh_command(&torque_pub).ok();
     let mut last_seen_ns = monotonic_ns();
     let mut stale = false;
     let stale_ns = period_ns * settings.stale_after.max(2) as u64;
@@ -356,10 +378,13 @@ pub fn run<const M: usize>(
 
     while !stop.load(Ordering::Relaxed) && settings.max_cycles.is_none_or(|m| cycles < m) {
         // 1. Wait for the next state.
+        // The next state is sampled one period after this one and arrives after hal-sim's own delay, of which the
+        // shortest seen over the last window is the earliest it is likely to be.
+        let due = last.map_or(0, |(_, stamp)| stamp + period_ns + delay.earliest());
+        let warm_at = due.saturating_sub(WARM_LEAD_NS);
+        let mut warmed = settings.wait == WaitStrategy::Event || stale;
         if settings.wait == WaitStrategy::Hybrid && !stale {
-            // The next state is sampled one period after this one and arrives after hal-sim's own delay, of which
-            // the shortest seen over the last window is the earliest it is likely to be; wake `margin` before that.
-            let due = last.map_or(0, |(_, stamp)| stamp + period_ns + delay.earliest());
+            // Wake `margin` before the state is due.
             let wake = due.saturating_sub(settings.spin_margin_ns);
             if wake > monotonic_ns() {
                 platform::sleep_until_ns(wake);
@@ -375,12 +400,22 @@ pub fn run<const M: usize>(
                 // Nobody to answer: do not burn the CPU at real-time priority.
                 platform::sleep_until_ns(monotonic_ns() + 200_000);
             } else {
+                platform::keep_vector_units_warm();
                 std::hint::spin_loop();
             }
             if stop.load(Ordering::Relaxed) {
                 break None;
             }
             let now = monotonic_ns();
+            // The dry run works on copies: nothing it computes goes anywhere.
+            if !warmed && now >= warm_at {
+                warmed = true;
+                if let Some(prev) = &warm_state {
+                    let (mut o, mut c, mut t) = (obs, cmd, tel);
+                    cycle(prev, &plan, &mut o, &mut c, &mut t);
+                    std::hint::black_box((&o, &c, &t));
+                }
+            }
             if !stale && now - last_seen_ns > stale_ns {
                 stale = true;
                 counters.stale.store(1, Ordering::Relaxed);
@@ -411,6 +446,7 @@ pub fn run<const M: usize>(
             });
         }
         last = Some((state.tick, state.stamp_ns));
+        warm_state = Some(state);
 
         // 2. The cycle.
         cycle(&state, &plan, &mut obs, &mut cmd, &mut tel);
@@ -422,10 +458,17 @@ pub fn run<const M: usize>(
         // 3. Publish. The loans' Rc comes from rt_alloc's pool (see there). "Published" is the instant the send is
         // issued, as hal-sim stamps its state and the bare ping-pong its messages: rt-core's response and the
         // baseline then measure the same interval.
+        //
+        // The command's sample was loaned, and written once, after the last cycle (below): a loan took about as
+        // long as the cycle itself (Tx in `rt-jitter`: 0.72 µs p50 with the loan here, against a compute of 0.26),
+        // and the first write into shared memory that hal-sim last read pulls its cache lines over from hal-sim's CPU.
         let mut published = monotonic_ns();
-        match torque_pub.loan_uninit() {
-            Ok(s) => {
-                let s = s.write_payload(cmd);
+        match next_command
+            .take()
+            .map_or_else(|| fresh_command(&torque_pub), Ok)
+        {
+            Ok(mut s) => {
+                *s.payload_mut() = cmd;
                 published = monotonic_ns();
                 if s.send().is_err() {
                     counters.publish_errors.fetch_add(1, Ordering::Relaxed);
@@ -475,6 +518,8 @@ pub fn run<const M: usize>(
             }
         }
 
+        // The next command's sample, off the response path.
+        next_command = fresh_command(&torque_pub).ok();
         if heap_baseline.is_none() {
             heap_baseline = Some(rt_alloc::hard_loop_heap_allocations());
         }

@@ -37,6 +37,8 @@ pub const RECORD_BUFFER: usize = 1024;
 pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
 pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
 pub type Sample<T> = iceoryx2::sample::Sample<ipc::Service, T, ()>;
+/// A loaned, written sample not yet sent.
+pub type SampleMut<T> = iceoryx2::sample_mut::SampleMut<ipc::Service, T, ()>;
 pub type Server<Req> = iceoryx2::port::server::Server<ipc::Service, Req, (), TextReply, ()>;
 pub type Client<Req> = iceoryx2::port::client::Client<ipc::Service, Req, (), TextReply, ()>;
 pub type PubSub<T> = publish_subscribe::PortFactory<ipc::Service, T, ()>;

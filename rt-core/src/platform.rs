@@ -35,6 +35,29 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// One 256-bit floating-point operation, for a loop that spins waiting: it keeps the vector units' upper lanes
+/// powered, so that the cycle that follows runs at full speed.
+///
+/// On this VM's Xeon a cycle after 100 µs of spinning took 480–500 ns against 150–230 ns back to back, and as
+/// long after a 70 µs sleep. With one `vmulpd` per spin iteration it took 200–240 ns; a 128-bit operation, or
+/// reading the plan into the cache, did not help (`tools/benches/cold_cycle.rs`). Intel CPUs power the upper halves
+/// down when no 256-bit instruction has run for a while, and run the first ones at reduced throughput until
+/// they are back up; the cycle is 256-bit code throughout.
+#[inline(always)]
+pub fn keep_vector_units_warm() {
+    // In assembly, because LLVM folds a product of two splats into a scalar multiply and a broadcast, which does
+    // not count.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+    // SAFETY: the build enables AVX (cfg above); the instruction reads and writes one register only.
+    unsafe {
+        std::arch::asm!(
+            "vmulpd {0}, {0}, {0}",
+            inout(ymm_reg) std::arch::x86_64::_mm256_setzero_pd() => _,
+            options(nomem, nostack, preserves_flags)
+        );
+    }
+}
+
 /// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` (`clock_nanosleep`, `TIMER_ABSTIME`), so that a
 /// periodic loop does not drift by its own wake-up latency. Restarts after a signal.
 pub fn sleep_until_ns(deadline_ns: u64) {
