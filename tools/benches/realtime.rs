@@ -12,11 +12,12 @@
 //! (default `hybrid,spin,event`). SCHED_FIFO and pinning are requested as rt-launch does (rt-core 80 on the last
 //! CPU, hal-sim 85 on the one before, the ping-pong likewise) and the figures say what was granted.
 
-use rt_core::abi::{CLI_OP_STEP, CliRequest, HalStatus, MotorState, Telemetry, TorqueCommand};
+use rt_core::abi::{CLI_OP_STEP, CliRequest, HalStatus, Telemetry};
 use rt_core::ipc::{self, Instance, MOTORS, RECORD_BUFFER};
 use rt_core::platform::{self, RealtimeRequest, monotonic_ns};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 const PERIOD_NS: u64 = 100_000;
@@ -40,57 +41,20 @@ fn pct(v: &mut [u64], q: f64) -> f64 {
 
 fn pong(instance: &str) {
     let inst = Instance::new(instance).unwrap();
-    let node = inst.node("pong").unwrap();
-    let sub = inst
-        .motor_state::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let publ = inst
-        .torque::<MOTORS>(&node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
     platform::apply_realtime(&RealtimeRequest {
         priority: Some(80),
         cpu: cpus().1,
         lock_memory: true,
         prefault_stack: 0,
     });
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(120) {
-        if let Ok(Some(s)) = sub.receive() {
-            if s.tick == u64::MAX {
-                return;
-            }
-            let mut c = TorqueCommand::<MOTORS>::zeroed();
-            c.tick = s.tick;
-            c.status = monotonic_ns();
-            let _ = publ.loan_uninit().map(|l| l.write_payload(c).send());
-        }
-        std::hint::spin_loop();
-    }
+    fbc_tools::jitter::pong(&inst, Duration::from_secs(120)).unwrap();
 }
 
-/// Ping at the control rate; returns one-way times "ping published → pong published" [ns].
+/// Ping at the control rate, with rt-jitter's ping-pong (the pong in a child process); returns one-way times
+/// "ping published → pong published" [ns].
 fn ping_pong(n: u64) -> (Vec<u64>, String) {
     let name = format!("bench-pp-{}", std::process::id());
     let inst = Instance::new(&name).unwrap();
-    let node = inst.node("ping").unwrap();
-    let publ = inst
-        .motor_state::<MOTORS>(&node)
-        .unwrap()
-        .publisher_builder()
-        .create()
-        .unwrap();
-    let sub = inst
-        .torque::<MOTORS>(&node)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
         .env("FBC_BENCH_PONG", &name)
         .spawn()
@@ -101,36 +65,8 @@ fn ping_pong(n: u64) -> (Vec<u64>, String) {
         lock_memory: true,
         prefault_stack: 0,
     });
-    std::thread::sleep(Duration::from_millis(300));
-    let mut out = Vec::with_capacity(n as usize);
-    let mut deadline = monotonic_ns() + PERIOD_NS;
-    for k in 1..=n + 2000 {
-        platform::sleep_until_ns(deadline);
-        deadline += PERIOD_NS;
-        let mut s = MotorState::<MOTORS>::zeroed();
-        s.tick = k;
-        let sent = monotonic_ns();
-        let _ = publ.loan_uninit().map(|l| l.write_payload(s).send());
-        let t0 = monotonic_ns();
-        loop {
-            if let Ok(Some(c)) = sub.receive()
-                && c.tick == k
-            {
-                if k > 2000 {
-                    out.push(c.status.saturating_sub(sent));
-                }
-                break;
-            }
-            if monotonic_ns() - t0 > 50 * PERIOD_NS {
-                break;
-            }
-        }
-    }
-    let mut s = MotorState::<MOTORS>::zeroed();
-    s.tick = u64::MAX;
-    let _ = publ.loan_uninit().map(|l| l.write_payload(s).send());
+    let out = fbc_tools::jitter::ping(&inst, PERIOD_NS, n, 2000, &AtomicBool::new(false)).unwrap();
     let _ = child.wait();
-    drop((publ, sub, node));
     inst.remove_dead_nodes();
     inst.remove_management_segment();
     (out, grant.describe())

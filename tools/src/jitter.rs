@@ -150,9 +150,11 @@ pub fn pong(instance: &Instance, limit: Duration) -> Result<(), String> {
             let mut c = TorqueCommand::<MOTORS>::zeroed();
             c.tick = s.tick;
             if let Ok(l) = publ.loan_uninit() {
-                // the stamp travels in `status`: this is a measurement, not a command
-                c.status = monotonic_ns();
-                let _ = l.write_payload(c).send();
+                let mut l = l.write_payload(c);
+                // Stamped once the payload is written, just before the send, as rt-core stamps its command. The
+                // stamp travels in `status`: this is a measurement, not a command.
+                l.payload_mut().status = monotonic_ns();
+                let _ = l.send();
             }
         }
         std::hint::spin_loop();
@@ -203,8 +205,10 @@ pub fn ping(
         let mut s = MotorState::<MOTORS>::zeroed();
         s.tick = k;
         let Ok(l) = publ.loan_uninit() else { continue };
+        // stamped once the payload is written, just before the send, as hal-sim stamps its state
+        let l = l.write_payload(s);
         let sent = monotonic_ns();
-        let _ = l.write_payload(s).send();
+        let _ = l.send();
         let start = monotonic_ns();
         loop {
             if let Ok(Some(c)) = sub.receive()
@@ -380,6 +384,11 @@ pub struct AttachData {
     pub response: Vec<u64>,
     /// rt-core's arithmetic per cycle [ns].
     pub compute: Vec<u64>,
+    /// The first part of `response`: state published → rt-core has it (detected and copied) [ns].
+    pub receive: Vec<u64>,
+    /// The last part of `response`: cycle done → command published (loan and write) [ns]. The three parts sum
+    /// to the response, record by record.
+    pub publish: Vec<u64>,
     /// hal-sim's wake-up → rt-core's command published [ns].
     pub end_to_end: Vec<u64>,
     /// Ticks hal-sim ran while attached.
@@ -504,6 +513,12 @@ pub fn attach(
                 && k == t.tick
             {
                 d.response.push(t.command_stamp_ns.saturating_sub(stamp));
+                d.receive.push(t.received_ns.saturating_sub(stamp));
+                d.publish.push(
+                    t.command_stamp_ns
+                        .saturating_sub(t.received_ns)
+                        .saturating_sub(t.compute_ns),
+                );
                 d.end_to_end.push(t.command_stamp_ns.saturating_sub(wake));
             }
         }

@@ -446,7 +446,9 @@ fn rt_jitter_attach_reports_the_running_system() {
     for needle in [
         "T: hal-sim wake-up lateness",
         "R: rt-core response",
+        "Rx: rt-core receive",
         "C: rt-core compute per cycle",
+        "Tx: rt-core publish",
         "E: end to end",
         "Min",
         "p99.99",
@@ -472,6 +474,8 @@ fn rt_jitter_attach_reports_the_running_system() {
         "hal_wake_late",
         "rt_core_response",
         "rt_core_compute",
+        "rt_core_receive",
+        "rt_core_publish",
         "end_to_end",
     ] {
         let s = &sys[k];
@@ -486,6 +490,11 @@ fn rt_jitter_attach_reports_the_running_system() {
     }
     // the response is the processes' own interval: positive, and far below a period at the median
     assert!(sys["rt_core_response"]["p50_us"].as_f64().unwrap() < 100.0);
+    // its parts: each is a part of every record's response, so no part's median exceeds the response's
+    let p50 = |k: &str| sys[k]["p50_us"].as_f64().unwrap();
+    for part in ["rt_core_receive", "rt_core_compute", "rt_core_publish"] {
+        assert!(p50(part) <= p50("rt_core_response"), "{part}: {sys}");
+    }
     // the supervisor refreshes the plan every millisecond: a swap every 10 ticks
     assert!(sys["plan_swaps"].as_u64().unwrap() > ticks / 40, "{sys}");
     // every miss is put down to one cause

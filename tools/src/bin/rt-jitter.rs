@@ -341,6 +341,8 @@ fn attach_json(d: &AttachData) -> Value {
         "hal_wake_late": stats_json(&d.wake_late),
         "rt_core_response": stats_json(&d.response),
         "rt_core_compute": stats_json(&d.compute),
+        "rt_core_receive": stats_json(&d.receive),
+        "rt_core_publish": stats_json(&d.publish),
         "end_to_end": stats_json(&d.end_to_end),
         "ticks": d.ticks,
         "deadline_misses": d.misses,
@@ -398,7 +400,9 @@ fn print_attach(d: &AttachData, granted: &Value) {
     for (label, v) in [
         ("  T: hal-sim wake-up lateness", &d.wake_late),
         ("  R: rt-core response", &d.response),
+        ("  Rx: rt-core receive (state out → in hand)", &d.receive),
         ("  C: rt-core compute per cycle", &d.compute),
+        ("  Tx: rt-core publish (computed → command out)", &d.publish),
         ("  E: end to end (wake → command)", &d.end_to_end),
     ] {
         if let Some(s) = Stats::from_ns(v) {
