@@ -14,7 +14,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 5;
+pub const ABI_VERSION: u32 = 6;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -155,6 +155,10 @@ pub struct Telemetry<const M: usize> {
     /// record it lost (a gap here) from a state rt-core never answered (a gap in `tick` only). 0 in the
     /// in-process runner.
     pub cycle: u64,
+    /// How long the loop spent, after the previous cycle's command was out, taking in new plans (validation and
+    /// swap) [ns]; 0 when none came. This is the only time a plan costs the hard loop: the next state cannot be
+    /// answered late on its account unless this comes near a period.
+    pub intake_ns: u64,
     /// Bit l set: the role's limit l was substituted in the plan the cycle used (the plan header's mask).
     pub active_limits: u64,
     /// Per row, the plan's [`FunctionTable::limit`]: 0 for a task function, l + 1 for the role's limit l. With
@@ -192,6 +196,7 @@ impl<const M: usize> Telemetry<M> {
             plans_refused: 0,
             heap_allocs: 0,
             cycle: 0,
+            intake_ns: 0,
             active_limits: 0,
             row_limit: [0; M],
             x_f: [0.0; M],

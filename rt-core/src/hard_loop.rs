@@ -368,6 +368,7 @@ pub fn run<const M: usize>(
     let mut last: Option<(u64, u64)> = None;
     let mut warm_state: Option<MotorState<M>> = None;
     let mut next_command = fresh_command(&torque_pub).ok();
+    let mut intake_ns = 0u64;
     let mut last_seen_ns = monotonic_ns();
     let mut stale = false;
     let stale_ns = period_ns * settings.stale_after.max(2) as u64;
@@ -487,6 +488,7 @@ pub fn run<const M: usize>(
         tel.plans_refused = counters.plans_refused.load(Ordering::Relaxed);
         tel.heap_allocs = heap - baseline;
         tel.cycle = cycles;
+        tel.intake_ns = intake_ns;
         match tel_pub.loan_uninit() {
             Ok(s) => {
                 if s.write_payload(tel).send().is_err() {
@@ -499,7 +501,14 @@ pub fn run<const M: usize>(
         }
         // 4. A new plan is taken here, between cycles, and only after it passed validation: after the command is out,
         // so that validating it (about 1.5 µs at 18 motors) does not delay the answer; it runs from the next cycle.
-        while let Ok(Some(p)) = plan_sub.receive() {
+        // One plan a cycle at most. The service keeps only the newest for this subscriber, so one receive gets the
+        // latest. A loop that drained until nothing came stayed here as long as a faster publisher kept sending:
+        // under a flood of 190 000 plans a second it took in plans for 31 µs at the median and 275 µs at worst,
+        // more than a period.
+        let intake_start = monotonic_ns();
+        let mut took_plan = false;
+        if let Ok(Some(p)) = plan_sub.receive() {
+            took_plan = true;
             match p.validate_successor(Some(plan.header.version)) {
                 Ok(()) => {
                     counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
@@ -518,6 +527,12 @@ pub fn run<const M: usize>(
             }
         }
 
+        // Reported in the next cycle's record; 0 when no plan came.
+        intake_ns = if took_plan {
+            monotonic_ns() - intake_start
+        } else {
+            0
+        };
         // The next command's sample, off the response path.
         next_command = fresh_command(&torque_pub).ok();
         if heap_baseline.is_none() {

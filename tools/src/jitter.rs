@@ -389,6 +389,8 @@ pub struct AttachData {
     /// The last part of `response`: cycle done → command published (loan and write) [ns]. The three parts sum
     /// to the response, record by record.
     pub publish: Vec<u64>,
+    /// Plan intake after a command, per cycle that took a plan in: validation and swap [ns].
+    pub intake: Vec<u64>,
     /// hal-sim's wake-up → rt-core's command published [ns].
     pub end_to_end: Vec<u64>,
     /// Ticks hal-sim ran while attached.
@@ -505,6 +507,9 @@ pub fn attach(
             }
             last_version = Some(t.plan_version);
             d.compute.push(t.compute_ns);
+            if t.intake_ns > 0 {
+                d.intake.push(t.intake_ns);
+            }
             causes.answer(t.tick, t.command_stamp_ns);
             while published.front().is_some_and(|&(k, _, _)| k < t.tick) {
                 published.pop_front();

@@ -949,6 +949,28 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
         "defective plans reached rt-core and were refused"
     );
     assert!(records.iter().all(|t| t.heap_allocs == 0));
+    // The plans' only cost to the hard loop is their intake after a command, which each record reports for the
+    // plans taken after the cycle before: wherever the plan in use changed between consecutive cycles, it is there.
+    let mut intake: Vec<u64> = Vec::new();
+    for w in records.windows(2) {
+        if w[1].cycle == w[0].cycle + 1 && w[1].plan_version != w[0].plan_version {
+            assert!(
+                w[1].intake_ns > 0,
+                "a swap with no intake time: {:?}",
+                w[1].cycle
+            );
+            intake.push(w[1].intake_ns);
+        }
+    }
+    assert!(!intake.is_empty());
+    intake.sort_unstable();
+    eprintln!(
+        "plan intake per swap under the flood: p50 {:.2} µs, p99 {:.2} µs, max {:.2} µs over {} swaps",
+        intake[intake.len() / 2] as f64 / 1e3,
+        intake[intake.len() * 99 / 100] as f64 / 1e3,
+        intake[intake.len() - 1] as f64 / 1e3,
+        intake.len()
+    );
     // The misses are printed, not asserted: on this shared host they are timing figures (the rule: benchmarks
     // measure, tests check behaviour). Measured per 2 s, quiet / loaded / flood: 380/436/121, 153/434/31,
     // 441/98/21, and in CI 16/6/37.

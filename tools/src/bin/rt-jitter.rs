@@ -343,6 +343,7 @@ fn attach_json(d: &AttachData) -> Value {
         "rt_core_compute": stats_json(&d.compute),
         "rt_core_receive": stats_json(&d.receive),
         "rt_core_publish": stats_json(&d.publish),
+        "rt_core_plan_intake": stats_json(&d.intake),
         "end_to_end": stats_json(&d.end_to_end),
         "ticks": d.ticks,
         "deadline_misses": d.misses,
@@ -403,6 +404,7 @@ fn print_attach(d: &AttachData, granted: &Value) {
         ("  Rx: rt-core receive (state out → in hand)", &d.receive),
         ("  C: rt-core compute per cycle", &d.compute),
         ("  Tx: rt-core publish (computed → command out)", &d.publish),
+        ("  I: rt-core plan intake (after the command)", &d.intake),
         ("  E: end to end (wake → command)", &d.end_to_end),
     ] {
         if let Some(s) = Stats::from_ns(v) {
