@@ -242,7 +242,7 @@ impl PublishDelay {
 /// iteration, prevents), and in the real processes, where the physical core is shared and other work runs
 /// during the hybrid sleep, the plan and the cycle's code have left the caches. The dry run brings them back.
 /// rt-core's compute time per cycle, p50 in `rt-jitter run` at 10 kHz with hybrid wait: 0.40–0.52 µs before,
-/// 0.34 µs with the spin's vector operation alone, 0.19–0.21 µs with both. 3 µs: late enough that nothing evicts
+/// 0.34 µs with the spin's vector operation alone, 0.19–0.23 µs with both (0.37 on a noisy host). 3 µs: late enough that nothing evicts
 /// them again, early enough that the state rarely arrives while the dry run is still going (it lasts a cycle).
 const WARM_LEAD_NS: u64 = 3_000;
 
@@ -257,7 +257,7 @@ fn fresh_command<const M: usize>(
 
 fn new_state<const M: usize>(
     sub: &crate::ipc::Subscriber<MotorState<M>>,
-    last: Option<(u64, u64)>,
+    last: Option<&MotorState<M>>,
 ) -> Option<MotorState<M>> {
     // The service keeps one sample per subscriber with safe overflow (ipc::motor_state): one receive returns the
     // newest, and a second, to drain, would only add its cost to every response.
@@ -267,7 +267,9 @@ fn new_state<const M: usize>(
     };
     // A state is new when its tick or its stamp differs from the last one answered; a restarted hal-sim starts its
     // ticks at 0 again, which is new too.
-    newest.filter(|s: &MotorState<M>| last != Some((s.tick, s.stamp_ns)))
+    newest.filter(|s: &MotorState<M>| {
+        last.is_none_or(|l| (l.tick, l.stamp_ns) != (s.tick, s.stamp_ns))
+    })
 }
 
 /// Runs rt-core until `stop` is set (or `max_cycles`): opens the ports, waits for the first valid plan, applies the
@@ -365,8 +367,8 @@ pub fn run<const M: usize>(
     let mut obs = ObserverState::<M>::new();
     let mut cmd = TorqueCommand::<M>::zeroed();
     let mut tel = Telemetry::<M>::zeroed();
-    let mut last: Option<(u64, u64)> = None;
-    let mut warm_state: Option<MotorState<M>> = None;
+    // The last state answered: what the next one is told from, when it is due, and what the dry run works on.
+    let mut last: Option<MotorState<M>> = None;
     let mut next_command = fresh_command(&torque_pub).ok();
     let mut intake_ns = 0u64;
     let mut last_seen_ns = monotonic_ns();
@@ -381,7 +383,7 @@ pub fn run<const M: usize>(
         // 1. Wait for the next state.
         // The next state is sampled one period after this one and arrives after hal-sim's own delay, of which the
         // shortest seen over the last window is the earliest it is likely to be.
-        let due = last.map_or(0, |(_, stamp)| stamp + period_ns + delay.earliest());
+        let due = last.map_or(0, |l| l.stamp_ns + period_ns + delay.earliest());
         let warm_at = due.saturating_sub(WARM_LEAD_NS);
         let mut warmed = settings.wait == WaitStrategy::Event || stale;
         if settings.wait == WaitStrategy::Hybrid && !stale {
@@ -392,7 +394,7 @@ pub fn run<const M: usize>(
             }
         }
         let state = loop {
-            if let Some(s) = new_state(&state_sub, last) {
+            if let Some(s) = new_state(&state_sub, last.as_ref()) {
                 break Some(s);
             }
             if let Some(l) = &listener {
@@ -411,7 +413,7 @@ pub fn run<const M: usize>(
             // The dry run works on copies: nothing it computes goes anywhere.
             if !warmed && now >= warm_at {
                 warmed = true;
-                if let Some(prev) = &warm_state {
+                if let Some(prev) = &last {
                     let (mut o, mut c, mut t) = (obs, cmd, tel);
                     cycle(prev, &plan, &mut o, &mut c, &mut t);
                     std::hint::black_box((&o, &c, &t));
@@ -421,7 +423,7 @@ pub fn run<const M: usize>(
                 stale = true;
                 counters.stale.store(1, Ordering::Relaxed);
                 shared.events.put(LoopEvent::StateLost {
-                    last_tick: last.map_or(0, |l| l.0),
+                    last_tick: last.map_or(0, |l| l.tick),
                 });
             }
         };
@@ -431,7 +433,7 @@ pub fn run<const M: usize>(
         delay.observe(received.saturating_sub(state.stamp_ns), period_ns);
         // A tick that went backwards is a new hal-sim: its motors are where they are, not where the old one left
         // them, so the observers start again from the measured state.
-        let restarted = last.is_some_and(|(tick, _)| state.tick < tick);
+        let restarted = last.is_some_and(|l| state.tick < l.tick);
         // Drives that do not apply the commands (see `MotorState::drives_off`): the observers start again from
         // every state, so that the first command the drives apply comes from observers primed on the robot as
         // it is, not wound up.
@@ -446,8 +448,7 @@ pub fn run<const M: usize>(
                 reprimed: restarted,
             });
         }
-        last = Some((state.tick, state.stamp_ns));
-        warm_state = Some(state);
+        last = Some(state);
 
         // 2. The cycle.
         cycle(&state, &plan, &mut obs, &mut cmd, &mut tel);
@@ -505,10 +506,10 @@ pub fn run<const M: usize>(
         // latest. A loop that drained until nothing came stayed here as long as a faster publisher kept sending:
         // under a flood of 190 000 plans a second it took in plans for 31 µs at the median and 275 µs at worst,
         // more than a period.
+        // Reported in the next cycle's record; 0 when no plan came.
         let intake_start = monotonic_ns();
-        let mut took_plan = false;
+        intake_ns = 0;
         if let Ok(Some(p)) = plan_sub.receive() {
-            took_plan = true;
             match p.validate_successor(Some(plan.header.version)) {
                 Ok(()) => {
                     counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
@@ -525,14 +526,9 @@ pub fn run<const M: usize>(
                     });
                 }
             }
+            intake_ns = monotonic_ns() - intake_start;
         }
 
-        // Reported in the next cycle's record; 0 when no plan came.
-        intake_ns = if took_plan {
-            monotonic_ns() - intake_start
-        } else {
-            0
-        };
         // The next command's sample, off the response path.
         next_command = fresh_command(&torque_pub).ok();
         if heap_baseline.is_none() {

@@ -11,6 +11,10 @@
 
 use crate::abi::ColMajor;
 
+/// Up to this many rows the mat-vecs use the forms tuned for registers (two partial sums, the AVX2 pair). Above
+/// it their sums no longer fit in registers, and both forms were slower than the plain loop at M = 72.
+const REGISTER_ROWS: usize = 32;
+
 /// y = A x.
 ///
 /// Up to 32 rows the columns go in pairs into two partial sums, so each row's chain of dependent FMAs is half as
@@ -19,7 +23,7 @@ use crate::abi::ColMajor;
 /// matrices keep one sum: there the accumulators no longer fit in registers and the second set was slower at 72.
 #[inline]
 pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
-    if M > 32 {
+    if M > REGISTER_ROWS {
         let mut acc = [0.0; M];
         for (col, &xj) in a.cols.iter().zip(x) {
             for (s, &aij) in acc.iter_mut().zip(col) {
@@ -52,7 +56,8 @@ pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) 
 ///
 /// With AVX2 and FMA (the build's x86-64-v3) this is written with intrinsics: left to itself, LLVM vectorised the
 /// two interleaved sums with a `vperm2f128` shuffle per column (the two accumulators sit side by side, 2 lanes out
-/// of step at M = 18). The intrinsic form made the cycle 7–11 % faster at M = 18 and gives the same bits.
+/// of step at M = 18). The intrinsic form made the cycle 7–11 % faster at M = 18 and gives the same bits; it is
+/// used up to `REGISTER_ROWS` rows (at 72, with its sums in memory, it was 8 % slower).
 #[inline]
 pub fn mat_vec_pair<const M: usize>(
     a: &ColMajor<M>,
@@ -67,7 +72,7 @@ pub fn mat_vec_pair<const M: usize>(
         target_feature = "avx2",
         target_feature = "fma"
     ))]
-    if M <= 32 {
+    if M <= REGISTER_ROWS {
         // SAFETY: the build enables AVX2 and FMA (cfg above); `pair_avx2` touches only the arrays it is given,
         // within their length M.
         unsafe { pair_avx2(a, b1, x1, x2, y1, y2) }
