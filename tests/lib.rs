@@ -2,7 +2,7 @@
 //! closed loop of the real kernel with the real plant.
 
 use hal_sim::rotor::Rotors;
-use rt_core::abi::{Plan, Telemetry, TorqueCommand};
+use rt_core::abi::{MotorState, Plan, Telemetry, TorqueCommand};
 use rt_core::kernel::{ObserverState, cycle};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::Role;
@@ -72,4 +72,21 @@ impl Loop {
             self.rotors.step(&self.command.tau, &d, TS);
         }
     }
+}
+
+/// The paper's nominal pose with arm A's elbow (joint 3) at `q3` [rad] and joint 2 at −q3/2, at tick 100: the
+/// elbow limit's test pose.
+pub fn state_with_elbow(q3: f64) -> MotorState<M> {
+    let role = Role::paper();
+    let mut s = MotorState::<M>::zeroed();
+    s.theta.copy_from_slice(&role.robot.nominal_motor_angles());
+    // q = (θ1 − θ2)/(2N): arm A's joint 3, and joint 2 at −q3/2, which keeps the tip at the base height (the
+    // symmetric pose z = h0 of SPEC §5 case (a)) so that no other limit is involved
+    for (k, q) in [(1, -0.5 * q3), (2, q3)] {
+        let half = role.robot.gear_ratio * q;
+        s.theta[2 * k] = half;
+        s.theta[2 * k + 1] = -half;
+    }
+    s.tick = 100;
+    s
 }

@@ -1,11 +1,11 @@
 //! Exception handling end to end (SPEC §5, §6.9), in-process with the real plant, kernel and supervisor: the shipped
 //! limits scenario, the paper's rule against the rank-safe rule in the soft loop, release restoring the function set.
 
-use fbc_tests::M;
+use fbc_tests::{M, state_with_elbow};
 use fbc_tools::in_process::{Record, RunOutput, RunSettings, run};
 use fbc_tools::scenario::Scenario;
 use hal_sim::params::PlantParams;
-use rt_core::abi::{Law, MotorState};
+use rt_core::abi::Law;
 use std::sync::OnceLock;
 use supervisor::exceptions::{EventKind, ExceptionEvent};
 use supervisor::plan::PlanBuilder;
@@ -167,21 +167,6 @@ fn a_crossing_is_acted_on_within_one_soft_loop_period_in_process() {
     for &k in &out.limit_latency_ticks {
         assert!(k <= 10, "{k} ticks");
     }
-}
-
-fn state_with_elbow(q3: f64) -> MotorState<M> {
-    let role = Role::paper();
-    let mut s = MotorState::<M>::zeroed();
-    s.theta.copy_from_slice(&role.robot.nominal_motor_angles());
-    // q = (θ1 − θ2)/(2N): arm A's joint 3, and joint 2 at −q3/2, which keeps the tip at the base height (the
-    // symmetric pose z = h0 of SPEC §5 case (a)) so that no other limit is involved
-    for (k, q) in [(1, -0.5 * q3), (2, q3)] {
-        let half = role.robot.gear_ratio * q;
-        s.theta[2 * k] = half;
-        s.theta[2 * k + 1] = -half;
-    }
-    s.tick = 100;
-    s
 }
 
 fn role_with_rule(rule: &str) -> Role {
