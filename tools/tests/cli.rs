@@ -1,16 +1,15 @@
 //! `rt-launch` as a user runs it: the outputs it promises, and one clear line for every bad argument.
 
-use std::path::PathBuf;
+mod common;
+use common::Scratch;
 use std::process::Command;
 
 fn rt_launch() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rt-launch"))
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("fbc-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+fn scratch(name: &str) -> Scratch {
+    Scratch::new(&format!("fbc-cli-{}-{name}", std::process::id()))
 }
 
 #[test]
@@ -53,13 +52,11 @@ fn writes_summary_recordings_and_figures() {
     }
     assert_eq!(topics.get("/fbc/functions"), Some(&1500));
     assert_eq!(topics.get("/fbc/motors"), Some(&1500));
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
 fn bad_arguments_and_files_get_one_line_and_exit_2() {
     let dir = scratch("bad");
-    std::fs::create_dir_all(&dir).unwrap();
     let bad_plant = dir.join("plant.toml");
     std::fs::write(&bad_plant, "[motors]\ninertia = -1.0\n").unwrap();
     let bad_scenario = dir.join("scenario.toml");
@@ -107,7 +104,6 @@ fn bad_arguments_and_files_get_one_line_and_exit_2() {
     }
     let o = rt_launch().arg("--mode").arg("warp").output().unwrap();
     assert_eq!(o.status.code(), Some(2));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `rt-jitter`: bad arguments and a missing instance get one clear line, exit 2, and start nothing.

@@ -5,6 +5,9 @@
 //! left in shared memory afterwards. The binaries are found beside `rt-launch`; `cargo test --workspace` builds
 //! them (every process package has integration tests, so cargo builds its binary).
 
+mod common;
+
+use common::Scratch;
 use iceoryx2::node::Node;
 use iceoryx2::service::ipc;
 use rt_core::abi::{HalStatus, Plan, Telemetry};
@@ -38,11 +41,8 @@ fn bin(name: &str) -> Command {
     Command::new(bin_dir().join(name))
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("fbc-rt-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn scratch(name: &str) -> Scratch {
+    Scratch::new(&format!("fbc-rt-{}-{name}", std::process::id()))
 }
 
 fn instance_name(tag: &str) -> String {
@@ -93,7 +93,7 @@ impl Drop for Proc {
 struct Trio {
     instance: Instance,
     procs: Vec<Proc>,
-    dir: PathBuf,
+    dir: Scratch,
 }
 
 impl Trio {
@@ -352,7 +352,6 @@ fn realtime_run_matches_in_process() {
     ] {
         assert!(dir.join("rt").join(f).is_file(), "{f}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The shipped limits scenario in the real-time processes: the supervisor daemon substitutes and releases the same
@@ -412,7 +411,6 @@ fn limits_scenario_substitutes_and_releases_alike_in_both_modes() {
     assert_eq!(latency["engagements"], 5, "{latency}");
     eprintln!("realtime: limit crossed → plan in use {latency}");
     assert!(dir.join("rt/fig_limits.png").is_file());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `rt-jitter attach` against a running system: a well-formed report from the processes' own stamps, the JSON
@@ -791,9 +789,15 @@ fn malformed_plans_are_refused_and_the_old_plan_stays() {
 #[test]
 fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    // hal-sim and rt-core at SCHED_FIFO, as they run in production, so that the publisher (an ordinary thread
-    // at 100 % of a CPU) competes for the CPUs only with what the real-time threads leave
-    let trio = Trio::start_with("stress", &["--priority", "85"], &["--priority", "80"]);
+    // hal-sim and rt-core at SCHED_FIFO, each on its own CPU, as they run in production, so that the publisher
+    // (an ordinary thread at 100 % of a CPU) competes for the CPUs only with what the real-time threads leave.
+    // Unpinned, the two shared a CPU at times, and hal-sim (the higher priority) then held rt-core off its CPU for
+    // a tick: the hard-loop thread was preempted about 10 times a second, and those were the intakes of ~100 µs.
+    let trio = Trio::start_with(
+        "stress",
+        &["--priority", "85", "--cpu", "0"],
+        &["--priority", "80", "--cpu", "1"],
+    );
     let o = trio.cli(&["shutdown"]);
     assert!(o.status.success());
     std::thread::sleep(Duration::from_millis(200));
@@ -963,6 +967,18 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
         }
     }
     assert!(!intake.is_empty());
+    // States rt-core never answered (a tick skipped between consecutive cycles), and how many of them came right
+    // after an intake longer than half a period: those are the ones a plan could have cost.
+    let skips: Vec<&[Telemetry<MOTORS>]> = records
+        .windows(2)
+        .filter(|w| w[1].cycle == w[0].cycle + 1 && w[1].tick > w[0].tick + 1)
+        .collect();
+    let after_long_intake = skips.iter().filter(|w| w[1].intake_ns > 50_000).count();
+    let long_intakes = intake.iter().filter(|&&n| n > 50_000).count();
+    eprintln!(
+        "under the flood rt-core skipped {} states, {after_long_intake} of them right after one of the {long_intakes} intakes longer than 50 µs",
+        skips.len()
+    );
     intake.sort_unstable();
     eprintln!(
         "plan intake per swap under the flood: p50 {:.2} µs, p99 {:.2} µs, max {:.2} µs over {} swaps",
@@ -1655,7 +1671,6 @@ fn a_short_soak_passes() {
     }
     let growth = memory["supervisor"]["growth_bytes"].as_i64().unwrap();
     assert!(growth <= 4 << 20, "supervisor grew by {growth} bytes");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every
@@ -1729,5 +1744,4 @@ fn interactive_launch_stops_cleanly_on_ctrl_c() {
         "no process of the instance is left"
     );
     assert_eq!(instance.leftover_files(), Vec::<PathBuf>::new());
-    let _ = std::fs::remove_dir_all(&dir);
 }
