@@ -1,18 +1,20 @@
 //! The rt-core process: the kernel's cycle in a loop over iceoryx2.
 //!
-//! Per tick: wait for the motor state (spin, hybrid or event), take a new plan if one arrived and passes
-//! validation (so plans change only between cycles), run [`cycle`], publish the command and a telemetry record.
-//! Everything that can allocate, block or print — opening ports, the real-time set-up, waiting for the first plan,
-//! reporting — happens before the loop or on the reporter thread, which reads the loop's atomics once a second.
+//! Per tick: wait for the motor state (spin, hybrid or event), run [`cycle`], publish the command and a telemetry
+//! record, and take the newest plan if one came (so plans change only between cycles). Everything that can
+//! allocate, block or print — opening ports, the real-time set-up, waiting for the first plan, reporting — happens
+//! before the loop, on the reporter thread, which reads the loop's atomics, or on the plan-intake thread, which
+//! receives and validates the supervisor's plans and hands them over through a [`PlanSlots`] triple buffer.
 //!
 //! The loop never panics on input: a non-finite state gives the kernel's safe output, a refused plan leaves the
 //! old plan in force, a failed publish is counted. A silent hal-sim is detected after [`HardLoopSettings::stale_after`]
 //! periods; rt-core then stops answering, says so, and re-primes its observers from the first state of a hal-sim
 //! that comes back.
 
-use crate::abi::{MotorState, Plan, PlanError, Telemetry, TorqueCommand};
-use crate::ipc::{Instance, IpcError, Sample};
+use crate::abi::{MotorState, PlanError, Telemetry, TorqueCommand};
+use crate::ipc::{Instance, IpcError};
 use crate::kernel::{ObserverState, cycle};
+use crate::plan_intake::{PlanReader, PlanSlots, PlanWriter};
 use crate::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use crate::rt_alloc;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -87,6 +89,8 @@ pub enum HardLoopError {
         "the real-time request was not granted ({0}); fix the permissions or limits, or run with --allow-degraded"
     )]
     Degraded(String),
+    #[error("could not start the plan-intake thread: {0}")]
+    Thread(String),
 }
 
 /// Something the reporter thread tells the user about.
@@ -100,8 +104,8 @@ pub enum LoopEvent {
     StateResumed { tick: u64, reprimed: bool },
 }
 
-/// A single-producer, single-consumer ring of events: the loop pushes without blocking or allocating, the reporter
-/// pops. When the reporter falls [`EVENT_RING`] events behind, further events are counted in `dropped` instead.
+/// A single-producer, single-consumer ring of events: the loop (or the intake thread, which has its own ring)
+/// pushes without blocking or allocating, the reporter pops. When the reporter falls [`EVENT_RING`] events behind, further events are counted in `dropped` instead.
 struct EventRing {
     slots: [UnsafeCell<Option<LoopEvent>>; EVENT_RING],
     head: AtomicU64,
@@ -153,8 +157,11 @@ impl EventRing {
 #[derive(Default)]
 pub struct LoopCounters {
     pub cycles: AtomicU64,
+    /// Plans that passed the intake thread's validation and were handed over (under a flood, the loop takes only
+    /// the newest of those that came within a cycle).
     pub plans_accepted: AtomicU64,
     pub plans_refused: AtomicU64,
+    /// Version of the plan in force in the loop.
     pub plan_version: AtomicU64,
     pub publish_errors: AtomicU64,
     pub safe_outputs: AtomicU64,
@@ -171,7 +178,10 @@ pub struct LoopCounters {
 /// The loop's shared state with the reporter thread.
 pub struct LoopShared {
     pub counters: LoopCounters,
+    /// The loop's events.
     events: EventRing,
+    /// The plan-intake thread's (each ring has one producer).
+    intake_events: EventRing,
 }
 
 impl Default for LoopShared {
@@ -179,6 +189,7 @@ impl Default for LoopShared {
         LoopShared {
             counters: LoopCounters::default(),
             events: EventRing::new(),
+            intake_events: EventRing::new(),
         }
     }
 }
@@ -186,12 +197,13 @@ impl Default for LoopShared {
 impl LoopShared {
     /// The next event, if one is pending.
     pub fn take_event(&self) -> Option<LoopEvent> {
-        self.events.take()
+        self.events.take().or_else(|| self.intake_events.take())
     }
 
     /// Events lost because the reporter fell behind.
     pub fn dropped_events(&self) -> u64 {
         self.events.dropped.load(Ordering::Relaxed)
+            + self.intake_events.dropped.load(Ordering::Relaxed)
     }
 }
 
@@ -272,8 +284,14 @@ fn new_state<const M: usize>(
     })
 }
 
-/// Runs rt-core until `stop` is set (or `max_cycles`): opens the ports, waits for the first valid plan, applies the
-/// real-time request, and loops. `on_ready` is called once with the grant, before the first cycle.
+/// How often the plan-intake thread looks for a plan when none is waiting. The supervisor publishes one a
+/// millisecond; this adds at most about a tenth of that (plus a normal thread's timer slack) between a plan's
+/// publication and the loop's first cycle on it.
+const INTAKE_POLL: Duration = Duration::from_micros(100);
+
+/// Runs rt-core until `stop` is set (or `max_cycles`): opens the ports, starts the plan-intake thread, waits for the
+/// first valid plan, applies the real-time request, and loops. `on_ready` is called once with the grant, before the
+/// first cycle.
 pub fn run<const M: usize>(
     instance: &Instance,
     settings: &HardLoopSettings,
@@ -287,6 +305,103 @@ pub fn run<const M: usize>(
             settings.rate_hz
         )));
     }
+    // Allocated here, before the memory is locked and the loop starts.
+    let mut slots = PlanSlots::<M>::new();
+    let (writer, reader) = slots.split();
+    let intake_stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let (opened_tx, opened) = std::sync::mpsc::channel();
+        let intake_stop = &intake_stop;
+        let avoid_cpu = settings.realtime.cpu;
+        std::thread::Builder::new()
+            .name("rt-core-plans".into())
+            .spawn_scoped(scope, move || {
+                intake(instance, writer, shared, intake_stop, avoid_cpu, opened_tx)
+            })
+            .map_err(|e| HardLoopError::Thread(e.to_string()))?;
+        let result = match opened.recv() {
+            Ok(Ok(())) => hard_loop(instance, settings, shared, stop, on_ready, reader),
+            Ok(Err(e)) => Err(e.into()),
+            Err(_) => Err(HardLoopError::Thread(
+                "it stopped before opening its port".into(),
+            )),
+        };
+        intake_stop.store(true, Ordering::Relaxed);
+        result
+    })
+}
+
+/// The plan-intake thread: receives the supervisor's plans, validates each (a copy, in the writer's slot) and hands
+/// the valid ones to the loop; counts and reports the refused. An ordinary thread, kept off the hard loop's CPU when
+/// that one is pinned, so that neither its work nor its timer interrupts land there.
+fn intake<const M: usize>(
+    instance: &Instance,
+    mut writer: PlanWriter<'_, M>,
+    shared: &LoopShared,
+    stop: &AtomicBool,
+    avoid_cpu: Option<usize>,
+    opened: std::sync::mpsc::Sender<Result<(), IpcError>>,
+) {
+    if let Some(cpu) = avoid_cpu
+        && let Err(e) = platform::avoid_cpu(cpu)
+    {
+        log::warn!("the plan-intake thread stays on every CPU: {e}");
+    }
+    let ports = instance.node("rt-core-plans").and_then(|node| {
+        let sub = instance
+            .plan::<M>(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| instance.port_error("plan subscriber", e))?;
+        Ok((node, sub))
+    });
+    let (_node, plan_sub) = match ports {
+        Ok(p) => {
+            let _ = opened.send(Ok(()));
+            p
+        }
+        Err(e) => {
+            let _ = opened.send(Err(e));
+            return;
+        }
+    };
+    let counters = &shared.counters;
+    let mut receive_failed = false;
+    while !stop.load(Ordering::Relaxed) {
+        match plan_sub.receive() {
+            Ok(Some(p)) => match writer.offer(&p) {
+                Ok(_) => {
+                    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(error) => {
+                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
+                    shared.intake_events.put(LoopEvent::PlanRefused {
+                        version: p.header.version,
+                        error,
+                    });
+                }
+            },
+            Ok(None) => std::thread::sleep(INTAKE_POLL),
+            Err(e) => {
+                if !receive_failed {
+                    log::warn!("receiving plans failed ({e:?}); the plan in force stays, retrying");
+                    receive_failed = true;
+                }
+                std::thread::sleep(INTAKE_POLL);
+            }
+        }
+    }
+}
+
+/// The loop itself, on the calling thread, with plans from `plans`.
+fn hard_loop<const M: usize>(
+    instance: &Instance,
+    settings: &HardLoopSettings,
+    shared: &LoopShared,
+    stop: &AtomicBool,
+    on_ready: impl FnOnce(&RealtimeGrant),
+    mut plans: PlanReader<'_, M>,
+) -> Result<HardLoopSummary, HardLoopError> {
     let period_ns = (1e9 / settings.rate_hz) as u64;
     let node = instance.node("rt-core")?;
     let state_sub = instance
@@ -294,11 +409,6 @@ pub fn run<const M: usize>(
         .subscriber_builder()
         .create()
         .map_err(|e| instance.port_error("motor-state subscriber", e))?;
-    let plan_sub = instance
-        .plan::<M>(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| instance.port_error("plan subscriber", e))?;
     let torque_pub = instance
         .torque::<M>(&node)?
         .publisher_builder()
@@ -323,8 +433,8 @@ pub fn run<const M: usize>(
     };
     let counters = &shared.counters;
 
-    // The first plan: validated like every later one, waited for without any real-time constraint.
-    let mut plan: Sample<Plan<M>> = loop {
+    // The first plan, waited for without any real-time constraint.
+    while !plans.take_newest() {
         if stop.load(Ordering::Relaxed) {
             return Ok(HardLoopSummary {
                 grant: platform::apply_realtime(&RealtimeRequest::default()),
@@ -334,25 +444,11 @@ pub fn run<const M: usize>(
                 heap_allocs: 0,
             });
         }
-        match plan_sub.receive() {
-            Ok(Some(p)) => match p.validate() {
-                Ok(()) => break p,
-                Err(error) => {
-                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
-                    shared.events.put(LoopEvent::PlanRefused {
-                        version: p.header.version,
-                        error,
-                    });
-                }
-            },
-            Ok(None) => std::thread::sleep(Duration::from_millis(1)),
-            Err(e) => return Err(instance.port_error("plan subscriber", e).into()),
-        }
-    };
-    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
+        std::thread::sleep(Duration::from_millis(1));
+    }
     counters
         .plan_version
-        .store(plan.header.version, Ordering::Relaxed);
+        .store(plans.plan().header.version, Ordering::Relaxed);
 
     let grant = platform::apply_realtime(&settings.realtime);
     let shortfalls = grant.shortfalls();
@@ -415,7 +511,7 @@ pub fn run<const M: usize>(
                 warmed = true;
                 if let Some(prev) = &last {
                     let (mut o, mut c, mut t) = (obs, cmd, tel);
-                    cycle(prev, &plan, &mut o, &mut c, &mut t);
+                    cycle(prev, plans.plan(), &mut o, &mut c, &mut t);
                     std::hint::black_box((&o, &c, &t));
                 }
             }
@@ -451,7 +547,7 @@ pub fn run<const M: usize>(
         last = Some(state);
 
         // 2. The cycle.
-        cycle(&state, &plan, &mut obs, &mut cmd, &mut tel);
+        cycle(&state, plans.plan(), &mut obs, &mut cmd, &mut tel);
         let computed = monotonic_ns();
         if tel.status & crate::abi::STATUS_SAFE_OUTPUT != 0 {
             counters.safe_outputs.fetch_add(1, Ordering::Relaxed);
@@ -500,33 +596,17 @@ pub fn run<const M: usize>(
                 counters.publish_errors.fetch_add(1, Ordering::Relaxed);
             }
         }
-        // 4. A new plan is taken here, between cycles, and only after it passed validation: after the command is out,
-        // so that validating it (about 1.5 µs at 18 motors) does not delay the answer; it runs from the next cycle.
-        // One plan a cycle at most. The service keeps only the newest for this subscriber, so one receive gets the
-        // latest. A loop that drained until nothing came stayed here as long as a faster publisher kept sending:
-        // under a flood of 190 000 plans a second it took in plans for 31 µs at the median and 275 µs at worst,
-        // more than a period.
-        // Reported in the next cycle's record; 0 when no plan came.
+        // 4. The newest plan, if one came, is taken here, between cycles and after the command is out: one atomic
+        // exchange, since the intake thread validated it already. When the loop validated plans itself, here,
+        // that took 4–6 µs at 18 motors, and under a flood of plans (190 000 a second) up to 124–138 µs.
+        // Reported in the next cycle's record; 0 when no plan came (and at least 1 ns when one did).
         let intake_start = monotonic_ns();
         intake_ns = 0;
-        if let Ok(Some(p)) = plan_sub.receive() {
-            match p.validate_successor(Some(plan.header.version)) {
-                Ok(()) => {
-                    counters.plans_accepted.fetch_add(1, Ordering::Relaxed);
-                    counters
-                        .plan_version
-                        .store(p.header.version, Ordering::Relaxed);
-                    plan = p;
-                }
-                Err(error) => {
-                    counters.plans_refused.fetch_add(1, Ordering::Relaxed);
-                    shared.events.put(LoopEvent::PlanRefused {
-                        version: p.header.version,
-                        error,
-                    });
-                }
-            }
-            intake_ns = monotonic_ns() - intake_start;
+        if plans.take_newest() {
+            counters
+                .plan_version
+                .store(plans.plan().header.version, Ordering::Relaxed);
+            intake_ns = (monotonic_ns() - intake_start).max(1);
         }
 
         // The next command's sample, off the response path.

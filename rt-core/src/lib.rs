@@ -12,7 +12,9 @@
 //!   signals of the process binaries.
 //! - [`ipc`]: the iceoryx2 instance, the services and their QoS, clean-up after dead processes.
 //! - [`rt_alloc`]: the hard-loop process's allocator (a lock-free block pool for iceoryx2's per-loan `Rc`).
-//! - [`hard_loop`]: the rt-core process's loop: wait for the state, validate and swap plans, run the cycle, publish.
+//! - [`plan_intake`]: the triple buffer through which validated plans reach the hard loop.
+//! - [`hard_loop`]: the rt-core process's loop: wait for the state, take the newest plan, run the cycle, publish;
+//!   and the thread that receives and validates the plans.
 //!
 //! This crate depends on neither the plant nor the supervisor; both depend on it.
 
@@ -22,5 +24,6 @@ pub mod hard_loop;
 pub mod ipc;
 pub mod kernel;
 pub mod model;
+pub mod plan_intake;
 pub mod platform;
 pub mod rt_alloc;

@@ -202,6 +202,30 @@ pub fn apply_realtime(req: &RealtimeRequest) -> RealtimeGrant {
     }
 }
 
+/// Takes `cpu` out of the calling thread's CPU set, if that leaves any: for the helper threads of a process whose
+/// hard loop is pinned there.
+pub fn avoid_cpu(cpu: usize) -> Result<(), String> {
+    // SAFETY: `set` is a zeroed cpu_set_t filled by the kernel and passed back with its size; CPU_ISSET and
+    // CPU_CLR stay within it for cpu < CPU_SETSIZE, which the check ensures.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(std::io::Error::last_os_error().to_string());
+        }
+        if cpu >= libc::CPU_SETSIZE as usize || !libc::CPU_ISSET(cpu, &set) {
+            return Ok(());
+        }
+        if libc::CPU_COUNT(&set) < 2 {
+            return Err(format!("CPU {cpu} is the only one it may use"));
+        }
+        libc::CPU_CLR(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(std::io::Error::last_os_error().to_string());
+        }
+    }
+    Ok(())
+}
+
 /// Touches `bytes` of stack below the caller, so that the hard loop's deepest frames are resident (and, after
 /// `mlockall`, locked) before the first cycle.
 #[inline(never)]

@@ -321,3 +321,85 @@ fn limit_rows_that_do_not_match_the_header_refused() {
     p.seal();
     assert!(refused(&p));
 }
+
+/// The hand-over from rt-core's plan-intake thread to its hard loop, both ends at full speed on two threads: the
+/// writer offers plans with rising versions (every seventh defective: a NaN, a bad checksum or an old version), the
+/// reader takes whatever is newest as fast as it can. Every plan the reader gets passes validation (so none is a
+/// mix of two), carries the fields of its own version, and is newer than the one before; no defective plan gets
+/// through; and the reader sees plans throughout, not only the last.
+#[test]
+fn the_triple_buffer_hands_over_whole_validated_plans_only() {
+    use rt_core::plan_intake::PlanSlots;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    const OFFERS: u64 = 20_000;
+    let base = valid();
+    let marker = |v: u64| v.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    let mut slots = PlanSlots::<M>::new();
+    let (mut writer, mut reader) = slots.split();
+    let done = AtomicBool::new(false);
+    let (taken, refused) = std::thread::scope(|s| {
+        let w = s.spawn(|| {
+            let mut p = base.clone();
+            let mut refused = 0u64;
+            for v in 1..=OFFERS {
+                p.header.version = v;
+                p.header.built_ns = marker(v);
+                p.seal();
+                let mut offer = p.clone();
+                if v % 7 == 0 {
+                    match v / 7 % 3 {
+                        0 => {
+                            offer.gain.cols[5][1] = f64::NAN;
+                            offer.seal();
+                        }
+                        1 => offer.header.checksum ^= 1 << (v % 64),
+                        _ => {
+                            offer.header.version = v / 2;
+                            offer.seal();
+                        }
+                    }
+                }
+                if writer.offer(&offer).is_err() {
+                    refused += 1;
+                }
+            }
+            done.store(true, Ordering::Release);
+            refused
+        });
+        let mut taken = Vec::new();
+        loop {
+            // Read before the take: once set, every offer is in, and the take that follows sees the last.
+            let finished = done.load(Ordering::Acquire);
+            if reader.take_newest() {
+                let p = reader.plan();
+                assert_eq!(
+                    p.validate(),
+                    Ok(()),
+                    "a plan handed over is whole and valid"
+                );
+                assert_eq!(p.header.built_ns, marker(p.header.version));
+                assert_ne!(p.header.version % 7, 0, "a defective plan got through");
+                if let Some(&last) = taken.last() {
+                    assert!(p.header.version > last, "versions only increase");
+                }
+                taken.push(p.header.version);
+            }
+            if finished {
+                break;
+            }
+        }
+        (taken, w.join().unwrap())
+    });
+    assert_eq!(
+        refused,
+        OFFERS / 7,
+        "the defective ones are refused, no other"
+    );
+    assert_eq!(
+        taken.last().copied(),
+        (1..=OFFERS).rev().find(|v| v % 7 != 0),
+        "the newest valid plan is the last one taken"
+    );
+    assert!(taken.len() > 100, "plans taken throughout: {}", taken.len());
+    eprintln!("{} of {OFFERS} plans taken by the reader", taken.len());
+}

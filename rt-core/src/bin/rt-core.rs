@@ -128,7 +128,7 @@ fn run(cli: Cli) -> Result<(), String> {
     instance.leave();
     let summary = result.map_err(|e| e.to_string())?;
     log::info!(
-        "stopped after {} cycles: {} plans used, {} refused, {} heap allocations in the loop after its first cycle",
+        "stopped after {} cycles: {} plans accepted, {} refused, {} heap allocations in the loop after its first cycle",
         summary.cycles,
         summary.plans_accepted,
         summary.plans_refused,
