@@ -1036,10 +1036,18 @@ fn run(cli: Cli) -> Result<(), String> {
 fn resident(instance: &Instance) -> std::collections::BTreeMap<String, u64> {
     let mut out = std::collections::BTreeMap::new();
     let me = std::process::id() as i32;
+    // A process can have several nodes (rt-core's loop and its plan-intake thread): one entry a process, under
+    // its shortest node name, which is the process's.
+    let mut by_pid = std::collections::BTreeMap::<i32, String>::new();
     for (name, pid) in instance.live_node_processes() {
-        let Some(pid) = pid.filter(|&p| p != me) else {
-            continue;
-        };
+        if let Some(pid) = pid.filter(|&p| p != me) {
+            let e = by_pid.entry(pid).or_insert_with(|| name.clone());
+            if name.len() < e.len() {
+                *e = name;
+            }
+        }
+    }
+    for (pid, name) in by_pid {
         let Ok(text) = std::fs::read_to_string(format!("/proc/{pid}/status")) else {
             continue;
         };
