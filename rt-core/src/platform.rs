@@ -202,6 +202,19 @@ pub fn apply_realtime(req: &RealtimeRequest) -> RealtimeGrant {
     }
 }
 
+/// One malloc arena for the whole process, to be called before any thread starts. With `mlockall(MCL_FUTURE)`,
+/// glibc's per-thread arenas each reserve, and get locked for, 64 MiB: rt-core's plan-intake and reporter threads,
+/// which allocate a few KiB, took its locked memory (`VmLck`) to 150 MiB; with one arena it is 19.6 MiB. The hard loop allocates nothing
+/// after its first cycle (and iceoryx2's loans come from `rt_alloc`'s pool), so the one arena's lock is never
+/// contended there.
+pub fn single_malloc_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt with an integer option and value.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
+    }
+}
+
 /// Takes `cpu` out of the calling thread's CPU set, if that leaves any: for the helper threads of a process whose
 /// hard loop is pinned there.
 pub fn avoid_cpu(cpu: usize) -> Result<(), String> {

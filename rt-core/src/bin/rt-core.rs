@@ -71,6 +71,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    platform::single_malloc_arena();
     let cli = Cli::parse();
     platform::init_logging("rt-core");
     match platform::check_cpu().and_then(|()| run(cli)) {
