@@ -284,10 +284,11 @@ fn new_state<const M: usize>(
     })
 }
 
-/// How often the plan-intake thread looks for a plan when none is waiting. The supervisor publishes one a
-/// millisecond; this adds at most about a tenth of that (plus a normal thread's timer slack) between a plan's
-/// publication and the loop's first cycle on it.
-const INTAKE_POLL: Duration = Duration::from_micros(100);
+/// The longest the plan-intake thread waits for the supervisor's plan event before it looks for a plan anyway: for
+/// a publisher that does not notify (a test's), and to see the stop flag. The supervisor notifies after every plan,
+/// so the thread wakes once a plan (1 kHz), not on a timer; polling every 100 µs instead had it wake 10 000 times a
+/// second on hal-sim's CPU and added up to 0.15 ms between a plan's publication and its first cycle.
+const INTAKE_WAIT: Duration = Duration::from_millis(1);
 
 /// Runs rt-core until `stop` is set (or `max_cycles`): opens the ports, starts the plan-intake thread, waits for the
 /// first valid plan, applies the real-time request, and loops. `on_ready` is called once with the grant, before the
@@ -353,9 +354,14 @@ fn intake<const M: usize>(
             .subscriber_builder()
             .create()
             .map_err(|e| instance.port_error("plan subscriber", e))?;
-        Ok((node, sub))
+        let listener = instance
+            .plan_event(&node)?
+            .listener_builder()
+            .create()
+            .map_err(|e| instance.port_error("plan-event listener", e))?;
+        Ok((node, sub, listener))
     });
-    let (_node, plan_sub) = match ports {
+    let (_node, plan_sub, listener) = match ports {
         Ok(p) => {
             let _ = opened.send(Ok(()));
             p
@@ -381,13 +387,19 @@ fn intake<const M: usize>(
                     });
                 }
             },
-            Ok(None) => std::thread::sleep(INTAKE_POLL),
+            // Nothing waiting: sleep until the next plan's event (an event that came since the receive is kept
+            // for this wait, so none is missed).
+            Ok(None) => {
+                if listener.timed_wait(|_| {}, INTAKE_WAIT).is_err() {
+                    std::thread::sleep(INTAKE_WAIT);
+                }
+            }
             Err(e) => {
                 if !receive_failed {
                     log::warn!("receiving plans failed ({e:?}); the plan in force stays, retrying");
                     receive_failed = true;
                 }
-                std::thread::sleep(INTAKE_POLL);
+                std::thread::sleep(INTAKE_WAIT);
             }
         }
     }

@@ -369,6 +369,24 @@ impl Instance {
             .map_err(|e| self.service_error(service, e))
     }
 
+    /// `fbc/plan_event`: the supervisor notifies after each plan it publishes, so that rt-core's plan-intake thread
+    /// sleeps until there is one instead of polling.
+    pub fn plan_event(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
+        let service = "fbc/plan_event";
+        let name: ServiceName = service
+            .try_into()
+            .map_err(|e| self.service_error(service, e))?;
+        node.service_builder(&name)
+            .event()
+            .max_notifiers(4)
+            .max_listeners(2)
+            .open_or_create()
+            .map_err(|e| self.service_error(service, e))
+    }
+
     fn control<Req: std::fmt::Debug + ZeroCopySend + 'static>(
         &self,
         node: &Node<ipc::Service>,

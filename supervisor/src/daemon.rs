@@ -345,6 +345,11 @@ pub fn run<const M: usize>(
         .publisher_builder()
         .create()
         .map_err(|e| instance.port_error("plan publisher", e))?;
+    let plan_notifier = instance
+        .plan_event(&node)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| instance.port_error("plan-event notifier", e))?;
     let server = instance
         .supervisor_cli(&node)?
         .server_builder()
@@ -500,6 +505,9 @@ pub fn run<const M: usize>(
                     d.published_version = plan.header.version;
                     d.published_ns = monotonic_ns();
                     d.publishes += 1;
+                    // wakes rt-core's plan-intake thread; without it, the thread finds the plan within its
+                    // fallback wait (a millisecond)
+                    let _ = plan_notifier.notify();
                 }
             } else {
                 // Nothing new: still push the history to subscribers that joined since (NOTES-iceoryx2.md §1).

@@ -810,6 +810,15 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
         .publisher_builder()
         .create()
         .unwrap();
+    // A publisher tells rt-core's plan-intake thread that a plan is there, as the supervisor does; one that does
+    // not is served too, within the thread's fallback wait of a millisecond.
+    let notifier = trio
+        .instance
+        .plan_event(&node)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
     let states = trio
         .instance
         .motor_state::<MOTORS>(&node)
@@ -906,6 +915,7 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
             }
             let s = publisher.loan_uninit().unwrap();
             s.write_payload(*p).send().unwrap();
+            let _ = notifier.notify();
             sent += 1;
             if sent.is_multiple_of(64) {
                 records.extend(latest_telemetry(&tel));
@@ -991,7 +1001,7 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
     // The misses are printed, not asserted: on this shared host they are timing figures (the rule: benchmarks
     // measure, tests check behaviour). Measured per 2 s, quiet / loaded / flood, with the processes pinned and the
     // plan-intake thread: 12/2/13, 12/15/1, 26/24/6.
-    drop((states, publisher, tel, hal, node));
+    drop((states, publisher, notifier, tel, hal, node));
     trio.stop();
 }
 
