@@ -792,8 +792,6 @@ fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() 
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // hal-sim and rt-core at SCHED_FIFO, each on its own CPU, as they run in production, so that the publisher
     // (an ordinary thread at 100 % of a CPU) competes for the CPUs only with what the real-time threads leave.
-    // Unpinned, the two shared a CPU at times, and hal-sim (the higher priority) then held rt-core off its CPU for
-    // a tick: the hard-loop thread was preempted about 10 times a second, and those were the intakes of ~100 µs.
     let trio = Trio::start_with(
         "stress",
         &["--priority", "85", "--cpu", "0"],
