@@ -6,6 +6,7 @@ use rt_core::abi::{MotorState, Plan, Telemetry, TorqueCommand};
 use rt_core::kernel::{ObserverState, cycle};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::Role;
+use supervisor::soft_loop::{RefreshOutcome, SoftLoop};
 
 /// Motors of the paper's machine.
 pub const M: usize = 18;
@@ -89,4 +90,51 @@ pub fn state_with_elbow(q3: f64) -> MotorState<M> {
     }
     s.tick = 100;
     s
+}
+
+/// The elbow limit's poses: at rest (where a soft loop starts), past the limit, and back inside it.
+pub struct ElbowPoses {
+    pub start: MotorState<M>,
+    pub crossed: MotorState<M>,
+    pub inside: MotorState<M>,
+}
+
+impl ElbowPoses {
+    pub fn new() -> Self {
+        ElbowPoses {
+            start: state_with_elbow(-0.902_053_623_592_524_7),
+            crossed: state_with_elbow(-0.59),
+            inside: state_with_elbow(-0.63),
+        }
+    }
+
+    /// A soft loop of the paper's role in Step 1, started at rest.
+    pub fn soft_loop(&self) -> SoftLoop<M> {
+        SoftLoop::<M>::start(
+            PlanBuilder::new(Role::paper(), TS).unwrap(),
+            1,
+            &self.start,
+            0.0,
+        )
+        .unwrap()
+    }
+
+    /// One round through the limit, as a daemon meeting it all day makes them: crossed (a substitution), then
+    /// inside again (a release), each a millisecond after the last refresh at `t`; both must be exceptions.
+    pub fn round(&self, s: &mut SoftLoop<M>, t: &mut f64, round: usize) {
+        for state in [&self.crossed, &self.inside] {
+            *t += 1e-3;
+            assert_eq!(
+                s.refresh(state, &[0.0; M], *t).unwrap(),
+                RefreshOutcome::Exception,
+                "round {round}"
+            );
+        }
+    }
+}
+
+impl Default for ElbowPoses {
+    fn default() -> Self {
+        Self::new()
+    }
 }

@@ -155,9 +155,9 @@ pub struct Telemetry<const M: usize> {
     /// record it lost (a gap here) from a state rt-core never answered (a gap in `tick` only). 0 in the
     /// in-process runner.
     pub cycle: u64,
-    /// How long the loop spent, after the previous cycle's command was out, taking in new plans (validation and
-    /// swap) [ns]; 0 when none came. This is the only time a plan costs the hard loop: the next state cannot be
-    /// answered late on its account unless this comes near a period.
+    /// How long the loop spent, after the previous cycle's command was out, taking in the newest plan [ns]: the
+    /// exchange in the plan buffer, the validation being the plan-intake thread's; 0 when none came. This is the
+    /// only time a plan costs the hard loop.
     pub intake_ns: u64,
     /// Bit l set: the role's limit l was substituted in the plan the cycle used (the plan header's mask).
     pub active_limits: u64,

@@ -105,7 +105,8 @@ pub enum LoopEvent {
 }
 
 /// A single-producer, single-consumer ring of events: the loop (or the intake thread, which has its own ring)
-/// pushes without blocking or allocating, the reporter pops. When the reporter falls [`EVENT_RING`] events behind, further events are counted in `dropped` instead.
+/// pushes without blocking or allocating, the reporter pops. When the reporter falls [`EVENT_RING`] events behind,
+/// further events are counted in `dropped` instead.
 struct EventRing {
     slots: [UnsafeCell<Option<LoopEvent>>; EVENT_RING],
     head: AtomicU64,
@@ -254,8 +255,9 @@ impl PublishDelay {
 /// iteration, prevents), and in the real processes, where the physical core is shared and other work runs
 /// during the hybrid sleep, the plan and the cycle's code have left the caches. The dry run brings them back.
 /// rt-core's compute time per cycle, p50 in `rt-jitter run` at 10 kHz with hybrid wait: 0.40–0.52 µs before,
-/// 0.34 µs with the spin's vector operation alone, 0.19–0.23 µs with both (0.37 on a noisy host). 3 µs: late enough that nothing evicts
-/// them again, early enough that the state rarely arrives while the dry run is still going (it lasts a cycle).
+/// 0.34 µs with the spin's vector operation alone, 0.19–0.23 µs with both (0.37 on a noisy host). 3 µs: late
+/// enough that nothing evicts them again, early enough that the state rarely arrives while the dry run is still
+/// going (it lasts a cycle).
 const WARM_LEAD_NS: u64 = 3_000;
 
 /// A command sample loaned and written with a zeroed command, ready for the next cycle's torques.

@@ -357,16 +357,7 @@ impl Instance {
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
-        let service = "fbc/motor_state_event";
-        let name: ServiceName = service
-            .try_into()
-            .map_err(|e| self.service_error(service, e))?;
-        node.service_builder(&name)
-            .event()
-            .max_notifiers(2)
-            .max_listeners(4)
-            .open_or_create()
-            .map_err(|e| self.service_error(service, e))
+        self.event(node, "fbc/motor_state_event", 2, 4)
     }
 
     /// `fbc/plan_event`: the supervisor notifies after each plan it publishes, so that rt-core's plan-intake thread
@@ -375,14 +366,23 @@ impl Instance {
         &self,
         node: &Node<ipc::Service>,
     ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
-        let service = "fbc/plan_event";
+        self.event(node, "fbc/plan_event", 4, 2)
+    }
+
+    fn event(
+        &self,
+        node: &Node<ipc::Service>,
+        service: &'static str,
+        notifiers: usize,
+        listeners: usize,
+    ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
         let name: ServiceName = service
             .try_into()
             .map_err(|e| self.service_error(service, e))?;
         node.service_builder(&name)
             .event()
-            .max_notifiers(4)
-            .max_listeners(2)
+            .max_notifiers(notifiers)
+            .max_listeners(listeners)
             .open_or_create()
             .map_err(|e| self.service_error(service, e))
     }

@@ -94,14 +94,14 @@ impl<const M: usize> PlanWriter<'_, M> {
         slot.validate_successor(self.version)?;
         let version = slot.header.version;
         self.version = Some(version);
-        let parked = self.slots.latest.swap(self.back | FRESH, Ordering::AcqRel);
-        self.back = parked & INDEX;
+        self.park();
         Ok(version)
     }
 
-    /// Version of the last plan handed over.
-    pub fn version(&self) -> Option<u64> {
-        self.version
+    /// Parks the back slot as the newest and takes whatever was parked as the next back slot.
+    fn park(&mut self) {
+        let parked = self.slots.latest.swap(self.back | FRESH, Ordering::AcqRel);
+        self.back = parked & INDEX;
     }
 }
 
@@ -150,8 +150,8 @@ mod tests {
     }
 
     #[test]
-    fn the_reader_gets_the_newest_plan_and_nothing_refused() {
-        // A minimal valid plan is built by the supervisor; here validation is exercised by what it refuses.
+    fn a_refused_plan_is_not_handed_over() {
+        // Valid plans are built by the supervisor (fbc-tests drives both ends with them); here, one refused.
         let mut slots = PlanSlots::<N>::new();
         let (mut w, mut r) = slots.split();
         assert!(!r.take_newest());
@@ -162,7 +162,10 @@ mod tests {
         let bad = plan(1);
         assert!(w.offer(&bad).is_err(), "a zeroed plan does not validate");
         assert!(!r.take_newest(), "a refused plan is not handed over");
-        assert_eq!(w.version(), None);
+        assert_eq!(
+            w.version, None,
+            "a refused plan does not become the version to beat"
+        );
     }
 
     #[test]
@@ -174,8 +177,7 @@ mod tests {
         for round in 0..12 {
             let writes = round % 3;
             for _ in 0..writes {
-                let parked = w.slots.latest.swap(w.back | FRESH, Ordering::AcqRel);
-                w.back = parked & INDEX;
+                w.park();
             }
             let took = r.take_newest();
             assert_eq!(took, writes > 0, "round {round}");

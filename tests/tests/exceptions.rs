@@ -375,26 +375,12 @@ fn a_takeover_continues_the_plan_in_force() {
 #[test]
 fn the_event_history_is_bounded_and_the_counters_are_not() {
     use supervisor::soft_loop::EVENT_HISTORY;
-    let start = state_with_elbow(-0.902_053_623_592_524_7);
-    let mut s = SoftLoop::<M>::start(
-        PlanBuilder::new(Role::paper(), 1e-4).unwrap(),
-        1,
-        &start,
-        0.0,
-    )
-    .unwrap();
-    let (crossed, inside) = (state_with_elbow(-0.59), state_with_elbow(-0.63));
+    let poses = fbc_tests::ElbowPoses::new();
+    let mut s = poses.soft_loop();
     let mut t = 0.0;
     let rounds = EVENT_HISTORY / 2 + 100;
     for k in 0..rounds {
-        for state in [&crossed, &inside] {
-            t += 1e-3;
-            assert_eq!(
-                s.refresh(state, &[0.0; M], t).unwrap(),
-                RefreshOutcome::Exception,
-                "round {k}"
-            );
-        }
+        poses.round(&mut s, &mut t, k);
     }
     let st = s.stats();
     assert_eq!(

@@ -2,12 +2,10 @@
 //! with a global allocator that tracks the bytes in use per thread (the soft loop runs on the test's thread, and
 //! the harness's own threads do not disturb the count).
 
-use fbc_tests::{M, state_with_elbow};
+use fbc_tests::ElbowPoses;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use supervisor::plan::PlanBuilder;
-use supervisor::role::Role;
-use supervisor::soft_loop::{EVENT_HISTORY, RefreshOutcome, SoftLoop};
+use supervisor::soft_loop::EVENT_HISTORY;
 
 struct LiveBytes;
 
@@ -43,16 +41,9 @@ fn live() -> i64 {
 /// of a byte an event would show as 1024 bytes a trim.
 #[test]
 fn the_soft_loop_memory_stops_growing_once_the_event_history_is_full() {
-    let start = state_with_elbow(-0.902_053_623_592_524_7);
-    let (crossed, inside) = (state_with_elbow(-0.59), state_with_elbow(-0.63));
+    let poses = ElbowPoses::new();
     let base = live();
-    let mut s = SoftLoop::<M>::start(
-        PlanBuilder::new(Role::paper(), 1e-4).unwrap(),
-        1,
-        &start,
-        0.0,
-    )
-    .unwrap();
+    let mut s = poses.soft_loop();
     let after_start = live() - base;
     // Two events a round; the history trims a quarter (1024 events, 512 rounds) each time it is full.
     let trim_rounds = EVENT_HISTORY / 4 / 2;
@@ -60,14 +51,7 @@ fn the_soft_loop_memory_stops_growing_once_the_event_history_is_full() {
     let mut t = 0.0;
     let mut at_phase = Vec::new();
     for k in 0..rounds {
-        for state in [&crossed, &inside] {
-            t += 1e-3;
-            assert_eq!(
-                s.refresh(state, &[0.0; M], t).unwrap(),
-                RefreshOutcome::Exception,
-                "round {k}"
-            );
-        }
+        poses.round(&mut s, &mut t, k);
         if (k + 1) % trim_rounds == 0 {
             at_phase.push(live() - base);
         }

@@ -389,7 +389,7 @@ pub struct AttachData {
     /// The last part of `response`: cycle done → command published (loan and write) [ns]. The three parts sum
     /// to the response, record by record.
     pub publish: Vec<u64>,
-    /// Plan intake after a command, per cycle that took a plan in: validation and swap [ns].
+    /// Plan intake after a command, per cycle that took a plan in: the exchange in rt-core's plan buffer [ns].
     pub intake: Vec<u64>,
     /// hal-sim's wake-up → rt-core's command published [ns].
     pub end_to_end: Vec<u64>,
