@@ -7,7 +7,10 @@
 //! It allocates nothing, calls no solver, and has no panic path: every loop bound is the type's `M`, and every
 //! value the cycle divides by or relies on was checked once by [`Plan::validate`](crate::abi::Plan::validate).
 
+mod lanes;
 pub mod linalg;
+
+use lanes::{Lane, Pass};
 
 use crate::abi::{
     MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry,
@@ -162,16 +165,12 @@ pub fn cycle<const M: usize>(
         obs.prime(state, &[0.0; M]);
     }
 
-    // One pass over the state: θ − θ0 and both observers. The new estimates go into the telemetry record; they
-    // become the observers' state only at the end of a cycle that produced a finite torque.
-    //
     // The state is not tested for finiteness here: the one test on τ at the end covers it. A NaN or ±∞ in θ_j
     // or ω_j reaches every x_f or v_f through column j of T (0·∞ and 0·NaN are NaN, so a zero entry does not
     // stop it), hence every u_f (K_p·NaN is NaN even for K_p = 0), hence every τ through K. With FMA in
     // the mat-vecs, dropping the per-element test made a cycle at M = 18 take 0.94–0.97 of its former time, in
     // interleaved A/B rounds of the two kernels in one process.
     let o = &plan.observer;
-    let mp = &plan.motors;
     // States that never reached the kernel (a stall, a missed tick) leave a gap of n periods, over which the drives
     // held the last torque: the speed change spans n T_s, not one. Without this, a 1-ms stall reads as a tenfold
     // disturbance and the estimate kicks the machine when the loop resumes.
@@ -187,25 +186,20 @@ pub fn cycle<const M: usize>(
     } else {
         (o.dob_alpha, o.rfob_alpha)
     };
+    // One pass over the state: θ − θ0 and both observers.
     let mut dtheta = [0.0; M];
-    let (tau_dis, tau_reac) = (&mut tel.tau_dis, &mut tel.tau_reac);
     let (old, new) = obs.banks();
-    for j in 0..M {
-        let (t, w) = (state.theta[j], state.omega[j]);
-        dtheta[j] = t - plan.theta0[j];
-        let dw = (w - old.omega_prev[j]) * per_period;
-        new.omega_prev[j] = w;
-        let e = old.tau_prev[j] - mp.inertia_rate[j] * dw;
-        let dis = linalg::mul_add(dob_alpha, e - old.tau_dis[j], old.tau_dis[j]);
-        tau_dis[j] = dis;
-        new.tau_dis[j] = dis;
-        let sign = (w * o.friction_inv_epsilon).clamp(-1.0, 1.0);
-        let known = mp.coulomb[j] * sign + mp.viscous[j] * w + mp.known_bias[j];
-        let e_f = old.tau_prev[j] - mp.rfob_inertia_rate[j] * dw;
-        let reac = linalg::mul_add(rfob_alpha, e_f - known - old.tau_reac[j], old.tau_reac[j]);
-        tau_reac[j] = reac;
-        new.tau_reac[j] = reac;
-    }
+    lanes::run::<M, _>(&mut Observers {
+        state,
+        plan,
+        old,
+        new: &mut *new,
+        tel: &mut *tel,
+        dtheta: &mut dtheta,
+        per_period,
+        dob_alpha,
+        rfob_alpha,
+    });
     // The intermediate vectors are computed straight into the telemetry record, which the cycle has to fill anyway.
     linalg::mat_vec_pair(
         &plan.jacobian,
@@ -216,37 +210,25 @@ pub fn cycle<const M: usize>(
         &mut tel.v_f,
     );
     linalg::mat_vec(&plan.force_map, &tel.tau_reac, &mut tel.f_f);
-
-    let f = &plan.functions;
-    for i in 0..M {
-        // = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the constant part folded into u_bias
-        tel.u_f[i] = linalg::mul_add(
-            f.kf[i],
-            tel.f_f[i],
-            f.u_bias[i] - f.kp[i] * tel.x_f[i] - f.kv[i] * tel.v_f[i],
-        );
-    }
+    lanes::run::<M, _>(&mut Laws {
+        plan,
+        tel: &mut *tel,
+    });
 
     let mut tau = [0.0; M];
     linalg::mat_vec(&plan.gain, &tel.u_f, &mut tau);
-    let tau_dis = &tel.tau_dis;
-    let mut saturated = false;
-    let mut finite = true;
-    for j in 0..M {
-        let t = tau[j] + o.dob_gain * tau_dis[j];
-        let limit = mp.tau_max[j];
-        saturated |= t.abs() > limit;
-        finite &= is_finite(t);
-        // Plain compares rather than clamp (which panics on unordered bounds) or f64::max/min (whose NaN rules cost
-        // a fix-up per element); a non-finite t is caught by `finite` above.
-        let upper = if t > limit { limit } else { t };
-        let out = if upper < -limit { -limit } else { upper };
-        // Written where it is needed, not copied there after the test below: a safe output overwrites both.
-        cmd.tau[j] = out;
-        tel.tau[j] = out;
-        new.tau_prev[j] = out;
-    }
-    if !finite {
+    let mut out = Output {
+        plan,
+        tau: &tau,
+        cmd: &mut *cmd,
+        tel: &mut *tel,
+        new,
+        saturated: false,
+        non_finite: false,
+    };
+    lanes::run::<M, _>(&mut out);
+    let saturated = out.saturated;
+    if out.non_finite {
         safe_output(obs, cmd, tel);
         return;
     }
@@ -260,12 +242,130 @@ pub fn cycle<const M: usize>(
     tel.status = status;
 }
 
-/// x − x is 0 for every finite x and NaN for ±∞ and NaN: one packed subtract and compare, where `is_finite` is a
-/// bit test in integer registers that kept the surrounding loop from vectorising as well.
+/// Loads lanes i.. of an array.
+///
+/// # Safety
+/// `i` plus the lanes of L must be at most M.
 #[inline(always)]
-#[allow(clippy::eq_op)] // x − x is the point: it is not 0 for ±∞ and NaN
-fn is_finite(x: f64) -> bool {
-    x - x == 0.0
+unsafe fn ld<L: Lane, const M: usize>(a: &[f64; M], i: usize) -> L {
+    // SAFETY: the caller keeps i + lanes ≤ M.
+    unsafe { L::load(a.as_ptr().add(i)) }
+}
+
+/// Stores lanes i.. of an array.
+///
+/// # Safety
+/// As for [`ld`].
+#[inline(always)]
+unsafe fn st<L: Lane, const M: usize>(v: L, a: &mut [f64; M], i: usize) {
+    // SAFETY: the caller keeps i + lanes ≤ M.
+    unsafe { v.store(a.as_mut_ptr().add(i)) }
+}
+
+/// θ − θ0 and both observers (the recursions in [`cycle`]'s doc), a lane a motor. The new estimates go into the
+/// telemetry record and the bank being written; they become the observers' state only if the cycle commits.
+struct Observers<'a, const M: usize> {
+    state: &'a MotorState<M>,
+    plan: &'a Plan<M>,
+    old: &'a ObserverBank<M>,
+    new: &'a mut ObserverBank<M>,
+    tel: &'a mut Telemetry<M>,
+    dtheta: &'a mut [f64; M],
+    per_period: f64,
+    dob_alpha: f64,
+    rfob_alpha: f64,
+}
+
+impl<const M: usize> Pass for Observers<'_, M> {
+    #[inline(always)]
+    unsafe fn at<L: Lane>(&mut self, i: usize) {
+        let (s, p, old) = (self.state, self.plan, self.old);
+        let mp = &p.motors;
+        // SAFETY (every ld and st): the caller keeps i + lanes ≤ M, the length of every array here.
+        unsafe {
+            let w: L = ld(&s.omega, i);
+            st(
+                ld::<L, M>(&s.theta, i).sub(ld(&p.theta0, i)),
+                self.dtheta,
+                i,
+            );
+            let dw = w.sub(ld(&old.omega_prev, i)).mul(L::splat(self.per_period));
+            st(w, &mut self.new.omega_prev, i);
+            let tau_prev: L = ld(&old.tau_prev, i);
+            let e = ld::<L, M>(&mp.inertia_rate, i).neg_mul_add(dw, tau_prev);
+            let dis_old: L = ld(&old.tau_dis, i);
+            let dis = L::splat(self.dob_alpha).mul_add(e.sub(dis_old), dis_old);
+            st(dis, &mut self.tel.tau_dis, i);
+            st(dis, &mut self.new.tau_dis, i);
+            let sign = L::splat(-1.0)
+                .max(L::splat(1.0).min(w.mul(L::splat(p.observer.friction_inv_epsilon))));
+            let known = ld::<L, M>(&mp.coulomb, i).mul_add(
+                sign,
+                ld::<L, M>(&mp.viscous, i).mul_add(w, ld(&mp.known_bias, i)),
+            );
+            let e_f = ld::<L, M>(&mp.rfob_inertia_rate, i).neg_mul_add(dw, tau_prev);
+            let reac_old: L = ld(&old.tau_reac, i);
+            let reac = L::splat(self.rfob_alpha).mul_add(e_f.sub(known).sub(reac_old), reac_old);
+            st(reac, &mut self.tel.tau_reac, i);
+            st(reac, &mut self.new.tau_reac, i);
+        }
+    }
+}
+
+/// The function laws, a lane a function: u = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the
+/// constant part folded into u_bias.
+struct Laws<'a, const M: usize> {
+    plan: &'a Plan<M>,
+    tel: &'a mut Telemetry<M>,
+}
+
+impl<const M: usize> Pass for Laws<'_, M> {
+    #[inline(always)]
+    unsafe fn at<L: Lane>(&mut self, i: usize) {
+        let (f, t) = (&self.plan.functions, &mut *self.tel);
+        // SAFETY: as in `Observers::at`.
+        unsafe {
+            let pd = ld::<L, M>(&f.kv, i).neg_mul_add(
+                ld(&t.v_f, i),
+                ld::<L, M>(&f.kp, i).neg_mul_add(ld(&t.x_f, i), ld(&f.u_bias, i)),
+            );
+            let u = ld::<L, M>(&f.kf, i).mul_add(ld(&t.f_f, i), pd);
+            st(u, &mut t.u_f, i);
+        }
+    }
+}
+
+/// τ = K u + τ̂_dis (the DOB term scaled by the ablation switch), saturated at ±τ_max, into the command, the
+/// telemetry and the bank being written.
+struct Output<'a, const M: usize> {
+    plan: &'a Plan<M>,
+    tau: &'a [f64; M],
+    cmd: &'a mut TorqueCommand<M>,
+    tel: &'a mut Telemetry<M>,
+    new: &'a mut ObserverBank<M>,
+    saturated: bool,
+    non_finite: bool,
+}
+
+impl<const M: usize> Pass for Output<'_, M> {
+    #[inline(always)]
+    unsafe fn at<L: Lane>(&mut self, i: usize) {
+        let p = self.plan;
+        // SAFETY: as in `Observers::at`.
+        unsafe {
+            let t =
+                L::splat(p.observer.dob_gain).mul_add(ld(&self.tel.tau_dis, i), ld(self.tau, i));
+            let limit: L = ld(&p.motors.tau_max, i);
+            // The limit first: a NaN t passes through both (x86 min/max), so the test below still sees it.
+            let out = limit.neg().max(limit.min(t));
+            self.non_finite |= t.any_non_finite();
+            self.saturated |= out.any_ne(t);
+            // Written where it is needed, not copied there after the test: a safe output overwrites both.
+            st(out, &mut self.cmd.tau, i);
+            st(out, &mut self.tel.tau, i);
+            st(out, &mut self.new.tau_prev, i);
+        }
+    }
 }
 
 fn safe_output<const M: usize>(
