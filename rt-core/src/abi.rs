@@ -8,13 +8,18 @@
 //!
 //! There is no padding anywhere: every struct is built of 8-byte fields, or of `[u32; M]` arrays with `M = 6N`
 //! even. The checksum hashes each field's bytes explicitly, so it never reads padding either.
+//!
+//! A [`Plan`] is 16-byte aligned and every f64 array in it starts on a 16-byte boundary (two fields exist only
+//! for that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero). With the matrices 8 bytes off,
+//! as they were, a bare 18×18 mat-vec took 1.15–1.18× as long and the whole cycle 1.05×: more of the kernel's
+//! 32-byte loads crossed a cache line.
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 6;
+pub const ABI_VERSION: u32 = 7;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -482,6 +487,8 @@ pub struct PlanHeader {
     pub linearised_tick: u64,
     /// CLOCK_MONOTONIC time when the plan was built [ns]; 0 in the in-process runner.
     pub built_ns: u64,
+    /// Zero. Makes the header 64 bytes, so that the arrays after it start 16-byte aligned.
+    pub reserved: u64,
 }
 
 /// The rank and conditioning certificate of condition (9), from the singular values of T.
@@ -535,6 +542,9 @@ pub struct FunctionTable<const M: usize> {
     /// 0 for a task function's row, l + 1 for the row of the role's limit l (a zeroed table is all tasks).
     /// Validation holds it to the header: the limit rows are exactly the bits of `active_limits`, once each.
     pub limit: [u32; M],
+    /// Zero. A fourth u32 array keeps the f64 arrays after these 16-byte aligned for every M = 6N (three leave
+    /// them 8 bytes off when N is odd).
+    pub reserved: [u32; M],
     /// Feed-forward acceleration a_ff.
     pub a_ff: [f64; M],
     /// Position gain K_p (K_s for SC) [1/s²].
@@ -580,7 +590,10 @@ pub struct MotorParams<const M: usize> {
 }
 
 /// A plan: everything the hard loop needs to run the current system role, built and certified by the supervisor.
+///
+/// 16-byte aligned, with no padding (every part is a multiple of 16 bytes), so that each of its arrays is too.
 #[repr(C)]
+#[repr(align(16))]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct Plan<const M: usize> {
     pub header: PlanHeader,
@@ -636,6 +649,8 @@ pub enum PlanError {
     FunctionCount { functions: u32, motors: u32 },
     #[error("plan gain K does not match M_n T⁺: |T M_n⁻¹ K y − y| / |y| = {residual:.3e}")]
     InconsistentGain { residual: f64 },
+    #[error("plan field {field} is reserved and must be zero")]
+    Reserved { field: &'static str },
     #[error("plan version {version} is not newer than the running plan's {running}")]
     StaleVersion { version: u64, running: u64 },
 }
@@ -696,6 +711,7 @@ impl<const M: usize> Plan<M> {
             active_limits,
             linearised_tick,
             built_ns,
+            reserved,
         } = header;
         for w in [
             *abi_version as u64,
@@ -706,6 +722,7 @@ impl<const M: usize> Plan<M> {
             *active_limits,
             *linearised_tick,
             *built_ns,
+            *reserved,
         ] {
             h.update(&w.to_le_bytes());
         }
@@ -750,6 +767,7 @@ impl<const M: usize> Plan<M> {
             law,
             priority,
             limit,
+            reserved: functions_reserved,
             a_ff,
             kp,
             kv,
@@ -762,6 +780,7 @@ impl<const M: usize> Plan<M> {
         hash_u32s(&mut h, law);
         hash_u32s(&mut h, priority);
         hash_u32s(&mut h, limit);
+        hash_u32s(&mut h, functions_reserved);
         for a in [a_ff, kp, kv, kf, x_ref, v_ref, f_ref, u_bias] {
             hash_f64s(&mut h, a);
         }
@@ -832,6 +851,16 @@ impl<const M: usize> Plan<M> {
             return Err(PlanError::Checksum {
                 stored: hd.checksum,
                 computed,
+            });
+        }
+        if hd.reserved != 0 {
+            return Err(PlanError::Reserved {
+                field: "header.reserved",
+            });
+        }
+        if self.functions.reserved.iter().any(|&r| r != 0) {
+            return Err(PlanError::Reserved {
+                field: "functions.reserved",
             });
         }
         self.check_finite()?;
@@ -1102,5 +1131,81 @@ impl<const M: usize> Plan<M> {
             den = den.max(b.abs());
         }
         num / den
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    /// Every f64 array of a plan starts 16-byte aligned, and the plan has no padding (a flipped padding bit would
+    /// pass the checksum), for odd and even N.
+    fn layout<const M: usize>() {
+        assert_eq!(align_of::<Plan<M>>(), 16);
+        let arrays = [
+            offset_of!(Plan<M>, theta0),
+            offset_of!(Plan<M>, x_f0),
+            offset_of!(Plan<M>, jacobian),
+            offset_of!(Plan<M>, gain),
+            offset_of!(Plan<M>, force_map),
+            offset_of!(Plan<M>, functions.a_ff),
+            offset_of!(Plan<M>, functions.kp),
+            offset_of!(Plan<M>, functions.kv),
+            offset_of!(Plan<M>, functions.kf),
+            offset_of!(Plan<M>, functions.u_bias),
+            offset_of!(Plan<M>, motors.inertia),
+            offset_of!(Plan<M>, motors.tau_max),
+            offset_of!(Plan<M>, motors.coulomb),
+            offset_of!(Plan<M>, motors.viscous),
+            offset_of!(Plan<M>, motors.known_bias),
+            offset_of!(Plan<M>, motors.inertia_rate),
+            offset_of!(Plan<M>, motors.rfob_inertia_rate),
+        ];
+        for (k, off) in arrays.into_iter().enumerate() {
+            assert_eq!(off % 16, 0, "M = {M}: array {k} at offset {off}");
+        }
+        let parts = size_of::<PlanHeader>()
+            + size_of::<Certificate>()
+            + size_of::<ObserverParams>()
+            + 2 * size_of::<[f64; M]>()
+            + 3 * size_of::<ColMajor<M>>()
+            + size_of::<FunctionTable<M>>()
+            + size_of::<MotorParams<M>>();
+        assert_eq!(size_of::<Plan<M>>(), parts, "M = {M}: padding in Plan");
+        assert_eq!(size_of::<FunctionTable<M>>(), 4 * 4 * M + 8 * 8 * M);
+    }
+
+    #[test]
+    fn plan_arrays_are_16_byte_aligned_without_padding() {
+        layout::<6>();
+        layout::<12>();
+        layout::<18>();
+        layout::<72>();
+        layout::<288>();
+    }
+
+    #[test]
+    fn reserved_fields_must_be_zero() {
+        let mut p = Plan::<6>::boxed_zeroed();
+        p.header.abi_version = ABI_VERSION;
+        p.header.motors = 6;
+        p.header.reserved = 1;
+        p.seal();
+        assert_eq!(
+            p.validate(),
+            Err(PlanError::Reserved {
+                field: "header.reserved"
+            })
+        );
+        p.header.reserved = 0;
+        p.functions.reserved[5] = 1;
+        p.seal();
+        assert_eq!(
+            p.validate(),
+            Err(PlanError::Reserved {
+                field: "functions.reserved"
+            })
+        );
     }
 }

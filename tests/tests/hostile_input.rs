@@ -233,12 +233,12 @@ proptest! {
 fn the_plan_has_no_padding_for_the_bit_flip_property() {
     // Sum of the field sizes, as declared in rt_core::abi: a padding byte would be a bit flip the checksum cannot
     // see (and need not: it carries nothing).
-    let header = 4 + 4 + 8 + 8 + 4 + 4 + 8 + 8 + 8;
+    let header = 4 + 4 + 8 + 8 + 4 + 4 + 8 + 8 + 8 + 8;
     let certificate = 4 + 4 + 3 * 8;
     let observer = 8 * 8;
     let vectors = 2 * M * 8;
     let matrices = 3 * M * M * 8;
-    let functions = 3 * M * 4 + 8 * M * 8;
+    let functions = 4 * M * 4 + 8 * M * 8;
     let motors = 8 * M * 8;
     assert_eq!(
         size_of::<Plan<M>>(),
