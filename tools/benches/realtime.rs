@@ -47,7 +47,7 @@ fn pong(instance: &str) {
         lock_memory: true,
         prefault_stack: 0,
     });
-    fbc_tools::jitter::pong(&inst, Duration::from_secs(120)).unwrap();
+    fbc_tools::jitter::pong(&inst, Duration::from_secs(120), &AtomicBool::new(false)).unwrap();
 }
 
 /// Ping at the control rate, with rt-jitter's ping-pong (the pong in a child process); returns one-way times

@@ -127,7 +127,7 @@ pub fn timer_loop(period_ns: u64, ticks: u64, stop: &AtomicBool) -> Vec<u64> {
 
 /// The pong side of [`ping`]: answers every state on `instance` with a command stamped when it was published,
 /// busy-polling as rt-core's spin wait does, until the ping says stop (tick `u64::MAX`) or `limit` has passed.
-pub fn pong(instance: &Instance, limit: Duration) -> Result<(), String> {
+pub fn pong(instance: &Instance, limit: Duration, stop: &AtomicBool) -> Result<(), String> {
     let node = instance.node("pong").map_err(|e| e.to_string())?;
     let sub = instance
         .motor_state::<MOTORS>(&node)
@@ -142,7 +142,7 @@ pub fn pong(instance: &Instance, limit: Duration) -> Result<(), String> {
         .create()
         .map_err(|e| format!("{e:?}"))?;
     let t0 = Instant::now();
-    while t0.elapsed() < limit {
+    while t0.elapsed() < limit && !stop.load(Ordering::Relaxed) {
         if let Ok(Some(s)) = sub.receive() {
             if s.tick == u64::MAX {
                 return Ok(());

@@ -15,7 +15,7 @@ use rt_core::platform::{self, RealtimeRequest};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 #[command(
@@ -274,6 +274,14 @@ fn baseline(
     })
     .join()
     .map_err(|_| "the ping thread failed".to_string())?;
+    // The ping's last state tells the pong to stop, and it then drops its node itself. Killed while it did, it left
+    // its node's monitor files in /tmp/iceoryx2/nodes in about one run of six, which the dead-node removal below
+    // did not clear. A pong that has not exited after two seconds (the ping failed before its last state) is
+    // killed.
+    let waited = Instant::now();
+    while waited.elapsed() < Duration::from_secs(2) && matches!(child.try_wait(), Ok(None)) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let _ = child.kill();
     let out = child.wait_with_output().ok();
     let pong_grant = out
@@ -937,7 +945,7 @@ fn run(cli: Cli) -> Result<(), String> {
             });
             eprintln!("{}", g.describe());
             let inst = Instance::new(&instance).map_err(|e| e.to_string())?;
-            jitter::pong(&inst, Duration::from_secs(86_400))
+            jitter::pong(&inst, Duration::from_secs(86_400), stop)
         }
         Command::Baseline {
             rate,
