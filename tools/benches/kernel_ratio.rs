@@ -61,7 +61,127 @@ fn measure<const M: usize>() {
     );
 }
 
+/// What the core can issue per clock, so that the ratio can be read against the machine it was measured on: the
+/// clock from a chain of dependent `imul`s (3 cycles each), then 12 independent 256-bit FMAs, loads (32-byte
+/// aligned, and 16 bytes off, where every second one crosses a cache line) and stores per loop iteration.
+#[cfg(target_arch = "x86_64")]
+mod machine {
+    use std::arch::asm;
+    use std::time::Instant;
+
+    fn clock_ghz() -> f64 {
+        let n = 20_000_000u64;
+        let t = Instant::now();
+        // SAFETY: register-only arithmetic.
+        unsafe {
+            asm!("mov {x}, 3", "2:", "imul {x}, {x}", "imul {x}, {x}", "imul {x}, {x}", "imul {x}, {x}",
+                 "dec {n}", "jnz 2b", x = out(reg) _, n = inout(reg) n => _, options(nostack));
+        }
+        (4 * 3 * n) as f64 / t.elapsed().as_nanos() as f64
+    }
+
+    macro_rules! twelve {
+        ($name:ident, $($ins:literal),*) => {
+            fn $name(n: u64, p: *mut f64) {
+                // SAFETY: p points to 512 bytes (the caller's buffer) and every access is below p + 400.
+                unsafe {
+                    asm!("2:", $($ins,)* "dec {n}", "jnz 2b", n = inout(reg) n => _, p = in(reg) p,
+                         out("ymm0") _, out("ymm1") _, out("ymm2") _, out("ymm3") _, out("ymm4") _,
+                         out("ymm5") _, out("ymm6") _, out("ymm7") _, out("ymm8") _, out("ymm9") _,
+                         out("ymm10") _, out("ymm11") _, out("ymm14") _, options(nostack));
+                }
+            }
+        };
+    }
+    twelve!(
+        fmas,
+        "# {p} unused",
+        "vfmadd231pd ymm0,ymm14,ymm14",
+        "vfmadd231pd ymm1,ymm14,ymm14",
+        "vfmadd231pd ymm2,ymm14,ymm14",
+        "vfmadd231pd ymm3,ymm14,ymm14",
+        "vfmadd231pd ymm4,ymm14,ymm14",
+        "vfmadd231pd ymm5,ymm14,ymm14",
+        "vfmadd231pd ymm6,ymm14,ymm14",
+        "vfmadd231pd ymm7,ymm14,ymm14",
+        "vfmadd231pd ymm8,ymm14,ymm14",
+        "vfmadd231pd ymm9,ymm14,ymm14",
+        "vfmadd231pd ymm10,ymm14,ymm14",
+        "vfmadd231pd ymm11,ymm14,ymm14"
+    );
+    twelve!(
+        loads,
+        "vmovupd ymm0,[{p}]",
+        "vmovupd ymm1,[{p}+32]",
+        "vmovupd ymm2,[{p}+64]",
+        "vmovupd ymm3,[{p}+96]",
+        "vmovupd ymm4,[{p}+128]",
+        "vmovupd ymm5,[{p}+160]",
+        "vmovupd ymm6,[{p}+192]",
+        "vmovupd ymm7,[{p}+224]",
+        "vmovupd ymm8,[{p}+256]",
+        "vmovupd ymm9,[{p}+288]",
+        "vmovupd ymm10,[{p}+320]",
+        "vmovupd ymm11,[{p}+352]"
+    );
+    twelve!(
+        loads_off,
+        "vmovupd ymm0,[{p}+16]",
+        "vmovupd ymm1,[{p}+48]",
+        "vmovupd ymm2,[{p}+80]",
+        "vmovupd ymm3,[{p}+112]",
+        "vmovupd ymm4,[{p}+144]",
+        "vmovupd ymm5,[{p}+176]",
+        "vmovupd ymm6,[{p}+208]",
+        "vmovupd ymm7,[{p}+240]",
+        "vmovupd ymm8,[{p}+272]",
+        "vmovupd ymm9,[{p}+304]",
+        "vmovupd ymm10,[{p}+336]",
+        "vmovupd ymm11,[{p}+368]"
+    );
+    twelve!(
+        stores,
+        "vmovupd [{p}],ymm0",
+        "vmovupd [{p}+32],ymm1",
+        "vmovupd [{p}+64],ymm2",
+        "vmovupd [{p}+96],ymm3",
+        "vmovupd [{p}+128],ymm4",
+        "vmovupd [{p}+160],ymm5",
+        "vmovupd [{p}+192],ymm6",
+        "vmovupd [{p}+224],ymm7",
+        "vmovupd [{p}+256],ymm8",
+        "vmovupd [{p}+288],ymm9",
+        "vmovupd [{p}+320],ymm10",
+        "vmovupd [{p}+352],ymm11"
+    );
+
+    #[repr(align(64))]
+    struct Buf([f64; 64]);
+
+    pub fn report() {
+        let mut buf = Box::new(Buf([1.0; 64]));
+        let p = buf.0.as_mut_ptr();
+        let n = 5_000_000u64;
+        let per_clock = |f: fn(u64, *mut f64), ghz: f64| {
+            let t = Instant::now();
+            f(n, p);
+            12.0 * n as f64 / (t.elapsed().as_nanos() as f64 * ghz)
+        };
+        let ghz = clock_ghz();
+        println!(
+            "machine: {ghz:.2} GHz; per clock: {:.2} FMAs, {:.2} loads, {:.2} loads when every second one crosses a \
+             cache line, {:.2} stores (256-bit)",
+            per_clock(fmas, ghz),
+            per_clock(loads, ghz),
+            per_clock(loads_off, ghz),
+            per_clock(stores, ghz)
+        );
+    }
+}
+
 fn main() {
+    #[cfg(target_arch = "x86_64")]
+    machine::report();
     measure::<18>();
     measure::<72>();
     measure::<288>();
