@@ -104,114 +104,68 @@ mod x86 {
 
     // SAFETY (every intrinsic below): the build enables AVX2 and FMA (the cfg of this module); the loads and
     // stores touch exactly the lanes their callers vouch for.
-
-    impl Lane for __m256d {
-        #[inline(always)]
-        unsafe fn load(p: *const f64) -> Self {
-            unsafe { _mm256_loadu_pd(p) }
-        }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f64) {
-            unsafe { _mm256_storeu_pd(p, self) }
-        }
-        #[inline(always)]
-        fn splat(x: f64) -> Self {
-            unsafe { _mm256_set1_pd(x) }
-        }
-        #[inline(always)]
-        fn sub(self, b: Self) -> Self {
-            unsafe { _mm256_sub_pd(self, b) }
-        }
-        #[inline(always)]
-        fn mul(self, b: Self) -> Self {
-            unsafe { _mm256_mul_pd(self, b) }
-        }
-        #[inline(always)]
-        fn mul_add(self, b: Self, c: Self) -> Self {
-            unsafe { _mm256_fmadd_pd(self, b, c) }
-        }
-        #[inline(always)]
-        fn neg_mul_add(self, b: Self, c: Self) -> Self {
-            unsafe { _mm256_fnmadd_pd(self, b, c) }
-        }
-        #[inline(always)]
-        fn min(self, b: Self) -> Self {
-            unsafe { _mm256_min_pd(self, b) }
-        }
-        #[inline(always)]
-        fn max(self, b: Self) -> Self {
-            unsafe { _mm256_max_pd(self, b) }
-        }
-        #[inline(always)]
-        fn neg(self) -> Self {
-            unsafe { _mm256_xor_pd(self, _mm256_set1_pd(-0.0)) }
-        }
-        #[inline(always)]
-        fn any_non_finite(self) -> bool {
-            unsafe {
-                let z = _mm256_sub_pd(self, self);
-                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_UQ>(z, _mm256_setzero_pd())) != 0
+    macro_rules! lane {
+        ($t:ty: $load:ident, $store:ident, $set1:ident, $setzero:ident, $sub:ident, $mul:ident, $fmadd:ident,
+         $fnmadd:ident, $min:ident, $max:ident, $xor:ident, $cmp:ident, $movemask:ident) => {
+            impl Lane for $t {
+                #[inline(always)]
+                unsafe fn load(p: *const f64) -> Self {
+                    unsafe { $load(p) }
+                }
+                #[inline(always)]
+                unsafe fn store(self, p: *mut f64) {
+                    unsafe { $store(p, self) }
+                }
+                #[inline(always)]
+                fn splat(x: f64) -> Self {
+                    unsafe { $set1(x) }
+                }
+                #[inline(always)]
+                fn sub(self, b: Self) -> Self {
+                    unsafe { $sub(self, b) }
+                }
+                #[inline(always)]
+                fn mul(self, b: Self) -> Self {
+                    unsafe { $mul(self, b) }
+                }
+                #[inline(always)]
+                fn mul_add(self, b: Self, c: Self) -> Self {
+                    unsafe { $fmadd(self, b, c) }
+                }
+                #[inline(always)]
+                fn neg_mul_add(self, b: Self, c: Self) -> Self {
+                    unsafe { $fnmadd(self, b, c) }
+                }
+                #[inline(always)]
+                fn min(self, b: Self) -> Self {
+                    unsafe { $min(self, b) }
+                }
+                #[inline(always)]
+                fn max(self, b: Self) -> Self {
+                    unsafe { $max(self, b) }
+                }
+                #[inline(always)]
+                fn neg(self) -> Self {
+                    unsafe { $xor(self, $set1(-0.0)) }
+                }
+                #[inline(always)]
+                fn any_non_finite(self) -> bool {
+                    // x − x is 0 for every finite x and NaN for ±∞ and NaN.
+                    unsafe { $movemask($cmp::<_CMP_NEQ_UQ>($sub(self, self), $setzero())) != 0 }
+                }
+                #[inline(always)]
+                fn any_ne(self, b: Self) -> bool {
+                    unsafe { $movemask($cmp::<_CMP_NEQ_UQ>(self, b)) != 0 }
+                }
             }
-        }
-        #[inline(always)]
-        fn any_ne(self, b: Self) -> bool {
-            unsafe { _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_UQ>(self, b)) != 0 }
-        }
+        };
     }
 
-    impl Lane for __m128d {
-        #[inline(always)]
-        unsafe fn load(p: *const f64) -> Self {
-            unsafe { _mm_loadu_pd(p) }
-        }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f64) {
-            unsafe { _mm_storeu_pd(p, self) }
-        }
-        #[inline(always)]
-        fn splat(x: f64) -> Self {
-            unsafe { _mm_set1_pd(x) }
-        }
-        #[inline(always)]
-        fn sub(self, b: Self) -> Self {
-            unsafe { _mm_sub_pd(self, b) }
-        }
-        #[inline(always)]
-        fn mul(self, b: Self) -> Self {
-            unsafe { _mm_mul_pd(self, b) }
-        }
-        #[inline(always)]
-        fn mul_add(self, b: Self, c: Self) -> Self {
-            unsafe { _mm_fmadd_pd(self, b, c) }
-        }
-        #[inline(always)]
-        fn neg_mul_add(self, b: Self, c: Self) -> Self {
-            unsafe { _mm_fnmadd_pd(self, b, c) }
-        }
-        #[inline(always)]
-        fn min(self, b: Self) -> Self {
-            unsafe { _mm_min_pd(self, b) }
-        }
-        #[inline(always)]
-        fn max(self, b: Self) -> Self {
-            unsafe { _mm_max_pd(self, b) }
-        }
-        #[inline(always)]
-        fn neg(self) -> Self {
-            unsafe { _mm_xor_pd(self, _mm_set1_pd(-0.0)) }
-        }
-        #[inline(always)]
-        fn any_non_finite(self) -> bool {
-            unsafe {
-                let z = _mm_sub_pd(self, self);
-                _mm_movemask_pd(_mm_cmpneq_pd(z, _mm_setzero_pd())) != 0
-            }
-        }
-        #[inline(always)]
-        fn any_ne(self, b: Self) -> bool {
-            unsafe { _mm_movemask_pd(_mm_cmpneq_pd(self, b)) != 0 }
-        }
-    }
+    lane!(__m256d: _mm256_loadu_pd, _mm256_storeu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_sub_pd,
+        _mm256_mul_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_min_pd, _mm256_max_pd, _mm256_xor_pd,
+        _mm256_cmp_pd, _mm256_movemask_pd);
+    lane!(__m128d: _mm_loadu_pd, _mm_storeu_pd, _mm_set1_pd, _mm_setzero_pd, _mm_sub_pd, _mm_mul_pd,
+        _mm_fmadd_pd, _mm_fnmadd_pd, _mm_min_pd, _mm_max_pd, _mm_xor_pd, _mm_cmp_pd, _mm_movemask_pd);
 }
 
 /// A pass over arrays of length M, run at each offset by [`run`].
