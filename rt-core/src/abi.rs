@@ -11,8 +11,8 @@
 //!
 //! A [`Plan`] is 16-byte aligned and every f64 array in it starts on a 16-byte boundary (two fields exist only
 //! for that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero). With the matrices 8 bytes off,
-//! as they were, a bare 18×18 mat-vec took 1.15–1.18× as long and the whole cycle 1.05×: more of the kernel's
-//! 32-byte loads crossed a cache line.
+//! as they were, a bare 18×18 mat-vec took 1.18× as long and the whole cycle 1.05× (one interleaved run, the same plan
+//! placed 8 bytes over): more of the kernel's 32-byte loads crossed a cache line.
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;

@@ -126,7 +126,8 @@ pub fn timer_loop(period_ns: u64, ticks: u64, stop: &AtomicBool) -> Vec<u64> {
 }
 
 /// The pong side of [`ping`]: answers every state on `instance` with a command stamped when it was published,
-/// busy-polling as rt-core's spin wait does, until the ping says stop (tick `u64::MAX`) or `limit` has passed.
+/// busy-polling as rt-core's spin wait does, until the ping says stop (tick `u64::MAX`), `stop` is set (SIGTERM,
+/// SIGINT) or `limit` has passed. Returning drops its node, so nothing of it is left in shared memory.
 pub fn pong(instance: &Instance, limit: Duration, stop: &AtomicBool) -> Result<(), String> {
     let node = instance.node("pong").map_err(|e| e.to_string())?;
     let sub = instance
