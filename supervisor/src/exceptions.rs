@@ -10,9 +10,22 @@
 //! caps the condition number of T′; the `paper` rule is kept, exactly as stated, so that a regression test can show
 //! the difference. Whatever the rule picks, a substitution that would leave T′ singular or too ill-conditioned is
 //! refused and never published.
+//!
+//! "Too ill-conditioned" is measured against the plan in force as well as the cap κ_max: a substitution (and a
+//! release, which is one back) is admitted when cond(T′) ≤ max(κ_max, cond(T)). A refusal leaves T in force, so
+//! refusing a T′ that is no worse than T keeps the conditioning where it is and only loses the limit. With the
+//! hand empty the grasp pulls the arms toward the stretched pose and cond(T) in force climbs past the cap (3e4 to
+//! 9e7 at the refusals of a 60-s soak); the absolute cap alone refused 50 substitutions there, 43 of them with a
+//! T′ no worse than T, most of them the speed limit displacing its own VC (SPEC §5 case (d)).
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
+
+/// "No worse than T in force", to within 1 %. A speed limit displacing its own VC leaves the conditioning as it
+/// was: equal to rounding at the nominal pose, equal to four digits at poses of a soak (4.913e4 against 4.913e4),
+/// where a millionth of slack still refused it. Successive substitutions compound the slack by at most 1.01 per
+/// limit in force.
+const NO_WORSE: f64 = 1.01;
 
 /// How the displaced function is chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
@@ -39,7 +52,8 @@ pub struct Policy {
     pub rule: Rule,
     /// ε of the coefficient test.
     pub tolerance: f64,
-    /// κ_max: the largest condition number a substituted T′ may have.
+    /// κ_max: the largest condition number a substituted T′ may have, unless the plan in force is worse already;
+    /// then T′ may be as bad as T, no worse (the module's doc says why).
     pub condition_max: f64,
 }
 
@@ -83,19 +97,25 @@ pub enum Refusal {
         coefficient: f64,
         threshold: f64,
     },
-    #[error("row {row} would give cond(T') ≤ {condition:.3e}, above the cap {cap:.3e}")]
+    #[error(
+        "row {row} would give cond(T') ≤ {condition:.3e}, above both the cap {cap:.3e} and cond(T) = {in_force:.3e} in force"
+    )]
     IllConditioned {
         row: usize,
         condition: f64,
         cap: f64,
+        in_force: f64,
     },
     #[error(
-        "no task function can be displaced with T' nonsingular and cond(T') ≤ {cap:.3e} (closest: row {row}, c = {coefficient:.3e})"
+        "no task function can be displaced with T' nonsingular and cond(T') ≤ max(cap {cap:.3e}, cond(T) = {in_force:.3e} in force) (closest: row {row}, c = {coefficient:.3e}, cond(T') {condition:.3e})"
     )]
     NoSafeRow {
         row: usize,
         coefficient: f64,
+        /// cond(T′) of `row` if it passed the coefficient test, else NaN.
+        condition: f64,
         cap: f64,
+        in_force: f64,
     },
 }
 
@@ -147,6 +167,40 @@ fn norm(v: impl Iterator<Item = f64>) -> f64 {
     v.map(|x| x * x).sum::<f64>().sqrt()
 }
 
+/// cond(T′) for T′ = T with row `j` replaced by `row`, given T′⁻¹: the bound ‖T′‖_F ‖T′⁻¹‖_F (≥ κ₂) where that is
+/// within `cap`, else κ₂ = σ_max/σ_min from an SVD of T′. The F-norm bound can exceed κ₂ by up to a factor M, so
+/// it settles only the clear cases; the SVD runs only in the borderline ones.
+pub fn condition_after(
+    t: &DMatrix<f64>,
+    j: usize,
+    row: &[f64],
+    inverse_after: &DMatrix<f64>,
+    cap: f64,
+) -> f64 {
+    let t_norm_sq: f64 = t.iter().map(|x| x * x).sum();
+    let row_sq: f64 = t.row(j).iter().map(|x| x * x).sum();
+    let new_sq: f64 = row.iter().map(|x| x * x).sum();
+    let bound = (t_norm_sq - row_sq + new_sq).max(0.0).sqrt() * norm(inverse_after.iter().copied());
+    if at_least(cap, bound) {
+        return bound;
+    }
+    let mut t2 = t.clone();
+    t2.row_mut(j).copy_from_slice(row);
+    condition(&t2)
+}
+
+/// κ₂(T) = σ_max/σ_min, by an SVD.
+pub fn condition(t: &DMatrix<f64>) -> f64 {
+    let d = crate::linalg::svd(t);
+    d.sigma_max() / d.sigma_min()
+}
+
+/// Whether a change of T in force to a T′ of condition `after` is admitted: cond(T′) ≤ κ_max, or no worse than T
+/// (to within [`NO_WORSE`]), with cond(T) asked of `in_force` only when the cap is exceeded. Fails closed on NaN.
+pub fn admits(policy: &Policy, after: f64, in_force: impl FnOnce() -> f64) -> bool {
+    at_least(policy.condition_max, after) || at_least(in_force() * NO_WORSE, after)
+}
+
 /// Chooses the row t_PL displaces and returns T′⁻¹.
 ///
 /// `t` holds the rows of the current T (motor space), `inverse` its inverse, `candidates` the task rows that may
@@ -164,29 +218,20 @@ pub fn substitute(
     }
     let c = coefficients(inverse, t_pl);
     let t_pl_norm = norm(t_pl.iter().copied());
-    let t_norm_sq: f64 = t.iter().map(|x| x * x).sum();
     let dot = |j: usize| -> f64 { t.row(j).iter().zip(t_pl).map(|(a, b)| a * b).sum() };
     let threshold =
         |j: usize| policy.tolerance * t_pl_norm * norm(inverse.column(j).iter().copied());
+    // cond(T) in force, by an SVD: wanted only when some T′ is above the cap, so computed at most once, then.
+    let mut in_force: Option<f64> = None;
+    let mut cond_in_force = || -> f64 { *in_force.get_or_insert_with(|| condition(t)) };
+
     let evaluate = |j: usize| -> (Choice, DMatrix<f64>) {
         let inv = sherman_morrison(inverse, j, &c);
-        let row_sq: f64 = t.row(j).iter().map(|x| x * x).sum();
-        let t_f = (t_norm_sq - row_sq + t_pl_norm * t_pl_norm).max(0.0).sqrt();
-        let inv_f = norm(inv.iter().copied());
-        let mut condition = t_f * inv_f;
-        if !at_least(policy.condition_max, condition) {
-            // The F-norm bound can exceed κ₂ by up to a factor M; before refusing, take the exact κ₂ (an SVD, only
-            // in this borderline case).
-            let mut t2 = t.clone();
-            t2.row_mut(j).copy_from_slice(t_pl);
-            let d = crate::linalg::svd(&t2);
-            condition = d.sigma_max() / d.sigma_min();
-        }
         let choice = Choice {
             row: j,
             coefficient: c[j],
             dot: dot(j),
-            condition_bound: condition,
+            condition_bound: condition_after(t, j, t_pl, &inv, policy.condition_max),
         };
         (choice, inv)
     };
@@ -211,17 +256,20 @@ pub fn substitute(
                 });
             }
             let (choice, inv) = evaluate(j);
-            if !at_least(policy.condition_max, choice.condition_bound) {
+            if !admits(policy, choice.condition_bound, &mut cond_in_force) {
                 return Err(Refusal::IllConditioned {
                     row: j,
                     condition: choice.condition_bound,
                     cap: policy.condition_max,
+                    in_force: cond_in_force(),
                 });
             }
             Ok((choice, inv))
         }
         Rule::RankSafe => {
             let mut closest: Option<(usize, f64)> = None;
+            // The admissible rows above the cap, lowest priority first, in case T in force is worse still.
+            let mut above_cap: Vec<(Choice, DMatrix<f64>)> = Vec::new();
             for &j in candidates {
                 let ratio = c[j].abs() / threshold(j);
                 if closest.is_none_or(|(_, r)| ratio > r) {
@@ -234,12 +282,28 @@ pub fn substitute(
                 if at_least(policy.condition_max, choice.condition_bound) {
                     return Ok((choice, inv));
                 }
+                above_cap.push((choice, inv));
+            }
+            if !above_cap.is_empty() {
+                let in_force = cond_in_force();
+                if let Some(k) = above_cap
+                    .iter()
+                    .position(|(choice, _)| admits(policy, choice.condition_bound, || in_force))
+                {
+                    return Ok(above_cap.swap_remove(k));
+                }
             }
             let (row, _) = closest.unwrap_or((candidates[0], 0.0));
+            let condition = above_cap
+                .iter()
+                .find(|(choice, _)| choice.row == row)
+                .map_or(f64::NAN, |(choice, _)| choice.condition_bound);
             Err(Refusal::NoSafeRow {
                 row,
                 coefficient: c[row],
+                condition,
                 cap: policy.condition_max,
+                in_force: cond_in_force(),
             })
         }
     }

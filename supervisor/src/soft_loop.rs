@@ -7,7 +7,10 @@
 //! request) re-syncs it, and first checks the update against a fresh pseudo-inverse at the same pose, recording the
 //! error and the exact rank and condition in the event.
 
-use crate::exceptions::{EventKind, ExceptionEvent, Refusal, coefficients, substitute};
+use crate::exceptions::{
+    EventKind, ExceptionEvent, Refusal, admits, coefficients, condition, condition_after,
+    substitute,
+};
 use crate::linalg::svd;
 use crate::plan::{
     BuildProducts, PlanBuildError, PlanBuilder, PlanRequest, References, Substitution,
@@ -65,7 +68,8 @@ pub struct SoftLoopStats {
     pub rank_min: u32,
     pub condition_min: f64,
     pub condition_max: f64,
-    /// Limit functions substituted in, substitutions refused, displaced functions released.
+    /// Limit functions substituted in, crossings refused (once per crossing, however often it is tried again),
+    /// displaced functions released.
     pub substitutions: u64,
     pub refusals: u64,
     pub releases: u64,
@@ -92,7 +96,8 @@ pub struct SoftLoop<const M: usize> {
     substitutions: Vec<Substitution>,
     /// The last full build's task rows and the inverse of the plan in force.
     products: Option<BuildProducts>,
-    /// Per limit: crossed, but refused; recorded once until the variable is back inside.
+    /// Per limit: crossed, but refused. The refusal is recorded once until the variable is back inside; the
+    /// substitution is tried again every period meanwhile, since the pose, and with it T, changes.
     refused: Vec<bool>,
     events: Vec<ExceptionEvent>,
     /// Events whose Sherman–Morrison update the next refresh checks against a fresh SVD.
@@ -526,7 +531,6 @@ impl<const M: usize> SoftLoop<M> {
             .any(|s| role.limits[s.limit].inside_for_release(value(s.limit), s.side));
         let may_engage = (0..limits).any(|l| {
             !self.substitutions.iter().any(|s| s.limit == l)
-                && !self.refused[l]
                 && role.limits[l].crossed(value(l)).is_some()
         });
         if !(may_release || may_engage) {
@@ -555,9 +559,8 @@ impl<const M: usize> SoftLoop<M> {
                 self.refused[l] = false;
                 continue;
             };
-            if self.refused[l] {
-                continue;
-            }
+            // A limit refused once is tried again while it stays crossed: the pose, and with it T, moves on. Refused
+            // for good, a limit went unenforced for the rest of its crossing, however far past the bound it went.
             changed |= self.engage(&mut work, state, t, l, side);
         }
         if changed {
@@ -651,6 +654,15 @@ impl<const M: usize> SoftLoop<M> {
         // terms that cancel only to rounding; below that the original set does not drive it either way.
         let rounding = 1e-9 * terms.iter().map(|x| x.abs()).sum::<f64>();
         if sub.side * accel > rounding {
+            return false;
+        }
+        // A release is a substitution back, and obeys the same conditioning rule: the limit stays in force until
+        // the task row can return. Without it, in Steps 1 → 4 twice with the hand empty (in-process), every
+        // substitution or release above cond 1e5 was a release (up to 2.8e6), and the elbows of B and C ran
+        // through their stretched singularity, to q3 = +0.16 and +0.18 rad.
+        let tm = DMatrix::from_fn(M, M, |r, c| work.jacobian.get(r, c));
+        let cond_after = condition_after(&tm, j, &task_row, &inverse, role.policy.condition_max);
+        if !admits(&role.policy, cond_after, || condition(&tm)) {
             return false;
         }
         // restore row j: the task function's mode, position, force row and law
@@ -761,6 +773,9 @@ impl<const M: usize> SoftLoop<M> {
                     | Refusal::NoSafeRow { row, .. } => Some(row),
                     _ => None,
                 };
+                if self.refused[l] {
+                    return false; // reported at the first attempt of this crossing
+                }
                 event.kind = EventKind::Refused;
                 event.displaced = row.map(|j| step.functions[j].name.clone());
                 event.reason = Some(refusal.to_string());

@@ -310,3 +310,76 @@ fn limits_on_missing_coordinates_or_with_bad_values_are_refused_at_load() {
     assert_eq!(role.limits.len(), 5);
     assert_eq!(role.policy.rule, Rule::RankSafe);
 }
+
+/// The cap is relative to the plan in force as well: once cond(T) is past κ_max (the stretched pose of an empty
+/// grasp), a substitution that leaves T′ no worse than T is made, and one that makes it worse is still refused.
+/// At the nominal pose cond(T) = 1.72e3; a cap of 1e3 plays the part of a plan in force that is past it.
+#[test]
+fn a_plan_in_force_past_the_cap_admits_a_substitution_no_worse_than_itself() {
+    let capped = Policy {
+        condition_max: 1e3,
+        ..policy(Rule::RankSafe)
+    };
+    let cond_t = {
+        let d = svd(&case(1, &nominal(), "speed-A5").t);
+        d.sigma_max() / d.sigma_min()
+    };
+    assert!(cond_t > 1.5e3 && cond_t < 2e3, "cond(T) = {cond_t}");
+
+    // Speed limit on A5: its own VC s3 gives cond(T′) = cond(T) (the sum and difference blocks stay apart), every
+    // other admissible row a larger one. The absolute cap alone would refuse all of them.
+    let c = case(1, &nominal(), "speed-A5");
+    let s3 = row_of(&c.role, 1, "s3");
+    let (choice, _) = substitute(&capped, &c.t, &c.inverse, &c.t_pl, &c.candidates).unwrap();
+    assert_eq!(choice.row, s3);
+    let (rank, cond) = substituted(&c, s3);
+    assert_eq!(rank, 18);
+    assert!(
+        (cond / cond_t - 1.0).abs() < 1e-9,
+        "cond(T') {cond} against {cond_t}"
+    );
+
+    // The elbow limit of arm A: its admissible rows are d3, d2 (cond(T′) 2.78e3, 1.6× T: passed over) and d1
+    // (1.720e3, 0.1 % over T: within the 1 % the rule allows), lowest priority first.
+    let c = case(1, &nominal(), "elbow-A");
+    let (d1, d2, d3) = (
+        row_of(&c.role, 1, "d1"),
+        row_of(&c.role, 1, "d2"),
+        row_of(&c.role, 1, "d3"),
+    );
+    let (choice, _) = substitute(&capped, &c.t, &c.inverse, &c.t_pl, &c.candidates).unwrap();
+    assert_eq!(choice.row, d1);
+    assert!(choice.condition_bound > cond_t && choice.condition_bound < 1.01 * cond_t);
+    // Without d1 among the candidates, both left make T′ worse than T: refused, and the refusal names both
+    // figures.
+    match substitute(&capped, &c.t, &c.inverse, &c.t_pl, &[d3, d2]) {
+        Err(Refusal::NoSafeRow {
+            condition,
+            cap,
+            in_force,
+            ..
+        }) => {
+            assert_eq!(cap, 1e3);
+            assert!(
+                (in_force / cond_t - 1.0).abs() < 1e-9,
+                "in force {in_force}"
+            );
+            assert!(
+                condition > 1.5 * in_force,
+                "closest row's cond(T') {condition}"
+            );
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    // With the role's own cap the same limit goes through, as in case (a).
+    assert!(
+        substitute(
+            &policy(Rule::RankSafe),
+            &c.t,
+            &c.inverse,
+            &c.t_pl,
+            &c.candidates
+        )
+        .is_ok()
+    );
+}

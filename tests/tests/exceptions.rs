@@ -429,3 +429,127 @@ fn a_refresh_that_fails_validation_leaves_the_plan_in_force() {
     assert!(s.plan().header.version > before.header.version);
     s.plan().validate().unwrap();
 }
+
+/// A crossing that was refused is tried again every period while the variable stays past its bound, and engages
+/// once the pose allows it; the refusal is recorded once. Refused for good, an elbow limit refused once let a
+/// pushed arm's elbow run through its stretched singularity (q3 from −0.6 to +0.23 rad, cond(T) 7e7, in Steps
+/// 1 → 4 with the hand empty). The paper's rule shows it in a few lines: at the symmetric pose its pick z1 is
+/// singular (refused); with arm A yawed by 0.05 rad (SPEC §5 case (b)'s asymmetry) the same pick is not.
+#[test]
+fn a_refused_crossing_is_tried_again_and_engages_once_the_pose_allows() {
+    let start = state_with_elbow(-0.902_053_623_592_524_7);
+    let mut s = SoftLoop::<M>::start(
+        PlanBuilder::new(role_with_rule("paper"), 1e-4).unwrap(),
+        1,
+        &start,
+        0.0,
+    )
+    .unwrap();
+    let crossed = state_with_elbow(-0.59);
+    s.refresh(&crossed, &[0.0; M], 0.01).unwrap();
+    assert_eq!(s.events().last().unwrap().kind, EventKind::Refused);
+    let mut lowered = crossed;
+    let half = Role::paper().robot.gear_ratio * -0.05;
+    lowered.theta[2] += half;
+    lowered.theta[3] -= half;
+    lowered.tick += 10;
+    // Limits are handled on the plan in force, linearised at the last period's pose, so the first period at the
+    // new pose tries again on the old T (still refused, not recorded again) and rebuilds there; the next engages.
+    assert_eq!(
+        s.refresh(&lowered, &[0.0; M], 0.011).unwrap(),
+        RefreshOutcome::Rebuilt
+    );
+    assert_eq!(s.events().len(), 1);
+    lowered.tick += 10;
+    let outcome = s.refresh(&lowered, &[0.0; M], 0.012).unwrap();
+    let e = s.events().last().unwrap().clone();
+    assert_eq!(
+        (e.kind, e.limit.as_str()),
+        (EventKind::Substituted, "elbow-A"),
+        "{e:?}"
+    );
+    assert_eq!(outcome, RefreshOutcome::Exception);
+    assert_eq!(s.stats().refusals, 1);
+    assert_eq!(s.stats().substitutions, 1);
+    assert_eq!(s.plan().header.active_limits, 1 << 0);
+    s.plan().validate().unwrap();
+}
+
+/// The soak's task in-process: Steps 1 → 4 twice with the hand empty, a sideways push on A in each Step 2. The
+/// grasp then closes on nothing and drives every elbow toward its stretched singularity (q3 = 0), which the elbow
+/// limits must keep it from. Before a release had to leave T no worse conditioned than the cap or the plan in
+/// force, releases at poses where the task functions were near-singular (cond(T) up to 2.8e6 after one) let
+/// the elbows of B and C run through q3 = 0 to +0.16 and +0.18 rad. With the rule the highest was −0.23 rad (B).
+#[test]
+fn with_the_hand_empty_the_elbow_limits_keep_every_arm_off_its_stretched_singularity() {
+    let scenario = Scenario::from_toml(
+        r#"
+duration = 16.0
+initial_step = 1
+sum_speed = 200.0
+settle = 0.5
+[[step]]
+t = 2.0
+step = 2
+[[push]]
+arm = "A"
+start = 2.0
+duration = 1.0
+peak = 1.0
+direction = [0.0, 1.0, 0.0]
+[[step]]
+t = 4.0
+step = 3
+[[step]]
+t = 6.0
+step = 4
+[[step]]
+t = 8.0
+step = 1
+[[step]]
+t = 10.0
+step = 2
+[[push]]
+arm = "A"
+start = 10.0
+duration = 1.0
+peak = 1.0
+direction = [0.0, 1.0, 0.0]
+[[step]]
+t = 12.0
+step = 3
+[[step]]
+t = 14.0
+step = 4
+"#,
+        "empty-hand loop",
+    )
+    .unwrap();
+    let out = run::<M>(
+        Role::paper(),
+        PlantParams::paper(),
+        &scenario,
+        &RunSettings::default(),
+        scenario.duration,
+        |_| {},
+    )
+    .unwrap();
+    for arm in ["A", "B", "C"] {
+        let name = format!("elbow-{arm}");
+        let l = limit_index(&name);
+        let engaged = events(&out, &name)
+            .iter()
+            .filter(|e| e.kind == EventKind::Substituted)
+            .count();
+        assert!(
+            engaged > 0,
+            "{name} never engaged: the run does not test it"
+        );
+        let highest = out
+            .records
+            .iter()
+            .map(|r| r.limits[l])
+            .fold(f64::MIN, f64::max);
+        assert!(highest < -0.1, "{name}: q3 reached {highest:.3} rad");
+    }
+}
