@@ -92,8 +92,12 @@ pub fn mat_vec_pair<const M: usize>(
     }
 }
 
-/// Rows in blocks of four (ymm), then a pair (xmm), then a single row; the block loop's bounds are constants of
-/// M, so LLVM unrolls it and keeps the sums in registers where they fit.
+/// Rows in blocks of four (ymm), then a pair, then a single row; the block loop's bounds are constants of M, so
+/// LLVM unrolls it and keeps the sums in registers where they fit.
+///
+/// The pair of rows left over (M % 4 ≥ 2, as at M = 18) is one ymm for both vectors, [y1, y1, y2, y2], instead of
+/// an xmm each: 18 fewer FMAs a cycle at M = 18, where this pass is limited by FMAs. The cycle took 0.963–0.987 of
+/// its time with two xmm (interleaved A/B rounds in one process; bit-identical results).
 #[cfg(all(
     target_arch = "x86_64",
     target_feature = "avx2",
@@ -113,10 +117,17 @@ unsafe fn pair_avx2<const M: usize>(
     let mut acc1 = *b1;
     let mut acc2 = [0.0; M];
     let (p1, p2) = (acc1.as_mut_ptr(), acc2.as_mut_ptr());
+    let pair = 4 * blocks;
+    let single = pair + (rest & 2);
+    // SAFETY (every access in this function): offsets 4c..4c+3 for c < M/4, then `pair` and `pair + 1` when
+    // M % 4 ≥ 2, then `single` = M − 1 when M is odd: all below M, in `col`, `acc1` and `acc2` alike.
+    let mut tail = if rest >= 2 {
+        unsafe { _mm256_set_pd(0.0, 0.0, *p1.add(pair + 1), *p1.add(pair)) }
+    } else {
+        unsafe { _mm256_setzero_pd() }
+    };
     for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
         let col = col.as_ptr();
-        // SAFETY (every access below): offsets 4c..4c+3 for c < M/4, then 4·(M/4) and +1 when M % 4 ≥ 2, then the
-        // last row when M is odd: all below M, in `col`, `acc1` and `acc2` alike.
         unsafe {
             let (s1, s2) = (_mm256_set1_pd(x1j), _mm256_set1_pd(x2j));
             for c in 0..blocks {
@@ -125,25 +136,23 @@ unsafe fn pair_avx2<const M: usize>(
                 _mm256_storeu_pd(q1, _mm256_fmadd_pd(v, s1, _mm256_loadu_pd(q1)));
                 _mm256_storeu_pd(q2, _mm256_fmadd_pd(v, s2, _mm256_loadu_pd(q2)));
             }
-            let mut i = 4 * blocks;
             if rest >= 2 {
-                let v = _mm_loadu_pd(col.add(i));
-                let (q1, q2) = (p1.add(i), p2.add(i));
-                _mm_storeu_pd(
-                    q1,
-                    _mm_fmadd_pd(v, _mm256_castpd256_pd128(s1), _mm_loadu_pd(q1)),
-                );
-                _mm_storeu_pd(
-                    q2,
-                    _mm_fmadd_pd(v, _mm256_castpd256_pd128(s2), _mm_loadu_pd(q2)),
-                );
-                i += 2;
+                // [a_pair, a_pair+1] twice, against [x1j, x1j, x2j, x2j]
+                // (an unaligned load: LLVM folds it into one vbroadcastf128 from memory)
+                let v = _mm256_broadcast_pd(&_mm_loadu_pd(col.add(pair)));
+                tail = _mm256_fmadd_pd(v, _mm256_blend_pd(s1, s2, 0b1100), tail);
             }
             if rest % 2 == 1 {
-                let v = *col.add(i);
-                *p1.add(i) = v.mul_add(x1j, *p1.add(i));
-                *p2.add(i) = v.mul_add(x2j, *p2.add(i));
+                let v = *col.add(single);
+                *p1.add(single) = v.mul_add(x1j, *p1.add(single));
+                *p2.add(single) = v.mul_add(x2j, *p2.add(single));
             }
+        }
+    }
+    if rest >= 2 {
+        unsafe {
+            _mm_storeu_pd(p1.add(pair), _mm256_castpd256_pd128(tail));
+            _mm_storeu_pd(p2.add(pair), _mm256_extractf128_pd(tail, 1));
         }
     }
     *y1 = acc1;
