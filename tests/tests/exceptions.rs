@@ -14,19 +14,23 @@ use supervisor::soft_loop::{RefreshOutcome, SoftLoop};
 
 const LIMITS_SCENARIO: &str = include_str!("../../scenarios/limits.toml");
 
+/// The whole of `scenario`, in-process, with the paper's role and plant.
+fn run_scenario(scenario: &Scenario) -> RunOutput {
+    run::<M>(
+        Role::paper(),
+        PlantParams::paper(),
+        scenario,
+        &RunSettings::default(),
+        scenario.duration,
+        |_| {},
+    )
+    .unwrap()
+}
+
 fn limits_run() -> &'static RunOutput {
     static RUN: OnceLock<RunOutput> = OnceLock::new();
     RUN.get_or_init(|| {
-        let scenario = Scenario::from_toml(LIMITS_SCENARIO, "scenarios/limits.toml").unwrap();
-        run::<M>(
-            Role::paper(),
-            PlantParams::paper(),
-            &scenario,
-            &RunSettings::default(),
-            scenario.duration,
-            |_| {},
-        )
-        .unwrap()
+        run_scenario(&Scenario::from_toml(LIMITS_SCENARIO, "scenarios/limits.toml").unwrap())
     })
 }
 
@@ -174,19 +178,23 @@ fn role_with_rule(rule: &str) -> Role {
     Role::from_toml(&text, "test").unwrap()
 }
 
+/// A soft loop in Step 1 with `rule`, started at the nominal pose.
+fn soft_loop_at_rest(rule: &str) -> SoftLoop<M> {
+    SoftLoop::<M>::start(
+        PlanBuilder::new(role_with_rule(rule), 1e-4).unwrap(),
+        1,
+        &state_with_elbow(-0.902_053_623_592_524_7),
+        0.0,
+    )
+    .unwrap()
+}
+
 /// The paper's rule in the soft loop, at the symmetric pose (the paper's flagship case): it would displace z1,
 /// which leaves fT_r with rank 17. fbc refuses that substitution and publishes nothing; the rank-safe rule
 /// displaces d3 and keeps rank 18.
 #[test]
 fn paper_rule_substitution_is_refused_and_never_published() {
-    let start = state_with_elbow(-0.902_053_623_592_524_7);
-    let mut s = SoftLoop::<M>::start(
-        PlanBuilder::new(role_with_rule("paper"), 1e-4).unwrap(),
-        1,
-        &start,
-        0.0,
-    )
-    .unwrap();
+    let mut s = soft_loop_at_rest("paper");
     let version = s.plan().header.version;
     // joint 3 of arm A past its bound, everything else at the symmetric pose
     let crossed = state_with_elbow(-0.59);
@@ -203,13 +211,7 @@ fn paper_rule_substitution_is_refused_and_never_published() {
     s.refresh(&crossed, &[0.0; M], 0.011).unwrap();
     assert_eq!(s.stats().refusals, 1);
 
-    let mut s = SoftLoop::<M>::start(
-        PlanBuilder::new(role_with_rule("rank-safe"), 1e-4).unwrap(),
-        1,
-        &start,
-        0.0,
-    )
-    .unwrap();
+    let mut s = soft_loop_at_rest("rank-safe");
     assert_eq!(
         s.refresh(&crossed, &[0.0; M], 0.01).unwrap(),
         RefreshOutcome::Exception
@@ -431,20 +433,12 @@ fn a_refresh_that_fails_validation_leaves_the_plan_in_force() {
 }
 
 /// A crossing that was refused is tried again every period while the variable stays past its bound, and engages
-/// once the pose allows it; the refusal is recorded once. Refused for good, an elbow limit refused once let a
-/// pushed arm's elbow run through its stretched singularity (q3 from −0.6 to +0.23 rad, cond(T) 7e7, in Steps
-/// 1 → 4 with the hand empty). The paper's rule shows it in a few lines: at the symmetric pose its pick z1 is
-/// singular (refused); with arm A yawed by 0.05 rad (SPEC §5 case (b)'s asymmetry) the same pick is not.
+/// once the pose allows it; the refusal is recorded once. Before, one refusal left the limit unenforced for the
+/// rest of the crossing. The paper's rule shows it in a few lines: at the symmetric pose its pick z1 is singular
+/// (refused); with arm A's joint 2 lowered by 0.05 rad, so that its tip is below the base height, it is not.
 #[test]
 fn a_refused_crossing_is_tried_again_and_engages_once_the_pose_allows() {
-    let start = state_with_elbow(-0.902_053_623_592_524_7);
-    let mut s = SoftLoop::<M>::start(
-        PlanBuilder::new(role_with_rule("paper"), 1e-4).unwrap(),
-        1,
-        &start,
-        0.0,
-    )
-    .unwrap();
+    let mut s = soft_loop_at_rest("paper");
     let crossed = state_with_elbow(-0.59);
     s.refresh(&crossed, &[0.0; M], 0.01).unwrap();
     assert_eq!(s.events().last().unwrap().kind, EventKind::Refused);
@@ -482,58 +476,19 @@ fn a_refused_crossing_is_tried_again_and_engages_once_the_pose_allows() {
 /// the elbows of B and C run through q3 = 0 to +0.16 and +0.18 rad. With the rule the highest was −0.23 rad (B).
 #[test]
 fn with_the_hand_empty_the_elbow_limits_keep_every_arm_off_its_stretched_singularity() {
-    let scenario = Scenario::from_toml(
-        r#"
-duration = 16.0
-initial_step = 1
-sum_speed = 200.0
-settle = 0.5
-[[step]]
-t = 2.0
-step = 2
-[[push]]
-arm = "A"
-start = 2.0
-duration = 1.0
-peak = 1.0
-direction = [0.0, 1.0, 0.0]
-[[step]]
-t = 4.0
-step = 3
-[[step]]
-t = 6.0
-step = 4
-[[step]]
-t = 8.0
-step = 1
-[[step]]
-t = 10.0
-step = 2
-[[push]]
-arm = "A"
-start = 10.0
-duration = 1.0
-peak = 1.0
-direction = [0.0, 1.0, 0.0]
-[[step]]
-t = 12.0
-step = 3
-[[step]]
-t = 14.0
-step = 4
-"#,
-        "empty-hand loop",
-    )
-    .unwrap();
-    let out = run::<M>(
-        Role::paper(),
-        PlantParams::paper(),
-        &scenario,
-        &RunSettings::default(),
-        scenario.duration,
-        |_| {},
-    )
-    .unwrap();
+    // As rt-jitter's soak does it: a step every 2 s, the push at each Step 2's start.
+    let mut toml =
+        String::from("duration = 16.0\ninitial_step = 1\nsum_speed = 200.0\nsettle = 0.5\n");
+    for k in 1..8 {
+        let (t, step) = (2 * k, 1 + k % 4);
+        toml += &format!("[[step]]\nt = {t}.0\nstep = {step}\n");
+        if step == 2 {
+            toml += &format!(
+                "[[push]]\narm = \"A\"\nstart = {t}.0\nduration = 1.0\npeak = 1.0\ndirection = [0.0, 1.0, 0.0]\n"
+            );
+        }
+    }
+    let out = run_scenario(&Scenario::from_toml(&toml, "empty-hand loop").unwrap());
     for arm in ["A", "B", "C"] {
         let name = format!("elbow-{arm}");
         let l = limit_index(&name);
