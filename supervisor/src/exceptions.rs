@@ -12,11 +12,12 @@
 //! refused and never published.
 //!
 //! "Too ill-conditioned" is measured against the plan in force as well as the cap κ_max: a substitution (and a
-//! release, which is one back) is admitted when cond(T′) ≤ max(κ_max, cond(T)). A refusal leaves T in force, so
-//! refusing a T′ that is no worse than T keeps the conditioning where it is and only loses the limit. With the
-//! hand empty the grasp pulls the arms toward the stretched pose and cond(T) in force climbs past the cap (3e4 to
-//! 9e7 at the refusals of a 60-s soak); the absolute cap alone refused 50 substitutions there, 43 of them with a
-//! T′ no worse than T, most of them the speed limit displacing its own VC (SPEC §5 case (d)).
+//! release, which is one back) is admitted when cond(T′) ≤ max(κ_max, cond(T)), the latter within 1 %
+//! ([`NO_WORSE`]). A refusal leaves T in force, so refusing a T′ that is no worse than T keeps the conditioning
+//! where it is and only loses the limit. With the hand empty the grasp pulls the arms toward the stretched pose
+//! and cond(T) in force climbs past the cap (3e4 to 9e7 at the refusals of a 60-s soak); the absolute cap alone
+//! refused 50 substitutions there, 43 of them with a T′ no worse than T, most of them the speed limit displacing
+//! its own VC (SPEC §5 case (d)).
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};

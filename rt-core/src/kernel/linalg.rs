@@ -96,8 +96,8 @@ pub fn mat_vec_pair<const M: usize>(
 /// LLVM unrolls it and keeps the sums in registers where they fit.
 ///
 /// The pair of rows left over (M % 4 ≥ 2, as at M = 18) is one ymm for both vectors, [y1, y1, y2, y2], instead of
-/// an xmm each: 18 fewer FMAs a cycle at M = 18, where this pass is limited by FMAs. The cycle took 0.963–0.987 of
-/// its time with two xmm (interleaved A/B rounds in one process; bit-identical results).
+/// an xmm each: 18 fewer FMAs a cycle at M = 18, where this pass is limited by FMAs. The cycle took 0.959–0.965 of
+/// its time with two xmm (five interleaved A/B rounds in one process; bit-identical results).
 #[cfg(all(
     target_arch = "x86_64",
     target_feature = "avx2",
