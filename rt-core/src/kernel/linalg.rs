@@ -52,7 +52,11 @@ pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) 
     }
 }
 
-/// y1 = b1 + A x1 and y2 = A x2 in one pass over A: T is read once for positions and velocities.
+/// y1 = b1 + A (x1 − x0) and y2 = A x2 in one pass over A: T is read once for positions and velocities.
+///
+/// The difference x1 − x0 is taken here, one scalar a column, so that the pass needs nothing but the motor state
+/// and the plan: the cycle runs it first, ahead of the observers, whose chain the rest of the cycle waits on
+/// (see [`cycle`](super::cycle)).
 ///
 /// With AVX2 and FMA (the build's x86-64-v3) this is written with intrinsics: left to itself, LLVM vectorised the
 /// two interleaved sums with a `vperm2f128` shuffle per column (the two accumulators sit side by side, 2 lanes out
@@ -63,6 +67,7 @@ pub fn mat_vec_pair<const M: usize>(
     a: &ColMajor<M>,
     b1: &[f64; M],
     x1: &[f64; M],
+    x0: &[f64; M],
     x2: &[f64; M],
     y1: &mut [f64; M],
     y2: &mut [f64; M],
@@ -75,13 +80,14 @@ pub fn mat_vec_pair<const M: usize>(
     if M <= REGISTER_ROWS {
         // SAFETY: the build enables AVX2 and FMA (cfg above); `pair_avx2` touches only the arrays it is given,
         // within their length M.
-        unsafe { pair_avx2(a, b1, x1, x2, y1, y2) }
+        unsafe { pair_avx2(a, b1, x1, x0, x2, y1, y2) }
         return;
     }
     {
         let mut acc1 = *b1;
         let mut acc2 = [0.0; M];
-        for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
+        for (((col, &x1j), &x0j), &x2j) in a.cols.iter().zip(x1).zip(x0).zip(x2) {
+            let x1j = x1j - x0j;
             for ((s1, s2), &aij) in acc1.iter_mut().zip(acc2.iter_mut()).zip(col) {
                 *s1 = mul_add(aij, x1j, *s1);
                 *s2 = mul_add(aij, x2j, *s2);
@@ -108,6 +114,7 @@ unsafe fn pair_avx2<const M: usize>(
     a: &ColMajor<M>,
     b1: &[f64; M],
     x1: &[f64; M],
+    x0: &[f64; M],
     x2: &[f64; M],
     y1: &mut [f64; M],
     y2: &mut [f64; M],
@@ -126,7 +133,8 @@ unsafe fn pair_avx2<const M: usize>(
     } else {
         unsafe { _mm256_setzero_pd() }
     };
-    for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
+    for (((col, &x1j), &x0j), &x2j) in a.cols.iter().zip(x1).zip(x0).zip(x2) {
+        let x1j = x1j - x0j;
         let col = col.as_ptr();
         unsafe {
             let (s1, s2) = (_mm256_set1_pd(x1j), _mm256_set1_pd(x2j));
@@ -199,10 +207,12 @@ mod tests {
         let naive = |x: &[f64; M], b: &[f64; M]| -> [f64; M] {
             std::array::from_fn(|i| b[i] + (0..M).map(|j| a.get(i, j) * x[j]).sum::<f64>())
         };
-        let (want1, want2) = (naive(&x1, &b1), naive(&x2, &[0.0; M]));
+        let x0: [f64; M] = std::array::from_fn(|j| entry(j + 4000));
+        let dx: [f64; M] = std::array::from_fn(|j| x1[j] - x0[j]);
+        let (want1, want2) = (naive(&dx, &b1), naive(&x2, &[0.0; M]));
         let (mut y, mut y1, mut y2) = ([f64::NAN; M], [f64::NAN; M], [f64::NAN; M]);
         mat_vec(&a, &x2, &mut y);
-        mat_vec_pair(&a, &b1, &x1, &x2, &mut y1, &mut y2);
+        mat_vec_pair(&a, &b1, &x1, &x0, &x2, &mut y1, &mut y2);
         // Summation order differs from the naive one (pairs of columns, fused multiply-adds): agreement to a few
         // ulps of the sum of magnitudes, on every row, including the rows past the last block of four.
         let tol = 1e-14 * (M as f64) * 4.0;

@@ -186,8 +186,21 @@ pub fn cycle<const M: usize>(
     } else {
         (o.dob_alpha, o.rfob_alpha)
     };
-    // One pass over the state: θ − θ0 and both observers.
-    let mut dtheta = [0.0; M];
+    // The order of the passes is the order of their dependences. Everything after the observers waits on them
+    // in a chain (τ̂_reac, F τ̂_reac, the laws, K u, the output, and through τ_prev the next cycle's observers),
+    // while the pass over T needs only the state: issued first, its FMAs fill the chain's stalls. Issued after
+    // the observers, and F after it, the cycle took 1/0.94 of this time (`kernel_ratio`, 15 alternating runs of
+    // the two binaries, median of the pairs; bit-identical results). The intermediate vectors go straight into
+    // the telemetry record, which the cycle has to fill anyway.
+    linalg::mat_vec_pair(
+        &plan.jacobian,
+        &plan.x_f0,
+        &state.theta,
+        &plan.theta0,
+        &state.omega,
+        &mut tel.x_f,
+        &mut tel.v_f,
+    );
     let (old, new) = obs.banks();
     lanes::run::<M, _>(&mut Observers {
         state,
@@ -195,20 +208,10 @@ pub fn cycle<const M: usize>(
         old,
         new: &mut *new,
         tel: &mut *tel,
-        dtheta: &mut dtheta,
         per_period,
         dob_alpha,
         rfob_alpha,
     });
-    // The intermediate vectors are computed straight into the telemetry record, which the cycle has to fill anyway.
-    linalg::mat_vec_pair(
-        &plan.jacobian,
-        &plan.x_f0,
-        &dtheta,
-        &state.omega,
-        &mut tel.x_f,
-        &mut tel.v_f,
-    );
     linalg::mat_vec(&plan.force_map, &tel.tau_reac, &mut tel.f_f);
     lanes::run::<M, _>(&mut Laws {
         plan,
@@ -262,7 +265,7 @@ unsafe fn st<L: Lane, const M: usize>(v: L, a: &mut [f64; M], i: usize) {
     unsafe { v.store(a.as_mut_ptr().add(i)) }
 }
 
-/// θ − θ0 and both observers (the recursions in [`cycle`]'s doc), a lane a motor. The new estimates go into the
+/// Both observers (the recursions in [`cycle`]'s doc), a lane a motor. The new estimates go into the
 /// telemetry record and the bank being written; they become the observers' state only if the cycle commits.
 struct Observers<'a, const M: usize> {
     state: &'a MotorState<M>,
@@ -270,7 +273,6 @@ struct Observers<'a, const M: usize> {
     old: &'a ObserverBank<M>,
     new: &'a mut ObserverBank<M>,
     tel: &'a mut Telemetry<M>,
-    dtheta: &'a mut [f64; M],
     per_period: f64,
     dob_alpha: f64,
     rfob_alpha: f64,
@@ -284,11 +286,6 @@ impl<const M: usize> Pass for Observers<'_, M> {
         // SAFETY (every ld and st): the caller keeps i + lanes ≤ M, the length of every array here.
         unsafe {
             let w: L = ld(&s.omega, i);
-            st(
-                ld::<L, M>(&s.theta, i).sub(ld(&p.theta0, i)),
-                self.dtheta,
-                i,
-            );
             let dw = w.sub(ld(&old.omega_prev, i)).mul(L::splat(self.per_period));
             st(w, &mut self.new.omega_prev, i);
             let tau_prev: L = ld(&old.tau_prev, i);
