@@ -75,7 +75,7 @@ impl Loop {
     }
 }
 
-/// The paper's nominal pose with arm A's elbow (joint 3) at `q3` [rad] and joint 2 at −q3/2, at tick 100: the
+/// The paper's nominal pose with arm A's elbow (joint 3) at `q3` \[rad\] and joint 2 at −q3/2, at tick 100: the
 /// elbow limit's test pose.
 pub fn state_with_elbow(q3: f64) -> MotorState<M> {
     let role = Role::paper();

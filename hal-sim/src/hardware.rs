@@ -29,7 +29,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// How hal-sim runs.
 #[derive(Debug, Clone)]
 pub struct HardwareSettings {
-    /// Clock rate [Hz].
+    /// Clock rate \[Hz\].
     pub rate_hz: f64,
     /// Consecutive misses that trigger the safe stop.
     pub max_misses: u32,
@@ -39,7 +39,7 @@ pub struct HardwareSettings {
     pub damping: f64,
     pub realtime: RealtimeRequest,
     pub allow_degraded: bool,
-    /// Stop after this much simulated time [s]; `None` runs until told to stop.
+    /// Stop after this much simulated time \[s\]; `None` runs until told to stop.
     pub duration: Option<f64>,
     /// Serve control requests every this many ticks.
     pub control_every: u64,
@@ -81,7 +81,7 @@ pub struct HardwareSummary {
     pub safe_stops: u64,
     /// Wake-ups more than half a period late.
     pub late_wakeups: u64,
-    /// Mean and longest time from wake-up to the state's publication (the plant's step) [ns].
+    /// Mean and longest time from wake-up to the state's publication (the plant's step) \[ns\].
     pub work_mean_ns: u64,
     pub work_max_ns: u64,
 }

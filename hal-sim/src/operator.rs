@@ -24,7 +24,7 @@ pub struct Push {
     pub arm: usize,
     pub start: f64,
     pub duration: f64,
-    /// Peak force [N].
+    /// Peak force \[N\].
     pub peak: f64,
     /// Unit direction in the arm's (r, θ, z) frame.
     pub direction: [f64; 3],

@@ -81,13 +81,13 @@ impl MotorParams {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObjectParams {
-    /// Radius R_o [m].
+    /// Radius R_o \[m\].
     pub radius: f64,
-    /// Height [m].
+    /// Height \[m\].
     pub height: f64,
-    /// Mass m_o [kg].
+    /// Mass m_o \[kg\].
     pub mass: f64,
-    /// Tip pad radius r_t [m].
+    /// Tip pad radius r_t \[m\].
     pub pad_radius: f64,
     /// Normal stiffness K_c [N/m].
     pub contact_stiffness: f64,

@@ -14,11 +14,11 @@ use rt_core::abi::MotorState;
 /// What the plant knows and a drive would not report: for metrics and figures.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Truth {
-    /// Normal contact force at each tip [N] (0 where not touching).
+    /// Normal contact force at each tip \[N\] (0 where not touching).
     pub normal_force: Vec<f64>,
-    /// Tangential contact force magnitude at each tip [N].
+    /// Tangential contact force magnitude at each tip \[N\].
     pub tangential_force: Vec<f64>,
-    /// Object centre [m], if present.
+    /// Object centre \[m\], if present.
     pub object_position: Option<Vector3<f64>>,
     /// Object axis direction, if present.
     pub object_axis: Option<Vector3<f64>>,
@@ -138,7 +138,7 @@ impl<const M: usize> Plant<M> {
         &self.params
     }
 
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub fn time(&self) -> f64 {
         self.time
     }
@@ -159,7 +159,7 @@ impl<const M: usize> Plant<M> {
         &self.truth
     }
 
-    /// The operator's Cartesian force on arm `arm`'s tip [N], held until changed.
+    /// The operator's Cartesian force on arm `arm`'s tip \[N\], held until changed.
     pub fn set_operator_force(&mut self, arm: usize, force: Vector3<f64>) {
         if let Some(f) = self.operator.get_mut(arm) {
             *f = force;

@@ -7,11 +7,11 @@ use rt_core::abi::MotorState;
 pub struct Rotors<const M: usize> {
     /// Rotor inertia per motor [kg·m²].
     pub inertia: [f64; M],
-    /// Angles [rad].
+    /// Angles \[rad\].
     pub theta: [f64; M],
     /// Speeds [rad/s].
     pub omega: [f64; M],
-    /// Time [s].
+    /// Time \[s\].
     pub time: f64,
     /// Ticks taken.
     pub tick: u64,

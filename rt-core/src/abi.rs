@@ -71,7 +71,7 @@ impl<const M: usize> ColMajor<M> {
 pub struct MotorState<const M: usize> {
     /// Tick counter of the hardware clock.
     pub tick: u64,
-    /// CLOCK_MONOTONIC time at which the state was sampled [ns]: the tick's instant on the hardware clock's grid
+    /// CLOCK_MONOTONIC time at which the state was sampled \[ns\]: the tick's instant on the hardware clock's grid
     /// (`tick` periods after the grid's origin), not the time it was published.
     pub stamp_ns: u64,
     /// [`DRIVES_ON`], or why the drives do not apply rt-core's commands: [`DRIVES_BRAKED`] before the first
@@ -80,7 +80,7 @@ pub struct MotorState<const M: usize> {
     /// to the torque limit, and kick the robot when the drives resume. In the safe stop the supervisor also
     /// holds its references where the robot is, so that the resume starts from there.
     pub drives_off: u64,
-    /// Real motor angles x_r [rad].
+    /// Real motor angles x_r \[rad\].
     pub theta: [f64; M],
     /// Real motor speeds ẋ_r [rad/s].
     pub omega: [f64; M],
@@ -146,7 +146,7 @@ pub struct Telemetry<const M: usize> {
     pub state_stamp_ns: u64,
     /// When the command was published [ns, CLOCK_MONOTONIC]; 0 in the in-process runner.
     pub command_stamp_ns: u64,
-    /// Time the cycle's arithmetic took [ns]; 0 where not measured.
+    /// Time the cycle's arithmetic took \[ns\]; 0 where not measured.
     pub compute_ns: u64,
     /// When rt-core saw the state [ns, CLOCK_MONOTONIC]; 0 in the in-process runner.
     pub received_ns: u64,
@@ -160,7 +160,7 @@ pub struct Telemetry<const M: usize> {
     /// record it lost (a gap here) from a state rt-core never answered (a gap in `tick` only). 0 in the
     /// in-process runner.
     pub cycle: u64,
-    /// How long the loop spent, after the previous cycle's command was out, taking in the newest plan [ns]: the
+    /// How long the loop spent, after the previous cycle's command was out, taking in the newest plan \[ns\]: the
     /// exchange in the plan buffer, the validation being the plan-intake thread's; 0 when none came. This is the
     /// only time a plan costs the hard loop.
     pub intake_ns: u64,
@@ -230,9 +230,9 @@ pub struct HalStatus<const M: usize> {
     pub tick: u64,
     /// Absolute deadline of this tick [ns, CLOCK_MONOTONIC].
     pub deadline_ns: u64,
-    /// When the clock thread actually woke [ns]; `wake_ns − deadline_ns` is the wake-up lateness.
+    /// When the clock thread actually woke \[ns\]; `wake_ns − deadline_ns` is the wake-up lateness.
     pub wake_ns: u64,
-    /// When the motor state of this tick was published [ns].
+    /// When the motor state of this tick was published \[ns\].
     pub stamp_ns: u64,
     /// `HAL_WAITING`, `HAL_RUNNING` or `HAL_SAFE_STOP`.
     pub mode: u64,
@@ -246,13 +246,13 @@ pub struct HalStatus<const M: usize> {
     pub command_tick: u64,
     /// 1 while the object is in the hand or the grasp.
     pub object_present: u64,
-    /// Simulated time of this tick, `tick · T_s` [s].
+    /// Simulated time of this tick, `tick · T_s` \[s\].
     pub time_s: f64,
     pub theta: [f64; M],
     pub omega: [f64; M],
     /// Torque the drives applied over the last period [N·m].
     pub tau_applied: [f64; M],
-    /// The plant's normal contact force per tip (entries past the arm count are zero) [N].
+    /// The plant's normal contact force per tip (entries past the arm count are zero) \[N\].
     pub normal: [f64; M],
 }
 
@@ -312,15 +312,15 @@ pub struct HalRequest {
     pub scheduled: u64,
     /// Push profile: 0 raised cosine, 1 constant.
     pub profile: u64,
-    /// Simulated time at which the push or insertion takes effect [s].
+    /// Simulated time at which the push or insertion takes effect \[s\].
     pub at_s: f64,
-    /// Push duration [s].
+    /// Push duration \[s\].
     pub duration_s: f64,
-    /// Push peak force [N].
+    /// Push peak force \[N\].
     pub peak: f64,
     /// Push direction in the arm's (r, θ, z) frame (normalised by hal-sim).
     pub direction: [f64; 3],
-    /// Time over which the hand releases the inserted object [s].
+    /// Time over which the hand releases the inserted object \[s\].
     pub release_s: f64,
     /// Motor index for a sensor fault.
     pub motor: u64,
@@ -485,7 +485,7 @@ pub struct PlanHeader {
     pub active_limits: u64,
     /// Tick of the motor state at which the plan was linearised.
     pub linearised_tick: u64,
-    /// CLOCK_MONOTONIC time when the plan was built [ns]; 0 in the in-process runner.
+    /// CLOCK_MONOTONIC time when the plan was built \[ns\]; 0 in the in-process runner.
     pub built_ns: u64,
     /// Zero. Makes the header 64 bytes, so that the arrays after it start 16-byte aligned.
     pub reserved: u64,
@@ -512,7 +512,7 @@ pub struct Certificate {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct ObserverParams {
-    /// Control period T_s [s].
+    /// Control period T_s \[s\].
     pub sample_period_s: f64,
     /// 1 / T_s.
     pub inv_sample_period: f64,

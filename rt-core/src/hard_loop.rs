@@ -50,10 +50,10 @@ impl WaitStrategy {
 #[derive(Debug, Clone)]
 pub struct HardLoopSettings {
     pub wait: WaitStrategy,
-    /// The hardware clock's rate [Hz]: the period the hybrid wait predicts the next state with, and the unit of the
+    /// The hardware clock's rate \[Hz\]: the period the hybrid wait predicts the next state with, and the unit of the
     /// stale-state timeout.
     pub rate_hz: f64,
-    /// Hybrid wait: start polling this long before the next state is due [ns].
+    /// Hybrid wait: start polling this long before the next state is due \[ns\].
     pub spin_margin_ns: u64,
     /// Periods without a new state after which hal-sim counts as gone.
     pub stale_after: u32,
@@ -168,9 +168,9 @@ pub struct LoopCounters {
     pub safe_outputs: AtomicU64,
     /// Heap allocations of the loop thread after its first cycle.
     pub heap_allocs: AtomicU64,
-    /// Longest cycle (state seen → command published) since the last report [ns].
+    /// Longest cycle (state seen → command published) since the last report \[ns\].
     pub max_response_ns: AtomicU64,
-    /// Sum of the cycles' response times since start [ns], for the mean.
+    /// Sum of the cycles' response times since start \[ns\], for the mean.
     pub response_ns_sum: AtomicU64,
     /// 1 while no state arrives.
     pub stale: AtomicU64,

@@ -23,7 +23,7 @@ pub fn check_cpu() -> Result<(), String> {
     Ok(())
 }
 
-/// CLOCK_MONOTONIC now [ns]. Served by the vDSO: no syscall.
+/// CLOCK_MONOTONIC now \[ns\]. Served by the vDSO: no syscall.
 #[inline]
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -88,7 +88,7 @@ pub struct RealtimeRequest {
     pub priority: Option<i32>,
     /// CPU to pin the calling thread to.
     pub cpu: Option<usize>,
-    /// Lock all current and future pages (`mlockall`), and prefault this much stack [bytes].
+    /// Lock all current and future pages (`mlockall`), and prefault this much stack \[bytes\].
     pub lock_memory: bool,
     pub prefault_stack: usize,
 }
@@ -99,7 +99,7 @@ pub struct RealtimeGrant {
     pub priority: Option<Result<i32, String>>,
     pub cpu: Option<Result<usize, String>>,
     pub memory_locked: Option<Result<(), String>>,
-    /// Timer slack of the thread after setting it to 1 ns [ns].
+    /// Timer slack of the thread after setting it to 1 ns \[ns\].
     pub timer_slack_ns: u64,
     /// `/proc/sys/kernel/sched_rt_runtime_us` (950000: a FIFO thread is stopped 50 ms in every second once it
     /// uses the whole CPU; −1: no throttling).
@@ -280,7 +280,7 @@ pub fn page_faults() -> (u64, u64) {
     }
 }
 
-/// User plus system CPU time of the whole process so far [s].
+/// User plus system CPU time of the whole process so far \[s\].
 pub fn cpu_time_s() -> f64 {
     // SAFETY: as in `page_faults`.
     unsafe {
@@ -291,7 +291,7 @@ pub fn cpu_time_s() -> f64 {
     }
 }
 
-/// Resident set size of the process [bytes], from `/proc/self/statm`.
+/// Resident set size of the process \[bytes\], from `/proc/self/statm`.
 pub fn resident_bytes() -> Option<u64> {
     let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
     let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
@@ -371,7 +371,7 @@ pub struct ProcessRealtime {
     pub priority: u32,
     /// `Cpus_allowed_list` of that thread.
     pub cpus: String,
-    /// `VmLck` of the process [KiB].
+    /// `VmLck` of the process \[KiB\].
     pub locked_kib: u64,
 }
 

@@ -20,7 +20,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::{Cell, UnsafeCell};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// Size of one pool block [bytes]; the largest request the pool serves.
+/// Size of one pool block \[bytes\]; the largest request the pool serves.
 pub const BLOCK: usize = 256;
 /// Number of blocks: one bit of a `u64` each, so claiming is one find-first-zero and one CAS.
 pub const BLOCKS: usize = 64;

@@ -26,9 +26,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 pub struct DaemonSettings {
     /// Step to start in, unless a running rt-core says otherwise.
     pub initial_step: u32,
-    /// A new plan every this long [s].
+    /// A new plan every this long \[s\].
     pub plan_period_s: f64,
-    /// The control rate the plans are built for [Hz] (hal-sim's clock).
+    /// The control rate the plans are built for \[Hz\] (hal-sim's clock).
     pub rate_hz: f64,
 }
 

@@ -13,7 +13,7 @@
 //!
 //! "Too ill-conditioned" is measured against the plan in force as well as the cap κ_max: a substitution (and a
 //! release, which is one back) is admitted when cond(T′) ≤ max(κ_max, cond(T)), the latter within 1 %
-//! ([`NO_WORSE`]). A refusal leaves T in force, so refusing a T′ that is no worse than T keeps the conditioning
+//! (`NO_WORSE`). A refusal leaves T in force, so refusing a T′ that is no worse than T keeps the conditioning
 //! where it is and only loses the limit. With the hand empty the grasp pulls the arms toward the stretched pose
 //! and cond(T) in force climbs past the cap (3e4 to 9e7 at the refusals of a 60-s soak); the absolute cap alone
 //! refused 50 substitutions there, 43 of them with a T′ no worse than T, most of them the speed limit displacing
@@ -164,6 +164,13 @@ pub fn at_least(a: f64, b: f64) -> bool {
     a >= b
 }
 
+/// The least |c_j| at which replacing row j of T by `row` is admitted as nonsingular (the rank-safe test):
+/// `tolerance` · ‖row‖ · ‖b_j‖, b_j the column j of T⁻¹, so that the test does not depend on the scale of the row
+/// or of T. Substitutions test the limit's row, releases the task row coming back.
+pub fn coefficient_threshold(tolerance: f64, row: &[f64], inverse: &DMatrix<f64>, j: usize) -> f64 {
+    tolerance * norm(row.iter().copied()) * norm(inverse.column(j).iter().copied())
+}
+
 fn norm(v: impl Iterator<Item = f64>) -> f64 {
     v.map(|x| x * x).sum::<f64>().sqrt()
 }
@@ -197,7 +204,7 @@ pub fn condition(t: &DMatrix<f64>) -> f64 {
 }
 
 /// Whether a change of T in force to a T′ of condition `after` is admitted: cond(T′) ≤ κ_max, or no worse than T
-/// (to within [`NO_WORSE`]), with cond(T) asked of `in_force` only when the cap is exceeded. Fails closed on NaN.
+/// (to within `NO_WORSE`), with cond(T) asked of `in_force` only when the cap is exceeded. Fails closed on NaN.
 pub fn admits(policy: &Policy, after: f64, in_force: impl FnOnce() -> f64) -> bool {
     at_least(policy.condition_max, after) || at_least(in_force() * NO_WORSE, after)
 }
@@ -218,10 +225,9 @@ pub fn substitute(
         return Err(Refusal::NoCandidate);
     }
     let c = coefficients(inverse, t_pl);
-    let t_pl_norm = norm(t_pl.iter().copied());
     let dot = |j: usize| -> f64 { t.row(j).iter().zip(t_pl).map(|(a, b)| a * b).sum() };
-    let threshold =
-        |j: usize| policy.tolerance * t_pl_norm * norm(inverse.column(j).iter().copied());
+    let t_pl_norm = norm(t_pl.iter().copied());
+    let threshold = |j: usize| coefficient_threshold(policy.tolerance, t_pl, inverse, j);
     // cond(T) in force, by an SVD: wanted only when some T′ is above the cap, so computed at most once, then.
     let mut in_force: Option<f64> = None;
     let mut cond_in_force = || -> f64 { *in_force.get_or_insert_with(|| condition(t)) };
@@ -328,7 +334,7 @@ pub enum EventKind {
 /// it; the telemetry carries the mask of limits in force per cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExceptionEvent {
-    /// Simulated time [s] of the state that triggered it.
+    /// Simulated time \[s\] of the state that triggered it.
     pub t: f64,
     /// Tick of that state.
     pub tick: u64,

@@ -13,9 +13,9 @@ use rt_core::model::{ArmAxis, ArmName, Robot, arm_coordinate_index, arm_to_motor
 /// What a limit bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LimitVariable {
-    /// Joint angle q_k of an arm [rad] (eq. 12).
+    /// Joint angle q_k of an arm \[rad\] (eq. 12).
     Joint { arm: usize, joint: usize },
-    /// A tip coordinate of an arm: d [m], θ [rad] or z [m] (eq. 13).
+    /// A tip coordinate of an arm: d \[m\], θ \[rad\] or z \[m\] (eq. 13).
     Tip { arm: usize, axis: ArmAxis },
     /// Speed of one real motor [rad/s] (eq. 11).
     MotorSpeed { motor: usize },

@@ -307,9 +307,9 @@ pub struct Function {
 /// The GR law's command.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GraspCommand {
-    /// F_g,cmd [N].
+    /// F_g,cmd \[N\].
     pub force: f64,
-    /// Ramp duration from 0 [s].
+    /// Ramp duration from 0 \[s\].
     pub ramp_s: f64,
 }
 
@@ -362,7 +362,7 @@ pub struct Role {
     /// How a limit chooses the function it displaces.
     pub policy: Policy,
     /// After a safe stop, the time over which each VC reference returns from the speed its coordinate had to its
-    /// own value [s] (0: at once).
+    /// own value \[s\] (0: at once).
     pub resume_ramp_s: f64,
 }
 

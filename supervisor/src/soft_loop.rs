@@ -619,9 +619,12 @@ impl<const M: usize> SoftLoop<M> {
         let f = &step.functions[j];
         let task_row: Vec<f64> = products.task_jacobian.row(j).iter().copied().collect();
         let c = coefficients(&products.inverse, &task_row);
-        let threshold = role.policy.tolerance
-            * task_row.iter().map(|x| x * x).sum::<f64>().sqrt()
-            * products.inverse.column(j).norm();
+        let threshold = crate::exceptions::coefficient_threshold(
+            role.policy.tolerance,
+            &task_row,
+            &products.inverse,
+            j,
+        );
         if !crate::exceptions::at_least(c[j].abs(), threshold) {
             return false; // the task row cannot come back at this pose without a singular T
         }

@@ -17,9 +17,9 @@ use supervisor::soft_loop::{SoftLoop, SoftLoopStats};
 /// How a run is driven.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunSettings {
-    /// Control rate [Hz].
+    /// Control rate \[Hz\].
     pub rate_hz: f64,
-    /// Soft-loop period: a new plan every this long [s].
+    /// Soft-loop period: a new plan every this long \[s\].
     pub plan_period_s: f64,
     /// Feed the DOB's estimate back (false: the paper's ablation).
     pub dob: bool,

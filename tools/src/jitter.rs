@@ -110,7 +110,7 @@ impl Histogram {
 }
 
 /// A bare periodic loop at `period_ns` on the calling thread (whose scheduling the caller has set): per tick,
-/// how late `clock_nanosleep(TIMER_ABSTIME)` woke it [ns]. Runs `ticks` ticks or until `stop`.
+/// how late `clock_nanosleep(TIMER_ABSTIME)` woke it \[ns\]. Runs `ticks` ticks or until `stop`.
 pub fn timer_loop(period_ns: u64, ticks: u64, stop: &AtomicBool) -> Vec<u64> {
     let mut out = Vec::with_capacity(ticks as usize);
     let mut deadline = monotonic_ns() + period_ns;
@@ -164,7 +164,7 @@ pub fn pong(instance: &Instance, limit: Duration, stop: &AtomicBool) -> Result<(
 }
 
 /// The ping side: publishes a state every `period_ns` on `instance` (whose pong runs in another process) and
-/// returns, per answered tick, "state published → answer published" [ns] from the two processes' stamps. The
+/// returns, per answered tick, "state published → answer published" \[ns\] from the two processes' stamps. The
 /// first `warmup` ticks are not counted.
 pub fn ping(
     instance: &Instance,
@@ -379,20 +379,20 @@ impl MissClassifier {
 /// What [`attach`] measured.
 #[derive(Debug, Clone, Default)]
 pub struct AttachData {
-    /// hal-sim's wake-up lateness against its absolute deadline, per tick [ns].
+    /// hal-sim's wake-up lateness against its absolute deadline, per tick \[ns\].
     pub wake_late: Vec<u64>,
-    /// rt-core: state published → command published [ns].
+    /// rt-core: state published → command published \[ns\].
     pub response: Vec<u64>,
-    /// rt-core's arithmetic per cycle [ns].
+    /// rt-core's arithmetic per cycle \[ns\].
     pub compute: Vec<u64>,
-    /// The first part of `response`: state published → rt-core has it (detected and copied) [ns].
+    /// The first part of `response`: state published → rt-core has it (detected and copied) \[ns\].
     pub receive: Vec<u64>,
-    /// The last part of `response`: cycle done → command published (loan and write) [ns]. The three parts sum
+    /// The last part of `response`: cycle done → command published (loan and write) \[ns\]. The three parts sum
     /// to the response, record by record.
     pub publish: Vec<u64>,
-    /// Plan intake after a command, per cycle that took a plan in: the exchange in rt-core's plan buffer [ns].
+    /// Plan intake after a command, per cycle that took a plan in: the exchange in rt-core's plan buffer \[ns\].
     pub intake: Vec<u64>,
-    /// hal-sim's wake-up → rt-core's command published [ns].
+    /// hal-sim's wake-up → rt-core's command published \[ns\].
     pub end_to_end: Vec<u64>,
     /// Ticks hal-sim ran while attached.
     pub ticks: u64,
@@ -402,7 +402,7 @@ pub struct AttachData {
     pub safe_stops: u64,
     /// Plan versions rt-core changed to while attached.
     pub plan_swaps: u64,
-    /// Control period, from hal-sim's deadlines [ns].
+    /// Control period, from hal-sim's deadlines \[ns\].
     pub period_ns: u64,
     /// Telemetry records lost in the observer's buffer (the figures then cover fewer ticks).
     pub telemetry_gaps: u64,

@@ -18,7 +18,7 @@ pub struct StepMetrics {
     pub t_end: f64,
     /// The spring-coupled (SC) functions of the step.
     pub compliant: Vec<String>,
-    /// max |x_f,k(t) − x_f,k(t_start)| per tip mode [m]; θ modes times the nominal tip radius.
+    /// max |x_f,k(t) − x_f,k(t_start)| per tip mode \[m\]; θ modes times the nominal tip radius.
     pub delta_m: BTreeMap<String, f64>,
     pub ccr: Option<f64>,
     pub compliance_ratio: Option<f64>,
@@ -27,7 +27,7 @@ pub struct StepMetrics {
     pub grasp_force_mean_n: Option<f64>,
     pub grasp_force_min_n: Option<f64>,
     pub grasp_force_rfob_mean_n: Option<f64>,
-    /// The peak operator force in the compliant mode's coordinate (eq. 4) [N].
+    /// The peak operator force in the compliant mode's coordinate (eq. 4) \[N\].
     pub operator_peak_n: Option<f64>,
 }
 

@@ -89,7 +89,7 @@ pub struct Scenario {
     pub initial_step: u32,
     /// Initial speed of every sum motor [rad/s].
     pub sum_speed: f64,
-    /// Time from the start excluded from the first step's metrics, while the observers converge [s].
+    /// Time from the start excluded from the first step's metrics, while the observers converge \[s\].
     pub settle: f64,
     /// Step changes, in time order.
     pub steps: Vec<StepChange>,

@@ -120,7 +120,7 @@ impl<const M: usize> ObserverState<M> {
 
 /// Runs one control cycle.
 ///
-/// Per motor, with e = τ_ref[k−1] − J_n (ω[k] − ω[k−1]) / T_s the disturbance the last interval revealed:
+/// Per motor, with e = τ_ref[k−1] − J_n (ω\[k\] − ω[k−1]) / T_s the disturbance the last interval revealed:
 /// - DOB: τ̂_dis ← τ̂_dis + α (e − τ̂_dis), α = gT_s/(1 + gT_s). This is exactly the velocity-based form of SPEC §1
 ///   (w = τ_ref + g J_n ω, backward-Euler low-pass, τ̂ = y − g J_n ω) rearranged so that it needs no
 ///   pseudo-derivative state; for a nominal plant driven through a zero-order hold, e is zero to rounding, so the

@@ -6,26 +6,26 @@ use nalgebra::{Matrix3, Vector3};
 /// centre; with q1 = 0 the arm reaches radially inwards.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Arm {
-    /// Upper link length L1 [m].
+    /// Upper link length L1 \[m\].
     pub link1: f64,
-    /// Forearm length L2 [m].
+    /// Forearm length L2 \[m\].
     pub link2: f64,
-    /// Distance R_b of the base from the common centre [m].
+    /// Distance R_b of the base from the common centre \[m\].
     pub base_radius: f64,
-    /// Height h0 of the shoulder above the reference plane [m].
+    /// Height h0 of the shoulder above the reference plane \[m\].
     pub base_height: f64,
-    /// Azimuth ψ of the base about the centre [rad].
+    /// Azimuth ψ of the base about the centre \[rad\].
     pub azimuth: f64,
 }
 
 /// Tip position in cylindrical coordinates about the common centre: x_ai of eq. (14).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TipCoordinates {
-    /// Distance from the z-axis through the centre [m].
+    /// Distance from the z-axis through the centre \[m\].
     pub d: f64,
-    /// Azimuth of the tip, unwrapped around the arm's own azimuth [rad].
+    /// Azimuth of the tip, unwrapped around the arm's own azimuth \[rad\].
     pub theta: f64,
-    /// Height [m].
+    /// Height \[m\].
     pub z: f64,
 }
 

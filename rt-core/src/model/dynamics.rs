@@ -16,11 +16,11 @@ use nalgebra::{Matrix3, Vector3};
 /// inertia 1e-3 kg·m²).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkMasses {
-    /// Mass of the upper link, at its centre [kg].
+    /// Mass of the upper link, at its centre \[kg\].
     pub link1: f64,
-    /// Mass of the forearm, at its centre [kg].
+    /// Mass of the forearm, at its centre \[kg\].
     pub link2: f64,
-    /// Mass at the tip [kg].
+    /// Mass at the tip \[kg\].
     pub tip: f64,
     /// Inertia of the base about the yaw axis [kg·m²].
     pub yaw_inertia: f64,

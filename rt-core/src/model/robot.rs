@@ -55,17 +55,17 @@ impl ArmName {
 pub struct Robot {
     /// Number of arms N; the machine has M = 6N motors.
     pub arms: usize,
-    /// L1 [m].
+    /// L1 \[m\].
     pub link1: f64,
-    /// L2 [m].
+    /// L2 \[m\].
     pub link2: f64,
-    /// R_b [m].
+    /// R_b \[m\].
     pub base_radius: f64,
-    /// h0 [m].
+    /// h0 \[m\].
     pub base_height: f64,
     /// Twin-drive gear ratio n_gear: q = (θ_1 − θ_2) / (2 n_gear).
     pub gear_ratio: f64,
-    /// Joint angles (q1, q2, q3) of every arm at the start [rad].
+    /// Joint angles (q1, q2, q3) of every arm at the start \[rad\].
     pub nominal_joints: [f64; 3],
 }
 

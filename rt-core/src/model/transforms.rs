@@ -60,7 +60,7 @@ fn arm_block(robot: &Robot, arm: usize, q: [f64; 3]) -> Matrix6<f64> {
     a
 }
 
-/// vT_r for the whole machine (eq. 23): block-diagonal, one [`twin_drive_block`] per arm.
+/// vT_r for the whole machine (eq. 23): block-diagonal, one `twin_drive_block` per arm.
 pub fn twin_drive_transform(robot: &Robot) -> DMatrix<f64> {
     block_diagonal(robot.arms, |_| twin_drive_block())
 }

@@ -52,7 +52,7 @@ enum Command {
         /// Instance of the running system (`rt-launch --interactive --instance NAME`).
         #[arg(long, default_value = "fbc")]
         instance: String,
-        /// How long to measure [s].
+        /// How long to measure \[s\].
         #[arg(long, value_name = "S")]
         duration: f64,
         #[command(flatten)]
@@ -62,7 +62,7 @@ enum Command {
     Baseline {
         #[command(flatten)]
         rate: Rate,
-        /// How long to measure each [s].
+        /// How long to measure each \[s\].
         #[arg(long, value_name = "S")]
         duration: f64,
         /// SCHED_FIFO priority of the timer loop and the ping (the pong runs 5 below).
@@ -78,7 +78,7 @@ enum Command {
     Run {
         #[command(flatten)]
         system: SystemArgs,
-        /// How long to measure [s] (the baseline takes as long again).
+        /// How long to measure \[s\] (the baseline takes as long again).
         #[arg(long, value_name = "S")]
         duration: f64,
         #[command(flatten)]
@@ -86,7 +86,7 @@ enum Command {
     },
     /// The benchmark suite: one JSON file and one markdown table in --out.
     Suite {
-        /// Length of each system run and of the baseline [s].
+        /// Length of each system run and of the baseline \[s\].
         #[arg(long, value_name = "S", default_value_t = 10.0)]
         duration: f64,
         /// Output folder for suite.json and suite.md.
@@ -103,10 +103,10 @@ enum Command {
     Soak {
         #[command(flatten)]
         system: SystemArgs,
-        /// How long [s].
+        /// How long \[s\].
         #[arg(long, value_name = "S")]
         duration: f64,
-        /// Time in each step of the loop [s].
+        /// Time in each step of the loop \[s\].
         #[arg(long, value_name = "S", default_value_t = 2.0)]
         step_every: f64,
         /// hal-sim's consecutive-miss limit; a safe stop is reported, and the soak goes on in it.
@@ -129,7 +129,7 @@ enum Command {
 
 #[derive(Args, Clone)]
 struct Rate {
-    /// Control rate [Hz].
+    /// Control rate \[Hz\].
     #[arg(long, value_name = "HZ", default_value_t = 10_000.0)]
     rate_hz: f64,
 }
@@ -1039,7 +1039,7 @@ fn run(cli: Cli) -> Result<(), String> {
     }
 }
 
-/// Resident memory of each live process of the instance [bytes], by node name; not this process's own (the
+/// Resident memory of each live process of the instance \[bytes\], by node name; not this process's own (the
 /// launcher's thread and the observer, whose figures grow with the run by design).
 fn resident(instance: &Instance) -> std::collections::BTreeMap<String, u64> {
     let mut out = std::collections::BTreeMap::new();

@@ -69,13 +69,13 @@ struct Cli {
     /// Scenario file (TOML). Default: the paper's experiment, compiled in.
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
-    /// Control rate [Hz].
+    /// Control rate \[Hz\].
     #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
     rate_hz: f64,
     /// Soft-loop period: a new plan every this many seconds.
     #[arg(long, default_value_t = 1e-3, value_name = "S")]
     plan_period: f64,
-    /// Simulated duration [s]. Default: the scenario's.
+    /// Simulated duration \[s\]. Default: the scenario's.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
     /// Output folder for summary.json, the recording and the figures.
