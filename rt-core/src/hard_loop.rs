@@ -102,6 +102,10 @@ pub enum LoopEvent {
     StateLost { last_tick: u64 },
     /// States arrive again (a new hal-sim, or the old one back); the observers were re-primed if the tick restarted.
     StateResumed { tick: u64, reprimed: bool },
+    /// The state taken in is more than the stale timeout's worth of ticks past the last one answered, while states
+    /// kept coming: this thread did not run in between (the host took its CPU, or a task above its priority did), and
+    /// hal-sim counted every tick between as a miss. rt-core cannot see such a gap while it lasts, only after.
+    StatesSkipped { last_tick: u64, tick: u64 },
 }
 
 /// A single-producer, single-consumer ring of events: the loop (or the intake thread, which has its own ring)
@@ -530,6 +534,13 @@ fn hard_loop<const M: usize>(
                 }
             }
             if !stale && now - last_seen_ns > stale_ns {
+                // Looked for once more after reading the clock: if this thread lost its CPU between the receive
+                // above and the clock, the states kept coming and hal-sim is not gone (the gap is reported as
+                // skipped states instead). Without this, a 5-ms stall of rt-core read "hal-sim is gone" and "back"
+                // one tick later.
+                if let Some(s) = new_state(&state_sub, last.as_ref()) {
+                    break Some(s);
+                }
                 stale = true;
                 counters.stale.store(1, Ordering::Relaxed);
                 shared.events.put(LoopEvent::StateLost {
@@ -544,6 +555,15 @@ fn hard_loop<const M: usize>(
         // A tick that went backwards is a new hal-sim: its motors are where they are, not where the old one left
         // them, so the observers start again from the measured state.
         let restarted = last.is_some_and(|l| state.tick < l.tick);
+        if let Some(l) = &last
+            && !stale
+            && state.tick > l.tick + u64::from(settings.stale_after.max(2))
+        {
+            shared.events.put(LoopEvent::StatesSkipped {
+                last_tick: l.tick,
+                tick: state.tick,
+            });
+        }
         // Drives that do not apply the commands (see `MotorState::drives_off`): the observers start again from
         // every state, so that the first command the drives apply comes from observers primed on the robot as
         // it is, not wound up.

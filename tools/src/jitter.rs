@@ -418,6 +418,8 @@ pub struct Progress {
     pub misses: u64,
     pub response_p50_us: f64,
     pub wake_late_max_us: f64,
+    /// Safe stops hal-sim has gone into since the attach; while it is in one, its ticks are not counted.
+    pub safe_stops: u64,
 }
 
 /// Subscribes to the running system of `instance` for `duration` (or until `stop`) and measures it from the
@@ -549,6 +551,10 @@ pub fn attach(
                 },
                 response_p50_us: Stats::from_ns(tail).map_or(f64::NAN, |s| s.p50_us),
                 wake_late_max_us: d.wake_late.iter().max().map_or(0.0, |&x| x as f64 / 1e3),
+                safe_stops: match (first_hal, last_hal) {
+                    (Some(a), Some(b)) => b.safe_stops - a.safe_stops,
+                    _ => 0,
+                },
             });
         }
     }

@@ -1248,6 +1248,65 @@ fn a_killed_hal_sim_stops_the_commands_and_a_new_one_is_answered() {
     trio.stop();
 }
 
+/// rt-core itself stalled (SIGSTOP for 60 ms, twenty times, as a host that takes its CPU away): hal-sim kept
+/// publishing, so rt-core reports each gap as states it skipped, never as "hal-sim is gone", and answers again.
+/// Before, a stall that fell between rt-core's look for a state and its clock read was logged as a lost hal-sim
+/// that came back one tick later.
+#[test]
+fn a_stalled_rt_core_reports_the_states_it_skipped_not_a_lost_hal_sim() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let trio = Trio::start("rtstall", &[]);
+    let node = trio.instance.node("observer").unwrap();
+    let tel = trio.telemetry_sub(&node);
+    std::thread::sleep(Duration::from_millis(300));
+    latest_telemetry(&tel);
+    let pid = trio.procs[2].0.id() as libc::pid_t;
+    let stalls = 20;
+    for _ in 0..stalls {
+        // SAFETY: signals to the child this test started, which is still running (it is reaped only by `stop`).
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(60));
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        std::thread::sleep(Duration::from_millis(100));
+        latest_telemetry(&tel);
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let answered = latest_telemetry(&tel);
+    assert!(!answered.is_empty(), "rt-core answers after its stalls");
+    let log = trio.log("rt-core");
+    let skipped = log.matches("states went by unanswered").count();
+    assert!(
+        skipped >= stalls,
+        "{skipped} of {stalls} stalls reported:\n{log}"
+    );
+    // A hal-sim that falls silent itself (its own CPU taken for 5 ms) is still reported as lost, and it comes back
+    // a tick or two later, as it did not tick meanwhile. A stall of rt-core taken for a lost hal-sim came back some
+    // 600 ticks later.
+    let number_after = |line: &str, key: &str| -> Option<u64> {
+        let rest = &line[line.find(key)? + key.len()..];
+        rest.split(|c: char| !c.is_ascii_digit())
+            .next()?
+            .parse()
+            .ok()
+    };
+    let mut lost_at = None;
+    for line in log.lines() {
+        if let Some(k) = number_after(line, "no motor state since tick ") {
+            lost_at = Some(k);
+        } else if let (Some(k), Some(back)) =
+            (lost_at, number_after(line, "motor state back at tick "))
+        {
+            assert!(
+                back < k + 50,
+                "a stall of rt-core read as a lost hal-sim ({k} → {back}):\n{log}"
+            );
+            lost_at = None;
+        }
+    }
+    drop((tel, node));
+    trio.stop();
+}
+
 /// Issue 7 item 6: a non-finite motor state entering rt-core. One motor's sensor reads NaN, then +∞ and −∞ on the
 /// speed, for 50 ms each (`hal-sim sensor-fault`). rt-core answers every such state with zero torque and the
 /// safe-output flag, in time, so hal-sim keeps running; it says so in its log; its observers are held, so the
@@ -1664,6 +1723,8 @@ fn a_short_soak_passes() {
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let (sys, soak) = (&r["system"], &r["soak"]);
+    assert_eq!(r["verdict"]["pass"], true, "{}", r["verdict"]);
+    assert!(stdout.contains("soak: PASS"), "{stdout}");
     assert_eq!(sys["safe_stops"], 0, "{sys}");
     assert!(soak["steps"].as_u64().unwrap() >= 50, "{soak}");
     assert_eq!(soak["steps_refused"], 0, "{soak}");

@@ -183,6 +183,13 @@ fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64)
                 LoopEvent::StateLost { last_tick } => log::warn!(
                     "no motor state since tick {last_tick}: hal-sim is gone; commands stop until it is back"
                 ),
+                LoopEvent::StatesSkipped { last_tick, tick } => log::warn!(
+                    "{} states went by unanswered (ticks {} to {}): rt-core did not run for that long (the host \
+                     took its CPU, or a task above its priority did); hal-sim counted them as misses",
+                    tick - last_tick - 1,
+                    last_tick + 1,
+                    tick - 1
+                ),
                 LoopEvent::StateResumed { tick, reprimed } => log::info!(
                     "motor state back at tick {tick}{}",
                     if reprimed {

@@ -607,8 +607,17 @@ fn launch(sys: &SystemArgs, max_misses: u32) -> Result<Launched, String> {
 /// The once-a-second progress line of a measurement.
 fn print_progress(p: &jitter::Progress) {
     eprintln!(
-        "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs",
-        p.elapsed_s, p.ticks, p.misses, p.response_p50_us, p.wake_late_max_us
+        "rt-jitter: {:>5.0} s  {} ticks  {} misses  response p50 {:.2} µs  wake-up lateness max {:.1} µs{}",
+        p.elapsed_s,
+        p.ticks,
+        p.misses,
+        p.response_p50_us,
+        p.wake_late_max_us,
+        match p.safe_stops {
+            0 => String::new(),
+            n =>
+                format!("  SAFE STOPS: {n} (hal-sim's log says when; ticks in one are not counted)"),
+        }
     );
 }
 
@@ -1244,6 +1253,9 @@ fn soak(
             "resident_memory": growth,
         },
     });
+    let failures = soak_failures(&report);
+    let mut report = report;
+    report["verdict"] = json!({"pass": failures.is_empty(), "failures": failures});
     if stop.load(Ordering::Relaxed) {
         println!("stopped: the report covers what was measured until then");
     }
@@ -1273,5 +1285,61 @@ fn soak(
     for e in &task.errors {
         println!("task: {e}");
     }
-    write_outputs(output, &report, Some(&data), None)
+    write_outputs(output, &report, Some(&data), None)?;
+    if failures.is_empty() {
+        println!("soak: PASS");
+        Ok(())
+    } else {
+        Err(format!("soak FAILED: {}", failures.join("; ")))
+    }
+}
+
+/// Most that hal-sim's and rt-core's resident memory may grow over a soak: their memory is locked and preallocated,
+/// so any growth is a leak; 64 KiB leaves room for the kernel's own accounting.
+const SOAK_RT_GROWTH: i64 = 64 << 10;
+/// Most that the supervisor's may grow: it keeps the newest 4096 exception events, about 1 MiB, plus the allocator's.
+const SOAK_SUPERVISOR_GROWTH: i64 = 4 << 20;
+
+/// What a soak failed on, from its report: a safe stop, a refused step, an error of the task loop, a plan refused
+/// by rt-core, a heap allocation in the loop, or memory growth past the bounds above.
+fn soak_failures(report: &Value) -> Vec<String> {
+    let (sys, sk) = (&report["system"], &report["soak"]);
+    let n = |v: &Value| v.as_u64().unwrap_or(0);
+    let mut f = Vec::new();
+    for (count, what) in [
+        (n(&sys["safe_stops"]), "safe stops"),
+        (n(&sk["steps_refused"]), "step changes refused"),
+        (
+            sk["task_errors"].as_array().map_or(0, |e| e.len() as u64),
+            "task-loop errors",
+        ),
+        (
+            n(&sk["plans_refused_by_rt_core"]),
+            "plans refused by rt-core",
+        ),
+        (
+            n(&sk["rt_core_heap_allocs"]),
+            "heap allocations in rt-core's loop",
+        ),
+    ] {
+        if count > 0 {
+            f.push(format!("{count} {what}"));
+        }
+    }
+    for (name, g) in sk["resident_memory"].as_object().into_iter().flatten() {
+        let growth = g["growth_bytes"].as_i64().unwrap_or(0);
+        let bound = if name == "supervisor" {
+            SOAK_SUPERVISOR_GROWTH
+        } else {
+            SOAK_RT_GROWTH
+        };
+        if growth > bound {
+            f.push(format!(
+                "{name} grew by {} KiB (at most {} KiB)",
+                growth >> 10,
+                bound >> 10
+            ));
+        }
+    }
+    f
 }
