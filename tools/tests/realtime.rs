@@ -254,27 +254,42 @@ fn realtime_run_matches_in_process() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("scenario");
     let name = instance_name("scenario");
-    let rt = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
-        .args([
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "2000",
-            "--max-misses",
-            "200",
-            "--instance",
-            &name,
-            "--out",
-        ])
-        .arg(dir.join("rt"))
-        .output()
-        .unwrap();
-    assert!(
-        rt.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&rt.stdout),
-        String::from_utf8_lossy(&rt.stderr)
-    );
+    // A run in which the host took more than 2 % of the ticks from the processes (one CI run on a loaded host: 7.7 %,
+    // hal-sim's wake-up p99 2.7 ms) compares the host's stalls, not the wiring: such a run is made again, up to
+    // three runs, and the comparison is of the first run under the bound, or of the last.
+    for attempt in 1..=3 {
+        let _ = std::fs::remove_dir_all(dir.join("rt"));
+        let rt = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+            .args([
+                "--mode",
+                "realtime",
+                "--rate-hz",
+                "2000",
+                "--max-misses",
+                "200",
+                "--instance",
+                &name,
+                "--out",
+            ])
+            .arg(dir.join("rt"))
+            .output()
+            .unwrap();
+        assert!(
+            rt.status.success(),
+            "{}\n{}",
+            String::from_utf8_lossy(&rt.stdout),
+            String::from_utf8_lossy(&rt.stderr)
+        );
+        let r = summary(&dir.join("rt"));
+        let share = r["deadline_misses"].as_f64().unwrap() / r["ticks"].as_f64().unwrap().max(1.0);
+        eprintln!(
+            "realtime run {attempt}: {:.2} % of the ticks missed",
+            100.0 * share
+        );
+        if share <= 0.02 {
+            break;
+        }
+    }
     let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
         .args(["--mode", "in-process", "--rate-hz", "2000", "--out"])
         .arg(dir.join("ip"))
