@@ -487,7 +487,10 @@ fn hard_loop<const M: usize>(
     let mut intake_ns = 0u64;
     let mut last_seen_ns = monotonic_ns();
     let mut stale = false;
-    let stale_ns = period_ns * settings.stale_after.max(2) as u64;
+    // One figure for both gaps: states not arriving for this many periods (hal-sim silent), and this many ticks
+    // skipped between two states answered (rt-core not running).
+    let stale_ticks = u64::from(settings.stale_after.max(2));
+    let stale_ns = period_ns * stale_ticks;
     let mut cycles = 0u64;
     let mut delay = PublishDelay::default();
     let mut heap_baseline: Option<u64> = None;
@@ -557,7 +560,7 @@ fn hard_loop<const M: usize>(
         let restarted = last.is_some_and(|l| state.tick < l.tick);
         if let Some(l) = &last
             && !stale
-            && state.tick > l.tick + u64::from(settings.stale_after.max(2))
+            && state.tick > l.tick + stale_ticks
         {
             shared.events.put(LoopEvent::StatesSkipped {
                 last_tick: l.tick,

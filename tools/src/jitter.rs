@@ -546,13 +546,13 @@ pub fn attach(
                 elapsed_s: elapsed,
                 ticks: d.wake_late.len() as u64,
                 misses: match (first_hal, last_hal) {
-                    (Some(a), Some(b)) => b.misses - a.misses,
+                    (Some(a), Some(b)) => b.misses.saturating_sub(a.misses),
                     _ => 0,
                 },
                 response_p50_us: Stats::from_ns(tail).map_or(f64::NAN, |s| s.p50_us),
                 wake_late_max_us: d.wake_late.iter().max().map_or(0.0, |&x| x as f64 / 1e3),
                 safe_stops: match (first_hal, last_hal) {
-                    (Some(a), Some(b)) => b.safe_stops - a.safe_stops,
+                    (Some(a), Some(b)) => b.safe_stops.saturating_sub(a.safe_stops),
                     _ => 0,
                 },
             });
