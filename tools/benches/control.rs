@@ -44,7 +44,15 @@ fn bare_mat_vec<const M: usize>(bencher: Bencher) {
     let a: &ColMajor<M> = &plan.gain;
     let x = running_state::<M>(&builder).omega;
     let mut y = [0.0; M];
-    bencher.bench_local(|| mat_vec(black_box(a), black_box(&x), &mut y));
+    bencher.bench_local(|| mat_vec_call(black_box(a), black_box(&x), &mut y));
+}
+
+/// The mat-vec as the cycle calls it, and as `kernel_ratio` times it: out of line. Inlined into divan's closure it
+/// read 40.8 ns at M = 18 where `kernel_ratio`'s bare mat-vec read 25.8 ns on the same host the same hour; out of
+/// line, 27.2 ns.
+#[inline(never)]
+fn mat_vec_call<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
+    mat_vec(a, x, y)
 }
 
 #[divan::bench(consts = [18, 72, 288], sample_count = 30)]
