@@ -22,6 +22,7 @@ pub(crate) trait Lane: Copy {
     unsafe fn store(self, p: *mut f64);
     fn splat(x: f64) -> Self;
     fn sub(self, b: Self) -> Self;
+    fn add(self, b: Self) -> Self;
     fn mul(self, b: Self) -> Self;
     /// self · b + c, rounded once.
     fn mul_add(self, b: Self, c: Self) -> Self;
@@ -57,6 +58,10 @@ impl Lane for f64 {
     #[inline(always)]
     fn sub(self, b: Self) -> Self {
         self - b
+    }
+    #[inline(always)]
+    fn add(self, b: Self) -> Self {
+        self + b
     }
     #[inline(always)]
     fn mul(self, b: Self) -> Self {
@@ -105,7 +110,7 @@ mod x86 {
     // SAFETY (every intrinsic below): the build enables AVX2 and FMA (the cfg of this module); the loads and
     // stores touch exactly the lanes their callers vouch for.
     macro_rules! lane {
-        ($t:ty: $load:ident, $store:ident, $set1:ident, $setzero:ident, $sub:ident, $mul:ident, $fmadd:ident,
+        ($t:ty: $load:ident, $store:ident, $set1:ident, $setzero:ident, $sub:ident, $add:ident, $mul:ident, $fmadd:ident,
          $fnmadd:ident, $min:ident, $max:ident, $xor:ident, $cmp:ident, $movemask:ident) => {
             impl Lane for $t {
                 #[inline(always)]
@@ -123,6 +128,10 @@ mod x86 {
                 #[inline(always)]
                 fn sub(self, b: Self) -> Self {
                     unsafe { $sub(self, b) }
+                }
+                #[inline(always)]
+                fn add(self, b: Self) -> Self {
+                    unsafe { $add(self, b) }
                 }
                 #[inline(always)]
                 fn mul(self, b: Self) -> Self {
@@ -161,10 +170,10 @@ mod x86 {
         };
     }
 
-    lane!(__m256d: _mm256_loadu_pd, _mm256_storeu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_sub_pd,
+    lane!(__m256d: _mm256_loadu_pd, _mm256_storeu_pd, _mm256_set1_pd, _mm256_setzero_pd, _mm256_sub_pd, _mm256_add_pd,
         _mm256_mul_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_min_pd, _mm256_max_pd, _mm256_xor_pd,
         _mm256_cmp_pd, _mm256_movemask_pd);
-    lane!(__m128d: _mm_loadu_pd, _mm_storeu_pd, _mm_set1_pd, _mm_setzero_pd, _mm_sub_pd, _mm_mul_pd,
+    lane!(__m128d: _mm_loadu_pd, _mm_storeu_pd, _mm_set1_pd, _mm_setzero_pd, _mm_sub_pd, _mm_add_pd, _mm_mul_pd,
         _mm_fmadd_pd, _mm_fnmadd_pd, _mm_min_pd, _mm_max_pd, _mm_xor_pd, _mm_cmp_pd, _mm_movemask_pd);
 }
 

@@ -17,12 +17,28 @@ const REGISTER_ROWS: usize = 32;
 
 /// y = A x.
 ///
-/// Up to 32 rows the columns go in pairs into two partial sums, so each row's chain of dependent FMAs is half as
-/// long. In the cycle, F τ̂_reac and K u each wait on the step before, and the shorter chain made the whole
-/// cycle 3–8 % faster at M = 18 (interleaved A/B rounds), while a bare mat-vec ran at the same speed. Larger
-/// matrices keep one sum: there the accumulators no longer fit in registers and the second set was slower at 72.
+/// Up to 32 rows the columns go in pairs into two partial sums ([`mat_vec_parts`]), so each row's chain of
+/// dependent FMAs is half as long. In the cycle, F τ̂_reac and K u each wait on the step before, and the shorter
+/// chain made the whole cycle 3–8 % faster at M = 18 (interleaved A/B rounds), while a bare mat-vec ran at the same
+/// speed. Larger matrices keep one sum: there the accumulators no longer fit in registers and the second set was
+/// slower at 72.
 #[inline]
 pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
+    let (first, second) = mat_vec_parts(a, x);
+    if M > REGISTER_ROWS {
+        *y = first;
+        return;
+    }
+    for ((yi, &e), &o) in y.iter_mut().zip(&first).zip(&second) {
+        *yi = e + o;
+    }
+}
+
+/// A x as two partial sums, A x = first + second, for a caller that adds them in a pass of its own (the cycle adds
+/// them where it uses them, so the product never goes through memory). Up to 32 rows, `first` holds the even
+/// columns and `second` the odd ones; above, `first` holds all of them and `second` is zero.
+#[inline(always)]
+pub fn mat_vec_parts<const M: usize>(a: &ColMajor<M>, x: &[f64; M]) -> ([f64; M], [f64; M]) {
     if M > REGISTER_ROWS {
         let mut acc = [0.0; M];
         for (col, &xj) in a.cols.iter().zip(x) {
@@ -30,8 +46,7 @@ pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) 
                 *s = mul_add(aij, xj, *s);
             }
         }
-        *y = acc;
-        return;
+        return (acc, [0.0; M]);
     }
     let (mut even, mut odd) = ([0.0; M], [0.0; M]);
     let (pairs, last) = a.cols.as_chunks::<2>();
@@ -47,9 +62,7 @@ pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) 
             *s = mul_add(aij, xj, *s);
         }
     }
-    for ((yi, &e), &o) in y.iter_mut().zip(&even).zip(&odd) {
-        *yi = e + o;
-    }
+    (even, odd)
 }
 
 /// y1 = b1 + A (x1 − x0) and y2 = A x2 in one pass over A: T is read once for positions and velocities.

@@ -212,26 +212,9 @@ pub fn cycle<const M: usize>(
         dob_alpha,
         rfob_alpha,
     });
-    linalg::mat_vec(&plan.force_map, &tel.tau_reac, &mut tel.f_f);
-    lanes::run::<M, _>(&mut Laws {
-        plan,
-        tel: &mut *tel,
-    });
-
-    let mut tau = [0.0; M];
-    linalg::mat_vec(&plan.gain, &tel.u_f, &mut tau);
-    let mut out = Output {
-        plan,
-        tau: &tau,
-        cmd: &mut *cmd,
-        tel: &mut *tel,
-        new,
-        saturated: false,
-        non_finite: false,
-    };
-    lanes::run::<M, _>(&mut out);
-    let saturated = out.saturated;
-    if out.non_finite {
+    force_and_laws(plan, tel);
+    let (saturated, non_finite) = gain_and_output(plan, cmd, tel, new);
+    if non_finite {
         safe_output(obs, cmd, tel);
         return;
     }
@@ -243,6 +226,47 @@ pub fn cycle<const M: usize>(
     obs.resync = false;
     cmd.status = status;
     tel.status = status;
+}
+
+/// f_f = F τ̂_reac (eq. 4), then the laws, which add F's two partial sums while they are still in registers.
+///
+/// This and [`gain_and_output`] are kept out of line on purpose. Inlined into the cycle, LLVM keeps values of the
+/// other passes live across the mat-vec and spills its accumulators to the stack, a load and a store per column
+/// and block: with the mat-vecs inlined the cycle took 1.09–1.18 of its time at M = 18 (interleaved A/B rounds in
+/// one process), and LLVM's own inlining choice flips with small changes elsewhere in the cycle.
+#[inline(never)]
+fn force_and_laws<const M: usize>(plan: &Plan<M>, tel: &mut Telemetry<M>) {
+    let (first, second) = linalg::mat_vec_parts(&plan.force_map, &tel.tau_reac);
+    lanes::run::<M, _>(&mut Laws {
+        plan,
+        first: &first,
+        second: &second,
+        tel,
+    });
+}
+
+/// τ = K u + τ̂_dis, saturated ([`Output`]), with K's two partial sums added in the output pass, so that K u never
+/// goes through memory. Out of line, as [`force_and_laws`] says. Returns (saturated, non-finite).
+#[inline(never)]
+fn gain_and_output<const M: usize>(
+    plan: &Plan<M>,
+    cmd: &mut TorqueCommand<M>,
+    tel: &mut Telemetry<M>,
+    new: &mut ObserverBank<M>,
+) -> (bool, bool) {
+    let (first, second) = linalg::mat_vec_parts(&plan.gain, &tel.u_f);
+    let mut out = Output {
+        plan,
+        first: &first,
+        second: &second,
+        cmd,
+        tel,
+        new,
+        saturated: false,
+        non_finite: false,
+    };
+    lanes::run::<M, _>(&mut out);
+    (out.saturated, out.non_finite)
 }
 
 /// Loads lanes i.. of an array.
@@ -310,9 +334,12 @@ impl<const M: usize> Pass for Observers<'_, M> {
 }
 
 /// The function laws, a lane a function: u = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the
-/// constant part folded into u_bias.
+/// constant part folded into u_bias. The pass also completes f = F τ̂_reac from its partial sums and records it.
 struct Laws<'a, const M: usize> {
     plan: &'a Plan<M>,
+    /// F τ̂_reac as [`linalg::mat_vec_parts`] returns it.
+    first: &'a [f64; M],
+    second: &'a [f64; M],
     tel: &'a mut Telemetry<M>,
 }
 
@@ -326,7 +353,9 @@ impl<const M: usize> Pass for Laws<'_, M> {
                 ld(&t.v_f, i),
                 ld::<L, M>(&f.kp, i).neg_mul_add(ld(&t.x_f, i), ld(&f.u_bias, i)),
             );
-            let u = ld::<L, M>(&f.kf, i).mul_add(ld(&t.f_f, i), pd);
+            let ff = ld::<L, M>(self.first, i).add(ld(self.second, i));
+            st(ff, &mut t.f_f, i);
+            let u = ld::<L, M>(&f.kf, i).mul_add(ff, pd);
             st(u, &mut t.u_f, i);
         }
     }
@@ -336,7 +365,9 @@ impl<const M: usize> Pass for Laws<'_, M> {
 /// telemetry and the bank being written.
 struct Output<'a, const M: usize> {
     plan: &'a Plan<M>,
-    tau: &'a [f64; M],
+    /// K u as [`linalg::mat_vec_parts`] returns it.
+    first: &'a [f64; M],
+    second: &'a [f64; M],
     cmd: &'a mut TorqueCommand<M>,
     tel: &'a mut Telemetry<M>,
     new: &'a mut ObserverBank<M>,
@@ -350,8 +381,8 @@ impl<const M: usize> Pass for Output<'_, M> {
         let p = self.plan;
         // SAFETY: as in `Observers::at`.
         unsafe {
-            let t =
-                L::splat(p.observer.dob_gain).mul_add(ld(&self.tel.tau_dis, i), ld(self.tau, i));
+            let ku = ld::<L, M>(self.first, i).add(ld(self.second, i));
+            let t = L::splat(p.observer.dob_gain).mul_add(ld(&self.tel.tau_dis, i), ku);
             let limit: L = ld(&p.motors.tau_max, i);
             // The limit first: a NaN t passes through both (x86 min/max), so the test below still sees it.
             let out = limit.neg().max(limit.min(t));
