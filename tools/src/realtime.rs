@@ -251,6 +251,10 @@ pub struct RealtimeReport {
     pub wait: String,
     pub deadline_misses: u64,
     pub safe_stops: u64,
+    /// Simulated time of the first safe stop, as the status records seen around it tell \[s\].
+    pub first_safe_stop_s: Option<f64>,
+    /// The run's consecutive-miss limit for a safe stop.
+    pub max_misses: u32,
     /// hal-sim wake-ups later than half a period.
     pub late_wakeups: u64,
     pub hal_wake_late_p50_us: f64,
@@ -490,6 +494,7 @@ pub fn run(
     let mut report = RealtimeReport {
         instance: name.clone(),
         wait: settings.wait.clone(),
+        max_misses: settings.max_misses,
         ..RealtimeReport::default()
     };
     let mut wake_late: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
@@ -585,6 +590,9 @@ pub fn run(
         }
         if let Some(h) = last_hal {
             report.deadline_misses = h.misses;
+            if h.safe_stops > 0 && report.first_safe_stop_s.is_none() {
+                report.first_safe_stop_s = Some(h.time_s);
+            }
             report.safe_stops = h.safe_stops;
         }
         if !settings.interactive && t_now >= duration && last_tel_tick + 1 >= ticks_total {

@@ -255,10 +255,13 @@ fn realtime_run_matches_in_process() {
     let dir = scratch("scenario");
     let name = instance_name("scenario");
     // A run in which the host took more than 2 % of the ticks from the processes (one CI run on a loaded host: 7.7 %,
-    // hal-sim's wake-up p99 2.7 ms) compares the host's stalls, not the wiring: such a run is made again, up to
-    // three runs, and the comparison is of the first run under the bound, or of the last.
-    for attempt in 1..=3 {
-        let _ = std::fs::remove_dir_all(dir.join("rt"));
+    // hal-sim's wake-up p99 2.7 ms; on a later day 7.9–11.9 % in three runs in a row, when `cyclictest` alone saw 50
+    // wake-ups later than 2 ms in 10 s) compares the host's stalls, not the wiring. Such a run is made again after a
+    // pause, up to five runs, and the comparison is of the first run under the bound, or of the run with the
+    // fewest misses.
+    let mut best: Option<(f64, PathBuf)> = None;
+    for attempt in 1..=5 {
+        let out = dir.join(format!("rt{attempt}"));
         let rt = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
             .args([
                 "--mode",
@@ -271,7 +274,7 @@ fn realtime_run_matches_in_process() {
                 &name,
                 "--out",
             ])
-            .arg(dir.join("rt"))
+            .arg(&out)
             .output()
             .unwrap();
         assert!(
@@ -280,16 +283,25 @@ fn realtime_run_matches_in_process() {
             String::from_utf8_lossy(&rt.stdout),
             String::from_utf8_lossy(&rt.stderr)
         );
-        let r = summary(&dir.join("rt"));
+        let r = summary(&out);
         let share = r["deadline_misses"].as_f64().unwrap() / r["ticks"].as_f64().unwrap().max(1.0);
         eprintln!(
             "realtime run {attempt}: {:.2} % of the ticks missed",
             100.0 * share
         );
+        if best.as_ref().is_none_or(|(b, _)| share < *b) {
+            best = Some((share, out));
+        }
         if share <= 0.02 {
             break;
         }
+        std::thread::sleep(Duration::from_secs(5));
     }
+    let (share, rt_dir) = best.unwrap();
+    eprintln!(
+        "compared: the run with {:.2} % of the ticks missed",
+        100.0 * share
+    );
     let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
         .args(["--mode", "in-process", "--rate-hz", "2000", "--out"])
         .arg(dir.join("ip"))
@@ -300,12 +312,17 @@ fn realtime_run_matches_in_process() {
         "{}",
         String::from_utf8_lossy(&ip.stderr)
     );
-    let (r, i) = (summary(&dir.join("rt")), summary(&dir.join("ip")));
+    let (r, i) = (summary(&rt_dir), summary(&dir.join("ip")));
     assert_eq!(r["mode"], "realtime");
     assert_eq!(r["rank_min"], 18);
     let report = &r["realtime"];
-    let hal_log = std::fs::read_to_string(dir.join("rt/logs/hal-sim.log")).unwrap_or_default();
+    let hal_log = std::fs::read_to_string(rt_dir.join("logs/hal-sim.log")).unwrap_or_default();
     assert_eq!(report["safe_stops"], 0, "{report}\n{hal_log}");
+    assert_eq!(
+        report["first_safe_stop_s"],
+        serde_json::Value::Null,
+        "{report}"
+    );
     assert_eq!(report["rt_core_heap_allocs"], 0, "{report}");
     assert_eq!(report["plans_refused_by_rt_core"], 0, "{report}");
     assert_eq!(report["leftover_files"], serde_json::json!([]), "{report}");
@@ -365,7 +382,7 @@ fn realtime_run_matches_in_process() {
         "fig_d_modes.png",
         "logs/rt-core.log",
     ] {
-        assert!(dir.join("rt").join(f).is_file(), "{f}");
+        assert!(rt_dir.join(f).is_file(), "{f}");
     }
 }
 
@@ -1261,6 +1278,98 @@ fn a_killed_hal_sim_stops_the_commands_and_a_new_one_is_answered() {
     );
     drop((tel, node));
     trio.stop();
+}
+
+/// The pids of `parent`'s children whose command name is `name`.
+fn children_named(parent: u32, name: &str) -> Vec<libc::pid_t> {
+    let mut out = Vec::new();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{parent}/task")) else {
+        return out;
+    };
+    for t in tasks.flatten() {
+        let kids = std::fs::read_to_string(t.path().join("children")).unwrap_or_default();
+        for k in kids
+            .split_whitespace()
+            .filter_map(|k| k.parse::<libc::pid_t>().ok())
+        {
+            let comm = std::fs::read_to_string(format!("/proc/{k}/comm")).unwrap_or_default();
+            if comm.trim() == name {
+                out.push(k);
+            }
+        }
+    }
+    out
+}
+
+/// The main job says so when the drives went to their safe stop, with when and what to do about it, and the
+/// summary records when: a run whose metrics are of stopped drives must not read like a good one. rt-core is
+/// stopped for 100 ms (SIGSTOP, as a host that takes its CPU away) in a 2-kHz run whose limit is 20 misses.
+#[test]
+fn the_main_job_warns_of_a_safe_stop_and_records_when() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("mainstop");
+    let name = instance_name("mainstop");
+    let stdout = std::fs::File::create(dir.join("stdout.txt")).unwrap();
+    let mut launch = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+        .args([
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "2000",
+            "--duration",
+            "1.5",
+            "--instance",
+            &name,
+            "--out",
+        ])
+        .arg(dir.join("out"))
+        .stdin(Stdio::null())
+        .stdout(stdout)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let rt_core = loop {
+        if let Some(&p) = children_named(launch.id(), "rt-core").first() {
+            break p;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "rt-launch started no rt-core"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    // Into the run: hal-sim counts misses only once rt-core's first command has engaged the drives.
+    let hal_log = dir.join("out/logs/hal-sim.log");
+    while !std::fs::read_to_string(&hal_log)
+        .unwrap_or_default()
+        .contains("first command at tick")
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the drives were never engaged"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    // SAFETY: signals to rt-launch's child, found by pid under rt-launch and still running.
+    unsafe { libc::kill(rt_core, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(100));
+    unsafe { libc::kill(rt_core, libc::SIGCONT) };
+    let status = launch.wait().unwrap();
+    let printed = std::fs::read_to_string(dir.join("stdout.txt")).unwrap();
+    assert!(status.success(), "{printed}");
+    let r = summary(&dir.join("out"));
+    let report = &r["realtime"];
+    assert!(report["safe_stops"].as_u64().unwrap() >= 1, "{report}");
+    assert_eq!(report["max_misses"], 20, "{report}");
+    let at = report["first_safe_stop_s"].as_f64().unwrap();
+    assert!(at > 0.0 && at < 1.5, "{report}");
+    assert!(
+        printed.contains("warning: hal-sim went to its safe stop at about t = ")
+            && printed.contains("--max-misses 200"),
+        "{printed}"
+    );
 }
 
 /// rt-core itself stalled (SIGSTOP for 60 ms, twenty times, as a host that takes its CPU away): hal-sim kept
