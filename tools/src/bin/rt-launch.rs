@@ -340,16 +340,18 @@ fn launch(cli: Cli) -> Result<(), String> {
         );
         if let Some(t) = rt["first_safe_stop_s"].as_f64() {
             let n = rt["max_misses"].as_u64().unwrap_or(0);
+            // 200 at 10 kHz is libfranka's 20 ms; a run that already had that many gets ten times its own.
+            let more = if n < 200 { 200 } else { n * 10 };
             println!(
                 "warning: hal-sim went to its safe stop at about t = {t:.3} s, after {n} consecutive deadline misses \
                  ({:.1} ms without an answer at {} Hz; {} has each process's account). The drives stayed \
                  stopped, so the metrics from then on are not the controller's. On a shared VM this is the host \
-                 taking the CPUs: `--max-misses 200` rides out stalls of up to {:.0} ms, and `--mode in-process` \
+                 taking the CPUs: `--max-misses {more}` rides out stalls of up to {:.0} ms, and `--mode in-process` \
                  gives reproducible figures.",
                 n as f64 / cli.rate_hz * 1e3,
                 cli.rate_hz,
                 cli.out.join("logs").display(),
-                200.0 / cli.rate_hz * 1e3,
+                more as f64 / cli.rate_hz * 1e3,
             );
         }
         if let Some(left) = rt["leftover_files"].as_array().filter(|l| !l.is_empty()) {
