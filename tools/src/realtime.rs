@@ -255,6 +255,11 @@ pub struct RealtimeReport {
     pub first_safe_stop_s: Option<f64>,
     /// The run's consecutive-miss limit for a safe stop.
     pub max_misses: u32,
+    /// The most deadline misses in any window of [`BURST_WINDOW_S`] of simulated time: a host stall during a
+    /// transient shows here even when the run's share of misses is small.
+    pub worst_burst_misses: u64,
+    /// Simulated time at which that window starts \[s\].
+    pub worst_burst_from_s: Option<f64>,
     /// hal-sim wake-ups later than half a period.
     pub late_wakeups: u64,
     pub hal_wake_late_p50_us: f64,
@@ -269,6 +274,38 @@ pub struct RealtimeReport {
     pub ticks_without_telemetry: u64,
     pub leftover_files: Vec<String>,
     pub stopped_by_user: bool,
+}
+
+/// Length of the window in which [`RealtimeReport::worst_burst_misses`] counts misses \[s\].
+pub const BURST_WINDOW_S: f64 = 0.1;
+
+/// The densest [`BURST_WINDOW_S`] of deadline misses, from hal-sim's running miss counter. The counter is
+/// cumulative, so status records the launcher did not see cost nothing but resolution.
+#[derive(Debug, Default)]
+struct MissBursts {
+    /// (simulated time, misses so far) of the records inside the current window, oldest first.
+    window: VecDeque<(f64, u64)>,
+    worst: u64,
+    worst_from_s: Option<f64>,
+}
+
+impl MissBursts {
+    fn observe(&mut self, time_s: f64, misses: u64) {
+        while self
+            .window
+            .front()
+            .is_some_and(|&(t, _)| t < time_s - BURST_WINDOW_S + 1e-9)
+        {
+            self.window.pop_front();
+        }
+        self.window.push_back((time_s, misses));
+        let &(from, before) = self.window.front().unwrap_or(&(time_s, misses));
+        let burst = misses.saturating_sub(before);
+        if burst > self.worst {
+            self.worst = burst;
+            self.worst_from_s = Some(from);
+        }
+    }
 }
 
 fn percentile(sorted: &[u64], q: f64) -> f64 {
@@ -502,6 +539,7 @@ pub fn run(
     let mut compute: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
     let mut hal_publish: VecDeque<(u64, u64)> = VecDeque::new();
     let mut min_speed = f64::INFINITY;
+    let mut bursts = MissBursts::default();
     let mut latency = crate::metrics::LimitLatency::new(role);
     let mut last_hal: Option<HalStatus<MOTORS>> = None;
     let mut last_tel_tick = 0u64;
@@ -520,6 +558,7 @@ pub fn run(
                     wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
                     hal_publish.push_back((h.tick, h.stamp_ns));
                 }
+                bursts.observe(h.time_s, h.misses);
                 if h.mode == rt_core::abi::HAL_RUNNING
                     && h.time_s >= 0.2 - 1e-9
                     && h.time_s < duration - 0.5 * ts
@@ -633,6 +672,8 @@ pub fn run(
         .iter()
         .map(|p| p.display().to_string())
         .collect();
+    report.worst_burst_misses = bursts.worst;
+    report.worst_burst_from_s = bursts.worst_from_s;
     let late_half = (0.5 * ts * 1e9) as u64;
     report.late_wakeups = wake_late.iter().filter(|&&l| l > late_half).count() as u64;
     for v in [&mut wake_late, &mut response, &mut compute] {
@@ -690,5 +731,36 @@ fn with_dead(sys: &mut System, error: String) -> String {
     match sys.dead_child() {
         Some(dead) => format!("{error}; {dead}"),
         None => error,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MissBursts;
+
+    #[test]
+    fn the_densest_window_of_misses_is_found_with_its_start() {
+        let mut b = MissBursts::default();
+        // 1 kHz records: one miss at 0.05 s, then 30 misses from 1.000 to 1.029 s, then 5 more spread over 2 s.
+        let mut misses = 0;
+        for k in 0..4000u64 {
+            let t = k as f64 * 1e-3;
+            if k == 50 || (1000..1030).contains(&k) || (k >= 2000 && k % 400 == 0) {
+                misses += 1;
+            }
+            b.observe(t, misses);
+        }
+        assert_eq!(b.worst, 30);
+        let from = b.worst_from_s.unwrap();
+        assert!((0.929..1.0).contains(&from), "{from}");
+    }
+
+    #[test]
+    fn a_run_without_misses_has_no_burst() {
+        let mut b = MissBursts::default();
+        for k in 0..500u64 {
+            b.observe(k as f64 * 1e-3, 0);
+        }
+        assert_eq!((b.worst, b.worst_from_s), (0, None));
     }
 }

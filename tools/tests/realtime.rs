@@ -256,9 +256,11 @@ fn realtime_run_matches_in_process() {
     let name = instance_name("scenario");
     // A run in which the host took more than 2 % of the ticks from the processes (one CI run on a loaded host: 7.7 %,
     // hal-sim's wake-up p99 2.7 ms; on a later day 7.9–11.9 % in three runs in a row, when `cyclictest` alone saw 50
-    // wake-ups later than 2 ms in 10 s) compares the host's stalls, not the wiring. Such a run is made again after a
-    // pause, up to five runs, and the comparison is of the first run under the bound, or of the run with the
-    // fewest misses.
+    // wake-ups later than 2 ms in 10 s) compares the host's stalls, not the wiring. So does a run in which they came
+    // in a burst during a transient: one CI run missed only 0.31 % of the ticks, but most of them in the 0.2 s after
+    // the grasp step at t = 4 s, and its lowest motor speed (a minimum over that transient) was 46.7 rad/s against
+    // 52.0. Such a run is made again after a pause, up to five runs, and the comparison is of the first run within
+    // both bounds (2 % of the ticks, 10 % of any 100 ms), or of the run furthest inside them.
     let mut best: Option<(f64, PathBuf)> = None;
     for attempt in 1..=5 {
         let out = dir.join(format!("rt{attempt}"));
@@ -285,22 +287,26 @@ fn realtime_run_matches_in_process() {
         );
         let r = summary(&out);
         let share = r["deadline_misses"].as_f64().unwrap() / r["ticks"].as_f64().unwrap().max(1.0);
+        let burst = r["realtime"]["worst_burst_misses"].as_f64().unwrap() / (2000.0 * 0.1);
         eprintln!(
-            "realtime run {attempt}: {:.2} % of the ticks missed",
-            100.0 * share
+            "realtime run {attempt}: {:.2} % of the ticks missed, at most {:.1} % of a 100-ms window",
+            100.0 * share,
+            100.0 * burst
         );
-        if best.as_ref().is_none_or(|(b, _)| share < *b) {
-            best = Some((share, out));
+        // 1 at either bound; the run with the lowest figure is the one compared
+        let badness = (share / 0.02).max(burst / 0.10);
+        if best.as_ref().is_none_or(|(b, _)| badness < *b) {
+            best = Some((badness, out));
         }
-        if share <= 0.02 {
+        if badness <= 1.0 {
             break;
         }
         std::thread::sleep(Duration::from_secs(5));
     }
-    let (share, rt_dir) = best.unwrap();
+    let (badness, rt_dir) = best.unwrap();
     eprintln!(
-        "compared: the run with {:.2} % of the ticks missed",
-        100.0 * share
+        "compared: {} ({badness:.2} of the bounds)",
+        rt_dir.display()
     );
     let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
         .args(["--mode", "in-process", "--rate-hz", "2000", "--out"])

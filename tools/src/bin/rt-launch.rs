@@ -323,11 +323,19 @@ fn launch(cli: Cli) -> Result<(), String> {
     if let Some(rt) = &out.realtime {
         let f = |k: &str| rt[k].as_f64().unwrap_or(f64::NAN);
         println!(
-            "realtime ({} wait): {} deadline misses, {} safe stops, {} late wake-ups (> T/2); hal-sim wake-up \
+            "realtime ({} wait): {} deadline misses{}, {} safe stops, {} late wake-ups (> T/2); hal-sim wake-up \
              lateness p50 {:.1} µs p99 {:.1} µs; rt-core response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
              {} plans refused by rt-core; {} heap allocations in rt-core's loop",
             rt["wait"].as_str().unwrap_or("?"),
             rt["deadline_misses"],
+            match rt["worst_burst_from_s"].as_f64() {
+                Some(from) => format!(
+                    " (at most {} in {:.0} ms, from t = {from:.3} s)",
+                    rt["worst_burst_misses"],
+                    realtime::BURST_WINDOW_S * 1e3
+                ),
+                None => String::new(),
+            },
             rt["safe_stops"],
             rt["late_wakeups"],
             f("hal_wake_late_p50_us"),
