@@ -6,20 +6,22 @@
 //! and the kernel's loops have compile-time bounds. Matrices are stored column-major (`cols[j][i]` is element
 //! (i, j)) because the kernel's axpy mat-vec reads them that way fastest (NOTES-numerics.md §3).
 //!
-//! There is no padding anywhere: every struct is built of 8-byte fields, or of `[u32; M]` arrays with `M = 6N`
-//! even. The checksum hashes each field's bytes explicitly, so it never reads padding either.
+//! There is no padding but the matrices' columns' ([`Column`]) and the end of a [`Plan`] for an odd number of arms: every struct is built of 8-byte fields, or of
+//! `[u32; M]` arrays with `M = 6N` even. The checksum hashes each field's values explicitly, so it never reads
+//! padding.
 //!
-//! A [`Plan`] is 16-byte aligned and every f64 array in it starts on a 16-byte boundary (two fields exist only
-//! for that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero). With the matrices 8 bytes off,
-//! as they were, a bare 18×18 mat-vec took 1.18× as long and the whole cycle 1.05× (one interleaved run, the same plan
-//! placed 8 bytes over): more of the kernel's 32-byte loads crossed a cache line.
+//! A [`Plan`] is 32-byte aligned, every f64 array in it starts on a 16-byte boundary (two fields exist only for
+//! that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero), and every matrix column on a 32-byte
+//! one. With the matrices 8 bytes off, as they were, a bare 18×18 mat-vec took 1.18× as long and the whole cycle
+//! 1.05× (one interleaved run, the same plan placed 8 bytes over): more of the kernel's 32-byte loads crossed a
+//! cache line.
 
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 7;
+pub const ABI_VERSION: u32 = 8;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -29,12 +31,55 @@ pub const STATUS_SATURATED: u64 = 1 << 1;
 /// Status bit: the disturbance observer's estimate was not fed back (ablation, `dob_gain` = 0).
 pub const STATUS_DOB_OFF: u64 = 1 << 2;
 
+/// One column of a [`ColMajor`] matrix, 32-byte aligned: each of the kernel's 256-bit loads of it stays within one
+/// cache line. At M = 18 that pads each column from 144 to 160 bytes. This is the only padding in the contract;
+/// nothing reads it, and the checksum and validation go through the M values.
+///
+/// Against plain `[f64; 18]` columns, as in plan ABI 7 (every second column 16 bytes off a 32-byte boundary), a
+/// bare 18×18 mat-vec takes 0.84–0.86 of its time (`kernel_ratio`, four runs) and the whole cycle 0.92–0.97 (A/B
+/// in one process, each kernel in each slot, five of six rounds; the sixth read 1.04), with the same bits.
+#[repr(C)]
+#[repr(align(32))]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Column<const M: usize>(pub [f64; M]);
+
+impl<const M: usize> std::ops::Deref for Column<M> {
+    type Target = [f64; M];
+    #[inline(always)]
+    fn deref(&self) -> &[f64; M] {
+        &self.0
+    }
+}
+
+impl<const M: usize> std::ops::DerefMut for Column<M> {
+    #[inline(always)]
+    fn deref_mut(&mut self) -> &mut [f64; M] {
+        &mut self.0
+    }
+}
+
+impl<const M: usize> std::borrow::Borrow<[f64; M]> for Column<M> {
+    #[inline(always)]
+    fn borrow(&self) -> &[f64; M] {
+        &self.0
+    }
+}
+
+impl<'a, const M: usize> IntoIterator for &'a Column<M> {
+    type Item = &'a f64;
+    type IntoIter = std::slice::Iter<'a, f64>;
+    #[inline(always)]
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter()
+    }
+}
+
 /// A column-major M×M matrix.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct ColMajor<const M: usize> {
     /// `cols[j]` is column j.
-    pub cols: [[f64; M]; M],
+    pub cols: [Column<M>; M],
 }
 
 impl<const M: usize> ColMajor<M> {
@@ -50,9 +95,9 @@ impl<const M: usize> ColMajor<M> {
         self.cols[j][i] = v;
     }
 
-    /// All elements, column after column.
-    pub fn as_flat(&self) -> &[f64] {
-        self.cols.as_flattened()
+    /// All elements, column after column: element (i, j) is the (j M + i)-th.
+    pub fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        self.cols.iter().flat_map(|c| c.0.iter().copied())
     }
 
     /// Fills the matrix from `f(i, j)`.
@@ -591,9 +636,11 @@ pub struct MotorParams<const M: usize> {
 
 /// A plan: everything the hard loop needs to run the current system role, built and certified by the supervisor.
 ///
-/// 16-byte aligned, with no padding (every part is a multiple of 16 bytes), so that each of its arrays is too.
+/// 32-byte aligned (its matrix columns are), every part a multiple of 16 bytes, so that each of its arrays is
+/// 16-byte aligned and each column 32-byte aligned. The only padding is the columns' and, for an odd number of
+/// arms, 16 bytes at the end; nothing reads either.
 #[repr(C)]
-#[repr(align(16))]
+#[repr(align(32))]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct Plan<const M: usize> {
     pub header: PlanHeader,
@@ -761,7 +808,9 @@ impl<const M: usize> Plan<M> {
         hash_f64s(&mut h, theta0);
         hash_f64s(&mut h, x_f0);
         for m in [jacobian, gain, force_map] {
-            hash_f64s(&mut h, m.as_flat());
+            for c in &m.cols {
+                hash_f64s(&mut h, &c.0);
+            }
         }
         let FunctionTable {
             law,
@@ -953,9 +1002,19 @@ impl<const M: usize> Plan<M> {
         )?;
         finite("theta0", &self.theta0)?;
         finite("x_f0", &self.x_f0)?;
-        finite("jacobian", self.jacobian.as_flat())?;
-        finite("gain", self.gain.as_flat())?;
-        finite("force_map", self.force_map.as_flat())?;
+        for (field, m) in [
+            ("jacobian", &self.jacobian),
+            ("gain", &self.gain),
+            ("force_map", &self.force_map),
+        ] {
+            if let Some((index, value)) = m.values().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(PlanError::NotFinite {
+                    field,
+                    index,
+                    value,
+                });
+            }
+        }
         let f = &self.functions;
         for (name, a) in [
             ("a_ff", &f.a_ff),
@@ -1118,12 +1177,12 @@ impl<const M: usize> Plan<M> {
             };
         }
         let mut ky = [0.0; M];
-        crate::kernel::linalg::mat_vec(&self.gain, &y, &mut ky);
+        crate::kernel::linalg::mat_vec(&self.gain.cols, &y, &mut ky);
         for (v, &j) in ky.iter_mut().zip(&self.motors.inertia) {
             *v /= j;
         }
         let mut tky = [0.0; M];
-        crate::kernel::linalg::mat_vec(&self.jacobian, &ky, &mut tky);
+        crate::kernel::linalg::mat_vec(&self.jacobian.cols, &ky, &mut tky);
         let mut num = 0.0f64;
         let mut den = 0.0f64;
         for (&a, &b) in tky.iter().zip(&y) {
@@ -1139,10 +1198,20 @@ mod tests {
     use super::*;
     use std::mem::{align_of, offset_of, size_of};
 
-    /// Every f64 array of a plan starts 16-byte aligned, and the plan has no padding (a flipped padding bit would
-    /// pass the checksum), for odd and even N.
+    /// Every f64 array of a plan starts 16-byte aligned and every matrix column 32-byte aligned, and the plan has
+    /// no padding but the columns' (a flipped padding bit would pass the checksum, so nothing else may have any),
+    /// for odd and even N.
     fn layout<const M: usize>() {
-        assert_eq!(align_of::<Plan<M>>(), 16);
+        assert_eq!(align_of::<Plan<M>>(), 32);
+        assert_eq!(size_of::<Column<M>>(), 8 * M.next_multiple_of(4));
+        assert_eq!(size_of::<ColMajor<M>>(), M * size_of::<Column<M>>());
+        for m in [
+            offset_of!(Plan<M>, jacobian),
+            offset_of!(Plan<M>, gain),
+            offset_of!(Plan<M>, force_map),
+        ] {
+            assert_eq!(m % 32, 0, "M = {M}: matrix at offset {m}");
+        }
         let arrays = [
             offset_of!(Plan<M>, theta0),
             offset_of!(Plan<M>, x_f0),
@@ -1172,12 +1241,17 @@ mod tests {
             + 3 * size_of::<ColMajor<M>>()
             + size_of::<FunctionTable<M>>()
             + size_of::<MotorParams<M>>();
-        assert_eq!(size_of::<Plan<M>>(), parts, "M = {M}: padding in Plan");
+        assert_eq!(
+            size_of::<Plan<M>>(),
+            parts.next_multiple_of(32),
+            "M = {M}: padding between the parts of Plan"
+        );
+        assert_eq!(parts % 16, 0);
         assert_eq!(size_of::<FunctionTable<M>>(), 4 * 4 * M + 8 * 8 * M);
     }
 
     #[test]
-    fn plan_arrays_are_16_byte_aligned_without_padding() {
+    fn plan_arrays_are_aligned_and_only_columns_are_padded() {
         layout::<6>();
         layout::<12>();
         layout::<18>();

@@ -211,8 +211,8 @@ impl<const M: usize> SoftLoop<M> {
         let x_new = s.builder.function_coordinates(st, &state.theta);
         let mut v_new = [0.0; M];
         let mut f_new = [0.0; M];
-        mat_vec(&s.plan.jacobian, &state.omega, &mut v_new);
-        mat_vec(&s.plan.force_map, &tel.tau_reac, &mut f_new);
+        mat_vec(&s.plan.jacobian.cols, &state.omega, &mut v_new);
+        mat_vec(&s.plan.force_map.cols, &tel.tau_reac, &mut f_new);
         let mut refs = s.references.clone();
         let mut since = vec![None; M];
         for (i, f) in st.functions.iter().enumerate() {
@@ -322,7 +322,7 @@ impl<const M: usize> SoftLoop<M> {
         let mut plan = Plan::<M>::boxed_zeroed();
         self.build_into(step, state, &refs, &[], &mut plan)?;
         let mut f_f = [0.0; M];
-        mat_vec(&plan.force_map, tau_reac, &mut f_f);
+        mat_vec(&plan.force_map.cols, tau_reac, &mut f_f);
         refs = References::latch(&s, &x_f, &f_f);
         let old = self.builder.role().step(self.step).ok();
         let since: Vec<Option<f64>> = s
@@ -576,9 +576,9 @@ impl<const M: usize> SoftLoop<M> {
             *d = t - t0;
         }
         let (mut x, mut v, mut f) = ([0.0; M], [0.0; M], [0.0; M]);
-        mat_vec(&plan.jacobian, &dtheta, &mut x);
-        mat_vec(&plan.jacobian, &state.omega, &mut v);
-        mat_vec(&plan.force_map, tau_reac, &mut f);
+        mat_vec(&plan.jacobian.cols, &dtheta, &mut x);
+        mat_vec(&plan.jacobian.cols, &state.omega, &mut v);
+        mat_vec(&plan.force_map.cols, tau_reac, &mut f);
         let ft = &plan.functions;
         let mut u = [0.0; M];
         for i in 0..M {

@@ -55,7 +55,7 @@ fn spring_coupling_latches_the_force_it_feels_at_activation() {
     }
     s.switch_step(4, &state, &tau_reac, 1.0).unwrap();
     let mut f_f = [0.0; M];
-    mat_vec(&s.plan().force_map, &tau_reac, &mut f_f);
+    mat_vec(&s.plan().force_map.cols, &tau_reac, &mut f_f);
     assert_eq!(s.step(), 4);
     assert!(
         (s.plan().functions.f_ref[6] - f_f[6]).abs() < 1e-15,

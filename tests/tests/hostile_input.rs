@@ -7,7 +7,8 @@ use fbc_tests::M;
 use fbc_tools::scenario::{DEFAULT_SCENARIO_TOML, Scenario};
 use hal_sim::params::{DEFAULT_PLANT_TOML, PlantParams};
 use proptest::prelude::*;
-use rt_core::abi::{MotorState, Plan, PlanError};
+use rt_core::abi::{Column, MotorState, Plan, PlanError};
+use std::mem::{offset_of, size_of};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::{PAPER_ROLE_TOML, Role};
 use supervisor::soft_loop::SoftLoop;
@@ -180,10 +181,29 @@ fn valid_plan() -> Box<Plan<M>> {
     p
 }
 
-fn bytes_of(p: &mut Plan<M>) -> &mut [u8] {
-    // SAFETY: Plan is repr(C), Copy, and made of u32, u64 and f64 only, with no padding at M = 18 (checked
-    // below): every byte pattern is a value of it, and the view lives no longer than the borrow.
-    unsafe { std::slice::from_raw_parts_mut(p as *mut Plan<M> as *mut u8, size_of::<Plan<M>>()) }
+/// Offsets of the plan's bytes that hold values: all but the matrix columns' padding and the padding at the end
+/// (`the_plan_has_no_other_padding_…` below checks that there is no other).
+fn value_bytes() -> Vec<usize> {
+    let stride = size_of::<Column<M>>();
+    let padding = |k: usize| {
+        let in_column = [
+            offset_of!(Plan<M>, jacobian),
+            offset_of!(Plan<M>, gain),
+            offset_of!(Plan<M>, force_map),
+        ]
+        .into_iter()
+        .any(|m| (m..m + M * stride).contains(&k) && (k - m) % stride >= 8 * M);
+        in_column || k >= fields_size()
+    };
+    (0..size_of::<Plan<M>>()).filter(|&k| !padding(k)).collect()
+}
+
+/// Flips one bit of a value byte.
+fn flip(p: &mut Plan<M>, byte: usize, bit: u32) {
+    assert!(byte < size_of::<Plan<M>>());
+    // SAFETY: `byte` is inside the plan and holds part of a u32, u64 or f64 (from `value_bytes`), for which every
+    // bit pattern is a value; the plan is borrowed mutably for the write.
+    unsafe { *(p as *mut Plan<M> as *mut u8).add(byte) ^= 1 << bit }
 }
 
 proptest! {
@@ -191,10 +211,12 @@ proptest! {
 
     /// One flipped bit anywhere, the checksum included: refused.
     #[test]
-    fn a_plan_with_any_bit_flipped_is_refused(bit in 0..size_of::<Plan<M>>() * 8) {
+    fn a_plan_with_any_bit_flipped_is_refused(k in 0usize..1 << 20, bit in 0u32..8) {
+        let bytes = value_bytes();
+        let byte = bytes[k % bytes.len()];
         let mut p = valid_plan();
-        bytes_of(&mut p)[bit / 8] ^= 1 << (bit % 8);
-        prop_assert!(p.validate().is_err(), "bit {bit} flipped and accepted");
+        flip(&mut p, byte, bit);
+        prop_assert!(p.validate().is_err(), "bit {bit} of byte {byte} flipped and accepted");
     }
 
     /// Any source field non-finite and the plan resealed (a publisher's defect, not a torn copy): refused.
@@ -229,19 +251,25 @@ proptest! {
     }
 }
 
-#[test]
-fn the_plan_has_no_padding_for_the_bit_flip_property() {
-    // Sum of the field sizes, as declared in rt_core::abi: a padding byte would be a bit flip the checksum cannot
-    // see (and need not: it carries nothing).
+/// Sum of the field sizes, as declared in rt_core::abi, with each matrix column padded to a multiple of four
+/// values: a padding byte would be a bit flip the checksum cannot see (and need not: it carries nothing).
+fn fields_size() -> usize {
     let header = 4 + 4 + 8 + 8 + 4 + 4 + 8 + 8 + 8 + 8;
     let certificate = 4 + 4 + 3 * 8;
     let observer = 8 * 8;
     let vectors = 2 * M * 8;
-    let matrices = 3 * M * M * 8;
+    let matrices = 3 * M * M.next_multiple_of(4) * 8;
     let functions = 4 * M * 4 + 8 * M * 8;
     let motors = 8 * M * 8;
+    header + certificate + observer + vectors + matrices + functions + motors
+}
+
+#[test]
+fn the_plan_has_no_other_padding_for_the_bit_flip_property() {
+    // the fields end to end, then what the plan's 32-byte alignment adds at the end
+    assert_eq!(size_of::<Plan<M>>(), fields_size().next_multiple_of(32));
     assert_eq!(
-        size_of::<Plan<M>>(),
-        header + certificate + observer + vectors + matrices + functions + motors
+        value_bytes().len(),
+        fields_size() - 3 * M * (M.next_multiple_of(4) - M) * 8
     );
 }

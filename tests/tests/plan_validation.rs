@@ -166,7 +166,7 @@ fn semantic_defects_refused() {
     );
     // K that is not M_n T⁺: a gain built for another pose
     let mut p = valid();
-    let k_max = p.gain.as_flat().iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    let k_max = p.gain.values().fold(0.0f64, |a, b| a.max(b.abs()));
     p.gain.set(2, 7, p.gain.get(2, 7) + 1e-3 * k_max);
     p.seal();
     assert!(

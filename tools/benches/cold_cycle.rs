@@ -32,9 +32,10 @@ fn main() {
     let mut obs = ObserverState::<18>::new();
     let mut cmd = Box::new(TorqueCommand::<18>::zeroed());
     let mut tel = Box::new(Telemetry::<18>::zeroed());
-    let plan_bytes = {
-        let p: *const u8 = (&*plan as *const rt_core::abi::Plan<18>).cast();
-        // SAFETY: the plan is plain old data (repr(C), no padding read as anything but bytes), alive for the run.
+    // One byte of each of the plan's cache lines, read as `MaybeUninit` since some fall in a column's padding.
+    let plan_lines = {
+        let p: *const std::mem::MaybeUninit<u8> = (&*plan as *const rt_core::abi::Plan<18>).cast();
+        // SAFETY: the plan is alive for the run, and MaybeUninit<u8> may hold any byte, padding included.
         unsafe { std::slice::from_raw_parts(p, std::mem::size_of_val(&*plan)) }
     };
     let modes: [(&str, &Before); 7] = [
@@ -45,7 +46,9 @@ fn main() {
         ("after 100 µs spinning", &|_| spin_for(100_000, || {})),
         ("spinning, plan read each turn", &|_| {
             spin_for(100_000, || {
-                black_box(plan_bytes.iter().step_by(64).fold(0u8, |a, b| a ^ b));
+                for b in plan_lines.iter().step_by(64) {
+                    black_box(*b);
+                }
             })
         }),
         ("spinning, one vmulpd each turn", &|_| {

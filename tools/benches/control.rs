@@ -1,6 +1,6 @@
 //! The hard loop's arithmetic and the soft loop's plan building, at 18, 72 and 288 motors (3, 12 and 48 arms).
 //!
-//! `kernel_cycle` is one whole control cycle; `bare_mat_vec` one M×M mat-vec with the same kernel, measured in the
+//! `kernel_cycle` is one whole control cycle; `bare_mat_vec` one M×M mat-vec with the same kernel on the plan's K, measured in the
 //! same run so the two can be compared as a ratio (a cycle needs about three mat-vecs and M observers).
 //! `plan_build` is one full plan: kinematics, fT_r, SVD pseudo-inverse with faer, K, force map, certificate, seal.
 //!
@@ -52,7 +52,7 @@ fn bare_mat_vec<const M: usize>(bencher: Bencher) {
 /// line, 27.2 ns.
 #[inline(never)]
 fn mat_vec_call<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
-    mat_vec(a, x, y)
+    mat_vec(&a.cols, x, y)
 }
 
 #[divan::bench(consts = [18, 72, 288], sample_count = 30)]

@@ -2,12 +2,17 @@
 //! bare M×M mat-vec, measured in interleaved batches (a batch of mat-vecs, then a batch of cycles, 301 rounds), and
 //! the median of the per-round ratios reported. Load that comes and goes slows both sides of a round alike.
 //!
+//! The bare mat-vec is on plain `[[f64; M]; M]` columns. At M = 18 the plan's own columns are padded to 20 values
+//! (plan ABI 8, [`rt_core::abi::Column`]), which makes a mat-vec on them faster too, so that line also gives the
+//! ratio against a mat-vec on those.
+//!
 //! Run: `cargo bench -p fbc-tools --bench kernel_ratio`.
 
 use fbc_tools::fixtures::{paper_builder, running_state};
-use rt_core::abi::{Telemetry, TorqueCommand};
+use rt_core::abi::{Column, Telemetry, TorqueCommand};
 use rt_core::kernel::{ObserverState, cycle, linalg::mat_vec};
 use std::hint::black_box;
+use std::mem::size_of;
 use std::time::Instant;
 
 const ROUNDS: usize = 301;
@@ -17,6 +22,11 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// Plain `[[f64; M]; M]` columns, as NOTES-numerics.md §3 times them, 64-byte aligned: the issue's "bare M×M
+/// mat-vec". At M = 18 its columns are 144 bytes apart, so every second one starts 16 bytes off a 32-byte line.
+#[repr(C, align(64))]
+struct Plain<const M: usize>([[f64; M]; M]);
+
 fn measure<const M: usize>() {
     let builder = paper_builder(M / 6, 1e-4).unwrap();
     let plan = builder.build_nominal::<M>(2).unwrap();
@@ -24,17 +34,33 @@ fn measure<const M: usize>() {
     let mut obs = ObserverState::<M>::new();
     let mut cmd = Box::new(TorqueCommand::<M>::zeroed());
     let mut tel = Box::new(Telemetry::<M>::zeroed());
+    let plain = Box::new(Plain(plan.gain.cols.map(|c| c.0)));
+    // Where M is a multiple of four the plan's columns are plain ones, and the plan's own K is the reference: a copy
+    // of it would be a second matrix for the cache to hold, which at 72 and 288 motors (41 KB and 663 KB a matrix)
+    // made the copy's mat-vec 1.2× slower in rounds where the cycle had just evicted it.
+    let padded_columns = size_of::<Column<M>>() != 8 * M;
     let x = state.omega;
     let mut y = [0.0; M];
     let batch = (200_000 / (M * M)).max(4);
-    let (mut ratios, mut cycles, mut matvecs) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ratios, mut ratios_padded, mut cycles, mut matvecs, mut padded) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for round in 0..ROUNDS + 10 {
         let t = Instant::now();
         for _ in 0..batch {
-            mat_vec(black_box(&plan.gain), black_box(&x), &mut y);
+            if padded_columns {
+                mat_vec(black_box(&plain.0), black_box(&x), &mut y);
+            } else {
+                mat_vec(black_box(&plan.gain.cols), black_box(&x), &mut y);
+            }
             black_box(&y);
         }
         let mv = t.elapsed().as_nanos() as f64 / batch as f64;
+        let t = Instant::now();
+        for _ in 0..batch {
+            mat_vec(black_box(&plan.gain.cols), black_box(&x), &mut y);
+            black_box(&y);
+        }
+        let pv = t.elapsed().as_nanos() as f64 / batch as f64;
         let t = Instant::now();
         for _ in 0..batch {
             cycle(
@@ -49,15 +75,27 @@ fn measure<const M: usize>() {
         let cy = t.elapsed().as_nanos() as f64 / batch as f64;
         if round >= 10 {
             ratios.push(cy / mv);
+            ratios_padded.push(cy / pv);
             cycles.push(cy);
             matvecs.push(mv);
+            padded.push(pv);
         }
     }
+    let padded = if padded_columns {
+        format!(
+            "; on the plan's padded columns the mat-vec takes {:.1} ns, cycle / that {:.2}",
+            median(&mut padded),
+            median(&mut ratios_padded)
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "M = {M:>3}: cycle {:>9.1} ns, bare mat-vec {:>9.1} ns, cycle / mat-vec {:.2} (median of {ROUNDS} interleaved rounds)",
+        "M = {M:>3}: cycle {:>9.1} ns, bare mat-vec {:>9.1} ns, cycle / mat-vec {:.2} (median of {ROUNDS} interleaved \
+         rounds){padded}",
         median(&mut cycles),
         median(&mut matvecs),
-        median(&mut ratios)
+        median(&mut ratios),
     );
 }
 

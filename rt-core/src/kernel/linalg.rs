@@ -10,6 +10,7 @@
 //! the output in memory and reloaded and stored it for every column.
 
 use crate::abi::ColMajor;
+use std::borrow::Borrow;
 
 /// Up to this many rows the mat-vecs use the forms tuned for registers (two partial sums, the AVX2 pair). Above
 /// it their sums no longer fit in registers, and both forms were slower than the plain loop at M = 72.
@@ -22,9 +23,11 @@ const REGISTER_ROWS: usize = 32;
 /// chain made the whole cycle 3–8 % faster at M = 18 (interleaved A/B rounds), while a bare mat-vec ran at the same
 /// speed. Larger matrices keep one sum: there the accumulators no longer fit in registers and the second set was
 /// slower at 72.
+///
+/// `cols[j]` is column j: the plan's [`ColMajor::cols`], or plain `[[f64; M]; M]` (the benchmarks' reference).
 #[inline]
-pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) {
-    let (first, second) = mat_vec_parts(a, x);
+pub fn mat_vec<const M: usize, C: Borrow<[f64; M]>>(cols: &[C; M], x: &[f64; M], y: &mut [f64; M]) {
+    let (first, second) = mat_vec_parts(cols, x);
     if M > REGISTER_ROWS {
         *y = first;
         return;
@@ -38,27 +41,31 @@ pub fn mat_vec<const M: usize>(a: &ColMajor<M>, x: &[f64; M], y: &mut [f64; M]) 
 /// them where it uses them, so the product never goes through memory). Up to 32 rows, `first` holds the even
 /// columns and `second` the odd ones; above, `first` holds all of them and `second` is zero.
 #[inline(always)]
-pub fn mat_vec_parts<const M: usize>(a: &ColMajor<M>, x: &[f64; M]) -> ([f64; M], [f64; M]) {
+pub fn mat_vec_parts<const M: usize, C: Borrow<[f64; M]>>(
+    cols: &[C; M],
+    x: &[f64; M],
+) -> ([f64; M], [f64; M]) {
     if M > REGISTER_ROWS {
         let mut acc = [0.0; M];
-        for (col, &xj) in a.cols.iter().zip(x) {
-            for (s, &aij) in acc.iter_mut().zip(col) {
+        for (col, &xj) in cols.iter().zip(x) {
+            for (s, &aij) in acc.iter_mut().zip(col.borrow()) {
                 *s = mul_add(aij, xj, *s);
             }
         }
         return (acc, [0.0; M]);
     }
     let (mut even, mut odd) = ([0.0; M], [0.0; M]);
-    let (pairs, last) = a.cols.as_chunks::<2>();
+    let (pairs, last) = cols.as_chunks::<2>();
     let (xpairs, xlast) = x.as_chunks::<2>();
     for ([c0, c1], &[x0, x1]) in pairs.iter().zip(xpairs) {
+        let (c0, c1) = (c0.borrow(), c1.borrow());
         for (((s0, s1), &a0), &a1) in even.iter_mut().zip(odd.iter_mut()).zip(c0).zip(c1) {
             *s0 = mul_add(a0, x0, *s0);
             *s1 = mul_add(a1, x1, *s1);
         }
     }
     for (col, &xj) in last.iter().zip(xlast) {
-        for (s, &aij) in even.iter_mut().zip(col) {
+        for (s, &aij) in even.iter_mut().zip(col.borrow()) {
             *s = mul_add(aij, xj, *s);
         }
     }
@@ -207,7 +214,7 @@ mod tests {
 
     fn check<const M: usize>() {
         let mut a = ColMajor::<M> {
-            cols: [[0.0; M]; M],
+            cols: [crate::abi::Column([0.0; M]); M],
         };
         for j in 0..M {
             for i in 0..M {
@@ -224,7 +231,14 @@ mod tests {
         let dx: [f64; M] = std::array::from_fn(|j| x1[j] - x0[j]);
         let (want1, want2) = (naive(&dx, &b1), naive(&x2, &[0.0; M]));
         let (mut y, mut y1, mut y2) = ([f64::NAN; M], [f64::NAN; M], [f64::NAN; M]);
-        mat_vec(&a, &x2, &mut y);
+        mat_vec(&a.cols, &x2, &mut y);
+        let mut plain = [f64::NAN; M];
+        mat_vec(&a.cols.map(|c| c.0), &x2, &mut plain);
+        assert_eq!(
+            plain.map(f64::to_bits),
+            y.map(f64::to_bits),
+            "plain columns, M={M}"
+        );
         mat_vec_pair(&a, &b1, &x1, &x0, &x2, &mut y1, &mut y2);
         // Summation order differs from the naive one (pairs of columns, fused multiply-adds): agreement to a few
         // ulps of the sum of magnitudes, on every row, including the rows past the last block of four.

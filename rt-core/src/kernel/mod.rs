@@ -236,7 +236,7 @@ pub fn cycle<const M: usize>(
 /// one process), and LLVM's own inlining choice flips with small changes elsewhere in the cycle.
 #[inline(never)]
 fn force_and_laws<const M: usize>(plan: &Plan<M>, tel: &mut Telemetry<M>) {
-    let (first, second) = linalg::mat_vec_parts(&plan.force_map, &tel.tau_reac);
+    let (first, second) = linalg::mat_vec_parts(&plan.force_map.cols, &tel.tau_reac);
     lanes::run::<M, _>(&mut Laws {
         plan,
         first: &first,
@@ -254,7 +254,7 @@ fn gain_and_output<const M: usize>(
     tel: &mut Telemetry<M>,
     new: &mut ObserverBank<M>,
 ) -> (bool, bool) {
-    let (first, second) = linalg::mat_vec_parts(&plan.gain, &tel.u_f);
+    let (first, second) = linalg::mat_vec_parts(&plan.gain.cols, &tel.u_f);
     let mut out = Output {
         plan,
         first: &first,

@@ -746,7 +746,7 @@ fn compute_benchmarks() -> Result<Value, String> {
         let x = state.omega;
         let mut y = [0.0; M];
         let mv_ns = time_median(31, 2000, || {
-            mat_vec(black_box(&plan.gain), black_box(&x), &mut y)
+            mat_vec(black_box(&plan.gain.cols), black_box(&x), &mut y)
         });
         let step = b.role().step(1).map_err(|e| e.to_string())?;
         let theta = b.role().robot.nominal_motor_angles();
