@@ -6,9 +6,9 @@
 //! and the kernel's loops have compile-time bounds. Matrices are stored column-major (`cols[j][i]` is element
 //! (i, j)) because the kernel's axpy mat-vec reads them that way fastest (NOTES-numerics.md §3).
 //!
-//! There is no padding but the matrices' columns' ([`Column`]) and the end of a [`Plan`] for an odd number of arms: every struct is built of 8-byte fields, or of
-//! `[u32; M]` arrays with `M = 6N` even. The checksum hashes each field's values explicitly, so it never reads
-//! padding.
+//! There is no padding but the matrices' columns' ([`Column`]) and the end of a [`Plan`] for an odd number of
+//! arms: every struct is built of 8-byte fields, or of `[u32; M]` arrays with `M = 6N` even. The checksum hashes
+//! each field's values explicitly, so it never reads padding.
 //!
 //! A [`Plan`] is 32-byte aligned, every f64 array in it starts on a 16-byte boundary (two fields exist only for
 //! that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero), and every matrix column on a 32-byte
