@@ -240,27 +240,18 @@ fn close(a: &serde_json::Value, b: &serde_json::Value, abs: f64, rel: f64, what:
     }
 }
 
-/// The default scenario through the real processes gives the in-process result. The tolerance covers a step change
-/// taking effect up to one plan period (1 ms) later than in-process, and held torques over deadline misses on a
-/// shared VM; where nothing was missed the two agree to the printed digits (measured at 10 kHz: README).
+/// A 2-kHz `rt-launch --mode realtime` run (with `extra` arguments) into `dir/rt{N}`, made again when the host took
+/// too much of it from the processes; returns the directory of the run to compare.
 ///
-/// Both modes run at 2 kHz here. The test checks the wiring, which is the same at any rate; on the shared 2-vCPU
-/// VMs the tests run on, the bare timer's p99 wake-up lateness was measured between 15 µs and 0.6 ms from one
-/// hour to the next, and at 10 kHz the noisy hours turn a fifth of the ticks into misses, which changes the
-/// physics, not the wiring. The 10-kHz figures are the benchmark's (`cargo bench -p fbc-tools --bench realtime`).
-/// `--max-misses` is raised so that a host stall of a few ms does not end the comparison in a safe stop.
-#[test]
-fn realtime_run_matches_in_process() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = scratch("scenario");
-    let name = instance_name("scenario");
-    // A run in which the host took more than 2 % of the ticks from the processes (one CI run on a loaded host: 7.7 %,
-    // hal-sim's wake-up p99 2.7 ms; on a later day 7.9–11.9 % in three runs in a row, when `cyclictest` alone saw 50
-    // wake-ups later than 2 ms in 10 s) compares the host's stalls, not the wiring. So does a run in which they came
-    // in a burst during a transient: one CI run missed only 0.31 % of the ticks, but most of them in the 0.2 s after
-    // the grasp step at t = 4 s, and its lowest motor speed (a minimum over that transient) was 46.7 rad/s against
-    // 52.0. Such a run is made again after a pause, up to five runs, and the comparison is of the first run within
-    // both bounds (2 % of the ticks, 10 % of any 100 ms), or of the run furthest inside them.
+/// A run in which the host took more than 2 % of the ticks (one CI run on a loaded host: 7.7 %, hal-sim's wake-up
+/// p99 2.7 ms; on a later day 7.9–11.9 % in three runs in a row, when `cyclictest` alone saw 50 wake-ups later than
+/// 2 ms in 10 s) compares the host's stalls, not the wiring. So does a run in which they came in a burst during a
+/// transient: one CI run missed only 0.31 % of the ticks, but most of them in the 0.2 s after the grasp step at
+/// t = 4 s, and its lowest motor speed (a minimum over that transient) was 46.7 rad/s against 52.0 (rt-core stopped
+/// at that moment: 20 ms, 39 misses in 100 ms, gave 49.8; 40 ms, 79 misses, 46.7). Such a run is made again after
+/// a pause, up to five runs, and the comparison is of the first run within both bounds (2 % of the ticks, 10 % of
+/// any 100 ms), or of the run furthest inside them.
+fn realtime_run_within_bounds(dir: &Path, name: &str, extra: &[&std::ffi::OsStr]) -> PathBuf {
     let mut best: Option<(f64, PathBuf)> = None;
     for attempt in 1..=5 {
         let out = dir.join(format!("rt{attempt}"));
@@ -273,9 +264,10 @@ fn realtime_run_matches_in_process() {
                 "--max-misses",
                 "200",
                 "--instance",
-                &name,
-                "--out",
+                name,
             ])
+            .args(extra)
+            .arg("--out")
             .arg(&out)
             .output()
             .unwrap();
@@ -308,6 +300,24 @@ fn realtime_run_matches_in_process() {
         "compared: {} ({badness:.2} of the bounds)",
         rt_dir.display()
     );
+    rt_dir
+}
+
+/// The default scenario through the real processes gives the in-process result. The tolerance covers a step change
+/// taking effect up to one plan period (1 ms) later than in-process, and held torques over deadline misses on a
+/// shared VM; where nothing was missed the two agree to the printed digits (measured at 10 kHz: README).
+///
+/// Both modes run at 2 kHz here. The test checks the wiring, which is the same at any rate; on the shared 2-vCPU
+/// VMs the tests run on, the bare timer's p99 wake-up lateness was measured between 15 µs and 0.6 ms from one
+/// hour to the next, and at 10 kHz the noisy hours turn a fifth of the ticks into misses, which changes the
+/// physics, not the wiring. The 10-kHz figures are the benchmark's (`cargo bench -p fbc-tools --bench realtime`).
+/// `--max-misses` is raised so that a host stall of a few ms does not end the comparison in a safe stop.
+#[test]
+fn realtime_run_matches_in_process() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("scenario");
+    let name = instance_name("scenario");
+    let rt_dir = realtime_run_within_bounds(&dir, &name, &[]);
     let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
         .args(["--mode", "in-process", "--rate-hz", "2000", "--out"])
         .arg(dir.join("ip"))
@@ -401,25 +411,22 @@ fn limits_scenario_substitutes_and_releases_alike_in_both_modes() {
     let dir = scratch("limits");
     let name = instance_name("limits");
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/limits.toml");
-    let launch = |mode: &str, out: &str| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_rt-launch"));
-        c.args(["--mode", mode, "--rate-hz", "2000", "--scenario"])
-            .arg(&scenario)
-            .arg("--out")
-            .arg(dir.join(out));
-        if mode == "realtime" {
-            c.args(["--max-misses", "200", "--instance", &name]);
-        }
-        let o = c.output().unwrap();
-        assert!(
-            o.status.success(),
-            "{mode}: {}\n{}",
-            String::from_utf8_lossy(&o.stdout),
-            String::from_utf8_lossy(&o.stderr)
-        );
-        summary(&dir.join(out))
-    };
-    let (r, i) = (launch("realtime", "rt"), launch("in-process", "ip"));
+    let rt_dir =
+        realtime_run_within_bounds(&dir, &name, &["--scenario".as_ref(), scenario.as_os_str()]);
+    let o = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+        .args(["--mode", "in-process", "--rate-hz", "2000", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(dir.join("ip"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "in-process: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (r, i) = (summary(&rt_dir), summary(&dir.join("ip")));
     let events = |s: &serde_json::Value| {
         let mut v: Vec<(String, String, String)> = s["exceptions"]
             .as_array()
@@ -448,7 +455,7 @@ fn limits_scenario_substitutes_and_releases_alike_in_both_modes() {
     let latency = &r["exception_latency"];
     assert_eq!(latency["engagements"], 5, "{latency}");
     eprintln!("realtime: limit crossed → plan in use {latency}");
-    assert!(dir.join("rt/fig_limits.png").is_file());
+    assert!(rt_dir.join("fig_limits.png").is_file());
 }
 
 /// `rt-jitter attach` against a running system: a well-formed report from the processes' own stamps, the JSON
