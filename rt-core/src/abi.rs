@@ -36,8 +36,9 @@ pub const STATUS_DOB_OFF: u64 = 1 << 2;
 /// nothing reads it, and the checksum and validation go through the M values.
 ///
 /// Against plain `[f64; 18]` columns, as in plan ABI 7 (every second column 16 bytes off a 32-byte boundary), a
-/// bare 18×18 mat-vec takes 0.84–0.86 of its time (`kernel_ratio`, four runs) and the whole cycle 0.92–0.97 (A/B
-/// in one process, each kernel in each slot, five of six rounds; the sixth read 1.04), with the same bits.
+/// bare 18×18 mat-vec takes 0.84–0.85 of its time (`kernel_ratio` on a quiet host; up to 0.96 loaded) and the whole
+/// cycle 0.92–0.97 (A/B in one process, each kernel in each slot, five of six rounds; the sixth read 1.04), with
+/// the same bits.
 #[repr(C)]
 #[repr(align(32))]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
