@@ -398,6 +398,10 @@ pub struct AttachData {
     pub ticks: u64,
     /// Deadline misses hal-sim counted while attached.
     pub misses: u64,
+    /// The most of them in any 100 ms ([`crate::realtime::BURST_WINDOW_S`]) of hal-sim's time.
+    pub worst_burst_misses: u64,
+    /// hal-sim's time at which that window starts \[s\].
+    pub worst_burst_from_s: Option<f64>,
     /// Safe stops while attached.
     pub safe_stops: u64,
     /// Plan versions rt-core changed to while attached.
@@ -458,6 +462,7 @@ pub fn attach(
         .map_err(|e| format!("{e:?}"))?;
     let mut d = AttachData::default();
     let mut causes = MissClassifier::default();
+    let mut bursts = crate::realtime::MissBursts::default();
     // hal-sim's (tick, wake, publish) waiting for rt-core's telemetry of the same tick
     let mut published: VecDeque<(u64, u64, u64)> = VecDeque::new();
     let mut first_hal: Option<HalStatus<MOTORS>> = None;
@@ -479,6 +484,7 @@ pub fn attach(
                 continue;
             }
             first_hal.get_or_insert(h);
+            bursts.observe(h.time_s, h.misses);
             d.wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
             published.push_back((h.tick, h.wake_ns, h.stamp_ns));
             // the smallest step between consecutive ticks' deadlines: hal-sim moves its deadline on after a stall,
@@ -564,6 +570,8 @@ pub fn attach(
         d.safe_stops = b.safe_stops.saturating_sub(a.safe_stops);
     }
     d.miss_causes = causes.finish(d.period_ns);
+    d.worst_burst_misses = bursts.worst();
+    d.worst_burst_from_s = bursts.worst_from_s();
     Ok(d)
 }
 

@@ -280,9 +280,9 @@ pub struct RealtimeReport {
 pub const BURST_WINDOW_S: f64 = 0.1;
 
 /// The densest [`BURST_WINDOW_S`] of deadline misses, from hal-sim's running miss counter. The counter is
-/// cumulative, so status records the launcher did not see cost nothing but resolution.
+/// cumulative, so status records an observer did not see cost nothing but resolution.
 #[derive(Debug, Default)]
-struct MissBursts {
+pub struct MissBursts {
     /// (simulated time, misses so far) of the records inside the current window, oldest first.
     window: VecDeque<(f64, u64)>,
     worst: u64,
@@ -290,7 +290,18 @@ struct MissBursts {
 }
 
 impl MissBursts {
-    fn observe(&mut self, time_s: f64, misses: u64) {
+    /// The most misses in any window so far.
+    pub fn worst(&self) -> u64 {
+        self.worst
+    }
+
+    /// Simulated time at which that window starts, if any miss was seen \[s\].
+    pub fn worst_from_s(&self) -> Option<f64> {
+        self.worst_from_s
+    }
+
+    /// Takes one status record's simulated time and hal-sim's miss counter.
+    pub fn observe(&mut self, time_s: f64, misses: u64) {
         while self
             .window
             .front()

@@ -513,6 +513,13 @@ fn rt_jitter_attach_reports_the_running_system() {
         "{samples} samples for {ticks} ticks"
     );
     assert!((sys["rate_hz"].as_f64().unwrap() - 10_000.0).abs() < 1.0);
+    // the densest 100 ms of misses is part of them, and has a start time exactly when there is one
+    let (misses, burst) = (
+        sys["deadline_misses"].as_u64().unwrap(),
+        sys["worst_burst_misses"].as_u64().unwrap(),
+    );
+    assert!(burst <= misses, "{sys}");
+    assert_eq!(burst > 0, sys["worst_burst_from_s"].is_f64(), "{sys}");
     for k in [
         "hal_wake_late",
         "rt_core_response",

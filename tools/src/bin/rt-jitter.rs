@@ -355,6 +355,8 @@ fn attach_json(d: &AttachData) -> Value {
         "end_to_end": stats_json(&d.end_to_end),
         "ticks": d.ticks,
         "deadline_misses": d.misses,
+        "worst_burst_misses": d.worst_burst_misses,
+        "worst_burst_from_s": d.worst_burst_from_s,
         "miss_causes": d.miss_causes,
         "safe_stops": d.safe_stops,
         "plan_swaps": d.plan_swaps,
@@ -365,7 +367,7 @@ fn attach_json(d: &AttachData) -> Value {
 
 fn print_attach(d: &AttachData, granted: &Value) {
     println!(
-        "system: {} ticks at {:.0} Hz, {} deadline misses, {} safe stops, {} plan swaps{}",
+        "system: {} ticks at {:.0} Hz, {} deadline misses{}, {} safe stops, {} plan swaps{}",
         d.ticks,
         if d.period_ns > 0 {
             1e9 / d.period_ns as f64
@@ -373,6 +375,13 @@ fn print_attach(d: &AttachData, granted: &Value) {
             f64::NAN
         },
         d.misses,
+        match d.worst_burst_from_s {
+            Some(from) => format!(
+                " (at most {} in 100 ms, from hal-sim's t = {from:.3} s)",
+                d.worst_burst_misses
+            ),
+            None => String::new(),
+        },
         d.safe_stops,
         d.plan_swaps,
         if d.telemetry_gaps > 0 {
