@@ -55,12 +55,17 @@ fn measure<const M: usize>() {
             black_box(&y);
         }
         let mv = t.elapsed().as_nanos() as f64 / batch as f64;
-        let t = Instant::now();
-        for _ in 0..batch {
-            mat_vec(black_box(&plan.gain.cols), black_box(&x), &mut y);
-            black_box(&y);
-        }
-        let pv = t.elapsed().as_nanos() as f64 / batch as f64;
+        // the plan's own columns, timed apart only where they differ from plain ones
+        let pv = if padded_columns {
+            let t = Instant::now();
+            for _ in 0..batch {
+                mat_vec(black_box(&plan.gain.cols), black_box(&x), &mut y);
+                black_box(&y);
+            }
+            t.elapsed().as_nanos() as f64 / batch as f64
+        } else {
+            mv
+        };
         let t = Instant::now();
         for _ in 0..batch {
             cycle(

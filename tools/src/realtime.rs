@@ -683,8 +683,8 @@ pub fn run(
         .iter()
         .map(|p| p.display().to_string())
         .collect();
-    report.worst_burst_misses = bursts.worst;
-    report.worst_burst_from_s = bursts.worst_from_s;
+    report.worst_burst_misses = bursts.worst();
+    report.worst_burst_from_s = bursts.worst_from_s();
     let late_half = (0.5 * ts * 1e9) as u64;
     report.late_wakeups = wake_late.iter().filter(|&&l| l > late_half).count() as u64;
     for v in [&mut wake_late, &mut response, &mut compute] {

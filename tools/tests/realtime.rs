@@ -279,7 +279,8 @@ fn realtime_run_within_bounds(dir: &Path, name: &str, extra: &[&std::ffi::OsStr]
         );
         let r = summary(&out);
         let share = r["deadline_misses"].as_f64().unwrap() / r["ticks"].as_f64().unwrap().max(1.0);
-        let burst = r["realtime"]["worst_burst_misses"].as_f64().unwrap() / (2000.0 * 0.1);
+        let burst = r["realtime"]["worst_burst_misses"].as_f64().unwrap()
+            / (2000.0 * fbc_tools::realtime::BURST_WINDOW_S);
         eprintln!(
             "realtime run {attempt}: {:.2} % of the ticks missed, at most {:.1} % of a 100-ms window",
             100.0 * share,
@@ -303,6 +304,25 @@ fn realtime_run_within_bounds(dir: &Path, name: &str, extra: &[&std::ffi::OsStr]
     rt_dir
 }
 
+/// The same run in-process (2 kHz, with `extra` arguments) into `dir/ip`; returns its summary.
+fn in_process_run(dir: &Path, extra: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let out = dir.join("ip");
+    let o = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+        .args(["--mode", "in-process", "--rate-hz", "2000"])
+        .args(extra)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "in-process: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    summary(&out)
+}
+
 /// The default scenario through the real processes gives the in-process result. The tolerance covers a step change
 /// taking effect up to one plan period (1 ms) later than in-process, and held torques over deadline misses on a
 /// shared VM; where nothing was missed the two agree to the printed digits (measured at 10 kHz: README).
@@ -318,17 +338,7 @@ fn realtime_run_matches_in_process() {
     let dir = scratch("scenario");
     let name = instance_name("scenario");
     let rt_dir = realtime_run_within_bounds(&dir, &name, &[]);
-    let ip = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
-        .args(["--mode", "in-process", "--rate-hz", "2000", "--out"])
-        .arg(dir.join("ip"))
-        .output()
-        .unwrap();
-    assert!(
-        ip.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ip.stderr)
-    );
-    let (r, i) = (summary(&rt_dir), summary(&dir.join("ip")));
+    let (r, i) = (summary(&rt_dir), in_process_run(&dir, &[]));
     assert_eq!(r["mode"], "realtime");
     assert_eq!(r["rank_min"], 18);
     let report = &r["realtime"];
@@ -413,20 +423,10 @@ fn limits_scenario_substitutes_and_releases_alike_in_both_modes() {
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/limits.toml");
     let rt_dir =
         realtime_run_within_bounds(&dir, &name, &["--scenario".as_ref(), scenario.as_os_str()]);
-    let o = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
-        .args(["--mode", "in-process", "--rate-hz", "2000", "--scenario"])
-        .arg(&scenario)
-        .arg("--out")
-        .arg(dir.join("ip"))
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "in-process: {}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
+    let (r, i) = (
+        summary(&rt_dir),
+        in_process_run(&dir, &["--scenario".as_ref(), scenario.as_os_str()]),
     );
-    let (r, i) = (summary(&rt_dir), summary(&dir.join("ip")));
     let events = |s: &serde_json::Value| {
         let mut v: Vec<(String, String, String)> = s["exceptions"]
             .as_array()

@@ -377,8 +377,9 @@ fn print_attach(d: &AttachData, granted: &Value) {
         d.misses,
         match d.worst_burst_from_s {
             Some(from) => format!(
-                " (at most {} in 100 ms, from hal-sim's t = {from:.3} s)",
-                d.worst_burst_misses
+                " (at most {} in {:.0} ms, from hal-sim's t = {from:.3} s)",
+                d.worst_burst_misses,
+                fbc_tools::realtime::BURST_WINDOW_S * 1e3
             ),
             None => String::new(),
         },
