@@ -1,6 +1,11 @@
 //! The kernel-cycle target as a ratio that a shared, noisy machine cannot distort: one control cycle against one
-//! bare M×M mat-vec, measured in interleaved batches (a batch of mat-vecs, then a batch of cycles, 301 rounds), and
+//! bare M×M mat-vec, measured in interleaved batches (a batch of mat-vecs, then a batch of cycles, one round), and
 //! the median of the per-round ratios reported. Load that comes and goes slows both sides of a round alike.
+//!
+//! Rounds go on for a window of wall time per size (`FBC_RATIO_SECONDS`, default 2 s, and at least 301 rounds).
+//! At M = 18 a round lasts about 75 µs, so 301 rounds alone took 25 ms: one run's figure was then a snapshot of the
+//! host, and runs a minute apart read 4.6 and 6.3. The line also gives the spread of the rounds (p10–p90), where
+//! the other tenants' load shows: on a quiet host it is narrow, and rounds under load form a second, higher mode.
 //!
 //! The bare mat-vec is on plain `[[f64; M]; M]` columns. At M = 18 the plan's own columns are padded to 20 values
 //! (plan ABI 8, [`rt_core::abi::Column`]), which makes a mat-vec on them faster too, so that line also gives the
@@ -13,13 +18,35 @@ use rt_core::abi::{Column, Telemetry, TorqueCommand};
 use rt_core::kernel::{ObserverState, cycle, linalg::mat_vec};
 use std::hint::black_box;
 use std::mem::size_of;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
-const ROUNDS: usize = 301;
+/// The fewest rounds per size, however short the window.
+const MIN_ROUNDS: usize = 301;
+/// Warm-up rounds, not counted.
+const WARM_UP: usize = 10;
+
+/// The window per size, from `FBC_RATIO_SECONDS`.
+fn window() -> Result<Duration, String> {
+    match std::env::var("FBC_RATIO_SECONDS") {
+        Err(_) => Ok(Duration::from_secs(2)),
+        Ok(v) => v
+            .parse::<f64>()
+            .ok()
+            .and_then(|s| Duration::try_from_secs_f64(s).ok())
+            .ok_or(format!(
+                "FBC_RATIO_SECONDS must be a number of seconds, not {v:?}"
+            )),
+    }
+}
 
 fn median(v: &mut [f64]) -> f64 {
+    quantile(v, 0.5)
+}
+
+/// The q-quantile of v (nearest rank; sorts v).
+fn quantile(v: &mut [f64], q: f64) -> f64 {
     v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Plain `[[f64; M]; M]` columns, as NOTES-numerics.md §3 times them, 64-byte aligned: the issue's "bare M×M
@@ -27,7 +54,7 @@ fn median(v: &mut [f64]) -> f64 {
 #[repr(C, align(64))]
 struct Plain<const M: usize>([[f64; M]; M]);
 
-fn measure<const M: usize>() {
+fn measure<const M: usize>(window: Duration) {
     let builder = paper_builder(M / 6, 1e-4).unwrap();
     let plan = builder.build_nominal::<M>(2).unwrap();
     let state = running_state::<M>(&builder);
@@ -44,7 +71,14 @@ fn measure<const M: usize>() {
     let batch = (200_000 / (M * M)).max(4);
     let (mut ratios, mut ratios_padded, mut cycles, mut matvecs, mut padded) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for round in 0..ROUNDS + 10 {
+    let mut start = Instant::now();
+    for round in 0.. {
+        if round == WARM_UP {
+            start = Instant::now();
+        }
+        if round >= WARM_UP + MIN_ROUNDS && start.elapsed() >= window {
+            break;
+        }
         let t = Instant::now();
         for _ in 0..batch {
             if padded_columns {
@@ -78,7 +112,7 @@ fn measure<const M: usize>() {
             black_box(&cmd);
         }
         let cy = t.elapsed().as_nanos() as f64 / batch as f64;
-        if round >= 10 {
+        if round >= WARM_UP {
             ratios.push(cy / mv);
             ratios_padded.push(cy / pv);
             cycles.push(cy);
@@ -95,12 +129,16 @@ fn measure<const M: usize>() {
     } else {
         String::new()
     };
+    let rounds = ratios.len();
+    let secs = start.elapsed().as_secs_f64();
     println!(
-        "M = {M:>3}: cycle {:>9.1} ns, bare mat-vec {:>9.1} ns, cycle / mat-vec {:.2} (median of {ROUNDS} interleaved \
-         rounds){padded}",
+        "M = {M:>3}: cycle {:>9.1} ns, bare mat-vec {:>9.1} ns, cycle / mat-vec {:.2} (median of {rounds} interleaved \
+         rounds in {secs:.1} s; p10–p90 {:.2}–{:.2}){padded}",
         median(&mut cycles),
         median(&mut matvecs),
         median(&mut ratios),
+        quantile(&mut ratios, 0.1),
+        quantile(&mut ratios, 0.9),
     );
 }
 
@@ -201,7 +239,8 @@ mod machine {
     #[repr(align(64))]
     struct Buf([f64; 64]);
 
-    pub fn report() {
+    /// Prints what the core can issue now, `when` being "before" or "after" the measurements.
+    pub fn report(when: &str) {
         let mut buf = Box::new(Buf([1.0; 64]));
         let p = buf.0.as_mut_ptr();
         let n = 5_000_000u64;
@@ -212,7 +251,7 @@ mod machine {
         };
         let ghz = clock_ghz();
         println!(
-            "machine: {ghz:.2} GHz; per clock: {:.2} FMAs, {:.2} loads, {:.2} loads when every second one crosses a \
+            "machine {when}: {ghz:.2} GHz; per clock: {:.2} FMAs, {:.2} loads, {:.2} loads when every second one crosses a \
              cache line, {:.2} stores (256-bit)",
             per_clock(fmas, ghz),
             per_clock(loads, ghz),
@@ -223,9 +262,18 @@ mod machine {
 }
 
 fn main() {
+    let window = match window() {
+        Ok(w) => w,
+        Err(e) => {
+            eprintln!("kernel_ratio: {e}");
+            std::process::exit(2);
+        }
+    };
     #[cfg(target_arch = "x86_64")]
-    machine::report();
-    measure::<18>();
-    measure::<72>();
-    measure::<288>();
+    machine::report("before");
+    measure::<18>(window);
+    measure::<72>(window);
+    measure::<288>(window);
+    #[cfg(target_arch = "x86_64")]
+    machine::report("after");
 }
