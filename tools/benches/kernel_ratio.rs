@@ -20,6 +20,8 @@ use std::hint::black_box;
 use std::mem::size_of;
 use std::time::{Duration, Instant};
 
+/// The target at M = 18: a cycle in at most this many bare mat-vecs.
+const TARGET_AT_18: f64 = 5.0;
 /// The fewest rounds per size, however short the window.
 const MIN_ROUNDS: usize = 301;
 /// Warm-up rounds, not counted.
@@ -54,7 +56,8 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 #[repr(C, align(64))]
 struct Plain<const M: usize>([[f64; M]; M]);
 
-fn measure<const M: usize>(window: Duration) {
+/// Times one size and prints its line; returns the median ratio.
+fn measure<const M: usize>(window: Duration) -> f64 {
     let builder = paper_builder(M / 6, 1e-4).unwrap();
     let plan = builder.build_nominal::<M>(2).unwrap();
     let state = running_state::<M>(&builder);
@@ -131,15 +134,17 @@ fn measure<const M: usize>(window: Duration) {
     };
     let rounds = ratios.len();
     let secs = start.elapsed().as_secs_f64();
+    let ratio = median(&mut ratios);
     println!(
         "M = {M:>3}: cycle {:>9.1} ns, bare mat-vec {:>9.1} ns, cycle / mat-vec {:.2} (median of {rounds} interleaved \
          rounds in {secs:.1} s; p10–p90 {:.2}–{:.2}){padded}",
         median(&mut cycles),
         median(&mut matvecs),
-        median(&mut ratios),
+        ratio,
         quantile(&mut ratios, 0.1),
         quantile(&mut ratios, 0.9),
     );
+    ratio
 }
 
 /// What the core can issue per clock, so that the ratio can be read against the machine it was measured on: the
@@ -271,9 +276,16 @@ fn main() {
     };
     #[cfg(target_arch = "x86_64")]
     machine::report("before");
-    measure::<18>(window);
+    let at_18 = measure::<18>(window);
     measure::<72>(window);
     measure::<288>(window);
     #[cfg(target_arch = "x86_64")]
     machine::report("after");
+    // The issue's target: a cycle in at most 5 bare mat-vecs at M = 18.
+    let verdict = if at_18 <= TARGET_AT_18 {
+        "met"
+    } else {
+        "not met"
+    };
+    println!("target at M = 18, cycle / mat-vec ≤ {TARGET_AT_18}: {verdict} ({at_18:.2})");
 }
