@@ -255,29 +255,17 @@ fn realtime_run_within_bounds(dir: &Path, name: &str, extra: &[&std::ffi::OsStr]
     let mut best: Option<(f64, PathBuf)> = None;
     for attempt in 1..=5 {
         let out = dir.join(format!("rt{attempt}"));
-        let rt = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
-            .args([
-                "--mode",
-                "realtime",
-                "--rate-hz",
-                "2000",
-                "--max-misses",
-                "200",
-                "--instance",
-                name,
-            ])
-            .args(extra)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            rt.status.success(),
-            "{}\n{}",
-            String::from_utf8_lossy(&rt.stdout),
-            String::from_utf8_lossy(&rt.stderr)
-        );
-        let r = summary(&out);
+        let args = [
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "2000",
+            "--max-misses",
+            "200",
+            "--instance",
+            name,
+        ];
+        let r = launch_ok(&args, extra, &out);
         let share = r["deadline_misses"].as_f64().unwrap() / r["ticks"].as_f64().unwrap().max(1.0);
         let burst = r["realtime"]["worst_burst_misses"].as_f64().unwrap()
             / (2000.0 * fbc_tools::realtime::BURST_WINDOW_S);
@@ -306,21 +294,30 @@ fn realtime_run_within_bounds(dir: &Path, name: &str, extra: &[&std::ffi::OsStr]
 
 /// The same run in-process (2 kHz, with `extra` arguments) into `dir/ip`; returns its summary.
 fn in_process_run(dir: &Path, extra: &[&std::ffi::OsStr]) -> serde_json::Value {
-    let out = dir.join("ip");
+    launch_ok(
+        &["--mode", "in-process", "--rate-hz", "2000"],
+        extra,
+        &dir.join("ip"),
+    )
+}
+
+/// `rt-launch ARGS EXTRA --out OUT`, which must succeed (its stdout and stderr shown if not); returns the summary.
+fn launch_ok(args: &[&str], extra: &[&std::ffi::OsStr], out: &Path) -> serde_json::Value {
     let o = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
-        .args(["--mode", "in-process", "--rate-hz", "2000"])
+        .args(args)
         .args(extra)
         .arg("--out")
-        .arg(&out)
+        .arg(out)
         .output()
         .unwrap();
     assert!(
         o.status.success(),
-        "in-process: {}\n{}",
+        "rt-launch {}: {}\n{}",
+        args.join(" "),
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    summary(&out)
+    summary(out)
 }
 
 /// The default scenario through the real processes gives the in-process result. The tolerance covers a step change
