@@ -1,8 +1,8 @@
 //! The hard loop's arithmetic and the soft loop's plan building, at 18, 72 and 288 motors (3, 12 and 48 arms).
 //!
 //! `kernel_cycle` is one whole control cycle; `bare_mat_vec` one M×M mat-vec with the same kernel on the plan's
-//! K, measured in the same run so the two can be compared as a ratio (a cycle needs about three mat-vecs and M
-//! observers).
+//! K, measured in the same run so the two can be compared as a ratio (a cycle is four mat-vecs' worth, T for both
+//! x_f and ẋ_f, then F and K, plus M observers; `kernel_ratio` is the ratio to quote).
 //! `plan_build` is one full plan: kinematics, fT_r, SVD pseudo-inverse with faer, K, force map, certificate, seal.
 //!
 //! Run: `cargo bench -p fbc-tools --bench control`.
