@@ -171,6 +171,17 @@ impl Trio {
             .unwrap()
     }
 
+    /// hal-sim's published tick, from its own status.
+    fn hal_tick(&self) -> u64 {
+        let o = bin("hal-sim")
+            .args(["--instance", self.name(), "status"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v["tick"].as_u64().unwrap()
+    }
+
     fn status(&self) -> serde_json::Value {
         let o = self.cli(&["status", "--json"]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -463,6 +474,7 @@ fn rt_jitter_attach_reports_the_running_system() {
     let trio = Trio::start("jitter", &[]);
     let json = trio.dir.join("jitter.json");
     let png = trio.dir.join("jitter.png");
+    let tick_before = trio.hal_tick();
     let o = Command::new(env!("CARGO_BIN_EXE_rt-jitter"))
         .args([
             "attach",
@@ -477,6 +489,7 @@ fn rt_jitter_attach_reports_the_running_system() {
         .arg(&png)
         .output()
         .unwrap();
+    let hal_ticks = trio.hal_tick() - tick_before + 1;
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -501,9 +514,17 @@ fn rt_jitter_attach_reports_the_running_system() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let sys = &r["system"];
     let ticks = sys["ticks"].as_u64().unwrap();
-    // 1.5 s at 10 kHz is 15 000 ticks; a loaded machine (a debug build beside other tests) runs fewer, and the
-    // observer may drop statuses it reads too late: the report must say so consistently, not reach a number
-    assert!((3_000..=16_000).contains(&ticks), "{ticks}");
+    // 1.5 s at 10 kHz is 15 000 ticks. A loaded machine runs fewer (a debug build, whose plant step can take
+    // longer than the period, beside a host that stalls: one CI run saw 2489), and the observer may drop statuses
+    // it reads too late. So the figure is checked against hal-sim's own tick counter read just before and after
+    // the observer ran: its window lies inside that span, and takes at least half of it (0.93–0.97 of it in local
+    // runs; the rest is rt-jitter's start-up and exit, and the two status calls).
+    eprintln!("rt-jitter attach: {ticks} ticks observed, hal-sim advanced {hal_ticks} meanwhile");
+    assert!(ticks <= 16_000, "{ticks}");
+    assert!(
+        ticks <= hal_ticks && 2 * ticks >= hal_ticks,
+        "{ticks} ticks observed, hal-sim advanced {hal_ticks} meanwhile"
+    );
     let samples = sys["hal_wake_late"]["count"].as_u64().unwrap();
     assert!(
         samples <= ticks && samples > 0,
