@@ -11,11 +11,19 @@
 //! (plan ABI 8, [`rt_core::abi::Column`]), which makes a mat-vec on them faster too, so that line also gives the
 //! ratio against a mat-vec on those.
 //!
+//! A second line per size times the cycle's matrix passes alone, in the same rounds: x_f and ẋ_f through T, then
+//! F on ẋ_f and K on that, each pass fed by the one before, as in the cycle. It is the part of the cycle no kernel
+//! can skip while it fills the telemetry record, so the line splits the ratio into the matrix arithmetic and the
+//! rest (observers, laws, output, the record), and shows which of the two the host's load moves. Unlike
+//! consecutive cycles, which depend on each other through the observers, consecutive runs of the passes do not;
+//! fed back that way (ω + 0·τ into the next T pass) they took 0.1–0.3 mat-vecs more at M = 18.
+//!
 //! Run: `cargo bench -p fbc-tools --bench kernel_ratio`.
 
 use fbc_tools::fixtures::{paper_builder, running_state};
 use rt_core::abi::{Column, Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle, linalg::mat_vec};
+use rt_core::kernel::linalg::{mat_vec, mat_vec_pair};
+use rt_core::kernel::{ObserverState, cycle};
 use std::hint::black_box;
 use std::mem::size_of;
 use std::time::{Duration, Instant};
@@ -71,9 +79,11 @@ fn measure<const M: usize>(window: Duration) -> f64 {
     let padded_columns = size_of::<Column<M>>() != 8 * M;
     let x = state.omega;
     let mut y = [0.0; M];
+    let (mut x_f, mut v_f, mut f_f, mut tau) = ([0.0; M], [0.0; M], [0.0; M], [0.0; M]);
     let batch = (200_000 / (M * M)).max(4);
     let (mut ratios, mut ratios_padded, mut cycles, mut matvecs, mut padded) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut passes, mut passes_ratios, mut rest_ratios) = (Vec::new(), Vec::new(), Vec::new());
     let mut start = Instant::now();
     for round in 0.. {
         if round == WARM_UP {
@@ -115,8 +125,29 @@ fn measure<const M: usize>(window: Duration) -> f64 {
             black_box(&cmd);
         }
         let cy = t.elapsed().as_nanos() as f64 / batch as f64;
+        // after the cycle, so that the cycle's batch follows the mat-vec's as it did before this line was added
+        let t = Instant::now();
+        for _ in 0..batch {
+            let (p, s) = (black_box(&plan), black_box(&state));
+            mat_vec_pair(
+                &p.jacobian,
+                &p.x_f0,
+                &s.theta,
+                &p.theta0,
+                &s.omega,
+                &mut x_f,
+                &mut v_f,
+            );
+            mat_vec(&p.force_map.cols, &v_f, &mut f_f);
+            mat_vec(&p.gain.cols, &f_f, &mut tau);
+            black_box((&x_f, &tau));
+        }
+        let mp = t.elapsed().as_nanos() as f64 / batch as f64;
         if round >= WARM_UP {
             ratios.push(cy / mv);
+            passes.push(mp);
+            passes_ratios.push(mp / mv);
+            rest_ratios.push((cy - mp) / mv);
             ratios_padded.push(cy / pv);
             cycles.push(cy);
             matvecs.push(mv);
@@ -143,6 +174,17 @@ fn measure<const M: usize>(window: Duration) -> f64 {
         ratio,
         quantile(&mut ratios, 0.1),
         quantile(&mut ratios, 0.9),
+    );
+    println!(
+        "         the matrix passes alone (T pair, F, K) {:>9.1} ns, {:.2} mat-vecs (p10–p90 {:.2}–{:.2}); the rest of \
+         the cycle {:.2} mat-vecs (p10–p90 {:.2}–{:.2})",
+        median(&mut passes),
+        median(&mut passes_ratios),
+        quantile(&mut passes_ratios, 0.1),
+        quantile(&mut passes_ratios, 0.9),
+        median(&mut rest_ratios),
+        quantile(&mut rest_ratios, 0.1),
+        quantile(&mut rest_ratios, 0.9),
     );
     ratio
 }
