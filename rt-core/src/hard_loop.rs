@@ -102,9 +102,11 @@ pub enum LoopEvent {
     StateLost { last_tick: u64 },
     /// States arrive again (a new hal-sim, or the old one back); the observers were re-primed if the tick restarted.
     StateResumed { tick: u64, reprimed: bool },
-    /// The state taken in is more than the stale timeout's worth of ticks past the last one answered, while states
-    /// kept coming: this thread did not run in between (the host took its CPU, or a task above its priority did), and
-    /// hal-sim counted every tick between as a miss. rt-core cannot see such a gap while it lasts, only after.
+    /// The state taken in is more than the stale timeout's worth of ticks past the last one answered: this thread
+    /// did not run while hal-sim published the ones between (the host took its CPU, or a task above its priority
+    /// did), and hal-sim counted each as a miss. rt-core cannot see such a gap while it lasts, only after. It is
+    /// reported after a [`LoopEvent::StateLost`] too, before the [`LoopEvent::StateResumed`]: hal-sim does not make
+    /// up the ticks of its own silences, so a jump that large still means states went by while rt-core was stopped.
     StatesSkipped { last_tick: u64, tick: u64 },
 }
 
@@ -558,8 +560,9 @@ fn hard_loop<const M: usize>(
         // A tick that went backwards is a new hal-sim: its motors are where they are, not where the old one left
         // them, so the observers start again from the measured state.
         let restarted = last.is_some_and(|l| state.tick < l.tick);
+        // Also when hal-sim had been silent (stale): a CI run saw rt-core stopped right after a 5-ms silence of
+        // hal-sim on a loaded host, and its 154 skipped states were reported only as "back at tick" until this.
         if let Some(l) = &last
-            && !stale
             && state.tick > l.tick + stale_ticks
         {
             shared.events.put(LoopEvent::StatesSkipped {

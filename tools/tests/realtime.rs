@@ -1413,37 +1413,94 @@ fn the_main_job_warns_of_a_safe_stop_and_records_when() {
 /// rt-core itself stalled (SIGSTOP for 60 ms, twenty times, as a host that takes its CPU away): hal-sim kept
 /// publishing, so rt-core reports each gap as states it skipped, never as "hal-sim is gone", and answers again.
 /// Before, a stall that fell between rt-core's look for a state and its clock read was logged as a lost hal-sim
-/// that came back one tick later.
+/// that came back one tick later. A stall is owed a report only if hal-sim, read from its status records, published
+/// more than the stale timeout's worth of states while rt-core was stopped: a CI run on a loaded host had hal-sim
+/// itself silent for 5 ms just before one stop, and 199–630 of the 600 ticks per stop.
 #[test]
 fn a_stalled_rt_core_reports_the_states_it_skipped_not_a_lost_hal_sim() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let trio = Trio::start("rtstall", &[]);
     let node = trio.instance.node("observer").unwrap();
     let tel = trio.telemetry_sub(&node);
+    let hal = trio.hal_status_sub(&node);
+    // hal-sim's newest tick, as its status records tell
+    let hal_tick = || {
+        let mut last = None;
+        while let Ok(Some(h)) = hal.receive() {
+            last = Some(h.tick);
+        }
+        last
+    };
+    // A SIGSTOP takes effect when the kernel gets to the process, which on this VM was after rt-core had answered
+    // more states, now and then; and a SIGCONT discards a stop still pending. So each stop is waited for.
+    let stopped = |pid: libc::pid_t| {
+        let t0 = Instant::now();
+        loop {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+            // the state follows the command name, which is in parentheses
+            let state = stat
+                .rsplit(')')
+                .next()
+                .unwrap_or("")
+                .trim_start()
+                .chars()
+                .next();
+            if state == Some('T') {
+                return;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(2),
+                "process {pid} did not stop: {stat}"
+            );
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    };
     std::thread::sleep(Duration::from_millis(300));
     latest_telemetry(&tel);
     let pid = trio.procs[2].0.id() as libc::pid_t;
     let stalls = 20;
+    // A stall is owed a report when hal-sim published more than rt-core's stale timeout (50 ticks) of states while
+    // rt-core was stopped, with a margin for the record read once it is stopped being a tick or two older than the
+    // last state it answered. On a loaded host hal-sim (unpinned, SCHED_OTHER here) may itself not run for much of
+    // a stop; such a stall owes nothing.
+    let owed_above = 60;
+    let mut owed = 0;
     for _ in 0..stalls {
+        let pre = hal_tick();
         // SAFETY: signals to the child this test started, which is still running (it is reaped only by `stop`).
         unsafe { libc::kill(pid, libc::SIGSTOP) };
+        stopped(pid);
+        let before = hal_tick().or(pre);
         std::thread::sleep(Duration::from_millis(60));
+        let during = hal_tick();
         unsafe { libc::kill(pid, libc::SIGCONT) };
+        if let (Some(a), Some(b)) = (before, during)
+            && b > a + owed_above
+        {
+            owed += 1;
+        }
         std::thread::sleep(Duration::from_millis(100));
         latest_telemetry(&tel);
     }
+    // The case a CI run met by chance: hal-sim silent for longer than the stale timeout (rt-core says it is gone),
+    // then rt-core stopped while hal-sim runs on. The states it skipped are reported as well as the return.
+    let hal_pid = trio.procs[0].0.id() as libc::pid_t;
+    // SAFETY: as above, to this test's own children.
+    unsafe { libc::kill(hal_pid, libc::SIGSTOP) };
+    stopped(hal_pid);
+    std::thread::sleep(Duration::from_millis(20));
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    stopped(pid);
+    let before = hal_tick();
+    unsafe { libc::kill(hal_pid, libc::SIGCONT) };
+    std::thread::sleep(Duration::from_millis(60));
+    let during = hal_tick();
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let both_owed = matches!((before, during), (Some(a), Some(b)) if b > a + owed_above);
     std::thread::sleep(Duration::from_millis(200));
     let answered = latest_telemetry(&tel);
     assert!(!answered.is_empty(), "rt-core answers after its stalls");
     let log = trio.log("rt-core");
-    let skipped = log.matches("states went by unanswered").count();
-    assert!(
-        skipped >= stalls,
-        "{skipped} of {stalls} stalls reported:\n{log}"
-    );
-    // A hal-sim that falls silent itself (its own CPU taken for 5 ms) is still reported as lost, and it comes back
-    // a tick or two later, as it did not tick meanwhile. A stall of rt-core taken for a lost hal-sim came back some
-    // 600 ticks later.
     let number_after = |line: &str, key: &str| -> Option<u64> {
         let rest = &line[line.find(key)? + key.len()..];
         rest.split(|c: char| !c.is_ascii_digit())
@@ -1451,21 +1508,53 @@ fn a_stalled_rt_core_reports_the_states_it_skipped_not_a_lost_hal_sim() {
             .parse()
             .ok()
     };
-    let mut lost_at = None;
+    if both_owed {
+        // The states from the last one answered (at most `before`) to the one it resumed with (at least `during`).
+        let (a, b) = (before.unwrap_or(0), during.unwrap_or(0));
+        let reported = log.lines().any(|line| {
+            line.contains("states went by unanswered")
+                && number_after(line, "(ticks ").is_some_and(|from| from <= a + 1)
+                && number_after(line, " to ").is_some_and(|to| to + 1 >= b)
+        });
+        assert!(
+            reported,
+            "rt-core stopped after hal-sim's silence (ticks {a} to {b}): its skipped states not reported:\n{log}"
+        );
+        owed += 1;
+    }
+    let stalls = stalls + 1;
+    assert!(
+        owed >= stalls / 2,
+        "hal-sim ran on through only {owed} of {stalls} stalls of rt-core: the host starved it, and the test \
+         cannot tell what rt-core reports:\n{log}"
+    );
+    let skipped = log.matches("states went by unanswered").count();
+    println!("{skipped} skipped-state reports; {owed} of {stalls} stalls owed one");
+    assert!(
+        skipped >= owed,
+        "{skipped} stalls reported, {owed} owed:\n{log}"
+    );
+    // A hal-sim that falls silent itself (its own CPU taken for 5 ms) is still reported as lost, and it comes back
+    // a tick or two later, as it did not tick meanwhile. A stall of rt-core taken for a lost hal-sim came back some
+    // 600 ticks later. If rt-core was stopped while hal-sim was silent, the states it then skipped are reported
+    // right before it says the state is back.
+    let (mut lost_at, mut skipped_to) = (None, None);
     for line in log.lines() {
         if let Some(k) = number_after(line, "no motor state since tick ") {
-            lost_at = Some(k);
+            (lost_at, skipped_to) = (Some(k), None);
+        } else if line.contains("states went by unanswered") {
+            skipped_to = number_after(line, " to ");
         } else if let (Some(k), Some(back)) =
             (lost_at, number_after(line, "motor state back at tick "))
         {
             assert!(
-                back < k + 50,
+                back < k + 50 || skipped_to == Some(back - 1),
                 "a stall of rt-core read as a lost hal-sim ({k} → {back}):\n{log}"
             );
             lost_at = None;
         }
     }
-    drop((tel, node));
+    drop((tel, hal, node));
     trio.stop();
 }
 
