@@ -561,7 +561,7 @@ fn hard_loop<const M: usize>(
         // them, so the observers start again from the measured state.
         let restarted = last.is_some_and(|l| state.tick < l.tick);
         // Also when hal-sim had been silent (stale): a CI run saw rt-core stopped right after a 5-ms silence of
-        // hal-sim on a loaded host, and its 154 skipped states were reported only as "back at tick" until this.
+        // hal-sim on a loaded host, and its 153 skipped states were reported only as "back at tick" until this.
         if let Some(l) = &last
             && state.tick > l.tick + stale_ticks
         {

@@ -1424,7 +1424,7 @@ fn a_stalled_rt_core_reports_the_states_it_skipped_not_a_lost_hal_sim() {
     let tel = trio.telemetry_sub(&node);
     let hal = trio.hal_status_sub(&node);
     // hal-sim's newest tick, as its status records tell
-    let hal_tick = || {
+    let newest_hal_tick = || {
         let mut last = None;
         while let Ok(Some(h)) = hal.receive() {
             last = Some(h.tick);
@@ -1464,39 +1464,36 @@ fn a_stalled_rt_core_reports_the_states_it_skipped_not_a_lost_hal_sim() {
     // last state it answered. On a loaded host hal-sim (unpinned, SCHED_OTHER here) may itself not run for much of
     // a stop; such a stall owes nothing.
     let owed_above = 60;
-    let mut owed = 0;
-    for _ in 0..stalls {
-        let pre = hal_tick();
-        // SAFETY: signals to the child this test started, which is still running (it is reaped only by `stop`).
+    let hal_pid = trio.procs[0].0.id() as libc::pid_t;
+    // Stops rt-core for 60 ms (first resuming a stopped hal-sim, if `resume_hal`); returns hal-sim's ticks when
+    // rt-core had stopped and when it was let go, if the stall is owed a report.
+    let stall = |resume_hal: bool| {
+        let pre = newest_hal_tick();
+        // SAFETY: signals to the children this test started, which are still running (reaped only by `stop`).
         unsafe { libc::kill(pid, libc::SIGSTOP) };
         stopped(pid);
-        let before = hal_tick().or(pre);
-        std::thread::sleep(Duration::from_millis(60));
-        let during = hal_tick();
-        unsafe { libc::kill(pid, libc::SIGCONT) };
-        if let (Some(a), Some(b)) = (before, during)
-            && b > a + owed_above
-        {
-            owed += 1;
+        let before = newest_hal_tick().or(pre);
+        if resume_hal {
+            unsafe { libc::kill(hal_pid, libc::SIGCONT) };
         }
+        std::thread::sleep(Duration::from_millis(60));
+        let during = newest_hal_tick();
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        before.zip(during).filter(|&(a, b)| b > a + owed_above)
+    };
+    let mut owed = 0;
+    for _ in 0..stalls {
+        owed += stall(false).is_some() as usize;
         std::thread::sleep(Duration::from_millis(100));
         latest_telemetry(&tel);
     }
     // The case a CI run met by chance: hal-sim silent for longer than the stale timeout (rt-core says it is gone),
     // then rt-core stopped while hal-sim runs on. The states it skipped are reported as well as the return.
-    let hal_pid = trio.procs[0].0.id() as libc::pid_t;
-    // SAFETY: as above, to this test's own children.
+    // SAFETY: as above.
     unsafe { libc::kill(hal_pid, libc::SIGSTOP) };
     stopped(hal_pid);
     std::thread::sleep(Duration::from_millis(20));
-    unsafe { libc::kill(pid, libc::SIGSTOP) };
-    stopped(pid);
-    let before = hal_tick();
-    unsafe { libc::kill(hal_pid, libc::SIGCONT) };
-    std::thread::sleep(Duration::from_millis(60));
-    let during = hal_tick();
-    unsafe { libc::kill(pid, libc::SIGCONT) };
-    let both_owed = matches!((before, during), (Some(a), Some(b)) if b > a + owed_above);
+    let both_owed = stall(true);
     std::thread::sleep(Duration::from_millis(200));
     let answered = latest_telemetry(&tel);
     assert!(!answered.is_empty(), "rt-core answers after its stalls");
@@ -1508,9 +1505,8 @@ fn a_stalled_rt_core_reports_the_states_it_skipped_not_a_lost_hal_sim() {
             .parse()
             .ok()
     };
-    if both_owed {
-        // The states from the last one answered (at most `before`) to the one it resumed with (at least `during`).
-        let (a, b) = (before.unwrap_or(0), during.unwrap_or(0));
+    if let Some((a, b)) = both_owed {
+        // The states from the last one answered (at most `a`) to the one it resumed with (at least `b`).
         let reported = log.lines().any(|line| {
             line.contains("states went by unanswered")
                 && number_after(line, "(ticks ").is_some_and(|from| from <= a + 1)
