@@ -64,14 +64,30 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 #[repr(C, align(64))]
 struct Plain<const M: usize>([[f64; M]; M]);
 
+/// A record placed where iceoryx2 places a payload in shared memory: 8 bytes past a 64-byte boundary, as far as the
+/// type's alignment lets it. rt-core's command and telemetry are loaned samples; with 8-byte-aligned types the pool
+/// gave `Telemetry<18>::x_f` at 8, 24, 40 and 56 mod 64 in turn, and `TorqueCommand<18>::tau` at 16 and 40, where a
+/// `Box` would give 16-byte alignment.
+#[repr(C, align(64))]
+struct InSharedMemory<T> {
+    _header: u64,
+    record: T,
+}
+
 /// Times one size and prints its line; returns the median ratio.
 fn measure<const M: usize>(window: Duration) -> f64 {
     let builder = paper_builder(M / 6, 1e-4).unwrap();
     let plan = builder.build_nominal::<M>(2).unwrap();
     let state = running_state::<M>(&builder);
     let mut obs = ObserverState::<M>::new();
-    let mut cmd = Box::new(TorqueCommand::<M>::zeroed());
-    let mut tel = Box::new(Telemetry::<M>::zeroed());
+    let mut cmd = Box::new(InSharedMemory {
+        _header: 0,
+        record: TorqueCommand::<M>::zeroed(),
+    });
+    let mut tel = Box::new(InSharedMemory {
+        _header: 0,
+        record: Telemetry::<M>::zeroed(),
+    });
     let plain = Box::new(Plain(plan.gain.cols.map(|c| c.0)));
     // Where M is a multiple of four the plan's columns are plain ones, and the plan's own K is the reference: a copy
     // of it would be a second matrix for the cache to hold, which at 72 and 288 motors (41 KB and 663 KB a matrix)
@@ -119,10 +135,10 @@ fn measure<const M: usize>(window: Duration) -> f64 {
                 black_box(&state),
                 black_box(&plan),
                 &mut obs,
-                &mut cmd,
-                &mut tel,
+                &mut cmd.record,
+                &mut tel.record,
             );
-            black_box(&cmd);
+            black_box(&cmd.record);
         }
         let cy = t.elapsed().as_nanos() as f64 / batch as f64;
         // after the cycle, so that the cycle's batch follows the mat-vec's as it did before this line was added
