@@ -400,7 +400,7 @@ pub fn run<const M: usize>(
         match ctl.mode {
             HAL_WAITING => match on_time {
                 Some(c) => {
-                    tau = c.tau;
+                    tau = *c.tau;
                     ctl.mode = HAL_RUNNING;
                     on_event(HardwareEvent::Engaged {
                         tick: published_tick,
@@ -410,7 +410,7 @@ pub fn run<const M: usize>(
             },
             HAL_RUNNING => match on_time {
                 Some(c) => {
-                    tau = c.tau;
+                    tau = *c.tau;
                     ctl.status.consecutive_misses = 0;
                     ctl.status.command_tick = c.tick;
                 }
@@ -489,8 +489,8 @@ pub fn run<const M: usize>(
         st.mode = ctl.mode;
         st.object_present = truth.object_position.is_some() as u64;
         st.time_s = state.tick as f64 * ts;
-        st.theta = state.theta;
-        st.omega = state.omega;
+        st.theta = *state.theta;
+        st.omega = *state.omega;
         st.tau_applied = tau;
         st.normal = [0.0; M];
         for (o, n) in st.normal.iter_mut().zip(&truth.normal_force) {

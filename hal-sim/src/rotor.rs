@@ -1,6 +1,6 @@
 //! Motor rotors: J_j ω̇_j = τ_j − τ_dis,j, each motor on its own.
 
-use rt_core::abi::MotorState;
+use rt_core::abi::{Column, MotorState};
 
 /// The rotors of M motors.
 #[derive(Debug, Clone)]
@@ -37,8 +37,9 @@ impl<const M: usize> Rotors<M> {
             tick: self.tick,
             stamp_ns: (self.time * 1e9) as u64,
             drives_off: 0,
-            theta: self.theta,
-            omega: self.omega,
+            reserved: 0,
+            theta: Column(self.theta),
+            omega: Column(self.omega),
         }
     }
 

@@ -6,9 +6,18 @@
 //! and the kernel's loops have compile-time bounds. Matrices are stored column-major (`cols[j][i]` is element
 //! (i, j)) because the kernel's axpy mat-vec reads them that way fastest (NOTES-numerics.md §3).
 //!
-//! There is no padding but the matrices' columns' ([`Column`]) and the end of a [`Plan`] for an odd number of
-//! arms: every struct is built of 8-byte fields, or of `[u32; M]` arrays with `M = 6N` even. The checksum hashes
-//! each field's values explicitly, so it never reads padding.
+//! There is no padding but that of [`Column`]s (at M = 18, 16 bytes after each one), the end of a [`Plan`] for an
+//! odd number of arms, and the end of a [`Telemetry`] record: every struct is built of 8-byte fields, of columns,
+//! or of `[u32; M]` arrays with `M = 6N` even. The checksum hashes each field's values explicitly, so it never
+//! reads padding.
+//!
+//! The records the cycle reads and writes in place ([`MotorState`], [`TorqueCommand`], [`Telemetry`]) keep their
+//! per-motor arrays in [`Column`]s after a header of a multiple of 32 bytes, so that none of the kernel's 256-bit
+//! loads and stores of them crosses a cache line. iceoryx2 places a payload as its type's alignment asks: with
+//! plain `[f64; M]` arrays (ABI 8, 8-byte-aligned records) its pool gave `Telemetry<18>::x_f` at 8, 24, 40 and 56
+//! mod 64 in turn. With the records placed that way in `kernel_ratio`, 30 alternated pairs of runs at M = 18, the
+//! cycle took a median of 4.59 bare mat-vecs with these records against 4.69 with ABI 8's, lower in 26 pairs; in
+//! the 11 pairs on a quiet host, 4.56–4.62 against 4.66–4.93, and 0.979 of the time (median of the pairs).
 //!
 //! A [`Plan`] is 32-byte aligned, every f64 array in it starts on a 16-byte boundary (two fields exist only for
 //! that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero), and every matrix column on a 32-byte
@@ -21,7 +30,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 8;
+pub const ABI_VERSION: u32 = 9;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -32,8 +41,8 @@ pub const STATUS_SATURATED: u64 = 1 << 1;
 pub const STATUS_DOB_OFF: u64 = 1 << 2;
 
 /// One column of a [`ColMajor`] matrix, 32-byte aligned: each of the kernel's 256-bit loads of it stays within one
-/// cache line. At M = 18 that pads each column from 144 to 160 bytes. This is the only padding in the contract;
-/// nothing reads it, and the checksum and validation go through the M values.
+/// cache line. At M = 18 that pads each column from 144 to 160 bytes. Nothing reads the padding, and the checksum
+/// and validation go through the M values. The records' per-motor arrays are columns too (see the module's doc).
 ///
 /// Against plain `[f64; 18]` columns, as in plan ABI 7 (every second column 16 bytes off a 32-byte boundary), a
 /// bare 18×18 mat-vec takes 0.84–0.85 of its time (`kernel_ratio` on a quiet host; up to 0.96 loaded) and the whole
@@ -63,6 +72,15 @@ impl<const M: usize> std::borrow::Borrow<[f64; M]> for Column<M> {
     #[inline(always)]
     fn borrow(&self) -> &[f64; M] {
         &self.0
+    }
+}
+
+impl<const M: usize> IntoIterator for Column<M> {
+    type Item = f64;
+    type IntoIter = std::array::IntoIter<f64, M>;
+    #[inline(always)]
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.into_iter()
     }
 }
 
@@ -126,10 +144,12 @@ pub struct MotorState<const M: usize> {
     /// to the torque limit, and kick the robot when the drives resume. In the safe stop the supervisor also
     /// holds its references where the robot is, so that the resume starts from there.
     pub drives_off: u64,
+    /// Zero: makes the header 32 bytes.
+    pub reserved: u64,
     /// Real motor angles x_r \[rad\].
-    pub theta: [f64; M],
+    pub theta: Column<M>,
     /// Real motor speeds ẋ_r [rad/s].
-    pub omega: [f64; M],
+    pub omega: Column<M>,
 }
 
 impl<const M: usize> MotorState<M> {
@@ -139,8 +159,9 @@ impl<const M: usize> MotorState<M> {
             tick: 0,
             stamp_ns: 0,
             drives_off: 0,
-            theta: [0.0; M],
-            omega: [0.0; M],
+            reserved: 0,
+            theta: Column([0.0; M]),
+            omega: Column([0.0; M]),
         }
     }
 }
@@ -162,8 +183,10 @@ pub struct TorqueCommand<const M: usize> {
     pub plan_version: u64,
     /// `STATUS_*` bits.
     pub status: u64,
+    /// Zero: makes the header 32 bytes.
+    pub reserved: u64,
     /// Reference torque per real motor [N·m], already saturated.
-    pub tau: [f64; M],
+    pub tau: Column<M>,
 }
 
 impl<const M: usize> TorqueCommand<M> {
@@ -173,7 +196,8 @@ impl<const M: usize> TorqueCommand<M> {
             tick: 0,
             plan_version: 0,
             status: 0,
-            tau: [0.0; M],
+            reserved: 0,
+            tau: Column([0.0; M]),
         }
     }
 }
@@ -212,24 +236,26 @@ pub struct Telemetry<const M: usize> {
     pub intake_ns: u64,
     /// Bit l set: the role's limit l was substituted in the plan the cycle used (the plan header's mask).
     pub active_limits: u64,
+    /// Zero: makes the header 128 bytes, so that the arrays start on 32-byte boundaries.
+    pub reserved: [u64; 3],
+    /// Function positions x_f = x_f0 + T(θ − θ0).
+    pub x_f: Column<M>,
+    /// Function velocities ẋ_f = T ω (eq. 5).
+    pub v_f: Column<M>,
+    /// Function forces f_f from the RFOB through the plan's force map (eq. 4).
+    pub f_f: Column<M>,
+    /// Function accelerations u_f from the laws.
+    pub u_f: Column<M>,
+    /// Commanded torques τ.
+    pub tau: Column<M>,
+    /// Disturbance estimates τ̂_dis.
+    pub tau_dis: Column<M>,
+    /// Reaction-torque estimates τ̂_reac.
+    pub tau_reac: Column<M>,
     /// Per row, the plan's [`FunctionTable::limit`]: 0 for a task function, l + 1 for the role's limit l. With
     /// the rows' laws this is what a supervisor that takes over a running rt-core needs to rebuild the plan in
     /// force: which rows the limits displaced, and (from u_f, x_f, ẋ_f, f_f) every task law's constant term.
     pub row_limit: [u32; M],
-    /// Function positions x_f = x_f0 + T(θ − θ0).
-    pub x_f: [f64; M],
-    /// Function velocities ẋ_f = T ω (eq. 5).
-    pub v_f: [f64; M],
-    /// Function forces f_f from the RFOB through the plan's force map (eq. 4).
-    pub f_f: [f64; M],
-    /// Function accelerations u_f from the laws.
-    pub u_f: [f64; M],
-    /// Commanded torques τ.
-    pub tau: [f64; M],
-    /// Disturbance estimates τ̂_dis.
-    pub tau_dis: [f64; M],
-    /// Reaction-torque estimates τ̂_reac.
-    pub tau_reac: [f64; M],
 }
 
 impl<const M: usize> Telemetry<M> {
@@ -249,14 +275,15 @@ impl<const M: usize> Telemetry<M> {
             cycle: 0,
             intake_ns: 0,
             active_limits: 0,
+            reserved: [0; 3],
+            x_f: Column([0.0; M]),
+            v_f: Column([0.0; M]),
+            f_f: Column([0.0; M]),
+            u_f: Column([0.0; M]),
+            tau: Column([0.0; M]),
+            tau_dis: Column([0.0; M]),
+            tau_reac: Column([0.0; M]),
             row_limit: [0; M],
-            x_f: [0.0; M],
-            v_f: [0.0; M],
-            f_f: [0.0; M],
-            u_f: [0.0; M],
-            tau: [0.0; M],
-            tau_dis: [0.0; M],
-            tau_reac: [0.0; M],
         }
     }
 }
@@ -1249,6 +1276,42 @@ mod tests {
         );
         assert_eq!(parts % 16, 0);
         assert_eq!(size_of::<FunctionTable<M>>(), 4 * 4 * M + 8 * 8 * M);
+    }
+
+    fn record_layout<const M: usize>() {
+        assert_eq!(align_of::<MotorState<M>>(), 32);
+        assert_eq!(align_of::<TorqueCommand<M>>(), 32);
+        assert_eq!(align_of::<Telemetry<M>>(), 32);
+        let arrays = [
+            offset_of!(MotorState<M>, theta),
+            offset_of!(MotorState<M>, omega),
+            offset_of!(TorqueCommand<M>, tau),
+            offset_of!(Telemetry<M>, x_f),
+            offset_of!(Telemetry<M>, v_f),
+            offset_of!(Telemetry<M>, f_f),
+            offset_of!(Telemetry<M>, u_f),
+            offset_of!(Telemetry<M>, tau),
+            offset_of!(Telemetry<M>, tau_dis),
+            offset_of!(Telemetry<M>, tau_reac),
+        ];
+        for (k, off) in arrays.into_iter().enumerate() {
+            assert_eq!(off % 32, 0, "M = {M}: record array {k} at offset {off}");
+        }
+        // no padding but the columns' and the telemetry's tail
+        assert_eq!(size_of::<MotorState<M>>(), 32 + 2 * size_of::<Column<M>>());
+        assert_eq!(size_of::<TorqueCommand<M>>(), 32 + size_of::<Column<M>>());
+        assert_eq!(
+            size_of::<Telemetry<M>>(),
+            (128 + 7 * size_of::<Column<M>>() + 4 * M).next_multiple_of(32)
+        );
+    }
+
+    #[test]
+    fn record_arrays_start_on_32_byte_boundaries() {
+        record_layout::<6>();
+        record_layout::<18>();
+        record_layout::<72>();
+        record_layout::<288>();
     }
 
     #[test]

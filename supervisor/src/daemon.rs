@@ -91,7 +91,7 @@ impl<const M: usize> Daemon<M> {
         let (Some(soft), Some(state)) = (self.soft.as_mut(), self.state) else {
             return Err("no motor state yet: hal-sim is not running".into());
         };
-        let tau_reac = self.tel.map_or([0.0; M], |t| t.tau_reac);
+        let tau_reac = self.tel.map_or([0.0; M], |t| *t.tau_reac);
         let t = state.tick as f64 * self.ts;
         soft.switch_step(step, &state, &tau_reac, t)
             .map_err(|e| format!("step {step}: {e}"))?;
@@ -486,7 +486,7 @@ pub fn run<const M: usize>(
         let t = state.tick as f64 * d.ts;
         if let Some(soft) = d.soft.as_mut() {
             if !switched {
-                let tau_reac = d.tel.map_or([0.0; M], |t| t.tau_reac);
+                let tau_reac = d.tel.map_or([0.0; M], |t| *t.tau_reac);
                 match soft.refresh(&state, &tau_reac, t) {
                     Ok(_) => d.refresh_failing = false,
                     Err(e) => {

@@ -197,7 +197,7 @@ impl<const M: usize> SoftLoop<M> {
                 crate::limit::Bound::Magnitude(_) => {
                     let v = limit
                         .variable
-                        .value(&role.robot, &state.theta, &state.omega);
+                        .value(&role.robot, &state.theta[..], &state.omega[..]);
                     if v < 0.0 { -1.0 } else { 1.0 }
                 }
             };
@@ -208,7 +208,7 @@ impl<const M: usize> SoftLoop<M> {
             });
         }
         // x, ẋ and f of the task rows in the new plan's terms (start_at_version built it at this state)
-        let x_new = s.builder.function_coordinates(st, &state.theta);
+        let x_new = s.builder.function_coordinates(st, &state.theta[..]);
         let mut v_new = [0.0; M];
         let mut f_new = [0.0; M];
         mat_vec(&s.plan.jacobian.cols, &state.omega, &mut v_new);
@@ -317,7 +317,7 @@ impl<const M: usize> SoftLoop<M> {
             .step(step)
             .map_err(PlanBuildError::UnknownStep)?
             .clone();
-        let x_f = self.builder.function_coordinates(&s, &state.theta);
+        let x_f = self.builder.function_coordinates(&s, &state.theta[..]);
         let mut refs = References::latch(&s, &x_f, &[0.0; M]);
         let mut plan = Plan::<M>::boxed_zeroed();
         self.build_into(step, state, &refs, &[], &mut plan)?;
@@ -447,7 +447,7 @@ impl<const M: usize> SoftLoop<M> {
             let Some(products) = self.products.as_ref() else {
                 return;
             };
-            let x = self.builder.function_coordinates(step, &state.theta);
+            let x = self.builder.function_coordinates(step, &state.theta[..]);
             for (i, f) in step.functions.iter().enumerate() {
                 let row = |m: &DMatrix<f64>, v: &[f64; M]| -> f64 {
                     m.row(i).iter().zip(v).map(|(a, b)| a * b).sum()
@@ -523,7 +523,7 @@ impl<const M: usize> SoftLoop<M> {
         let value = |l: usize| {
             role.limits[l]
                 .variable
-                .value(&role.robot, &state.theta, &state.omega)
+                .value(&role.robot, &state.theta[..], &state.omega[..])
         };
         let may_release = self
             .substitutions
@@ -552,9 +552,10 @@ impl<const M: usize> SoftLoop<M> {
                 continue;
             }
             let role = self.builder.role();
-            let value = role.limits[l]
-                .variable
-                .value(&role.robot, &state.theta, &state.omega);
+            let value =
+                role.limits[l]
+                    .variable
+                    .value(&role.robot, &state.theta[..], &state.omega[..]);
             let Some(side) = role.limits[l].crossed(value) else {
                 self.refused[l] = false;
                 continue;
@@ -605,7 +606,7 @@ impl<const M: usize> SoftLoop<M> {
         let limit = &role.limits[sub.limit];
         let value = limit
             .variable
-            .value(&role.robot, &state.theta, &state.omega);
+            .value(&role.robot, &state.theta[..], &state.omega[..]);
         if !limit.inside_for_release(value, sub.side) {
             return false;
         }
@@ -631,7 +632,7 @@ impl<const M: usize> SoftLoop<M> {
         let inverse = crate::exceptions::sherman_morrison(&products.inverse, j, &c);
         // u_orig: the laws in force, with row j the task law at its release references
         let mut u = Self::laws(work, state, tau_reac);
-        let x_now = self.builder.function_coordinates(step, &state.theta)[j];
+        let x_now = self.builder.function_coordinates(step, &state.theta[..])[j];
         let v_now: f64 = task_row.iter().zip(&state.omega).map(|(a, b)| a * b).sum();
         let f_now: f64 = products
             .task_force_map
@@ -722,7 +723,9 @@ impl<const M: usize> SoftLoop<M> {
         };
         let limit = &role.limits[l];
         let robot = &role.robot;
-        let value = limit.variable.value(robot, &state.theta, &state.omega);
+        let value = limit
+            .variable
+            .value(robot, &state.theta[..], &state.omega[..]);
         let t_pl = limit.variable.mode(robot, &work.theta0);
         // task rows, lowest priority first; rows already held by limits are never candidates
         let mut candidates: Vec<usize> = (0..M)
@@ -878,7 +881,7 @@ impl<const M: usize> SoftLoop<M> {
     ) -> Result<BuildProducts, PlanBuildError> {
         let req = PlanRequest {
             step,
-            theta0: &state.theta,
+            theta0: &state.theta[..],
             references: refs,
             version: self.next_version,
             linearised_tick: state.tick,

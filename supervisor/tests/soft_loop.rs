@@ -65,7 +65,7 @@ fn spring_coupling_latches_the_force_it_feels_at_activation() {
     // position references latched at the exact coordinates
     let x_f = s
         .builder()
-        .function_coordinates(Role::paper().step(4).unwrap(), &state.theta);
+        .function_coordinates(Role::paper().step(4).unwrap(), &state.theta[..]);
     assert_eq!(s.plan().functions.x_ref.to_vec(), x_f);
 }
 
@@ -114,7 +114,7 @@ fn a_speed_reference_returning_after_a_safe_stop_goes_on_across_a_step_switch() 
     let ramp_s = role.resume_ramp_s;
     let mut s = soft(1);
     let mut state = nominal_state();
-    state.omega = [10.0; M];
+    *state.omega = [10.0; M];
     state.drives_off = DRIVES_SAFE_STOP;
     s.refresh(&state, &[0.0; M], 0.0).unwrap();
     state.drives_off = DRIVES_ON;

@@ -288,7 +288,7 @@ fn release_restores_the_original_function_set() {
     s.plan().validate().unwrap();
     // bumpless: d3's reference is where d3 is now
     let step = role.step(1).unwrap();
-    let x = s.builder().function_coordinates(step, &inside.theta);
+    let x = s.builder().function_coordinates(step, &inside.theta[..]);
     assert!((s.plan().functions.x_ref[2] - x[2]).abs() < 1e-12);
     // and a full rebuild agrees
     s.refresh(&inside, &[0.0; M], 0.031).unwrap();
@@ -339,7 +339,7 @@ fn a_takeover_continues_the_plan_in_force() {
             Telemetry::<M>::zeroed(),
         );
         cycle(&moved, plan, &mut o, &mut c, &mut t);
-        t.u_f
+        *t.u_f
     };
     let gap = |u: [f64; M]| {
         u.iter()

@@ -345,10 +345,10 @@ fn non_finite_state_gives_safe_output() {
     s.tick += 50;
     cycle(&s, &plan, &mut obs, &mut cmd, &mut tel);
     assert_eq!(cmd.status & STATUS_SAFE_OUTPUT, 0);
-    assert_eq!(tel.tau_dis, before.0);
+    assert_eq!(*tel.tau_dis, before.0);
     assert!(cmd.tau.iter().all(|t| t.is_finite()) && cmd.tau.iter().any(|&t| t != 0.0));
     // and the one after estimates again
     s.tick += 1;
     cycle(&s, &plan, &mut obs, &mut cmd, &mut tel);
-    assert_ne!(tel.tau_dis, before.0);
+    assert_ne!(*tel.tau_dis, before.0);
 }

@@ -63,7 +63,7 @@ fn plan_build<const M: usize>(bencher: Bencher) {
     let step = builder.role().step(2).unwrap();
     let refs = References::latch(
         step,
-        &builder.function_coordinates(step, &state.theta),
+        &builder.function_coordinates(step, &state.theta[..]),
         &[0.0; M],
     );
     let mut plan = Plan::<M>::boxed_zeroed();
@@ -72,7 +72,7 @@ fn plan_build<const M: usize>(bencher: Bencher) {
         version += 1;
         let req = PlanRequest {
             step: 2,
-            theta0: &state.theta,
+            theta0: &state.theta[..],
             references: &refs,
             version,
             linearised_tick: 0,

@@ -174,7 +174,7 @@ pub fn run<const M: usize>(
             let _ = soft.refresh(&state, &tel.tau_reac, t);
         }
         cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
-        latency.observe(k, &state.theta, &state.omega, tel.active_limits);
+        latency.observe(k, &state.theta[..], &state.omega[..], tel.active_limits);
         if t >= 0.2 {
             min_speed = state.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
         }

@@ -1592,7 +1592,7 @@ fn a_non_finite_motor_state_gets_zero_torque_and_is_reported() {
             );
         };
         assert!(
-            safe.iter().all(|&i| records[i].tau == [0.0; MOTORS]),
+            safe.iter().all(|&i| *records[i].tau == [0.0; MOTORS]),
             "{signal} = {value}: a safe output with torque"
         );
         let span = records[last].tick - records[first].tick + 1;

@@ -13,7 +13,7 @@ pub mod linalg;
 use lanes::{Lane, Pass};
 
 use crate::abi::{
-    MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry,
+    Column, MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry,
     TorqueCommand,
 };
 
@@ -38,19 +38,19 @@ pub struct ObserverState<const M: usize> {
 #[derive(Clone, Copy)]
 struct ObserverBank<const M: usize> {
     /// τ̂_dis per motor: the lumped disturbance estimate.
-    tau_dis: [f64; M],
+    tau_dis: Column<M>,
     /// τ̂_reac per motor: the disturbance estimate less the modelled friction and gravity, i.e. the load torque.
-    tau_reac: [f64; M],
-    omega_prev: [f64; M],
-    tau_prev: [f64; M],
+    tau_reac: Column<M>,
+    omega_prev: Column<M>,
+    tau_prev: Column<M>,
 }
 
 impl<const M: usize> ObserverBank<M> {
     const ZERO: Self = ObserverBank {
-        tau_dis: [0.0; M],
-        tau_reac: [0.0; M],
-        omega_prev: [0.0; M],
-        tau_prev: [0.0; M],
+        tau_dis: Column([0.0; M]),
+        tau_reac: Column([0.0; M]),
+        omega_prev: Column([0.0; M]),
+        tau_prev: Column([0.0; M]),
     };
 }
 
@@ -77,10 +77,10 @@ impl<const M: usize> ObserverState<M> {
     /// and the estimates at `tau_dis` (zero, or a warm start from modelled gravity and friction).
     pub fn prime(&mut self, state: &MotorState<M>, tau_dis: &[f64; M]) {
         self.banks[self.current & 1] = ObserverBank {
-            tau_dis: *tau_dis,
-            tau_reac: [0.0; M],
+            tau_dis: Column(*tau_dis),
+            tau_reac: Column([0.0; M]),
             omega_prev: state.omega,
-            tau_prev: [0.0; M],
+            tau_prev: Column([0.0; M]),
         };
         self.last_tick = state.tick;
         self.primed = true;
@@ -402,8 +402,8 @@ fn safe_output<const M: usize>(
     tel: &mut Telemetry<M>,
 ) {
     obs.resync = obs.primed;
-    cmd.tau = [0.0; M];
+    *cmd.tau = [0.0; M];
     cmd.status = STATUS_SAFE_OUTPUT;
-    tel.tau = [0.0; M];
+    *tel.tau = [0.0; M];
     tel.status = STATUS_SAFE_OUTPUT;
 }
