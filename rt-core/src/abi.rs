@@ -40,9 +40,10 @@ pub const STATUS_SATURATED: u64 = 1 << 1;
 /// Status bit: the disturbance observer's estimate was not fed back (ablation, `dob_gain` = 0).
 pub const STATUS_DOB_OFF: u64 = 1 << 2;
 
-/// One column of a [`ColMajor`] matrix, 32-byte aligned: each of the kernel's 256-bit loads of it stays within one
-/// cache line. At M = 18 that pads each column from 144 to 160 bytes. Nothing reads the padding, and the checksum
-/// and validation go through the M values. The records' per-motor arrays are columns too (see the module's doc).
+/// M values, 32-byte aligned: a column of a [`ColMajor`] matrix, or one of the records' and the observers' per-motor
+/// arrays (see the module's doc). Each of the kernel's 256-bit loads and stores of it stays within one cache line.
+/// At M = 18 that pads it from 144 to 160 bytes. Nothing reads the padding, and the checksum and validation go
+/// through the M values.
 ///
 /// Against plain `[f64; 18]` columns, as in plan ABI 7 (every second column 16 bytes off a 32-byte boundary), a
 /// bare 18×18 mat-vec takes 0.84–0.85 of its time (`kernel_ratio` on a quiet host; up to 0.96 loaded) and the whole
