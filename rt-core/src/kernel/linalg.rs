@@ -74,9 +74,9 @@ pub fn mat_vec_parts<const M: usize, C: Borrow<[f64; M]>>(
 
 /// y1 = b1 + A (x1 − x0) and y2 = A x2 in one pass over A: T is read once for positions and velocities.
 ///
-/// The difference x1 − x0 is taken here, one scalar a column, so that the pass needs nothing but the motor state
-/// and the plan: the cycle runs it first, ahead of the observers, whose chain the rest of the cycle waits on
-/// (see [`cycle`](super::cycle)).
+/// The difference x1 − x0 is taken here, so that the pass needs nothing but the motor state and the plan: the
+/// cycle runs it first, ahead of the observers, whose chain the rest of the cycle waits on (see
+/// [`cycle`](super::cycle)).
 ///
 /// With AVX2 and FMA (the build's x86-64-v3) this is written with intrinsics: left to itself, LLVM vectorised the
 /// two interleaved sums with a `vperm2f128` shuffle per column (the two accumulators sit side by side, 2 lanes out
@@ -153,11 +153,17 @@ unsafe fn pair_avx2<const M: usize>(
     } else {
         unsafe { _mm256_setzero_pd() }
     };
-    for (((col, &x1j), &x0j), &x2j) in a.cols.iter().zip(x1).zip(x0).zip(x2) {
-        let x1j = x1j - x0j;
+    // x1 − x0 for every column first, vectorised, into memory, so that each column takes its scalar with one
+    // broadcast load. A scalar load, a subtraction and a broadcast from a register in each column took 1/0.968 of
+    // this cycle's time (`kernel_ratio`, 16 alternated pairs of runs at M = 18; bit-identical).
+    let mut dx = [0.0; M];
+    for ((d, &u), &v) in dx.iter_mut().zip(x1).zip(x0) {
+        *d = u - v;
+    }
+    for ((col, x1j), &x2j) in a.cols.iter().zip(&dx).zip(x2) {
         let col = col.as_ptr();
         unsafe {
-            let (s1, s2) = (_mm256_set1_pd(x1j), _mm256_set1_pd(x2j));
+            let (s1, s2) = (_mm256_broadcast_sd(x1j), _mm256_set1_pd(x2j));
             for c in 0..blocks {
                 let v = _mm256_loadu_pd(col.add(4 * c));
                 let (q1, q2) = (p1.add(4 * c), p2.add(4 * c));
@@ -172,7 +178,7 @@ unsafe fn pair_avx2<const M: usize>(
             }
             if rest % 2 == 1 {
                 let v = *col.add(single);
-                *p1.add(single) = v.mul_add(x1j, *p1.add(single));
+                *p1.add(single) = v.mul_add(*x1j, *p1.add(single));
                 *p2.add(single) = v.mul_add(x2j, *p2.add(single));
             }
         }
