@@ -603,33 +603,43 @@ fn step_changes_through_the_cli_and_bad_requests_are_refused() {
     assert!(after["plan"]["version"].as_u64() > before["plan"]["version"].as_u64());
 
     // Step 2 grips with nothing to grip: the grasp closes until the elbows reach their limits, which displace the
-    // d modes (the grasp last, SPEC §6.9) and hold the arms off their stretched pose, rank 18.
+    // d modes in SPEC §6.9's order, dA − dC (d3), dA − dB (d2), the grasp (d1) last, and hold the arms off their
+    // stretched pose, rank 18. Which elbow crosses first is a race between three arms at a symmetric pose: in
+    // process A, B and C cross in one soft-loop period and are taken in that order, while a real-time run with 8 %
+    // misses (CI, 2026-12-18) had B and C in one period and A in the next. So the order is checked on the
+    // functions displaced, in the order the substitutions were made, not on the limits' names.
+    let elbows = ["elbow-A", "elbow-B", "elbow-C"];
     let engaged = trio.wait_for(|s| {
         s["exceptions"]["active"]
             .as_array()
-            .is_some_and(|a| a.iter().any(|x| x["limit"] == "elbow-C"))
+            .is_some_and(|a| elbows.iter().all(|l| a.iter().any(|x| x["limit"] == *l)))
     });
     let x = &engaged["exceptions"];
     assert_eq!(x["rule"], "rank-safe");
-    let c = x["active"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|a| a["limit"] == "elbow-C")
-        .unwrap();
-    assert_eq!(c["displaced"], "d1", "{x}");
     assert_eq!(engaged["plan"]["rank"], 18);
     let events = x["events"].as_array().unwrap();
-    assert!(
-        events
-            .iter()
-            .any(|e| e["kind"] == "substitute" && e["limit"] == "elbow-C"),
-        "{x}"
-    );
+    // each elbow's substitution in force: the last one recorded for it
+    let mut made: Vec<(usize, &str, &str)> = elbows
+        .iter()
+        .map(|&l| {
+            let k = events
+                .iter()
+                .rposition(|e| e["kind"] == "substitute" && e["limit"] == l)
+                .unwrap_or_else(|| panic!("no substitution of {l} recorded: {x}"));
+            let active = x["active"].as_array().unwrap();
+            let held = active.iter().find(|a| a["limit"] == l).unwrap();
+            assert_eq!(held["displaced"], events[k]["displaced"], "{x}");
+            (k, l, held["displaced"].as_str().unwrap())
+        })
+        .collect();
+    made.sort();
+    let order: Vec<&str> = made.iter().map(|m| m.2).collect();
+    assert_eq!(order, ["d3", "d2", "d1"], "{x}");
+    let grasp_limit = made[2].1;
     let o = trio.cli(&["status"]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
-        text.contains("d1") && text.contains("displaced by limit elbow-C"),
+        text.contains("d1") && text.contains(&format!("displaced by limit {grasp_limit}")),
         "{text}"
     );
     assert!(
