@@ -604,10 +604,11 @@ fn step_changes_through_the_cli_and_bad_requests_are_refused() {
 
     // Step 2 grips with nothing to grip: the grasp closes until the elbows reach their limits, which displace the
     // d modes in SPEC §6.9's order, dA − dC (d3), dA − dB (d2), the grasp (d1) last, and hold the arms off their
-    // stretched pose, rank 18. Which elbow crosses first is a race between three arms at a symmetric pose: in
-    // process A, B and C cross in one soft-loop period and are taken in that order, while a real-time run with 8 %
-    // misses (CI, 2026-12-18) had B and C in one period and A in the next. So the order is checked on the
-    // functions displaced, in the order the substitutions were made, not on the limits' names.
+    // stretched pose, rank 18. Which elbow crosses first is a race between three arms at a symmetric pose: in the
+    // shipped limits scenario, in process, A, B and C cross in one soft-loop period and are taken in that order,
+    // while this test in a real-time run with 8 % misses (CI, 2026-12-18) had B and C in one period and A in the
+    // next. So the order is checked on the functions displaced, in the order the substitutions were made, not on
+    // the limits' names.
     let elbows = ["elbow-A", "elbow-B", "elbow-C"];
     let engaged = trio.wait_for(|s| {
         s["exceptions"]["active"]
