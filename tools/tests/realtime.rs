@@ -619,6 +619,7 @@ fn step_changes_through_the_cli_and_bad_requests_are_refused() {
     assert_eq!(x["rule"], "rank-safe");
     assert_eq!(engaged["plan"]["rank"], 18);
     let events = x["events"].as_array().unwrap();
+    let active = x["active"].as_array().unwrap();
     // each elbow's substitution in force: the last one recorded for it
     let mut made: Vec<(usize, &str, &str)> = elbows
         .iter()
@@ -627,7 +628,6 @@ fn step_changes_through_the_cli_and_bad_requests_are_refused() {
                 .iter()
                 .rposition(|e| e["kind"] == "substitute" && e["limit"] == l)
                 .unwrap_or_else(|| panic!("no substitution of {l} recorded: {x}"));
-            let active = x["active"].as_array().unwrap();
             let held = active.iter().find(|a| a["limit"] == l).unwrap();
             assert_eq!(held["displaced"], events[k]["displaced"], "{x}");
             (k, l, held["displaced"].as_str().unwrap())
