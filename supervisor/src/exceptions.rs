@@ -343,6 +343,9 @@ pub struct ExceptionEvent {
     pub variable: String,
     /// The variable's value at the trigger.
     pub value: f64,
+    /// What was compared with the bound: for a position limit, where the variable would stop under the braking its
+    /// limit counts on ([`crate::limit::Limit::watched`]); for a speed limit, `value`.
+    pub stopping_point: f64,
     /// The bound it was checked against.
     pub bound: f64,
     /// The task function displaced (substituted) or restored (released); the rule's pick for a refusal.

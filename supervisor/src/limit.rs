@@ -110,6 +110,21 @@ impl LimitVariable {
         }
     }
 
+    /// The variable's rate ẋ = t_PL(θ) ω, and the deceleration Σ_k |t_PL,k| a_m the motors give it when each
+    /// decelerates at `motor_acceleration` a_m against the motion.
+    pub fn rate_and_capacity(
+        &self,
+        robot: &Robot,
+        theta: &[f64],
+        omega: &[f64],
+        motor_acceleration: f64,
+    ) -> (f64, f64) {
+        let row = self.mode(robot, theta);
+        let rate = row.iter().zip(omega).map(|(a, b)| a * b).sum();
+        let capacity = motor_acceleration * row.iter().map(|a| a.abs()).sum::<f64>();
+        (rate, capacity)
+    }
+
     /// The function mode t_PL over the M real motors at `theta` (eqs. 11–13).
     pub fn mode(&self, robot: &Robot, theta: &[f64]) -> Vec<f64> {
         let mut row = vec![0.0; robot.motors()];
@@ -146,10 +161,15 @@ pub enum Bound {
 
 /// A performance limit of the role: a named bound on one variable, with its hysteresis and gains.
 ///
-/// Engaged when the variable crosses the bound; its law then holds the variable `hysteresis` inside the bound
-/// (u = K_p (x_hold − x) − K_v ẋ, or u = K_v (±v_hold − ẋ)); released once the variable is at least half the
+/// A position limit watches its variable's stopping point ([`Limit::watched`]), a speed limit the speed itself.
+/// Engaged when the watched value crosses the bound; its law then holds the variable `hysteresis` inside the bound
+/// (u = K_p (x_hold − x) − K_v ẋ, or u = K_v (±v_hold − ẋ)); released once the watched value is at least half the
 /// hysteresis inside and the original functions would not drive it back (SPEC §5, "Practical"). Engaging at the
 /// bound, holding a full margin inside it and releasing half-way leaves a dead band of h/2 against chatter.
+///
+/// The paper engages at the crossing itself (`braking` = 0 here). That cannot hold a variable that arrives fast:
+/// with the hand empty, an elbow driven at its torque limit reached the bound at 13.7 rad/s, and braking at the same
+/// limit stopped it 0.9 rad further on, through the stretched singularity (q3 = 0) to +0.30 rad.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limit {
     /// Unique among the limits; events and plots use it.
@@ -162,6 +182,9 @@ pub struct Limit {
     pub hysteresis: f64,
     pub kp: f64,
     pub kv: f64,
+    /// The deceleration each motor is counted on for, to stop a position variable \[rad/s²\]: the role's braking
+    /// fraction of τ_max / J_n. 0 (and every speed limit) engages at the crossing.
+    pub braking: f64,
 }
 
 impl Limit {
@@ -173,6 +196,36 @@ impl Limit {
             Bound::Lower(x) => (value < x).then_some(-1.0),
             Bound::Magnitude(v) => (value.abs() > v).then_some(value.signum()),
         }
+    }
+
+    /// What engagement and release compare with the bound, at motor angles `theta` and speeds `omega`: for a
+    /// position limit, where its variable would stop if braked from now on at a = `braking` · Σ_k |t_PL,k|, the
+    /// motors' share of the deceleration along its mode ([`Limit::stopping_point`]); for a speed limit, or with
+    /// `braking` = 0, the value itself.
+    pub fn watched(&self, robot: &Robot, theta: &[f64], omega: &[f64]) -> f64 {
+        let value = self.variable.value(robot, theta, omega);
+        if self.variable.is_speed() || self.braking <= 0.0 {
+            return value;
+        }
+        let (rate, capacity) = self
+            .variable
+            .rate_and_capacity(robot, theta, omega, self.braking);
+        self.stopping_point(value, rate, capacity)
+    }
+
+    /// Where a position variable at `value`, moving at `rate`, would stop under the deceleration `braking`:
+    /// x + ẋ|ẋ|/(2a) while it moves toward the bound; `value` itself while it moves away, for a speed limit, or
+    /// when `braking` is not positive.
+    pub fn stopping_point(&self, value: f64, rate: f64, braking: f64) -> f64 {
+        if self.variable.is_speed() || braking.is_nan() || braking <= 0.0 {
+            return value;
+        }
+        let toward = match self.bound {
+            Bound::Upper(_) => rate.max(0.0),
+            Bound::Lower(_) => rate.min(0.0),
+            Bound::Magnitude(_) => 0.0,
+        };
+        value + toward * toward.abs() / (2.0 * braking)
     }
 
     /// The bound on `side`.
@@ -230,6 +283,52 @@ mod tests {
             let e = LimitVariable::parse(text, 3).unwrap_err();
             assert!(e.contains(needle), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn the_stopping_point_leads_a_position_variable_toward_its_bound_only() {
+        let elbow = |braking| Limit {
+            name: "elbow".into(),
+            variable_text: "q(A,3)".into(),
+            variable: LimitVariable::Joint { arm: 0, joint: 2 },
+            bound: Bound::Upper(-0.6),
+            hysteresis: 0.02,
+            kp: 600.0,
+            kv: 70.0,
+            braking,
+        };
+        let l = elbow(2500.0);
+        // 10 rad/s toward the bound at 50 rad/s²: 1 rad further on
+        assert_eq!(l.stopping_point(-1.5, 10.0, 50.0), -0.5);
+        assert_eq!(l.crossed(l.stopping_point(-1.5, 10.0, 50.0)), Some(1.0));
+        // moving away, or nothing to brake with: the value itself
+        assert_eq!(l.stopping_point(-1.5, -10.0, 50.0), -1.5);
+        assert_eq!(l.stopping_point(-1.5, 10.0, 0.0), -1.5);
+        let lower = Limit {
+            bound: Bound::Lower(0.04),
+            ..elbow(2500.0)
+        };
+        assert_eq!(lower.stopping_point(0.1, -1.0, 10.0), 0.05);
+        assert_eq!(lower.stopping_point(0.1, 1.0, 10.0), 0.1);
+
+        // the elbow's two motors at a_m = 2500 rad/s² each give q3 2 · 2500 / (2 · 50) = 50 rad/s²
+        let robot = Robot::paper(3);
+        let mut theta = robot.nominal_motor_angles();
+        let mut omega = vec![0.0; 18];
+        let q3 = robot.joint_angles(&theta, 0)[2];
+        assert_eq!(l.watched(&robot, &theta, &omega), q3);
+        omega[4] = 500.0;
+        omega[5] = -500.0; // q3 rises at 1000 / 100 = 10 rad/s
+        let w = l.watched(&robot, &theta, &omega);
+        assert!((w - (q3 + 1.0)).abs() < 1e-12, "{w} vs {}", q3 + 1.0);
+        assert_eq!(elbow(0.0).watched(&robot, &theta, &omega), q3);
+        theta[4] += 1.0;
+        let speed = Limit {
+            variable: LimitVariable::MotorSpeed { motor: 4 },
+            bound: Bound::Magnitude(165.0),
+            ..elbow(2500.0)
+        };
+        assert_eq!(speed.watched(&robot, &theta, &omega), 500.0);
     }
 
     #[test]

@@ -107,6 +107,7 @@ struct ExceptionSection {
     rule: Rule,
     tolerance: f64,
     condition_max: f64,
+    braking: f64,
 }
 
 impl Default for ExceptionSection {
@@ -116,9 +117,14 @@ impl Default for ExceptionSection {
             rule: p.rule,
             tolerance: p.tolerance,
             condition_max: p.condition_max,
+            braking: DEFAULT_BRAKING,
         }
     }
 }
+
+/// The fraction of τ_max / J_n a position limit counts on to stop its variable, unless the role says otherwise:
+/// half, since the other functions keep part of the torque and a margin costs only an earlier engagement.
+pub const DEFAULT_BRAKING: f64 = 0.5;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -130,6 +136,7 @@ struct LimitSection {
     hysteresis: f64,
     kp: Option<f64>,
     kv: Option<f64>,
+    braking: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -485,7 +492,6 @@ impl Role {
             steps.push(build_step(s, &robot, g, origin)?);
         }
         steps.sort_by_key(|s| s.id);
-        let limits = build_limits(&file.limit, &robot, g, origin)?;
         let ex = &file.exceptions;
         positive("exceptions.tolerance", ex.tolerance)?;
         if !(ex.condition_max.is_finite() && ex.condition_max >= 1.0) {
@@ -496,6 +502,19 @@ impl Role {
                 expected: "must be finite and >= 1",
             });
         }
+        if !(0.0..=1.0).contains(&ex.braking) {
+            return Err(RoleError::Parameter {
+                origin: o(),
+                field: "exceptions.braking".into(),
+                value: ex.braking,
+                expected: "must be in [0, 1] (a fraction of the torque limit; 0 engages at the crossing)",
+            });
+        }
+        let braking = Braking {
+            fraction: ex.braking,
+            motor_acceleration: m.tau_max / m.inertia,
+        };
+        let limits = build_limits(&file.limit, &robot, g, braking, origin)?;
         Ok(Role {
             name: file.name.unwrap_or_else(|| "unnamed".to_string()),
             origin: o(),
@@ -548,10 +567,19 @@ impl Role {
     }
 }
 
+/// What a position limit counts on to stop its variable: `fraction` of each motor's `motor_acceleration`
+/// τ_max / J_n \[rad/s²\].
+#[derive(Clone, Copy)]
+struct Braking {
+    fraction: f64,
+    motor_acceleration: f64,
+}
+
 fn build_limits(
     sections: &[LimitSection],
     robot: &Robot,
     g: &GainSection,
+    braking: Braking,
     origin: &str,
 ) -> Result<Vec<Limit>, RoleError> {
     let mut names = HashSet::new();
@@ -637,6 +665,26 @@ fn build_limits(
         if kv == 0.0 {
             return Err(err("`kv` = 0 leaves the limit's law undamped".into()));
         }
+        let fraction = match (l.braking, variable.is_speed()) {
+            (Some(_), true) => {
+                return Err(err(
+                    "`braking` does not apply to a speed limit (it engages at the crossing)".into(),
+                ));
+            }
+            (Some(b), false) if !(0.0..=1.0).contains(&b) => {
+                return Err(err(format!(
+                    "`braking` = {b} must be in [0, 1] (a fraction of the torque limit; 0 engages at the crossing)"
+                )));
+            }
+            (Some(b), false) => b,
+            (None, speed) => {
+                if speed {
+                    0.0
+                } else {
+                    braking.fraction
+                }
+            }
+        };
         out.push(Limit {
             name: l.name.clone(),
             variable_text: l.variable.clone(),
@@ -645,6 +693,7 @@ fn build_limits(
             hysteresis: l.hysteresis,
             kp,
             kv,
+            braking: fraction * braking.motor_acceleration,
         });
     }
     Ok(out)

@@ -383,7 +383,8 @@ impl<const M: usize> SoftLoop<M> {
     /// One soft-loop period at `state` (time `t`), `tau_reac` the RFOB's latest reaction torques:
     /// - checks the last period's Sherman–Morrison updates against a fresh SVD;
     /// - releases limits whose displaced function may return, and substitutes limits whose variable crossed its
-    ///   bound — each an O(M²) update of the plan in force, published as [`RefreshOutcome::Exception`];
+    ///   bound (a position variable's stopping point, [`crate::limit::Limit::watched`]) — each an O(M²) update of
+    ///   the plan in force, published as [`RefreshOutcome::Exception`];
     /// - otherwise rebuilds the plan at the new linearisation point, the GR command advanced along its ramp.
     ///
     /// On error the plan in force stays and the refusal is counted.
@@ -520,11 +521,8 @@ impl<const M: usize> SoftLoop<M> {
         }
         // Most periods nothing is near a bound: find that out before copying the plan (2 MB at 288 motors).
         let role = self.builder.role();
-        let value = |l: usize| {
-            role.limits[l]
-                .variable
-                .value(&role.robot, &state.theta[..], &state.omega[..])
-        };
+        let value =
+            |l: usize| role.limits[l].watched(&role.robot, &state.theta[..], &state.omega[..]);
         let may_release = self
             .substitutions
             .iter()
@@ -552,11 +550,8 @@ impl<const M: usize> SoftLoop<M> {
                 continue;
             }
             let role = self.builder.role();
-            let value =
-                role.limits[l]
-                    .variable
-                    .value(&role.robot, &state.theta[..], &state.omega[..]);
-            let Some(side) = role.limits[l].crossed(value) else {
+            let watched = role.limits[l].watched(&role.robot, &state.theta[..], &state.omega[..]);
+            let Some(side) = role.limits[l].crossed(watched) else {
                 self.refused[l] = false;
                 continue;
             };
@@ -607,7 +602,8 @@ impl<const M: usize> SoftLoop<M> {
         let value = limit
             .variable
             .value(&role.robot, &state.theta[..], &state.omega[..]);
-        if !limit.inside_for_release(value, sub.side) {
+        let watched = limit.watched(&role.robot, &state.theta[..], &state.omega[..]);
+        if !limit.inside_for_release(watched, sub.side) {
             return false;
         }
         let Some(products) = self.products.as_mut() else {
@@ -690,6 +686,7 @@ impl<const M: usize> SoftLoop<M> {
             limit: limit.name.clone(),
             variable: limit.variable_text.clone(),
             value,
+            stopping_point: watched,
             bound: limit.bound_on(sub.side),
             displaced: Some(f.name.clone()),
             rule: role.policy.rule,
@@ -726,6 +723,7 @@ impl<const M: usize> SoftLoop<M> {
         let value = limit
             .variable
             .value(robot, &state.theta[..], &state.omega[..]);
+        let watched = limit.watched(robot, &state.theta[..], &state.omega[..]);
         let t_pl = limit.variable.mode(robot, &work.theta0);
         // task rows, lowest priority first; rows already held by limits are never candidates
         let mut candidates: Vec<usize> = (0..M)
@@ -740,6 +738,7 @@ impl<const M: usize> SoftLoop<M> {
             limit: limit.name.clone(),
             variable: limit.variable_text.clone(),
             value,
+            stopping_point: watched,
             bound: limit.bound_on(side),
             displaced: None,
             rule: role.policy.rule,

@@ -297,6 +297,18 @@ fn limits_on_missing_coordinates_or_with_bad_values_are_refused_at_load() {
             "max = -0.6\nbogus = 1 #",
             "unknown field `bogus`",
         ),
+        ("braking = 0.5 ", "braking = 1.5 ", "exceptions.braking"),
+        ("braking = 0.5 ", "braking = nan ", "exceptions.braking"),
+        (
+            "max = -0.6              # [rad]",
+            "max = -0.6\nbraking = -0.1 #",
+            "`braking` = -0.1 must be in [0, 1]",
+        ),
+        (
+            "hysteresis = 5.0",
+            "hysteresis = 5.0\nbraking = 0.5",
+            "`braking` does not apply to a speed limit",
+        ),
     ] {
         assert!(base.contains(from), "{from}");
         let text = base.replacen(from, to, 1);

@@ -52,13 +52,14 @@ fn values<'a>(out: &'a RunOutput, limit: &str, t0: f64, t1: f64) -> Vec<(f64, &'
 }
 
 /// §6.9: closing the grasp in Step 1 with no object stops every elbow at its limit (small overshoot), rank 18
-/// throughout, and the rank-safe rule displaces dA − dC, dA − dB and the grasping mode, in that order.
+/// throughout, and the rank-safe rule displaces dA − dC, dA − dB and the grasping mode, in that order. Which elbow
+/// takes which is a race between three arms at a symmetric pose; the order of the functions is not.
 #[test]
 fn closing_the_grasp_without_an_object_stops_the_elbows_at_their_limit() {
     let out = limits_run();
     assert_eq!(out.plans.rank_min, 18, "rank 18 in every plan");
     assert_eq!(out.plans.refusals, 0);
-    let displaced: Vec<_> = ["elbow-A", "elbow-B", "elbow-C"]
+    let mut engaged: Vec<(u64, String)> = ["elbow-A", "elbow-B", "elbow-C"]
         .iter()
         .map(|l| {
             let e = events(out, l);
@@ -68,15 +69,18 @@ fn closing_the_grasp_without_an_object_stops_the_elbows_at_their_limit() {
             assert_eq!(e[0].rank_after, 18);
             assert!(e[0].update_error.unwrap() < 1e-9, "{:?}", e[0].update_error);
             assert!(e[0].t > 1.2 && e[0].t < 3.0, "during the push: {}", e[0].t);
-            e[0].displaced.clone().unwrap()
+            (e[0].tick, e[0].displaced.clone().unwrap())
         })
         .collect();
-    assert_eq!(displaced, ["d3", "d2", "d1"]);
+    engaged.sort();
+    let displaced: Vec<&str> = engaged.iter().map(|(_, d)| d.as_str()).collect();
+    assert_eq!(displaced, ["d3", "d2", "d1"], "{engaged:?}");
     for l in ["elbow-A", "elbow-B", "elbow-C"] {
         let q = values(out, l, 1.0, 3.3);
         let peak = q.iter().map(|v| v.0).fold(f64::NEG_INFINITY, f64::max);
-        // bound −0.6 rad: the overshoot is the limit law braking the joint from the speed it crossed at
-        assert!(peak > -0.6 && peak < -0.6 + 0.02, "{l}: peak q3 {peak}");
+        // bound −0.6 rad. The limit engages once the joint's stopping point reaches the bound, so the law brakes
+        // it there: the overshoot is what the torque the other functions take costs (1.6 mrad at most here).
+        assert!(peak > -0.62 && peak < -0.6 + 0.005, "{l}: peak q3 {peak}");
         // while engaged, the law holds the joint a hysteresis (0.02) inside the bound
         let e = events(out, l);
         let held: Vec<f64> = q
@@ -469,13 +473,11 @@ fn a_refused_crossing_is_tried_again_and_engages_once_the_pose_allows() {
     s.plan().validate().unwrap();
 }
 
-/// The soak's task in-process: Steps 1 → 4 twice with the hand empty, a sideways push on A in each Step 2. The
-/// grasp then closes on nothing and drives every elbow toward its stretched singularity (q3 = 0), which the elbow
-/// limits must keep it from. Before a release had to leave T no worse conditioned than the cap or the plan in
-/// force, releases at poses where the task functions were near-singular (cond(T) up to 2.8e6 after one) let
-/// the elbows of B and C run through q3 = 0 to +0.16 and +0.18 rad. With the rule the highest was −0.23 rad (B).
-#[test]
-fn with_the_hand_empty_the_elbow_limits_keep_every_arm_off_its_stretched_singularity() {
+/// The soak's task in-process: Steps 1 → 4 twice with the hand empty, a sideways push on A in each Step 2, of
+/// `peak` newtons. The grasp then closes on nothing and drives every elbow toward its stretched singularity
+/// (q3 = 0), which the elbow limits must keep it from. Returns, per arm, how often its elbow limit engaged and the
+/// highest q3.
+fn empty_hand_loop(role: Role, peak: f64) -> Vec<(usize, f64)> {
     // As rt-jitter's soak does it: a step every 2 s, the push at each Step 2's start.
     let mut toml =
         String::from("duration = 16.0\ninitial_step = 1\nsum_speed = 200.0\nsettle = 0.5\n");
@@ -484,27 +486,79 @@ fn with_the_hand_empty_the_elbow_limits_keep_every_arm_off_its_stretched_singula
         toml += &format!("[[step]]\nt = {t}.0\nstep = {step}\n");
         if step == 2 {
             toml += &format!(
-                "[[push]]\narm = \"A\"\nstart = {t}.0\nduration = 1.0\npeak = 1.0\ndirection = [0.0, 1.0, 0.0]\n"
+                "[[push]]\narm = \"A\"\nstart = {t}.0\nduration = 1.0\npeak = {peak}\ndirection = [0.0, 1.0, 0.0]\n"
             );
         }
     }
-    let out = run_scenario(&Scenario::from_toml(&toml, "empty-hand loop").unwrap());
-    for arm in ["A", "B", "C"] {
-        let name = format!("elbow-{arm}");
-        let l = limit_index(&name);
-        let engaged = events(&out, &name)
+    let scenario = Scenario::from_toml(&toml, "empty-hand loop").unwrap();
+    let out = run::<M>(
+        role,
+        PlantParams::paper(),
+        &scenario,
+        &RunSettings::default(),
+        scenario.duration,
+        |_| {},
+    )
+    .unwrap();
+    ["A", "B", "C"]
+        .iter()
+        .map(|arm| {
+            let name = format!("elbow-{arm}");
+            let l = limit_index(&name);
+            let engaged = events(&out, &name)
+                .iter()
+                .filter(|e| e.kind == EventKind::Substituted)
+                .count();
+            let highest = out
+                .records
+                .iter()
+                .map(|r| r.limits[l])
+                .fold(f64::MIN, f64::max);
+            (engaged, highest)
+        })
+        .collect()
+}
+
+/// The pushes of the empty-hand loop: its own and two within 2 % of it. Engaging at the crossing, the outcome
+/// turned on rounding: a change of the push by 1 %, or of the order of one addition in the kernel (1e-17 in x_f),
+/// decided whether an elbow stopped at −0.23 rad or ran on through q3 = 0.
+const EMPTY_HAND_PUSHES: [f64; 3] = [1.0, 0.99, 1.02];
+
+/// The elbow limits keep every arm off its stretched singularity in the empty-hand loop, whatever the push: they
+/// engage on the joint's stopping point, so an elbow driven at the torque limit is braked in time. (Before a
+/// release had to leave T no worse conditioned than the cap or the plan in force, releases at near-singular poses,
+/// cond(T) up to 2.8e6, let the elbows of B and C run through q3 = 0 as well.)
+#[test]
+fn with_the_hand_empty_the_elbow_limits_keep_every_arm_off_its_stretched_singularity() {
+    for peak in EMPTY_HAND_PUSHES {
+        for (arm, (engaged, highest)) in ["A", "B", "C"]
             .iter()
-            .filter(|e| e.kind == EventKind::Substituted)
-            .count();
-        assert!(
-            engaged > 0,
-            "{name} never engaged: the run does not test it"
-        );
-        let highest = out
-            .records
-            .iter()
-            .map(|r| r.limits[l])
-            .fold(f64::MIN, f64::max);
-        assert!(highest < -0.1, "{name}: q3 reached {highest:.3} rad");
+            .zip(empty_hand_loop(Role::paper(), peak))
+        {
+            assert!(
+                engaged > 0,
+                "push {peak} N: elbow-{arm} never engaged: the run does not test it"
+            );
+            // the bound is −0.6 rad and the law holds −0.62: a stop at the limit, not near the singularity
+            assert!(
+                highest < -0.58,
+                "push {peak} N: elbow-{arm}'s q3 reached {highest:.3} rad"
+            );
+        }
     }
+}
+
+/// The ablation: engaging at the crossing, as the paper does (`braking = 0`), the same loop runs an elbow through
+/// its stretched singularity for at least one of the pushes (+0.30 and +0.49 rad for two of them, when written).
+#[test]
+fn engaging_at_the_crossing_lets_an_elbow_through_its_singularity() {
+    let text = PAPER_ROLE_TOML.replacen("braking = 0.5 ", "braking = 0.0 ", 1);
+    assert_ne!(text, PAPER_ROLE_TOML);
+    let role = Role::from_toml(&text, "roles/paper.toml, braking = 0").unwrap();
+    let highest = EMPTY_HAND_PUSHES
+        .iter()
+        .flat_map(|&peak| empty_hand_loop(role.clone(), peak))
+        .map(|(_, q)| q)
+        .fold(f64::MIN, f64::max);
+    assert!(highest > 0.0, "the highest q3 was {highest:.3} rad");
 }

@@ -250,6 +250,8 @@ pub struct LimitLatency {
     robot: rt_core::model::Robot,
     limits: Vec<supervisor::limit::Limit>,
     pending: Vec<Option<u64>>,
+    /// The mask of limits in force at the last tick.
+    active: u64,
     /// Ticks from crossing to use, one per engagement.
     pub latencies: Vec<u64>,
 }
@@ -260,19 +262,23 @@ impl LimitLatency {
             robot: role.robot.clone(),
             limits: role.limits.clone(),
             pending: vec![None; role.limits.len()],
+            active: 0,
             latencies: Vec::new(),
         }
     }
 
-    /// Takes in tick `tick`: its state and the limits in force in the cycle on it.
+    /// Takes in tick `tick`: its state and the limits in force in the cycle on it. A limit that engages on the
+    /// very state that crossed (the supervisor's period fell on it) counts 0.
     pub fn observe(&mut self, tick: u64, theta: &[f64], omega: &[f64], active_limits: u64) {
         for (l, limit) in self.limits.iter().enumerate() {
-            if active_limits & (1u64 << l) != 0 {
-                if let Some(k0) = self.pending[l].take() {
-                    self.latencies.push(tick.saturating_sub(k0));
+            let bit = 1u64 << l;
+            if active_limits & bit != 0 {
+                let k0 = self.pending[l].take();
+                if self.active & bit == 0 {
+                    self.latencies.push(tick.saturating_sub(k0.unwrap_or(tick)));
                 }
             } else if limit
-                .crossed(limit.variable.value(&self.robot, theta, omega))
+                .crossed(limit.watched(&self.robot, theta, omega))
                 .is_some()
             {
                 self.pending[l].get_or_insert(tick);
@@ -281,6 +287,7 @@ impl LimitLatency {
                 self.pending[l] = None;
             }
         }
+        self.active = active_limits;
     }
 }
 

@@ -604,39 +604,61 @@ fn step_changes_through_the_cli_and_bad_requests_are_refused() {
 
     // Step 2 grips with nothing to grip: the grasp closes until the elbows reach their limits, which displace the
     // d modes in SPEC §6.9's order, dA − dC (d3), dA − dB (d2), the grasp (d1) last, and hold the arms off their
-    // stretched pose, rank 18. Which elbow crosses first is a race between three arms at a symmetric pose: in the
-    // shipped limits scenario, in process, A, B and C cross in one soft-loop period and are taken in that order,
-    // while this test in a real-time run with 8 % misses (CI, 2026-12-18) had B and C in one period and A in the
-    // next. So the order is checked on the functions displaced, in the order the substitutions were made, not on
-    // the limits' names.
+    // stretched pose, rank 18. Which elbow comes first is a race between three arms at a symmetric pose (this test
+    // in a real-time run with 8 % misses, CI 2026-12-18, had B and C in one period and A in the next), and once
+    // the grasp is displaced the other two may return their d modes (the held elbow stops the closing). So the
+    // events are replayed in the order they were made: every elbow's substitution takes the lowest-priority d mode
+    // not held at that moment, and at some moment all three were held.
     let elbows = ["elbow-A", "elbow-B", "elbow-C"];
+    let replay = |x: &serde_json::Value| -> (bool, Vec<String>) {
+        let mut held: Vec<(String, String)> = Vec::new(); // (limit, displaced)
+        let mut all_three = false;
+        for e in x["events"].as_array().into_iter().flatten() {
+            let (limit, displaced) = (
+                e["limit"].as_str().unwrap_or("").to_string(),
+                e["displaced"].as_str().unwrap_or("").to_string(),
+            );
+            match e["kind"].as_str() {
+                Some("substitute") => {
+                    if elbows.contains(&limit.as_str()) {
+                        let expected = ["d3", "d2", "d1"]
+                            .into_iter()
+                            .find(|d| !held.iter().any(|h| h.1 == *d))
+                            .unwrap_or("none");
+                        assert_eq!(displaced, expected, "{limit}: {x}");
+                    }
+                    held.push((limit, displaced));
+                }
+                Some("release") => held.retain(|h| h.0 != limit),
+                _ => {}
+            }
+            all_three |= ["d1", "d2", "d3"]
+                .iter()
+                .all(|d| held.iter().any(|h| h.1 == *d));
+        }
+        (all_three, held.into_iter().map(|h| h.0).collect())
+    };
     let engaged = trio.wait_for(|s| {
-        s["exceptions"]["active"]
-            .as_array()
-            .is_some_and(|a| elbows.iter().all(|l| a.iter().any(|x| x["limit"] == *l)))
+        let (all_three, _) = replay(&s["exceptions"]);
+        all_three
+            && s["exceptions"]["active"]
+                .as_array()
+                .is_some_and(|a| a.iter().any(|h| h["displaced"] == "d1"))
     });
     let x = &engaged["exceptions"];
     assert_eq!(x["rule"], "rank-safe");
     assert_eq!(engaged["plan"]["rank"], 18);
-    let events = x["events"].as_array().unwrap();
     let active = x["active"].as_array().unwrap();
-    // each elbow's substitution in force: the last one recorded for it
-    let mut made: Vec<(usize, &str, &str)> = elbows
+    let (_, held) = replay(x);
+    for a in active {
+        assert!(held.iter().any(|l| a["limit"] == *l), "{x}");
+    }
+    let grasp_limit = active
         .iter()
-        .map(|&l| {
-            let k = events
-                .iter()
-                .rposition(|e| e["kind"] == "substitute" && e["limit"] == l)
-                .unwrap_or_else(|| panic!("no substitution of {l} recorded: {x}"));
-            let held = active.iter().find(|a| a["limit"] == l).unwrap();
-            assert_eq!(held["displaced"], events[k]["displaced"], "{x}");
-            (k, l, held["displaced"].as_str().unwrap())
-        })
-        .collect();
-    made.sort();
-    let order: Vec<&str> = made.iter().map(|m| m.2).collect();
-    assert_eq!(order, ["d3", "d2", "d1"], "{x}");
-    let grasp_limit = made[2].1;
+        .find(|a| a["displaced"] == "d1")
+        .and_then(|a| a["limit"].as_str())
+        .unwrap();
+    assert!(elbows.contains(&grasp_limit), "{x}");
     let o = trio.cli(&["status"]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
