@@ -30,7 +30,7 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 9;
+pub const ABI_VERSION: u32 = 10;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -685,6 +685,10 @@ pub struct Plan<const M: usize> {
     pub gain: ColMajor<M>,
     /// Force map: function forces f_f = F τ̂_reac (eq. 4 with the RFOB's tip forces, SPEC §1).
     pub force_map: ColMajor<M>,
+    /// Derived by [`Plan::seal`]: x_f0 − T θ0, so that the cycle evaluates x_f = x_f0 + T(θ − θ0) as this + T θ and
+    /// reads θ alone. The rounding of T θ0 grows with |θ0| (the sum motors turn without end): at 1e7 rad, about a
+    /// day at 200 rad/s, it is 1e-16 · Σ|T_ij θ0_j|, some 1e-10 m on a tip coordinate.
+    pub x_f_intercept: [f64; M],
     pub functions: FunctionTable<M>,
     pub motors: MotorParams<M>,
 }
@@ -774,6 +778,7 @@ impl<const M: usize> Plan<M> {
             jacobian,
             gain,
             force_map,
+            x_f_intercept,
             functions,
             motors,
         } = self;
@@ -841,6 +846,7 @@ impl<const M: usize> Plan<M> {
                 hash_f64s(&mut h, &c.0);
             }
         }
+        hash_f64s(&mut h, x_f_intercept);
         let FunctionTable {
             law,
             priority,
@@ -888,7 +894,8 @@ impl<const M: usize> Plan<M> {
     }
 
     /// Computes the derived fields (1/T_s, the observers' low-pass coefficients, J_n/T_s, the laws' constant
-    /// term b) from their sources and stamps the checksum: the last thing a publisher does.
+    /// term b, the intercept x_f0 − T θ0) from their sources and stamps the checksum: the last thing a publisher
+    /// does.
     pub fn seal(&mut self) {
         let o = &mut self.observer;
         let ts = o.sample_period_s;
@@ -905,7 +912,21 @@ impl<const M: usize> Plan<M> {
         for i in 0..M {
             f.u_bias[i] = law_bias(f, i);
         }
+        for i in 0..M {
+            self.x_f_intercept[i] = self.intercept(i).0;
+        }
         self.header.checksum = self.compute_checksum();
+    }
+
+    /// Row `i` of x_f0 − T θ0, and the sum of its terms' magnitudes (what its rounding scales with).
+    fn intercept(&self, i: usize) -> (f64, f64) {
+        let (mut sum, mut scale) = (self.x_f0[i], self.x_f0[i].abs());
+        for (col, &t0) in self.jacobian.cols.iter().zip(&self.theta0) {
+            let term = col[i] * t0;
+            sum -= term;
+            scale += term.abs();
+        }
+        (sum, scale)
     }
 
     /// Everything a plan must satisfy before the kernel may run it: layout, checksum, finite values, parameter
@@ -1031,6 +1052,7 @@ impl<const M: usize> Plan<M> {
         )?;
         finite("theta0", &self.theta0)?;
         finite("x_f0", &self.x_f0)?;
+        finite("x_f_intercept", &self.x_f_intercept)?;
         for (field, m) in [
             ("jacobian", &self.jacobian),
             ("gain", &self.gain),
@@ -1144,6 +1166,17 @@ impl<const M: usize> Plan<M> {
             });
         }
         for i in 0..M {
+            let (intercept, scale) = self.intercept(i);
+            if (self.x_f_intercept[i] - intercept).abs() > 1e-12 * (1.0 + scale) {
+                return Err(PlanError::OutOfRange {
+                    field: "x_f_intercept",
+                    index: i,
+                    value: self.x_f_intercept[i],
+                    expected: "x_f0 - T theta0",
+                });
+            }
+        }
+        for i in 0..M {
             if !derived(f.u_bias[i], law_bias(f, i)) {
                 let expected = "a_ff + kp x_ref + kv v_ref - kf f_ref";
                 return Err(PlanError::OutOfRange {
@@ -1247,6 +1280,7 @@ mod tests {
             offset_of!(Plan<M>, jacobian),
             offset_of!(Plan<M>, gain),
             offset_of!(Plan<M>, force_map),
+            offset_of!(Plan<M>, x_f_intercept),
             offset_of!(Plan<M>, functions.a_ff),
             offset_of!(Plan<M>, functions.kp),
             offset_of!(Plan<M>, functions.kv),
@@ -1266,7 +1300,7 @@ mod tests {
         let parts = size_of::<PlanHeader>()
             + size_of::<Certificate>()
             + size_of::<ObserverParams>()
-            + 2 * size_of::<[f64; M]>()
+            + 3 * size_of::<[f64; M]>()
             + 3 * size_of::<ColMajor<M>>()
             + size_of::<FunctionTable<M>>()
             + size_of::<MotorParams<M>>();

@@ -257,7 +257,7 @@ fn fields_size() -> usize {
     let header = 4 + 4 + 8 + 8 + 4 + 4 + 8 + 8 + 8 + 8;
     let certificate = 4 + 4 + 3 * 8;
     let observer = 8 * 8;
-    let vectors = 2 * M * 8;
+    let vectors = 3 * M * 8;
     let matrices = 3 * M * M.next_multiple_of(4) * 8;
     let functions = 4 * M * 4 + 8 * M * 8;
     let motors = 8 * M * 8;

@@ -136,6 +136,16 @@ fn semantic_defects_refused() {
         })
     ));
     let mut p = valid();
+    p.theta0[5] += 1e-3; // linearisation point moved, intercept not re-derived
+    p.header.checksum = p.compute_checksum();
+    assert!(matches!(
+        p.validate(),
+        Err(PlanError::OutOfRange {
+            field: "x_f_intercept",
+            ..
+        })
+    ));
+    let mut p = valid();
     p.functions.x_ref[3] += 1e-3; // reference moved, constant term not re-derived
     p.header.checksum = p.compute_checksum();
     assert!(matches!(
@@ -247,9 +257,10 @@ fn plan_building_refuses_singular_pose_and_bad_input() {
 #[test]
 fn checksum_covers_every_field() {
     type Poke = fn(&mut Plan<M>);
-    let pokes: [(&str, Poke); 24] = [
+    let pokes: [(&str, Poke); 25] = [
         ("theta0", |p| p.theta0[3] += 1e-9),
         ("x_f0", |p| p.x_f0[3] += 1e-9),
+        ("x_f_intercept", |p| p.x_f_intercept[3] += 1e-9),
         ("jacobian", |p| p.jacobian.cols[5][2] += 1e-12),
         ("gain", |p| p.gain.cols[5][2] += 1e-12),
         ("force_map", |p| p.force_map.cols[5][2] += 1e-12),

@@ -147,9 +147,8 @@ fn measure<const M: usize>(window: Duration) -> f64 {
             let (p, s) = (black_box(&plan), black_box(&state));
             mat_vec_pair(
                 &p.jacobian,
-                &p.x_f0,
+                &p.x_f_intercept,
                 &s.theta,
-                &p.theta0,
                 &s.omega,
                 &mut x_f,
                 &mut v_f,

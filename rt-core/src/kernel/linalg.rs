@@ -72,11 +72,10 @@ pub fn mat_vec_parts<const M: usize, C: Borrow<[f64; M]>>(
     (even, odd)
 }
 
-/// y1 = b1 + A (x1 − x0) and y2 = A x2 in one pass over A: T is read once for positions and velocities.
+/// y1 = b1 + A x1 and y2 = A x2 in one pass over A: T is read once for positions and velocities.
 ///
-/// The difference x1 − x0 is taken here, so that the pass needs nothing but the motor state and the plan: the
-/// cycle runs it first, ahead of the observers, whose chain the rest of the cycle waits on (see
-/// [`cycle`](super::cycle)).
+/// The pass needs nothing but the motor state and the plan (b1 is the plan's intercept x_f0 − T θ0): the cycle runs
+/// it first, ahead of the observers, whose chain the rest of the cycle waits on (see [`cycle`](super::cycle)).
 ///
 /// With AVX2 and FMA (the build's x86-64-v3) this is written with intrinsics: left to itself, LLVM vectorised the
 /// two interleaved sums with a `vperm2f128` shuffle per column (the two accumulators sit side by side, 2 lanes out
@@ -87,7 +86,6 @@ pub fn mat_vec_pair<const M: usize>(
     a: &ColMajor<M>,
     b1: &[f64; M],
     x1: &[f64; M],
-    x0: &[f64; M],
     x2: &[f64; M],
     y1: &mut [f64; M],
     y2: &mut [f64; M],
@@ -100,14 +98,13 @@ pub fn mat_vec_pair<const M: usize>(
     if M <= REGISTER_ROWS {
         // SAFETY: the build enables AVX2 and FMA (cfg above); `pair_avx2` touches only the arrays it is given,
         // within their length M.
-        unsafe { pair_avx2(a, b1, x1, x0, x2, y1, y2) }
+        unsafe { pair_avx2(a, b1, x1, x2, y1, y2) }
         return;
     }
     {
         let mut acc1 = *b1;
         let mut acc2 = [0.0; M];
-        for (((col, &x1j), &x0j), &x2j) in a.cols.iter().zip(x1).zip(x0).zip(x2) {
-            let x1j = x1j - x0j;
+        for ((col, &x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
             for ((s1, s2), &aij) in acc1.iter_mut().zip(acc2.iter_mut()).zip(col) {
                 *s1 = mul_add(aij, x1j, *s1);
                 *s2 = mul_add(aij, x2j, *s2);
@@ -134,7 +131,6 @@ unsafe fn pair_avx2<const M: usize>(
     a: &ColMajor<M>,
     b1: &[f64; M],
     x1: &[f64; M],
-    x0: &[f64; M],
     x2: &[f64; M],
     y1: &mut [f64; M],
     y2: &mut [f64; M],
@@ -153,14 +149,11 @@ unsafe fn pair_avx2<const M: usize>(
     } else {
         unsafe { _mm256_setzero_pd() }
     };
-    // x1 − x0 for every column first, vectorised, into memory, so that each column takes its scalar with one
-    // broadcast load. A scalar load, a subtraction and a broadcast from a register in each column took 1/0.968 of
-    // this cycle's time (`kernel_ratio`, 16 alternated pairs of runs at M = 18; bit-identical).
-    let mut dx = [0.0; M];
-    for ((d, &u), &v) in dx.iter_mut().zip(x1).zip(x0) {
-        *d = u - v;
-    }
-    for ((col, x1j), &x2j) in a.cols.iter().zip(&dx).zip(x2) {
+    // Each column takes its two scalars with one broadcast load each: with the plan's intercept, x1 is θ itself.
+    // Before it (ABI 9), the pass took θ_j − θ0_j: in each column (a scalar load, a subtraction and a broadcast
+    // from a register), the cycle took 1/0.968 of its time with the differences taken first, vectorised, into a
+    // stack array; and that took 1/0.969 of this one's (`kernel_ratio`, 16 alternated pairs at M = 18).
+    for ((col, x1j), &x2j) in a.cols.iter().zip(x1).zip(x2) {
         let col = col.as_ptr();
         unsafe {
             let (s1, s2) = (_mm256_broadcast_sd(x1j), _mm256_set1_pd(x2j));
@@ -233,9 +226,7 @@ mod tests {
         let naive = |x: &[f64; M], b: &[f64; M]| -> [f64; M] {
             std::array::from_fn(|i| b[i] + (0..M).map(|j| a.get(i, j) * x[j]).sum::<f64>())
         };
-        let x0: [f64; M] = std::array::from_fn(|j| entry(j + 4000));
-        let dx: [f64; M] = std::array::from_fn(|j| x1[j] - x0[j]);
-        let (want1, want2) = (naive(&dx, &b1), naive(&x2, &[0.0; M]));
+        let (want1, want2) = (naive(&x1, &b1), naive(&x2, &[0.0; M]));
         let (mut y, mut y1, mut y2) = ([f64::NAN; M], [f64::NAN; M], [f64::NAN; M]);
         mat_vec(&a.cols, &x2, &mut y);
         let mut plain = [f64::NAN; M];
@@ -245,7 +236,7 @@ mod tests {
             y.map(f64::to_bits),
             "plain columns, M={M}"
         );
-        mat_vec_pair(&a, &b1, &x1, &x0, &x2, &mut y1, &mut y2);
+        mat_vec_pair(&a, &b1, &x1, &x2, &mut y1, &mut y2);
         // Summation order differs from the naive one (pairs of columns, fused multiply-adds): agreement to a few
         // ulps of the sum of magnitudes, on every row, including the rows past the last block of four.
         let tol = 1e-14 * (M as f64) * 4.0;

@@ -128,7 +128,8 @@ impl<const M: usize> ObserverState<M> {
 /// - RFOB: the same recursion with g_f on e_f − τ_known, where e_f uses the RFOB's own nominal inertia J_f
 ///   (default J_n) and τ_known = F̂_c sat(ω/ε) + B̂ω + (gravity at θ0).
 ///
-/// Then x_f = x_f0 + T(θ − θ0), ẋ_f = Tω (eq. 5), f_f = F τ̂_reac (eq. 4), the laws
+/// Then x_f = x_f0 + T(θ − θ0) (as the plan's intercept x_f0 − Tθ0 plus Tθ), ẋ_f = Tω (eq. 5), f_f = F τ̂_reac
+/// (eq. 4), the laws
 /// u = a_ff + K_p(x_ref − x) + K_v(v_ref − ẋ) + K_f(f − f_ref), and τ = K u + τ̂_dis (eq. 8), saturated.
 ///
 /// A state with a non-finite entry, or a result that is not finite, gives zero torque with
@@ -194,9 +195,8 @@ pub fn cycle<const M: usize>(
     // the telemetry record, which the cycle has to fill anyway.
     linalg::mat_vec_pair(
         &plan.jacobian,
-        &plan.x_f0,
+        &plan.x_f_intercept,
         &state.theta,
-        &plan.theta0,
         &state.omega,
         &mut tel.x_f,
         &mut tel.v_f,
