@@ -677,13 +677,8 @@ fn build_limits(
                 )));
             }
             (Some(b), false) => b,
-            (None, speed) => {
-                if speed {
-                    0.0
-                } else {
-                    braking.fraction
-                }
-            }
+            (None, true) => 0.0,
+            (None, false) => braking.fraction,
         };
         out.push(Limit {
             name: l.name.clone(),

@@ -470,8 +470,19 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
             };
             let (law, gains) = if l.variable.is_speed() {
                 ("PLV", format!("kv {}", l.kv))
+            } else if l.braking > 0.0 {
+                (
+                    "PLP",
+                    format!(
+                        "kp {}  kv {}  engages on its stopping point, braking {} rad/s² a motor",
+                        l.kp, l.kv, l.braking
+                    ),
+                )
             } else {
-                ("PLP", format!("kp {}  kv {}", l.kp, l.kv))
+                (
+                    "PLP",
+                    format!("kp {}  kv {}  engages at the crossing", l.kp, l.kv),
+                )
             };
             let _ = writeln!(
                 out,
