@@ -912,19 +912,20 @@ impl<const M: usize> Plan<M> {
         for i in 0..M {
             f.u_bias[i] = law_bias(f, i);
         }
-        for i in 0..M {
-            self.x_f_intercept[i] = self.intercept(i).0;
-        }
+        self.x_f_intercept = self.intercepts().0;
         self.header.checksum = self.compute_checksum();
     }
 
-    /// Row `i` of x_f0 − T θ0, and the sum of its terms' magnitudes (what its rounding scales with).
-    fn intercept(&self, i: usize) -> (f64, f64) {
-        let (mut sum, mut scale) = (self.x_f0[i], self.x_f0[i].abs());
+    /// x_f0 − T θ0, and per row the sum of its terms' magnitudes (what its rounding scales with). Column by
+    /// column, the order T is stored in.
+    fn intercepts(&self) -> ([f64; M], [f64; M]) {
+        let (mut sum, mut scale) = (self.x_f0, self.x_f0.map(f64::abs));
         for (col, &t0) in self.jacobian.cols.iter().zip(&self.theta0) {
-            let term = col[i] * t0;
-            sum -= term;
-            scale += term.abs();
+            for ((s, a), &t) in sum.iter_mut().zip(scale.iter_mut()).zip(col.iter()) {
+                let term = t * t0;
+                *s -= term;
+                *a += term.abs();
+            }
         }
         (sum, scale)
     }
@@ -1165,9 +1166,9 @@ impl<const M: usize> Plan<M> {
                 code: f.law[row],
             });
         }
+        let (intercept, scale) = self.intercepts();
         for i in 0..M {
-            let (intercept, scale) = self.intercept(i);
-            if (self.x_f_intercept[i] - intercept).abs() > 1e-12 * (1.0 + scale) {
+            if (self.x_f_intercept[i] - intercept[i]).abs() > 1e-12 * (1.0 + scale[i]) {
                 return Err(PlanError::OutOfRange {
                     field: "x_f_intercept",
                     index: i,

@@ -214,16 +214,16 @@ impl Limit {
     }
 
     /// Where a position variable at `value`, moving at `rate`, would stop under the deceleration `braking`:
-    /// x + ẋ|ẋ|/(2a) while it moves toward the bound; `value` itself while it moves away, for a speed limit, or
-    /// when `braking` is not positive.
+    /// x + ẋ|ẋ|/(2a) while it moves toward the bound; `value` itself while it moves away, for a speed limit (a
+    /// magnitude bound), or when `braking` is not positive.
     pub fn stopping_point(&self, value: f64, rate: f64, braking: f64) -> f64 {
-        if self.variable.is_speed() || braking.is_nan() || braking <= 0.0 {
+        if braking.is_nan() || braking <= 0.0 {
             return value;
         }
         let toward = match self.bound {
             Bound::Upper(_) => rate.max(0.0),
             Bound::Lower(_) => rate.min(0.0),
-            Bound::Magnitude(_) => 0.0,
+            Bound::Magnitude(_) => return value,
         };
         value + toward * toward.abs() / (2.0 * braking)
     }

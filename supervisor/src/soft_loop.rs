@@ -521,19 +521,19 @@ impl<const M: usize> SoftLoop<M> {
         }
         // Most periods nothing is near a bound: find that out before copying the plan (2 MB at 288 motors).
         let role = self.builder.role();
-        let value =
+        let watched =
             |l: usize| role.limits[l].watched(&role.robot, &state.theta[..], &state.omega[..]);
         let may_release = self
             .substitutions
             .iter()
-            .any(|s| role.limits[s.limit].inside_for_release(value(s.limit), s.side));
+            .any(|s| role.limits[s.limit].inside_for_release(watched(s.limit), s.side));
         let may_engage = (0..limits).any(|l| {
             !self.substitutions.iter().any(|s| s.limit == l)
-                && role.limits[l].crossed(value(l)).is_some()
+                && role.limits[l].crossed(watched(l)).is_some()
         });
         if !(may_release || may_engage) {
             for l in 0..limits {
-                if self.refused[l] && role.limits[l].crossed(value(l)).is_none() {
+                if self.refused[l] && role.limits[l].crossed(watched(l)).is_none() {
                     self.refused[l] = false;
                 }
             }

@@ -470,18 +470,18 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
             };
             let (law, gains) = if l.variable.is_speed() {
                 ("PLV", format!("kv {}", l.kv))
-            } else if l.braking > 0.0 {
-                (
-                    "PLP",
-                    format!(
-                        "kp {}  kv {}  engages on its stopping point, braking {} rad/s² a motor",
-                        l.kp, l.kv, l.braking
-                    ),
-                )
             } else {
+                let engages = if l.braking > 0.0 {
+                    format!(
+                        "on its stopping point, braking {} rad/s² a motor",
+                        l.braking
+                    )
+                } else {
+                    "at the crossing".to_string()
+                };
                 (
                     "PLP",
-                    format!("kp {}  kv {}  engages at the crossing", l.kp, l.kv),
+                    format!("kp {}  kv {}  engages {engages}", l.kp, l.kv),
                 )
             };
             let _ = writeln!(
