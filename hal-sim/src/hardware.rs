@@ -1,38 +1,80 @@
-//! The plant as hardware: the hal-sim process's loop.
+//! The plant as hardware: the hal-sim process's loop, on one of two clocks.
 //!
-//! An absolute-time clock (`clock_nanosleep`, `TIMER_ABSTIME`) ticks at the control rate. At tick k+1 it takes the
-//! command that answers the state of tick k, advances the plant one period under it, and publishes the state of
-//! tick k+1 with its time stamp. The plant is thereby the sampled-data system of the in-process runner: the torque
-//! computed from state k acts over (k, k+1], as on a drive that applies a command on arrival, so both modes simulate
-//! the same machine.
+//! - **Realtime** ([`Clock::Realtime`]): an absolute-time clock (`clock_nanosleep`, `TIMER_ABSTIME`) ticks at the
+//!   control rate, as a drive's sampling clock does ([`fbc_timing::WallGrid`]). At tick k+1 it takes the command
+//!   that answers the state of tick k, advances the plant one period under it, and publishes the state of tick k+1
+//!   with its time stamp.
+//! - **Lockstep** ([`Clock::Lockstep`], PX4 SITL's model, `fbc_timing::lockstep`): hal-sim publishes state k and
+//!   steps the plant only once the command answering it has arrived. Nothing can miss, and the run is the
+//!   in-process runner's, tick for tick.
 //!
-//! Deadline accounting follows libfranka's contract: a command that is missing or answers an older state is a miss;
-//! the last torque is held. After `max_misses` consecutive misses the drives go to a safe stop — zero torque and
-//! velocity damping — and stay there until told to resume. Before the first command the brakes are on: the plant
-//! stays at tick 0, whose state is republished every period, so a system whose processes start in any order begins
-//! from the same instant.
+//! Either way the plant is the sampled-data system of the in-process runner: the torque computed from state k acts
+//! over (k, k+1], as on a drive that applies a command on arrival, and timed events (insertions) act on the tick
+//! the mid-period rule gives ([`fbc_timing::schedule`]), so every mode simulates the same machine.
+//!
+//! The fault contract ([`fbc_timing::deadline`]) is a time: a command that is missing or answers an older state is
+//! a miss, and the last torque is held; after [`FaultContract`]'s time without a fresh command (20 ms by default,
+//! libfranka's) the drives go to a safe stop — zero torque and velocity damping — and stay there until told to
+//! resume. A wake-up of hal-sim itself later than half a period is the simulator's stall, not the controller's
+//! miss: the world stood still, and the controller gets its time again ([`fbc_timing::grid`]). Before the first
+//! command the brakes are on (realtime): the plant stays at tick 0, whose state is republished every period, so a
+//! system whose processes start in any order begins from the same instant.
 
-use crate::operator::{Profile, Push, force_on};
+use crate::operator::{Profile, Push, force_on, unit_direction};
 use crate::params::PlantParams;
 use crate::plant::Plant;
-use iceoryx2::port::update_connections::UpdateConnections;
-use rt_core::abi::{
-    DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP, HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH,
-    HAL_OP_RESUME, HAL_OP_SENSOR_FAULT, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP,
-    HAL_WAITING, HalRequest, HalStatus, MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply,
+use fbc_timing::lockstep::Patience;
+use fbc_timing::{
+    DeadlineMonitor, Drives, FaultContract, Pace, RecorderWindow, StopAfter, Timeline, Verdict,
+    Wake, WallGrid,
 };
-use rt_core::ipc::{Instance, IpcError};
+use rt_core::abi::{
+    CLOCK_LOCKSTEP, CLOCK_REALTIME, DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP,
+    HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
+    HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus,
+    MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply, TorqueCommand,
+};
+use rt_core::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use rt_core::model::ArmName;
 use rt_core::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use std::sync::atomic::{AtomicBool, Ordering};
+
+/// hal-sim's clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Clock {
+    /// Absolute wall-clock deadlines at the control rate.
+    Realtime,
+    /// Step when the command answering the last state has come.
+    Lockstep {
+        /// Real-time factor to hold to (1: real time); `None`: as fast as the processes go.
+        pace: Option<f64>,
+        /// Hold back to [`RECORDER_WINDOW`] ticks ahead of a recorder's mark (`fbc/recorder_mark`).
+        recorder: bool,
+    },
+}
+
+impl Clock {
+    /// `realtime` or `lockstep`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Clock::Realtime => "realtime",
+            Clock::Lockstep { .. } => "lockstep",
+        }
+    }
+}
+
+/// How far hal-sim may run ahead of a recorder in lockstep: half the recorder's buffer (`ipc::RECORD_BUFFER`), so
+/// that it never drops a sample.
+pub const RECORDER_WINDOW: u64 = (rt_core::ipc::RECORD_BUFFER / 2) as u64;
 
 /// How hal-sim runs.
 #[derive(Debug, Clone)]
 pub struct HardwareSettings {
     /// Clock rate \[Hz\].
     pub rate_hz: f64,
-    /// Consecutive misses that trigger the safe stop.
-    pub max_misses: u32,
+    pub clock: Clock,
+    /// The fault contract: how long without a fresh command before the safe stop.
+    pub stop_after: StopAfter,
     /// Initial speed of every sum motor [rad/s] (the scenario's).
     pub sum_speed: f64,
     /// Safe-stop damping per motor [N·m·s/rad].
@@ -49,7 +91,8 @@ impl Default for HardwareSettings {
     fn default() -> Self {
         HardwareSettings {
             rate_hz: 10_000.0,
-            max_misses: 20,
+            clock: Clock::Realtime,
+            stop_after: StopAfter::Default,
             sum_speed: 0.0,
             damping: 0.05,
             realtime: RealtimeRequest::default(),
@@ -79,8 +122,11 @@ pub struct HardwareSummary {
     pub ticks: u64,
     pub misses: u64,
     pub safe_stops: u64,
-    /// Wake-ups more than half a period late.
-    pub late_wakeups: u64,
+    /// The simulator's own stalls: wake-ups more than half a period late, ticks that overran a period.
+    pub stalls: u64,
+    /// Their total and longest length \[ns\].
+    pub stalled_ns: u64,
+    pub longest_stall_ns: u64,
     /// Mean and longest time from wake-up to the state's publication (the plant's step) \[ns\].
     pub work_mean_ns: u64,
     pub work_max_ns: u64,
@@ -89,14 +135,31 @@ pub struct HardwareSummary {
 /// Something hal-sim tells the user about.
 #[derive(Debug, Clone, PartialEq)]
 pub enum HardwareEvent {
-    Ready(RealtimeGrant),
+    Ready {
+        grant: RealtimeGrant,
+        contract: FaultContract,
+        period_ns: u64,
+    },
     /// The first command arrived: the brakes are off.
     Engaged {
         tick: u64,
     },
+    /// No fresh command for the contract's time: the drives stopped.
     SafeStop {
         tick: u64,
-        misses: u32,
+        without_ns: u64,
+        misses: u64,
+    },
+    /// hal-sim itself did not run for `ns` (the host took its CPU): the simulated world stood still; reported when
+    /// it lasted at least [`STALL_REPORTED_NS`].
+    Stalled {
+        tick: u64,
+        ns: u64,
+    },
+    /// Lockstep: `peer` has not answered state `tick` for a second of wall-clock time.
+    Waiting {
+        tick: u64,
+        peer: &'static str,
     },
     Resumed {
         tick: u64,
@@ -126,17 +189,18 @@ impl SensorFault {
     }
 }
 
+/// A stall at least this long is reported as it happens; shorter ones are counted \[ns\].
+pub const STALL_REPORTED_NS: u64 = 1_000_000;
+
 struct Control<const M: usize> {
     pushes: Vec<Push>,
-    inserts: Vec<(f64, f64)>,
+    /// Insertions, each with its release time.
+    inserts: Timeline<f64>,
     sensor_faults: Vec<SensorFault>,
-    mode: u64,
+    monitor: DeadlineMonitor,
+    period_ns: u64,
     status: HalStatus<M>,
     shutdown: bool,
-}
-
-fn finite(values: &[f64]) -> bool {
-    values.iter().all(|v| v.is_finite())
 }
 
 impl<const M: usize> Control<M> {
@@ -163,10 +227,9 @@ impl<const M: usize> Control<M> {
                         ArmName(arms - 1)
                     ));
                 }
-                let norm = req.direction.iter().map(|d| d * d).sum::<f64>().sqrt();
-                if !(finite(&req.direction) && norm > 1e-9) {
+                let Some(direction) = unit_direction(req.direction) else {
                     return Err("push direction: must be a finite, non-zero vector".into());
-                }
+                };
                 if !(req.peak.is_finite() && req.peak.abs() <= 1e4) {
                     return Err(format!(
                         "push force {} N: must be finite, |F| ≤ 10 kN",
@@ -191,7 +254,7 @@ impl<const M: usize> Control<M> {
                     start,
                     duration: req.duration_s,
                     peak: req.peak,
-                    direction: req.direction.map(|d| d / norm),
+                    direction,
                     profile,
                 };
                 self.pushes.push(push);
@@ -215,20 +278,19 @@ impl<const M: usize> Control<M> {
                     ));
                 }
                 let t = at(req)?;
-                self.inserts.push((t, req.release_s));
+                self.inserts.add(t, req.release_s);
                 Ok(format!(
                     "object inserted at t = {t:.4} s, released over {} s",
                     req.release_s
                 ))
             }
             HAL_OP_RESUME => {
-                if self.mode == HAL_SAFE_STOP {
-                    self.mode = HAL_RUNNING;
-                    self.status.consecutive_misses = 0;
-                    Ok("resumed from the safe stop".into())
-                } else {
-                    Err("not in the safe stop: nothing to resume".into())
-                }
+                // the time without a command counts afresh from the tick the drives resume at
+                let now_ns = (self.status.tick + 1) * self.period_ns;
+                self.monitor
+                    .resume(now_ns)
+                    .map(|()| "resumed from the safe stop".to_string())
+                    .map_err(|e| e.to_string())
             }
             HAL_OP_SENSOR_FAULT => {
                 let motor = req.motor as usize;
@@ -270,12 +332,16 @@ impl<const M: usize> Control<M> {
             HAL_OP_STATUS => {
                 let s = &self.status;
                 Ok(serde_json::json!({
-                    "mode": mode_name(self.mode),
+                    "mode": mode_name(mode_code(self.monitor.mode())),
+                    "clock": if s.clock == CLOCK_LOCKSTEP { "lockstep" } else { "realtime" },
                     "tick": s.tick,
                     "time_s": s.time_s,
-                    "misses": s.misses,
-                    "consecutive_misses": s.consecutive_misses,
-                    "safe_stops": s.safe_stops,
+                    "misses": self.monitor.misses(),
+                    "consecutive_misses": self.monitor.consecutive(),
+                    "safe_stops": self.monitor.safe_stops(),
+                    "stop_after_ms": self.monitor.contract().stop_after_ns() as f64 / 1e6,
+                    "simulator_stalls": s.stalls,
+                    "simulator_stalled_ms": s.stalled_ns as f64 / 1e6,
                     "object_present": s.object_present == 1,
                     "pushes_scheduled": self.pushes.len(),
                     "inserts_scheduled": self.inserts.len(),
@@ -298,6 +364,193 @@ pub fn mode_name(mode: u64) -> &'static str {
     }
 }
 
+/// The `HAL_*` code of what the drives do.
+fn mode_code(drives: Drives) -> u64 {
+    match drives {
+        Drives::Braked => HAL_WAITING,
+        Drives::Running => HAL_RUNNING,
+        Drives::SafeStop => HAL_SAFE_STOP,
+    }
+}
+
+/// hal-sim's ports.
+struct Ports<const M: usize> {
+    state: Publisher<MotorState<M>>,
+    status: Publisher<HalStatus<M>>,
+    torque: Subscriber<TorqueCommand<M>>,
+    notifier: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
+    server: Server<HalRequest>,
+    recorder: Option<Subscriber<rt_core::abi::RecorderMark>>,
+}
+
+impl<const M: usize> Ports<M> {
+    /// The newest command received, if any came since the last look.
+    fn newest_command(&self) -> Option<TorqueCommand<M>> {
+        let mut command = None;
+        while let Ok(Some(c)) = self.torque.receive() {
+            command = Some(*c);
+        }
+        command
+    }
+
+    /// Publishes the state of this tick (as measured: with any sensor fault applied), notifies, and returns the
+    /// publication's stamp.
+    fn publish_state(&self, measured: MotorState<M>) -> u64 {
+        // The publish stamp is taken just before the send, as the bare ping-pong baseline stamps its ping, so that
+        // rt-core's response (this stamp → its command's) and the baseline measure the same interval. Stamped after
+        // the send, a spinning rt-core could answer before hal-sim's send returned: a response of "0".
+        let mut stamp = monotonic_ns();
+        if let Ok(s) = self.state.loan_uninit() {
+            let s = s.write_payload(measured);
+            stamp = monotonic_ns();
+            let _ = s.send();
+        }
+        let _ = self.notifier.notify();
+        stamp
+    }
+}
+
+/// The simulated machine: the plant, what acts on it, and the drives' contract.
+struct Machine<const M: usize> {
+    plant: Plant<M>,
+    robot: rt_core::model::Robot,
+    ctl: Control<M>,
+    tau: [f64; M],
+    ts: f64,
+    tau_max: f64,
+    damping: f64,
+    clock: u64,
+}
+
+impl<const M: usize> Machine<M> {
+    /// The torque the drives apply: the command's, or in the safe stop zero torque with velocity damping.
+    fn drive_torque(&mut self) {
+        if self.ctl.monitor.mode() == Drives::SafeStop {
+            let omega = self.plant.state().omega;
+            for (o, w) in self.tau.iter_mut().zip(omega) {
+                *o = (-self.damping * w).clamp(-self.tau_max, self.tau_max);
+            }
+        }
+    }
+
+    /// Carries out the insertions due at `tick` (the mid-period rule). Called when the state of `tick` is about
+    /// to be published, so that its status shows the object as the in-process runner's record of that tick does,
+    /// and again before the step from it, for a request served after that publication.
+    fn insert_due(&mut self, tick: u64) {
+        while let Some(release_s) = self.ctl.inserts.take_due(tick, self.ts) {
+            self.plant.insert_object(release_s);
+        }
+    }
+
+    /// Advances the world one period from tick `tick` under the torque in force: the insertions due by the middle
+    /// of the coming period and the operator's forces at the tick act on it, as in the in-process runner.
+    fn step(&mut self, tick: u64) {
+        let t = tick as f64 * self.ts;
+        self.insert_due(tick);
+        for arm in 0..self.robot.arms {
+            self.plant
+                .set_operator_force(arm, force_on(&self.robot, &self.ctl.pushes, arm, t));
+        }
+        self.ctl.pushes.retain(|p| !p.is_over(t));
+        self.plant.step(&self.tau);
+    }
+
+    /// The state of the current tick as published (sampled at `stamp_ns` on the grid) and hal-sim's status beside
+    /// it; returns the state's tick and its publication stamp.
+    fn publish(
+        &mut self,
+        ports: &Ports<M>,
+        grid_ns: u64,
+        wake_ns: u64,
+        stalls: (u64, u64),
+    ) -> (u64, u64) {
+        // what is due at this tick is in its state (requests served since the last publication included)
+        self.insert_due(self.plant.state().tick);
+        let mut state = self.plant.state();
+        state.stamp_ns = grid_ns;
+        let drives = self.ctl.monitor.mode();
+        state.drives_off = match drives {
+            Drives::Running => DRIVES_ON,
+            Drives::SafeStop => DRIVES_SAFE_STOP,
+            // in lockstep the drives are on from tick 0: hal-sim does not step without the command anyway
+            Drives::Braked if self.clock == CLOCK_LOCKSTEP => DRIVES_ON,
+            Drives::Braked => DRIVES_BRAKED,
+        };
+        let mut measured = state;
+        let now_s = state.tick as f64 * self.ts;
+        self.ctl.sensor_faults.retain(|f| f.until_s > now_s);
+        for f in &self.ctl.sensor_faults {
+            f.apply(&mut measured);
+        }
+        let stamp = ports.publish_state(measured);
+        let truth = self.plant.truth();
+        let monitor = &self.ctl.monitor;
+        let st = &mut self.ctl.status;
+        st.tick = state.tick;
+        st.deadline_ns = grid_ns;
+        st.wake_ns = wake_ns;
+        st.stamp_ns = stamp;
+        st.mode = match drives {
+            Drives::Braked if self.clock == CLOCK_LOCKSTEP => HAL_RUNNING,
+            d => mode_code(d),
+        };
+        st.misses = monitor.misses();
+        st.consecutive_misses = monitor.consecutive();
+        st.safe_stops = monitor.safe_stops();
+        st.stop_after_ns = monitor.contract().stop_after_ns();
+        st.clock = self.clock;
+        (st.stalls, st.stalled_ns) = stalls;
+        st.object_present = truth.object_position.is_some() as u64;
+        st.time_s = now_s;
+        st.theta = *state.theta;
+        st.omega = *state.omega;
+        st.tau_applied = self.tau;
+        st.normal = [0.0; M];
+        for (o, n) in st.normal.iter_mut().zip(&truth.normal_force) {
+            *o = *n;
+        }
+        if let Ok(s) = ports.status.loan_uninit() {
+            let _ = s.write_payload(*st).send();
+        }
+        (state.tick, stamp)
+    }
+
+    /// Serves the control requests waiting.
+    fn serve(&mut self, ports: &Ports<M>, on_event: &mut impl FnMut(HardwareEvent)) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = ports.state.update_connections();
+        while let Ok(Some(active)) = ports.server.receive() {
+            let request = *active;
+            let was_safe = self.ctl.monitor.mode() == Drives::SafeStop;
+            let arms = self.robot.arms;
+            let result = self.ctl.handle(&request, self.ctl.status.time_s, arms);
+            let (ok, text) = match result {
+                Ok(t) => (true, t),
+                Err(t) => (false, t),
+            };
+            if let Ok(r) = active.loan_uninit() {
+                let _ = r.write_payload(TextReply::new(ok, &text)).send();
+            }
+            if request.op != HAL_OP_STATUS {
+                on_event(HardwareEvent::Request {
+                    ok,
+                    text: text.clone(),
+                });
+            }
+            if was_safe && self.ctl.monitor.mode() == Drives::Running {
+                on_event(HardwareEvent::Resumed {
+                    tick: self.ctl.status.tick,
+                });
+            }
+        }
+    }
+
+    fn over(&self, duration: Option<f64>) -> bool {
+        let tick = self.ctl.status.tick;
+        duration.is_some_and(|d| tick as f64 * self.ts >= d - 0.5 * self.ts)
+    }
+}
+
 /// Runs hal-sim until `stop` is set, a shutdown request, or `duration`.
 pub fn run<const M: usize>(
     instance: &Instance,
@@ -312,11 +565,11 @@ pub fn run<const M: usize>(
             settings.rate_hz
         )));
     }
-    if settings.max_misses == 0 {
-        return Err(HardwareError::Settings(
-            "--max-misses must be at least 1".into(),
-        ));
-    }
+    let period_ns = fbc_timing::period_ns(settings.rate_hz);
+    let contract = settings
+        .stop_after
+        .contract(period_ns)
+        .map_err(|e| HardwareError::Settings(e.to_string()))?;
     if !(settings.damping.is_finite() && settings.damping >= 0.0) {
         return Err(HardwareError::Settings(format!(
             "damping {}: must be finite and ≥ 0",
@@ -330,223 +583,294 @@ pub fn run<const M: usize>(
             params.robot.arms * 6
         )));
     }
+    if let Clock::Lockstep { pace, .. } = settings.clock {
+        Pace::new(pace, period_ns, 0).map_err(|e| HardwareError::Settings(e.to_string()))?;
+    }
     let ts = 1.0 / settings.rate_hz;
-    let period_ns = (1e9 / settings.rate_hz).round() as u64;
-    let robot = params.robot.clone();
-    let arms = robot.arms;
-    let tau_max = params.motors.tau_max;
     let node = instance.node("hal-sim")?;
-    let state_pub = instance
-        .motor_state::<M>(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| instance.port_error("motor-state publisher", e))?;
-    let status_pub = instance
-        .hal_status::<M>(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| instance.port_error("status publisher", e))?;
-    let torque_sub = instance
-        .torque::<M>(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| instance.port_error("torque subscriber", e))?;
-    let notifier = instance
-        .state_event(&node)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| instance.port_error("state-event notifier", e))?;
-    let server = instance
-        .hal_control(&node)?
-        .server_builder()
-        .create()
-        .map_err(|e| instance.port_error("control server", e))?;
+    let recorder = match settings.clock {
+        Clock::Lockstep { recorder: true, .. } => Some(
+            instance
+                .recorder_mark(&node)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| instance.port_error("recorder-mark subscriber", e))?,
+        ),
+        _ => None,
+    };
+    let ports = Ports::<M> {
+        state: instance
+            .motor_state::<M>(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| instance.port_error("motor-state publisher", e))?,
+        status: instance
+            .hal_status::<M>(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| instance.port_error("status publisher", e))?,
+        torque: instance
+            .torque::<M>(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| instance.port_error("torque subscriber", e))?,
+        notifier: instance
+            .state_event(&node)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| instance.port_error("state-event notifier", e))?,
+        server: instance
+            .hal_control(&node)?
+            .server_builder()
+            .create()
+            .map_err(|e| instance.port_error("control server", e))?,
+        recorder,
+    };
 
-    let mut plant = Plant::<M>::new(params, ts, settings.sum_speed);
+    let robot = params.robot.clone();
+    let tau_max = params.motors.tau_max;
+    let plant = Plant::<M>::new(params, ts, settings.sum_speed);
     let grant = platform::apply_realtime(&settings.realtime);
     let shortfalls = grant.shortfalls();
     if !shortfalls.is_empty() && !settings.allow_degraded {
         return Err(HardwareError::Degraded(shortfalls.join("; ")));
     }
-    on_event(HardwareEvent::Ready(grant));
-
-    let mut ctl = Control::<M> {
-        pushes: Vec::new(),
-        inserts: Vec::new(),
-        sensor_faults: Vec::new(),
-        mode: HAL_WAITING,
-        status: HalStatus::zeroed(),
-        shutdown: false,
+    on_event(HardwareEvent::Ready {
+        grant,
+        contract,
+        period_ns,
+    });
+    let clock = match settings.clock {
+        Clock::Realtime => CLOCK_REALTIME,
+        Clock::Lockstep { .. } => CLOCK_LOCKSTEP,
     };
-    let mut tau = [0.0; M];
-    let mut late_wakeups = 0u64;
+    let mut machine = Machine {
+        plant,
+        robot,
+        ctl: Control::<M> {
+            pushes: Vec::new(),
+            inserts: Timeline::new(),
+            sensor_faults: Vec::new(),
+            monitor: DeadlineMonitor::new(contract),
+            period_ns,
+            status: HalStatus::zeroed(),
+            shutdown: false,
+        },
+        tau: [0.0; M],
+        ts,
+        tau_max,
+        damping: settings.damping,
+        clock,
+    };
+    let (iterations, work_sum, work_max, stalls) = match settings.clock {
+        Clock::Realtime => realtime(&mut machine, &ports, settings, stop, &mut on_event),
+        Clock::Lockstep { pace, .. } => {
+            lockstep(&mut machine, &ports, settings, pace, stop, &mut on_event)
+        }
+    };
+    let monitor = &machine.ctl.monitor;
+    Ok(HardwareSummary {
+        ticks: machine.ctl.status.tick,
+        misses: monitor.misses(),
+        safe_stops: monitor.safe_stops(),
+        stalls: stalls.0,
+        stalled_ns: stalls.1,
+        longest_stall_ns: stalls.2,
+        work_mean_ns: work_sum / iterations.max(1),
+        work_max_ns: work_max,
+    })
+}
+
+/// The realtime clock's loop; returns the iterations, the sum and maximum of their work, and the stalls (count,
+/// total, longest).
+fn realtime<const M: usize>(
+    m: &mut Machine<M>,
+    ports: &Ports<M>,
+    settings: &HardwareSettings,
+    stop: &AtomicBool,
+    on_event: &mut impl FnMut(HardwareEvent),
+) -> (u64, u64, u64, (u64, u64, u64)) {
+    let period_ns = m.ctl.period_ns;
+    let mut grid = WallGrid::start(monotonic_ns(), period_ns);
     let mut published_tick = 0u64;
-    let mut deadline = monotonic_ns() + period_ns;
+    let mut published_ns = 0u64;
     let mut iteration = 0u64;
     let (mut work_sum, mut work_max) = (0u64, 0u64);
     loop {
-        platform::sleep_until_ns(deadline);
+        platform::sleep_until_ns(grid.deadline_ns());
         let wake = monotonic_ns();
-        if wake > deadline + period_ns / 2 {
-            late_wakeups += 1;
-        }
-        let mut command = None;
-        while let Ok(Some(c)) = torque_sub.receive() {
-            command = Some(*c);
-        }
+        let command = ports.newest_command();
         let on_time = command.filter(|c| c.tick == published_tick);
-        let t = published_tick as f64 * ts;
+        // Only a running drive judges a command; braked or stopped, there is nothing to wait for.
+        let judged = m.ctl.monitor.mode() != Drives::Running || on_time.is_some();
+        let before = grid.stalled_ns();
+        let wake_verdict = grid.on_wake(wake, published_ns, judged);
+        report_stall(&grid, before, published_tick, on_event);
+        if let Wake::Wait { .. } = wake_verdict {
+            continue;
+        }
+        // the instant the command is applied at, on the simulated world's clock
+        let now_ns = (published_tick + 1) * period_ns;
         let mut advance = true;
-        match ctl.mode {
-            HAL_WAITING => match on_time {
-                Some(c) => {
-                    tau = *c.tau;
-                    ctl.mode = HAL_RUNNING;
-                    on_event(HardwareEvent::Engaged {
-                        tick: published_tick,
-                    });
-                }
-                None => advance = false,
-            },
-            HAL_RUNNING => match on_time {
-                Some(c) => {
-                    tau = *c.tau;
-                    ctl.status.consecutive_misses = 0;
-                    ctl.status.command_tick = c.tick;
-                }
-                None => {
-                    ctl.status.misses += 1;
-                    ctl.status.consecutive_misses += 1;
-                    if ctl.status.consecutive_misses >= settings.max_misses as u64 {
-                        ctl.mode = HAL_SAFE_STOP;
-                        ctl.status.safe_stops += 1;
-                        on_event(HardwareEvent::SafeStop {
-                            tick: published_tick,
-                            misses: settings.max_misses,
-                        });
-                    }
-                }
-            },
-            _ => {}
-        }
-        if ctl.mode == HAL_SAFE_STOP {
-            let omega = plant.state().omega;
-            for (o, w) in tau.iter_mut().zip(omega) {
-                *o = (-settings.damping * w).clamp(-tau_max, tau_max);
+        match m.ctl.monitor.judge(now_ns, on_time.is_some()) {
+            Verdict::Braked => advance = false,
+            Verdict::Engaged => {
+                m.tau = *on_time.expect("judged fresh").tau;
+                m.ctl.status.command_tick = published_tick;
+                on_event(HardwareEvent::Engaged {
+                    tick: published_tick,
+                });
             }
+            Verdict::Apply => {
+                m.tau = *on_time.expect("judged fresh").tau;
+                m.ctl.status.command_tick = published_tick;
+            }
+            Verdict::Hold { .. } | Verdict::Stopped => {}
+            Verdict::SafeStop { without_ns } => on_event(HardwareEvent::SafeStop {
+                tick: published_tick,
+                without_ns,
+                misses: m.ctl.monitor.consecutive(),
+            }),
         }
+        m.drive_torque();
         if advance {
-            // Events due by the middle of the coming period act on it, as in the in-process runner.
-            let mut k = 0;
-            while k < ctl.inserts.len() {
-                if ctl.inserts[k].0 <= t + 0.5 * ts {
-                    let (_, release) = ctl.inserts.swap_remove(k);
-                    plant.insert_object(release);
-                } else {
-                    k += 1;
-                }
-            }
-            for arm in 0..arms {
-                plant.set_operator_force(arm, force_on(&robot, &ctl.pushes, arm, t));
-            }
-            ctl.pushes.retain(|p| !p.is_over(t));
-            plant.step(&tau);
+            m.step(published_tick);
         }
-        let mut state = plant.state();
-        published_tick = state.tick;
-        // The state's stamp is its sampling instant on the clock's grid, so a reader can predict the next one
-        // (rt-core's hybrid wait) however late this one was published; the publish time goes into the status.
-        state.stamp_ns = deadline;
-        state.drives_off = match ctl.mode {
-            HAL_RUNNING => DRIVES_ON,
-            HAL_SAFE_STOP => DRIVES_SAFE_STOP,
-            _ => DRIVES_BRAKED,
-        };
-        // The publish stamp is taken just before the send, as the bare ping-pong baseline stamps its ping, so that
-        // rt-core's response (this stamp → its command's) and the baseline measure the same interval. Stamped after
-        // the send, a spinning rt-core could answer before hal-sim's send returned: a response of "0".
-        let mut measured = state;
-        let now_s = state.tick as f64 * ts;
-        ctl.sensor_faults.retain(|f| f.until_s > now_s);
-        for f in &ctl.sensor_faults {
-            f.apply(&mut measured);
-        }
-        let mut stamp = monotonic_ns();
-        if let Ok(s) = state_pub.loan_uninit() {
-            let s = s.write_payload(measured);
-            stamp = monotonic_ns();
-            let _ = s.send();
-        }
-        work_sum += stamp - wake;
-        work_max = work_max.max(stamp - wake);
-        let _ = notifier.notify();
-        let truth = plant.truth();
-        let st = &mut ctl.status;
-        st.tick = state.tick;
-        st.deadline_ns = deadline;
-        st.wake_ns = wake;
-        st.stamp_ns = stamp;
-        st.mode = ctl.mode;
-        st.object_present = truth.object_position.is_some() as u64;
-        st.time_s = state.tick as f64 * ts;
-        st.theta = *state.theta;
-        st.omega = *state.omega;
-        st.tau_applied = tau;
-        st.normal = [0.0; M];
-        for (o, n) in st.normal.iter_mut().zip(&truth.normal_force) {
-            *o = *n;
-        }
-        if let Ok(s) = status_pub.loan_uninit() {
-            let _ = s.write_payload(*st).send();
-        }
-
+        (published_tick, published_ns) = m.publish(
+            ports,
+            grid.deadline_ns(),
+            wake,
+            (grid.stalls(), grid.stalled_ns()),
+        );
+        work_sum += published_ns - wake;
+        work_max = work_max.max(published_ns - wake);
         iteration += 1;
         if iteration.is_multiple_of(settings.control_every.max(1)) {
-            let _ = state_pub.update_connections();
-            while let Ok(Some(active)) = server.receive() {
-                let request = *active;
-                let was_safe = ctl.mode == HAL_SAFE_STOP;
-                let result = ctl.handle(&request, ctl.status.time_s, arms);
-                let (ok, text) = match result {
-                    Ok(t) => (true, t),
-                    Err(t) => (false, t),
-                };
-                if let Ok(r) = active.loan_uninit() {
-                    let _ = r.write_payload(TextReply::new(ok, &text)).send();
-                }
-                if request.op != HAL_OP_STATUS {
-                    on_event(HardwareEvent::Request {
-                        ok,
-                        text: text.clone(),
-                    });
-                }
-                if was_safe && ctl.mode == HAL_RUNNING {
-                    on_event(HardwareEvent::Resumed {
-                        tick: published_tick,
-                    });
-                }
-            }
+            m.serve(ports, on_event);
         }
-        let over = settings
-            .duration
-            .is_some_and(|d| published_tick as f64 * ts >= d - 0.5 * ts);
-        if stop.load(Ordering::Relaxed) || ctl.shutdown || over {
+        if stop.load(Ordering::Relaxed) || m.ctl.shutdown || m.over(settings.duration) {
             break;
         }
-        deadline += period_ns;
-        // A deadline already passed by more than a period (the VM was descheduled) is not caught up tick by tick:
-        // the clock moves on from now, and the gap shows as wake-up lateness and misses.
-        let now = monotonic_ns();
-        if now > deadline + period_ns {
-            deadline = now + period_ns;
+        let before = grid.stalled_ns();
+        grid.advance(monotonic_ns());
+        report_stall(&grid, before, published_tick, on_event);
+    }
+    (
+        iteration,
+        work_sum,
+        work_max,
+        (grid.stalls(), grid.stalled_ns(), grid.longest_stall_ns()),
+    )
+}
+
+/// Reports the stall the last grid call found, if it lasted [`STALL_REPORTED_NS`] or more (`before`: the grid's
+/// stalled time before the call).
+fn report_stall(grid: &WallGrid, before: u64, tick: u64, on_event: &mut impl FnMut(HardwareEvent)) {
+    let ns = grid.stalled_ns() - before;
+    if ns >= STALL_REPORTED_NS {
+        on_event(HardwareEvent::Stalled { tick, ns });
+    }
+}
+
+/// How often a lockstep wait serves control requests and looks at the stop flag \[ns\].
+const LOCKSTEP_SERVE_NS: u64 = 1_000_000;
+
+/// The lockstep clock's loop (`fbc_timing::lockstep`).
+fn lockstep<const M: usize>(
+    m: &mut Machine<M>,
+    ports: &Ports<M>,
+    settings: &HardwareSettings,
+    pace: Option<f64>,
+    stop: &AtomicBool,
+    on_event: &mut impl FnMut(HardwareEvent),
+) -> (u64, u64, u64, (u64, u64, u64)) {
+    let period_ns = m.ctl.period_ns;
+    let window = RecorderWindow::new(RECORDER_WINDOW);
+    // checked in `run`
+    let pace = Pace::new(pace, period_ns, monotonic_ns())
+        .unwrap_or_else(|_| Pace::new(None, period_ns, 0).expect("no pace is always a pace"));
+    let mut mark: Option<rt_core::abi::RecorderMark> = None;
+    let mut iteration = 0u64;
+    let (mut work_sum, mut work_max) = (0u64, 0u64);
+    let now = monotonic_ns();
+    let (mut published_tick, _) = m.publish(ports, now, now, (0, 0));
+    m.serve(ports, on_event);
+    'ticks: loop {
+        // 1. The command answering the state published.
+        let mut patience = Patience::start(monotonic_ns());
+        let mut served = monotonic_ns();
+        let command = loop {
+            if let Some(c) = ports.newest_command().filter(|c| c.tick == published_tick) {
+                break c;
+            }
+            let now = monotonic_ns();
+            if now - served >= LOCKSTEP_SERVE_NS {
+                served = now;
+                m.serve(ports, on_event);
+                if stop.load(Ordering::Relaxed) || m.ctl.shutdown {
+                    break 'ticks;
+                }
+            }
+            if patience.run_out(now) {
+                on_event(HardwareEvent::Waiting {
+                    tick: published_tick,
+                    peer: "rt-core",
+                });
+            }
+            std::thread::yield_now();
+        };
+        let wake = monotonic_ns();
+        let now_ns = (published_tick + 1) * period_ns;
+        if m.ctl.monitor.judge(now_ns, true) == Verdict::Engaged {
+            on_event(HardwareEvent::Engaged {
+                tick: published_tick,
+            });
+        }
+        m.tau = *command.tau;
+        m.ctl.status.command_tick = published_tick;
+        m.drive_torque();
+        m.step(published_tick);
+        // 2. The pace, and the recorder's window, before the next state goes out.
+        let next = published_tick + 1;
+        if let Some(at) = pace.not_before_ns(next) {
+            platform::sleep_until_ns(at);
+        }
+        if let Some(sub) = &ports.recorder {
+            let mut patience = Patience::start(monotonic_ns());
+            loop {
+                while let Ok(Some(m)) = sub.receive() {
+                    mark = Some(*m);
+                }
+                if window.allows(next, mark.map(|m| m.read_up_to))
+                    && mark.is_none_or(|m| next <= m.last_tick)
+                {
+                    break;
+                }
+                let now = monotonic_ns();
+                if patience.run_out(now) {
+                    on_event(HardwareEvent::Waiting {
+                        tick: next,
+                        peer: "the recorder",
+                    });
+                }
+                if stop.load(Ordering::Relaxed) {
+                    break 'ticks;
+                }
+                std::thread::yield_now();
+            }
+        }
+        let grid_ns = monotonic_ns();
+        let stamp;
+        (published_tick, stamp) = m.publish(ports, grid_ns, wake, (0, 0));
+        work_sum += stamp - wake;
+        work_max = work_max.max(stamp - wake);
+        iteration += 1;
+        if iteration.is_multiple_of(settings.control_every.max(1)) {
+            m.serve(ports, on_event);
+        }
+        if stop.load(Ordering::Relaxed) || m.ctl.shutdown || m.over(settings.duration) {
+            break;
         }
     }
-    Ok(HardwareSummary {
-        ticks: published_tick,
-        misses: ctl.status.misses,
-        safe_stops: ctl.status.safe_stops,
-        late_wakeups,
-        work_mean_ns: work_sum / iteration.max(1),
-        work_max_ns: work_max,
-    })
+    (iteration, work_sum, work_max, (0, 0, 0))
 }

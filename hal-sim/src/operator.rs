@@ -50,6 +50,21 @@ impl Push {
     }
 }
 
+/// `direction` as a unit vector: divided by its length, unless it is one already to within rounding (its length
+/// within 4 ε of 1), which it keeps bit for bit. So normalising twice gives what normalising once does: a scenario
+/// normalises its pushes, and hal-sim normalises what it is sent, and both must push with the same bits (lockstep
+/// reproduces the in-process run exactly). `None` for a vector that is not finite or has no length.
+pub fn unit_direction(direction: [f64; 3]) -> Option<[f64; 3]> {
+    let n = direction.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if !(n.is_finite() && n > 1e-9) {
+        return None;
+    }
+    if (n - 1.0).abs() <= 4.0 * f64::EPSILON {
+        return Some(direction);
+    }
+    Some(direction.map(|x| x / n))
+}
+
 /// The Cartesian force of `pushes` on arm `arm`'s tip at time `t` (the sum of its active pushes).
 pub fn force_on<'a>(
     robot: &Robot,
@@ -71,4 +86,28 @@ pub fn force_on<'a>(
             let [r, th, z] = p.direction;
             acc + p.magnitude(t) * (r * er + th * et + z * ez)
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unit_direction;
+
+    #[test]
+    fn normalising_twice_gives_the_bits_of_normalising_once() {
+        for d in [
+            [0.5, -0.6, 0.6],
+            [0.8, 0.4, 0.45],
+            [-0.8, -0.4, -0.45],
+            [0.0, 0.0, 1.0],
+            [3.0, 4.0, 0.0],
+            [1e-3, 2e-3, -7e-3],
+        ] {
+            let once = unit_direction(d).unwrap();
+            assert_eq!(unit_direction(once), Some(once), "{d:?}");
+            let n = once.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!((n - 1.0).abs() < 1e-15);
+        }
+        assert_eq!(unit_direction([0.0; 3]), None);
+        assert_eq!(unit_direction([f64::NAN, 1.0, 0.0]), None);
+    }
 }

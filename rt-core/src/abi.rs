@@ -296,6 +296,35 @@ pub const HAL_RUNNING: u64 = 1;
 /// [`HalStatus::mode`]: too many consecutive misses; zero torque and damping until told to resume.
 pub const HAL_SAFE_STOP: u64 = 2;
 
+/// [`HalStatus::clock`]: hal-sim keeps absolute wall-clock deadlines, as a drive's sampling clock does.
+pub const CLOCK_REALTIME: u64 = 0;
+/// [`HalStatus::clock`]: hal-sim steps only when the command answering its last state has arrived (PX4 SITL's
+/// lockstep); nothing can miss.
+pub const CLOCK_LOCKSTEP: u64 = 1;
+
+/// The supervisor's word to rt-core in lockstep (`fbc_timing::lockstep`): from tick `tick` on, the plan in force is
+/// `plan_version`, and the supervisor acts next at `next_tick`. rt-core waits for it at those ticks only.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+pub struct LockstepWord {
+    pub tick: u64,
+    pub plan_version: u64,
+    pub next_tick: u64,
+    /// Zero.
+    pub reserved: u64,
+}
+
+/// A recorder's progress in lockstep: it has read every tick before `read_up_to`, and hal-sim stays within a
+/// window of that (`fbc_timing::RecorderWindow`), so the recorder's buffers never drop a sample. hal-sim publishes
+/// no state after `last_tick`: a run of N ticks computes ticks 0 to N − 1 and nothing more, as the in-process
+/// runner does, so that the supervisor's counters at the end are the run's.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+pub struct RecorderMark {
+    pub read_up_to: u64,
+    pub last_tick: u64,
+}
+
 /// What the simulated hardware did at one tick: its timing, its deadline accounting and the plant's ground truth.
 /// Published every tick next to [`MotorState`], for the launcher's recording, the supervisor and rt-jitter.
 #[repr(C)]
@@ -322,6 +351,15 @@ pub struct HalStatus<const M: usize> {
     pub object_present: u64,
     /// Simulated time of this tick, `tick · T_s` \[s\].
     pub time_s: f64,
+    /// The simulator's own stalls since start (hal-sim woke more than half a period late, or a tick overran a
+    /// period): the simulated world stood still for each; they are not deadline misses.
+    pub stalls: u64,
+    /// Their total length \[ns\].
+    pub stalled_ns: u64,
+    /// The fault contract: the time without a fresh command that stops the drives \[ns\].
+    pub stop_after_ns: u64,
+    /// [`CLOCK_REALTIME`] or [`CLOCK_LOCKSTEP`].
+    pub clock: u64,
     pub theta: [f64; M],
     pub omega: [f64; M],
     /// Torque the drives applied over the last period [N·m].
@@ -345,6 +383,10 @@ impl<const M: usize> HalStatus<M> {
             command_tick: 0,
             object_present: 0,
             time_s: 0.0,
+            stalls: 0,
+            stalled_ns: 0,
+            stop_after_ns: 0,
+            clock: CLOCK_REALTIME,
             theta: [0.0; M],
             omega: [0.0; M],
             tau_applied: [0.0; M],

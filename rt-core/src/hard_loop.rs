@@ -7,9 +7,14 @@
 //! receives and validates the supervisor's plans and hands them over through a [`PlanSlots`] triple buffer.
 //!
 //! The loop never panics on input: a non-finite state gives the kernel's safe output, a refused plan leaves the
-//! old plan in force, a failed publish is counted. A silent hal-sim is detected after [`HardLoopSettings::stale_after`]
-//! periods; rt-core then stops answering, says so, and re-primes its observers from the first state of a hal-sim
-//! that comes back.
+//! old plan in force, a failed publish is counted. What the state stream means — new, skipped, silent, restarted —
+//! is [`fbc_timing::StateWatch`]'s to decide: a hal-sim silent for [`HardLoopSettings::stale_after_s`] is gone;
+//! rt-core then stops answering, says so, and re-primes its observers from the first state of a hal-sim that
+//! comes back.
+//!
+//! In lockstep ([`HardLoopSettings::lockstep`], `fbc_timing::lockstep`) the loop polls for each state, and at the
+//! ticks the supervisor acts at it waits for the supervisor's word and the plan it names before the cycle, so
+//! that every cycle runs the plan the in-process runner's would.
 
 use crate::abi::{MotorState, PlanError, Telemetry, TorqueCommand};
 use crate::ipc::{Instance, IpcError};
@@ -17,6 +22,8 @@ use crate::kernel::{ObserverState, cycle};
 use crate::plan_intake::{PlanReader, PlanSlots, PlanWriter};
 use crate::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use crate::rt_alloc;
+use fbc_timing::lockstep::Patience;
+use fbc_timing::{StateWatch, WordGate};
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -55,8 +62,11 @@ pub struct HardLoopSettings {
     pub rate_hz: f64,
     /// Hybrid wait: start polling this long before the next state is due \[ns\].
     pub spin_margin_ns: u64,
-    /// Periods without a new state after which hal-sim counts as gone.
-    pub stale_after: u32,
+    /// Time without a new state after which hal-sim counts as gone, and the gap between two states answered beyond
+    /// which the states between are reported as skipped \[s\].
+    pub stale_after_s: f64,
+    /// Step with hal-sim and the supervisor in lockstep instead of answering states as they come.
+    pub lockstep: bool,
     pub realtime: RealtimeRequest,
     /// Run even when the real-time request was not fully granted.
     pub allow_degraded: bool,
@@ -70,7 +80,8 @@ impl Default for HardLoopSettings {
             wait: WaitStrategy::Hybrid,
             rate_hz: 10_000.0,
             spin_margin_ns: 30_000,
-            stale_after: 50,
+            stale_after_s: StateWatch::DEFAULT_STALE_AFTER_S,
+            lockstep: false,
             realtime: RealtimeRequest::default(),
             allow_degraded: false,
             max_cycles: None,
@@ -108,6 +119,14 @@ pub enum LoopEvent {
     /// reported after a [`LoopEvent::StateLost`] too, before the [`LoopEvent::StateResumed`]: hal-sim does not make
     /// up the ticks of its own silences, so a jump that large still means states went by while rt-core was stopped.
     StatesSkipped { last_tick: u64, tick: u64 },
+    /// Lockstep: `peer` has kept the cycle of `tick` waiting for a second of wall-clock time.
+    LockstepWaiting { tick: u64, peer: &'static str },
+    /// Lockstep: the supervisor's word did not fit the tick (the plan in force stays).
+    LockstepMismatch {
+        tick: u64,
+        word_tick: u64,
+        next_tick: u64,
+    },
 }
 
 /// A single-producer, single-consumer ring of events: the loop (or the intake thread, which has its own ring)
@@ -168,6 +187,8 @@ pub struct LoopCounters {
     /// the newest of those that came within a cycle).
     pub plans_accepted: AtomicU64,
     pub plans_refused: AtomicU64,
+    /// The highest version the intake thread refused (lockstep: a word naming a refused plan does not wait for it).
+    pub last_refused_version: AtomicU64,
     /// Version of the plan in force in the loop.
     pub plan_version: AtomicU64,
     pub publish_errors: AtomicU64,
@@ -277,7 +298,7 @@ fn fresh_command<const M: usize>(
 
 fn new_state<const M: usize>(
     sub: &crate::ipc::Subscriber<MotorState<M>>,
-    last: Option<&MotorState<M>>,
+    watch: &StateWatch,
 ) -> Option<MotorState<M>> {
     // The service keeps one sample per subscriber with safe overflow (ipc::motor_state): one receive returns the
     // newest, and a second, to drain, would only add its cost to every response.
@@ -285,11 +306,7 @@ fn new_state<const M: usize>(
         Ok(Some(s)) => Some(*s),
         _ => None,
     };
-    // A state is new when its tick or its stamp differs from the last one answered; a restarted hal-sim starts its
-    // ticks at 0 again, which is new too.
-    newest.filter(|s: &MotorState<M>| {
-        last.is_none_or(|l| (l.tick, l.stamp_ns) != (s.tick, s.stamp_ns))
-    })
+    newest.filter(|s: &MotorState<M>| watch.is_new(s.tick, s.stamp_ns))
 }
 
 /// The longest the plan-intake thread waits for the supervisor's plan event before it looks for a plan anyway: for
@@ -312,6 +329,12 @@ pub fn run<const M: usize>(
         return Err(HardLoopError::Settings(format!(
             "rate {} Hz: must be 100 to 100000",
             settings.rate_hz
+        )));
+    }
+    if !(settings.stale_after_s.is_finite() && (0.0..=60.0).contains(&settings.stale_after_s)) {
+        return Err(HardLoopError::Settings(format!(
+            "--stale-after {} s: must be 0 to 60",
+            settings.stale_after_s
         )));
     }
     // Allocated here, before the memory is locked and the loop starts.
@@ -389,6 +412,9 @@ fn intake<const M: usize>(
                 }
                 Err(error) => {
                     counters.plans_refused.fetch_add(1, Ordering::Relaxed);
+                    counters
+                        .last_refused_version
+                        .fetch_max(p.header.version, Ordering::Relaxed);
                     shared.intake_events.put(LoopEvent::PlanRefused {
                         version: p.header.version,
                         error,
@@ -422,7 +448,7 @@ fn hard_loop<const M: usize>(
     on_ready: impl FnOnce(&RealtimeGrant),
     mut plans: PlanReader<'_, M>,
 ) -> Result<HardLoopSummary, HardLoopError> {
-    let period_ns = (1e9 / settings.rate_hz) as u64;
+    let period_ns = fbc_timing::period_ns(settings.rate_hz);
     let node = instance.node("rt-core")?;
     let state_sub = instance
         .motor_state::<M>(&node)?
@@ -450,6 +476,16 @@ fn hard_loop<const M: usize>(
                 .map_err(|e| instance.port_error("state-event listener", e))?,
         ),
         _ => None,
+    };
+    let word_sub = match settings.lockstep {
+        true => Some(
+            instance
+                .lockstep_word(&node)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| instance.port_error("lockstep-word subscriber", e))?,
+        ),
+        false => None,
     };
     let counters = &shared.counters;
 
@@ -483,16 +519,19 @@ fn hard_loop<const M: usize>(
     let mut obs = ObserverState::<M>::new();
     let mut cmd = TorqueCommand::<M>::zeroed();
     let mut tel = Telemetry::<M>::zeroed();
-    // The last state answered: what the next one is told from, when it is due, and what the dry run works on.
+    // The last state answered: when the next one is due, and what the dry run works on.
     let mut last: Option<MotorState<M>> = None;
     let mut next_command = fresh_command(&torque_pub).ok();
     let mut intake_ns = 0u64;
-    let mut last_seen_ns = monotonic_ns();
-    let mut stale = false;
-    // One figure for both gaps: states not arriving for this many periods (hal-sim silent), and this many ticks
-    // skipped between two states answered (rt-core not running).
-    let stale_ticks = u64::from(settings.stale_after.max(2));
-    let stale_ns = period_ns * stale_ticks;
+    // In lockstep hal-sim waits for us and the supervisor for hal-sim: a silence is reported after the lockstep's
+    // patience (a second), not as a lost hal-sim.
+    let stale_after_ns = if settings.lockstep {
+        Patience::LIMIT_NS
+    } else {
+        (settings.stale_after_s * 1e9).round() as u64
+    };
+    let mut watch = StateWatch::new(period_ns, stale_after_ns, monotonic_ns());
+    let mut gate = WordGate::new();
     let mut cycles = 0u64;
     let mut delay = PublishDelay::default();
     let mut heap_baseline: Option<u64> = None;
@@ -502,10 +541,11 @@ fn hard_loop<const M: usize>(
         // 1. Wait for the next state.
         // The next state is sampled one period after this one and arrives after hal-sim's own delay, of which the
         // shortest seen over the last window is the earliest it is likely to be.
+        let stale = watch.is_lost();
         let due = last.map_or(0, |l| l.stamp_ns + period_ns + delay.earliest());
         let warm_at = due.saturating_sub(WARM_LEAD_NS);
-        let mut warmed = settings.wait == WaitStrategy::Event || stale;
-        if settings.wait == WaitStrategy::Hybrid && !stale {
+        let mut warmed = settings.wait == WaitStrategy::Event || stale || settings.lockstep;
+        if settings.wait == WaitStrategy::Hybrid && !stale && !settings.lockstep {
             // Wake `margin` before the state is due.
             let wake = due.saturating_sub(settings.spin_margin_ns);
             if wake > monotonic_ns() {
@@ -513,12 +553,15 @@ fn hard_loop<const M: usize>(
             }
         }
         let state = loop {
-            if let Some(s) = new_state(&state_sub, last.as_ref()) {
+            if let Some(s) = new_state(&state_sub, &watch) {
                 break Some(s);
             }
-            if let Some(l) = &listener {
+            if settings.lockstep {
+                // the other processes of the lockstep share our CPUs: give them this one
+                std::thread::yield_now();
+            } else if let Some(l) = &listener {
                 let _ = l.timed_wait(|_| {}, Duration::from_millis(1));
-            } else if stale {
+            } else if watch.is_lost() {
                 // Nobody to answer: do not burn the CPU at real-time priority.
                 platform::sleep_until_ns(monotonic_ns() + 200_000);
             } else {
@@ -538,53 +581,110 @@ fn hard_loop<const M: usize>(
                     std::hint::black_box((&o, &c, &t));
                 }
             }
-            if !stale && now - last_seen_ns > stale_ns {
+            if watch.silent_too_long(now) {
                 // Looked for once more after reading the clock: if this thread lost its CPU between the receive
                 // above and the clock, the states kept coming and hal-sim is not gone (the gap is reported as
                 // skipped states instead). Without this, a 5-ms stall of rt-core read "hal-sim is gone" and "back"
                 // one tick later.
-                if let Some(s) = new_state(&state_sub, last.as_ref()) {
+                if let Some(s) = new_state(&state_sub, &watch) {
                     break Some(s);
                 }
-                stale = true;
+                let last_tick = watch.lose();
                 counters.stale.store(1, Ordering::Relaxed);
-                shared.events.put(LoopEvent::StateLost {
-                    last_tick: last.map_or(0, |l| l.tick),
+                shared.events.put(if settings.lockstep {
+                    LoopEvent::LockstepWaiting {
+                        tick: last_tick + 1,
+                        peer: "hal-sim",
+                    }
+                } else {
+                    LoopEvent::StateLost { last_tick }
                 });
             }
         };
         let Some(state) = state else { break };
         let received = monotonic_ns();
-        last_seen_ns = received;
         delay.observe(received.saturating_sub(state.stamp_ns), period_ns);
-        // A tick that went backwards is a new hal-sim: its motors are where they are, not where the old one left
-        // them, so the observers start again from the measured state.
-        let restarted = last.is_some_and(|l| state.tick < l.tick);
-        // Also when hal-sim had been silent (stale): a CI run saw rt-core stopped right after a 5-ms silence of
-        // hal-sim on a loaded host, and its 153 skipped states were reported only as "back at tick" until this.
-        if let Some(l) = &last
-            && state.tick > l.tick + stale_ticks
-        {
+        let arrival = watch.on_state(state.tick, state.stamp_ns, state.drives_off != 0, received);
+        if let Some(skipped) = arrival.skipped {
             shared.events.put(LoopEvent::StatesSkipped {
-                last_tick: l.tick,
-                tick: state.tick,
+                last_tick: skipped.last_tick,
+                tick: skipped.tick,
             });
         }
-        // Drives that do not apply the commands (see `MotorState::drives_off`): the observers start again from
-        // every state, so that the first command the drives apply comes from observers primed on the robot as
-        // it is, not wound up.
-        if restarted || state.drives_off != 0 {
+        // A restarted hal-sim's motors are where they are, not where the old one left them; drives that do not
+        // apply the commands (see `MotorState::drives_off`) must not wind the observers up: either way the
+        // observers start again from the measured state, so that the first command the drives apply comes from
+        // observers primed on the robot as it is.
+        if arrival.reprime {
             obs = ObserverState::new();
         }
-        if stale {
-            stale = false;
+        if arrival.resumed {
             counters.stale.store(0, Ordering::Relaxed);
-            shared.events.put(LoopEvent::StateResumed {
-                tick: state.tick,
-                reprimed: restarted,
-            });
+            if !settings.lockstep {
+                shared.events.put(LoopEvent::StateResumed {
+                    tick: state.tick,
+                    reprimed: arrival.restarted,
+                });
+            }
         }
         last = Some(state);
+
+        // 1b. Lockstep: at the supervisor's ticks, its word and the plan it names, before the cycle.
+        if let Some(words) = &word_sub
+            && gate.must_wait(state.tick)
+        {
+            let mut patience = Patience::start(monotonic_ns());
+            let word = loop {
+                let mut newest = None;
+                while let Ok(Some(w)) = words.receive() {
+                    newest = Some(*w);
+                }
+                if let Some(w) = newest.filter(|w| gate.answers(state.tick, w.tick)) {
+                    break Some(w);
+                }
+                if stop.load(Ordering::Relaxed) {
+                    break None;
+                }
+                if patience.run_out(monotonic_ns()) {
+                    shared.events.put(LoopEvent::LockstepWaiting {
+                        tick: state.tick,
+                        peer: "the supervisor",
+                    });
+                }
+                std::thread::yield_now();
+            };
+            let Some(word) = word else { break };
+            if gate.accept(state.tick, word.tick, word.next_tick).is_err() {
+                shared.events.put(LoopEvent::LockstepMismatch {
+                    tick: state.tick,
+                    word_tick: word.tick,
+                    next_tick: word.next_tick,
+                });
+            }
+            // The plan the word names, once the intake thread has validated it (or refused it: then the plan in
+            // force stays, as in real time).
+            let mut patience = Patience::start(monotonic_ns());
+            while plans.plan().header.version < word.plan_version
+                && counters.last_refused_version.load(Ordering::Relaxed) < word.plan_version
+            {
+                if plans.take_newest() {
+                    counters
+                        .plan_version
+                        .store(plans.plan().header.version, Ordering::Relaxed);
+                    continue;
+                }
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                if patience.run_out(monotonic_ns()) {
+                    shared.events.put(LoopEvent::LockstepWaiting {
+                        tick: state.tick,
+                        peer: "the plan-intake thread",
+                    });
+                }
+                std::thread::yield_now();
+            }
+        }
 
         // 2. The cycle.
         cycle(&state, plans.plan(), &mut obs, &mut cmd, &mut tel);

@@ -13,11 +13,14 @@
 //! | `fbc/telemetry` | [`Telemetry`] | rt-core → supervisor, launcher, rt-jitter | buffer up to 1024: recorders read every cycle in batches |
 //! | `fbc/plan` | [`Plan`] | supervisor → rt-core | history 1, buffer 1: latest wins; a late rt-core gets it at once |
 //! | `hal/status` | [`HalStatus`] | hal-sim → launcher, supervisor, rt-jitter | like telemetry |
+//! | `fbc/lockstep_word` | [`LockstepWord`] | supervisor → rt-core | lockstep only: history 1, latest wins |
+//! | `fbc/recorder_mark` | [`RecorderMark`] | launcher → hal-sim | lockstep only: history 1, latest wins |
 //! | `hal/control` | [`HalRequest`] → [`TextReply`] | CLI, launcher → hal-sim | request-response |
 //! | `supervisor/cli` | [`CliRequest`] → [`TextReply`] | CLI, launcher → supervisor | request-response |
 
 use crate::abi::{
-    CliRequest, HalRequest, HalStatus, MotorState, Plan, Telemetry, TextReply, TorqueCommand,
+    CliRequest, HalRequest, HalStatus, LockstepWord, MotorState, Plan, RecorderMark, Telemetry,
+    TextReply, TorqueCommand,
 };
 use iceoryx2::node::{NodeState, NodeView};
 use iceoryx2::prelude::*;
@@ -350,6 +353,22 @@ impl Instance {
         node: &Node<ipc::Service>,
     ) -> Result<PubSub<HalStatus<M>>, IpcError> {
         self.latest(node, "hal/status", RECORD_BUFFER)
+    }
+
+    /// `fbc/lockstep_word`: the supervisor's word for each tick it acts at, in lockstep.
+    pub fn lockstep_word(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<LockstepWord>, IpcError> {
+        self.latest(node, "fbc/lockstep_word", 1)
+    }
+
+    /// `fbc/recorder_mark`: how far the launcher's recorder has read, in lockstep.
+    pub fn recorder_mark(
+        &self,
+        node: &Node<ipc::Service>,
+    ) -> Result<PubSub<RecorderMark>, IpcError> {
+        self.latest(node, "fbc/recorder_mark", 1)
     }
 
     /// `fbc/motor_state_event`: hal-sim notifies after each state, for `rt-core --wait event`.

@@ -8,15 +8,22 @@
 //! A daemon that starts while an rt-core is running (the previous supervisor died) takes over: the step and the
 //! plan version come from rt-core's telemetry, the references are latched at the measured state, and plan
 //! numbering continues above the running version.
+//!
+//! In lockstep ([`DaemonSettings::lockstep`], `fbc_timing::lockstep`) the daemon acts at the ticks the in-process
+//! runner's soft loop acts at — every plan period, and where a step change is due — on the state of that tick and
+//! rt-core's telemetry of the tick before, and publishes after each plan its word for rt-core: the plan in force
+//! from that tick, and the next tick it acts at. A request to switch "now" acts at that next tick.
 
 use crate::plan::PlanBuilder;
 use crate::soft_loop::SoftLoop;
+use fbc_timing::lockstep::Patience;
+use fbc_timing::{PlanCadence, Timeline};
 use iceoryx2::port::update_connections::UpdateConnections;
 use rt_core::abi::{
-    CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HalStatus, MotorState, Telemetry,
-    TextReply,
+    CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HalStatus, LockstepWord, MotorState,
+    Plan, Telemetry, TextReply,
 };
-use rt_core::ipc::{Instance, IpcError};
+use rt_core::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use rt_core::platform::{self, monotonic_ns};
 use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -30,6 +37,8 @@ pub struct DaemonSettings {
     pub plan_period_s: f64,
     /// The control rate the plans are built for \[Hz\] (hal-sim's clock).
     pub rate_hz: f64,
+    /// Act at the in-process runner's ticks, in lockstep with hal-sim and rt-core.
+    pub lockstep: bool,
 }
 
 /// Why the daemon could not run.
@@ -60,11 +69,11 @@ pub enum DaemonEvent {
     Refused(String),
     /// The first refused refresh after a run of good ones (a singular pose, say): the plan in force stays.
     RefreshRefused(String),
-}
-
-struct Scheduled {
-    step: u32,
-    at_s: f64,
+    /// Lockstep: `peer` has kept the supervisor waiting at tick `tick` for a second of wall-clock time.
+    Waiting {
+        tick: u64,
+        peer: &'static str,
+    },
 }
 
 struct Daemon<const M: usize> {
@@ -73,7 +82,9 @@ struct Daemon<const M: usize> {
     state: Option<MotorState<M>>,
     tel: Option<Telemetry<M>>,
     hal: Option<HalStatus<M>>,
-    scheduled: Vec<Scheduled>,
+    /// Step switches to come, each at its simulated time.
+    scheduled: Timeline<u32>,
+    lockstep: bool,
     published_version: u64,
     published_ns: u64,
     publishes: u64,
@@ -114,13 +125,21 @@ impl<const M: usize> Daemon<M> {
                             format!("time {} s: must be finite and ≥ 0", req.at_s),
                         );
                     }
-                    self.scheduled.push(Scheduled {
-                        step,
-                        at_s: req.at_s,
-                    });
+                    self.scheduled.add(req.at_s, step);
                     return (
                         true,
                         format!("step {step} scheduled for t = {:.4} s", req.at_s),
+                    );
+                }
+                if self.lockstep {
+                    // in lockstep the soft loop acts only at its ticks: "now" is the next of them
+                    self.scheduled.add(self.t(), step);
+                    return (
+                        true,
+                        format!(
+                            "step {step} at the soft loop's next tick after t = {:.4} s (lockstep)",
+                            self.t()
+                        ),
                     );
                 }
                 match self.switch(step) {
@@ -268,7 +287,7 @@ impl<const M: usize> Daemon<M> {
             "role_origin": role.origin,
             "steps": role.steps.iter().map(|s| s.id).collect::<Vec<_>>(),
             "step": step,
-            "scheduled": self.scheduled.iter().map(|s| json!({"step": s.step, "at_s": s.at_s})).collect::<Vec<_>>(),
+            "scheduled": self.scheduled.iter().map(|(at_s, step)| json!({"step": step, "at_s": at_s})).collect::<Vec<_>>(),
             "functions": functions,
             "plan": plan,
             "soft_loop": stats,
@@ -293,6 +312,111 @@ fn sleep_until_or(deadline_ns: u64, slice_ns: u64, mut ready: impl FnMut() -> bo
             return false;
         }
         platform::sleep_until_ns(deadline_ns.min(now + slice_ns));
+    }
+}
+
+/// The daemon's ports.
+struct Ports<const M: usize> {
+    state: Subscriber<MotorState<M>>,
+    tel: Subscriber<Telemetry<M>>,
+    hal: Subscriber<HalStatus<M>>,
+    plan: Publisher<Plan<M>>,
+    plan_event: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
+    server: Server<CliRequest>,
+    word: Option<Publisher<LockstepWord>>,
+}
+
+impl<const M: usize> Daemon<M> {
+    /// Takes the newest state, telemetry and hal-sim status that came.
+    fn receive(&mut self, ports: &Ports<M>) {
+        while let Ok(Some(s)) = ports.state.receive() {
+            self.state = Some(*s);
+        }
+        while let Ok(Some(s)) = ports.tel.receive() {
+            self.tel = Some(*s);
+        }
+        while let Ok(Some(s)) = ports.hal.receive() {
+            self.hal = Some(*s);
+        }
+    }
+
+    /// Answers the CLI requests waiting; returns (a step was switched at once, shutdown was asked for).
+    fn serve(&mut self, ports: &Ports<M>, on_event: &mut impl FnMut(DaemonEvent)) -> (bool, bool) {
+        let (mut switched, mut shutdown) = (false, false);
+        while let Ok(Some(active)) = ports.server.receive() {
+            let req = *active;
+            let (ok, text) = self.handle(&req, on_event);
+            if req.op == CLI_OP_STEP && ok && req.scheduled == 0 && !self.lockstep {
+                switched = true;
+            }
+            if !ok {
+                on_event(DaemonEvent::Refused(text.clone()));
+            }
+            if req.op == CLI_OP_SHUTDOWN {
+                shutdown = true;
+            }
+            if let Ok(r) = active.loan_uninit() {
+                let _ = r.write_payload(TextReply::new(ok, &text)).send();
+            }
+        }
+        (switched, shutdown)
+    }
+
+    /// The scheduled switches due at `tick`, in time order; whether one was made.
+    fn switch_due(&mut self, tick: u64, on_event: &mut impl FnMut(DaemonEvent)) -> bool {
+        let mut switched = false;
+        while let Some(step) = self.scheduled.take_due(tick, self.ts) {
+            let t = tick as f64 * self.ts;
+            match self.switch(step) {
+                Ok(_) => {
+                    switched = true;
+                    on_event(DaemonEvent::Switched { step, t });
+                }
+                Err(e) => on_event(DaemonEvent::Refused(e)),
+            }
+        }
+        switched
+    }
+
+    /// Rebuilds the plan at the newest state (unless a switch just built one).
+    fn refresh(&mut self, on_event: &mut impl FnMut(DaemonEvent)) {
+        let (Some(soft), Some(state)) = (self.soft.as_mut(), self.state) else {
+            return;
+        };
+        let t = state.tick as f64 * self.ts;
+        let tau_reac = self.tel.map_or([0.0; M], |t| *t.tau_reac);
+        match soft.refresh(&state, &tau_reac, t) {
+            Ok(_) => self.refresh_failing = false,
+            Err(e) => {
+                if !self.refresh_failing {
+                    on_event(DaemonEvent::RefreshRefused(e.to_string()));
+                }
+                self.refresh_failing = true;
+            }
+        }
+    }
+
+    /// Publishes the plan in force if it is new; otherwise pushes the history to subscribers that joined since
+    /// (NOTES-iceoryx2.md §1).
+    fn publish(&mut self, ports: &Ports<M>) {
+        let Some(soft) = self.soft.as_ref() else {
+            return;
+        };
+        let plan = soft.plan();
+        if plan.header.version != self.published_version {
+            if let Ok(s) = ports.plan.loan_uninit()
+                && s.write_payload(*plan).send().is_ok()
+            {
+                self.published_version = plan.header.version;
+                self.published_ns = monotonic_ns();
+                self.publishes += 1;
+                // wakes rt-core's plan-intake thread; without it, the thread finds the plan within its fallback
+                // wait (a millisecond)
+                let _ = ports.plan_event.notify();
+            }
+        } else {
+            let _ = ports.plan.update_connections();
+        }
     }
 }
 
@@ -321,40 +445,54 @@ pub fn run<const M: usize>(
         .role()
         .step(settings.initial_step)
         .map_err(DaemonError::Settings)?;
+    let cadence = PlanCadence::new(settings.plan_period_s, builder.sample_period_s())
+        .map_err(|e| DaemonError::Settings(e.to_string()))?;
     let period_ns = period_ns as u64;
     let node = instance.node("supervisor")?;
-    let state_sub = instance
-        .motor_state::<M>(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| instance.port_error("motor-state subscriber", e))?;
-    let tel_sub = instance
-        .telemetry::<M>(&node)?
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .map_err(|e| instance.port_error("telemetry subscriber", e))?;
-    let hal_sub = instance
-        .hal_status::<M>(&node)?
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .map_err(|e| instance.port_error("hal-status subscriber", e))?;
-    let plan_pub = instance
-        .plan::<M>(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| instance.port_error("plan publisher", e))?;
-    let plan_notifier = instance
-        .plan_event(&node)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| instance.port_error("plan-event notifier", e))?;
-    let server = instance
-        .supervisor_cli(&node)?
-        .server_builder()
-        .create()
-        .map_err(|e| instance.port_error("command server", e))?;
+    let ports = Ports::<M> {
+        state: instance
+            .motor_state::<M>(&node)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| instance.port_error("motor-state subscriber", e))?,
+        tel: instance
+            .telemetry::<M>(&node)?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| instance.port_error("telemetry subscriber", e))?,
+        hal: instance
+            .hal_status::<M>(&node)?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| instance.port_error("hal-status subscriber", e))?,
+        plan: instance
+            .plan::<M>(&node)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| instance.port_error("plan publisher", e))?,
+        plan_event: instance
+            .plan_event(&node)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| instance.port_error("plan-event notifier", e))?,
+        server: instance
+            .supervisor_cli(&node)?
+            .server_builder()
+            .create()
+            .map_err(|e| instance.port_error("command server", e))?,
+        word: match settings.lockstep {
+            true => Some(
+                instance
+                    .lockstep_word(&node)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| instance.port_error("lockstep-word publisher", e))?,
+            ),
+            false => None,
+        },
+    };
 
     let mut d = Daemon::<M> {
         ts: builder.sample_period_s(),
@@ -363,13 +501,30 @@ pub fn run<const M: usize>(
         state: None,
         tel: None,
         hal: None,
-        scheduled: Vec::new(),
+        scheduled: Timeline::new(),
+        lockstep: settings.lockstep,
         published_version: 0,
         published_ns: 0,
         publishes: 0,
         refresh_failing: false,
     };
     on_event(DaemonEvent::WaitingForState);
+    if settings.lockstep {
+        lockstep(&mut d, &ports, settings, cadence, stop, &mut on_event)
+    } else {
+        realtime(&mut d, &ports, settings, period_ns, stop, &mut on_event)
+    }
+}
+
+/// The soft loop on the wall clock: a plan every period from the newest state.
+fn realtime<const M: usize>(
+    d: &mut Daemon<M>,
+    ports: &Ports<M>,
+    settings: &DaemonSettings,
+    period_ns: u64,
+    stop: &AtomicBool,
+    on_event: &mut impl FnMut(DaemonEvent),
+) -> Result<(), DaemonError> {
     let mut deadline = monotonic_ns();
     let mut shutdown = false;
     let mut waited = 0u32;
@@ -385,21 +540,13 @@ pub fn run<const M: usize>(
         // wait for the period as before: that phase does not take them, and would otherwise spin on them.
         let answer_early = d.soft.is_some();
         woke_early = sleep_until_or(deadline, CLI_POLL_NS.min(period_ns), || {
-            answer_early && server.has_requests().unwrap_or(false)
+            answer_early && ports.server.has_requests().unwrap_or(false)
         });
         let now = monotonic_ns();
         if now > deadline + 10 * period_ns {
             deadline = now;
         }
-        while let Ok(Some(s)) = state_sub.receive() {
-            d.state = Some(*s);
-        }
-        while let Ok(Some(s)) = tel_sub.receive() {
-            d.tel = Some(*s);
-        }
-        while let Ok(Some(s)) = hal_sub.receive() {
-            d.hal = Some(*s);
-        }
+        d.receive(ports);
         let mut switched = false;
         // hal-sim running means an rt-core is answering it with a plan: take that rt-core over rather than start
         // afresh, so wait (a bounded time) for its telemetry, which may arrive a period after the state.
@@ -409,111 +556,143 @@ pub fn run<const M: usize>(
             continue;
         }
         if let Some(state) = d.state {
-            let t = state.tick as f64 * d.ts;
             if d.soft.is_none() {
-                // Take over from a running rt-core: its step and plan version, if it reports them.
-                let (step, first_version, took_over) = match d.tel {
-                    Some(tel) if tel.plan_version > 0 => {
-                        (tel.step as u32, tel.plan_version + 1, true)
-                    }
-                    _ => (settings.initial_step, 1, false),
-                };
-                let step = if d.builder.role().step(step).is_ok() {
-                    step
-                } else {
-                    settings.initial_step
-                };
-                let soft = match d.tel {
-                    Some(tel) if took_over && tel.step as u32 == step => SoftLoop::<M>::take_over(
-                        d.builder.clone(),
-                        step,
-                        &state,
-                        &tel,
-                        t,
-                        first_version,
-                    ),
-                    _ => SoftLoop::<M>::start_at_version(
-                        d.builder.clone(),
-                        step,
-                        &state,
-                        t,
-                        first_version,
-                    ),
-                }
-                .map_err(|e| DaemonError::FirstPlan(e.to_string()))?;
-                d.soft = Some(soft);
-                switched = true;
-                on_event(DaemonEvent::Started {
-                    step,
-                    first_version,
-                    took_over,
-                });
-            }
-            // Scheduled switches that are due, in time order.
-            d.scheduled.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
-            while d
-                .scheduled
-                .first()
-                .is_some_and(|s| s.at_s <= t + 0.5 * d.ts)
-            {
-                let s = d.scheduled.remove(0);
-                match d.switch(s.step) {
-                    Ok(_) => {
-                        switched = true;
-                        on_event(DaemonEvent::Switched { step: s.step, t });
-                    }
-                    Err(e) => on_event(DaemonEvent::Refused(e)),
-                }
-            }
-        }
-        while let Ok(Some(active)) = server.receive() {
-            let req = *active;
-            let (ok, text) = d.handle(&req, &mut on_event);
-            if req.op == CLI_OP_STEP && ok && req.scheduled == 0 {
+                start(d, settings, &state, on_event)?;
                 switched = true;
             }
-            if !ok {
-                on_event(DaemonEvent::Refused(text.clone()));
-            }
-            if req.op == CLI_OP_SHUTDOWN {
-                shutdown = true;
-            }
-            if let Ok(r) = active.loan_uninit() {
-                let _ = r.write_payload(TextReply::new(ok, &text)).send();
-            }
+            switched |= d.switch_due(state.tick, on_event);
         }
-        let Some(state) = d.state else { continue };
-        let t = state.tick as f64 * d.ts;
-        if let Some(soft) = d.soft.as_mut() {
-            if !switched {
-                let tau_reac = d.tel.map_or([0.0; M], |t| *t.tau_reac);
-                match soft.refresh(&state, &tau_reac, t) {
-                    Ok(_) => d.refresh_failing = false,
-                    Err(e) => {
-                        if !d.refresh_failing {
-                            on_event(DaemonEvent::RefreshRefused(e.to_string()));
-                        }
-                        d.refresh_failing = true;
-                    }
-                }
-            }
-            let plan = soft.plan();
-            if plan.header.version != d.published_version {
-                if let Ok(s) = plan_pub.loan_uninit()
-                    && s.write_payload(*plan).send().is_ok()
-                {
-                    d.published_version = plan.header.version;
-                    d.published_ns = monotonic_ns();
-                    d.publishes += 1;
-                    // wakes rt-core's plan-intake thread; without it, the thread finds the plan within its
-                    // fallback wait (a millisecond)
-                    let _ = plan_notifier.notify();
-                }
-            } else {
-                // Nothing new: still push the history to subscribers that joined since (NOTES-iceoryx2.md §1).
-                let _ = plan_pub.update_connections();
-            }
+        let (now_switched, asked_shutdown) = d.serve(ports, on_event);
+        switched |= now_switched;
+        shutdown |= asked_shutdown;
+        if d.state.is_none() {
+            continue;
         }
+        if !switched {
+            d.refresh(on_event);
+        }
+        d.publish(ports);
     }
     Ok(())
+}
+
+/// Starts the soft loop at `state`: afresh in the initial step, or taking over from a running rt-core (its step and
+/// plan version, if its telemetry reports them).
+fn start<const M: usize>(
+    d: &mut Daemon<M>,
+    settings: &DaemonSettings,
+    state: &MotorState<M>,
+    on_event: &mut impl FnMut(DaemonEvent),
+) -> Result<(), DaemonError> {
+    let t = state.tick as f64 * d.ts;
+    let (step, first_version, took_over) = match d.tel {
+        Some(tel) if tel.plan_version > 0 && !settings.lockstep => {
+            (tel.step as u32, tel.plan_version + 1, true)
+        }
+        _ => (settings.initial_step, 1, false),
+    };
+    let step = if d.builder.role().step(step).is_ok() {
+        step
+    } else {
+        settings.initial_step
+    };
+    let soft = match d.tel {
+        Some(tel) if took_over && tel.step as u32 == step => {
+            SoftLoop::<M>::take_over(d.builder.clone(), step, state, &tel, t, first_version)
+        }
+        _ => SoftLoop::<M>::start_at_version(d.builder.clone(), step, state, t, first_version),
+    }
+    .map_err(|e| DaemonError::FirstPlan(e.to_string()))?;
+    d.soft = Some(soft);
+    on_event(DaemonEvent::Started {
+        step,
+        first_version,
+        took_over,
+    });
+    Ok(())
+}
+
+/// How often a lockstep wait answers CLI requests \[ns\].
+const LOCKSTEP_SERVE_NS: u64 = 1_000_000;
+
+/// The soft loop in lockstep: at each of the in-process runner's soft-loop ticks, the plan it would build, and the
+/// word for rt-core.
+fn lockstep<const M: usize>(
+    d: &mut Daemon<M>,
+    ports: &Ports<M>,
+    settings: &DaemonSettings,
+    cadence: PlanCadence,
+    stop: &AtomicBool,
+    on_event: &mut impl FnMut(DaemonEvent),
+) -> Result<(), DaemonError> {
+    let mut action = 0u64;
+    loop {
+        // The state of the action tick, and (after tick 0) rt-core's telemetry of the tick before: the RFOB's
+        // estimate the in-process runner's soft loop has when it acts at that tick.
+        let mut patience = Patience::start(monotonic_ns());
+        let mut served = 0u64;
+        loop {
+            d.receive(ports);
+            let state_ok = d.state.is_some_and(|s| s.tick == action);
+            let tel_ok = action == 0 || d.tel.is_some_and(|t| t.tick + 1 == action);
+            if state_ok && tel_ok {
+                break;
+            }
+            if let Some(s) = d.state
+                && s.tick > action
+            {
+                return Err(DaemonError::Settings(format!(
+                    "lockstep: hal-sim published tick {} while the supervisor was to act at tick {action}: is \
+                     hal-sim in lockstep too (hal-sim run --clock lockstep)?",
+                    s.tick
+                )));
+            }
+            let now = monotonic_ns();
+            if now - served >= LOCKSTEP_SERVE_NS {
+                served = now;
+                if d.serve(ports, on_event).1 || stop.load(Ordering::Relaxed) {
+                    return Ok(());
+                }
+                // the plan and the word to an rt-core that joined since (history 1, NOTES-iceoryx2.md §1)
+                let _ = ports.plan.update_connections();
+                if let Some(w) = &ports.word {
+                    let _ = w.update_connections();
+                }
+            }
+            if patience.run_out(now) {
+                let peer = if state_ok {
+                    "rt-core's telemetry"
+                } else {
+                    "hal-sim"
+                };
+                on_event(DaemonEvent::Waiting { tick: action, peer });
+            }
+            std::thread::yield_now();
+        }
+        let state = d.state.expect("waited for");
+        let mut switched = false;
+        if d.soft.is_none() {
+            start(d, settings, &state, on_event)?;
+        }
+        switched |= d.switch_due(action, on_event);
+        if !switched && cadence.refresh_due(action) {
+            d.refresh(on_event);
+        }
+        d.publish(ports);
+        let next = cadence.next_action_after(action, &d.scheduled, d.ts);
+        let version = d.soft.as_ref().map_or(0, |s| s.plan().header.version);
+        if let Some(word) = &ports.word
+            && let Ok(s) = word.loan_uninit()
+        {
+            let _ = s
+                .write_payload(LockstepWord {
+                    tick: action,
+                    plan_version: version,
+                    next_tick: next,
+                    reserved: 0,
+                })
+                .send();
+        }
+        action = next;
+    }
 }

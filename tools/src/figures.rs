@@ -1,10 +1,16 @@
 //! PNG figures in the manner of the paper's Figs. 9 and 10: position and force responses of the d modes and the
 //! z modes over the steps, step boundaries marked, axes labelled with units; and the grasp force.
 //!
+//! Every figure carries a subtitle with the run's mode and settings. The time after a safe stop is shaded and
+//! marked void: the drives were stopped, so what the curves show there is not the controller's. Curves that lie
+//! on top of each other (d2 and d3 move alike in Step 1) stay visible: each is drawn narrower than the one before
+//! it, so a curve under another shows as its coloured edge.
+//!
 //! Text is drawn with the DejaVu Sans font shipped in `tools/assets` (its licence beside it), so the figures need no
 //! system fonts.
 
 use crate::in_process::Record;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 use std::path::{Path, PathBuf};
@@ -44,6 +50,53 @@ fn range(curves: &[Curve]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// The stroke width of curve `k` of `n`: the first widest, the last 2 px, so that coinciding curves all show.
+fn width(k: usize, n: usize) -> u32 {
+    2 + 2 * (n.saturating_sub(1) - k.min(n.saturating_sub(1))) as u32
+}
+
+/// Shades the void part of a panel, from the safe stop on.
+fn shade_void<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    void_from: Option<f64>,
+    t_end: f64,
+    lo: f64,
+    hi: f64,
+) -> Result<(), String> {
+    let Some(t0) = void_from.filter(|&t| t < t_end) else {
+        return Ok(());
+    };
+    chart
+        .draw_series(std::iter::once(Rectangle::new(
+            [(t0, lo), (t_end, hi)],
+            BLACK.mix(0.12).filled(),
+        )))
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(std::iter::once(Text::new(
+            format!("safe stop at {t0:.3} s: void"),
+            (t0 + 0.004 * t_end, lo + 0.06 * (hi - lo)),
+            ("sans-serif", 14).into_font().color(&RED),
+        )))
+        .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Writes the subtitle across the top of `root` and returns the area below it.
+fn with_subtitle<'a>(
+    root: &DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>,
+    subtitle: &str,
+) -> Result<DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>, String> {
+    let (top, rest) = root.split_vertically(26);
+    top.draw(&Text::new(
+        subtitle.to_string(),
+        (12, 6),
+        ("sans-serif", 15).into_font().color(&BLACK.mix(0.7)),
+    ))
+    .map_err(err)?;
+    Ok(rest)
+}
+
 fn panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,
@@ -51,6 +104,7 @@ fn panel(
     t_end: f64,
     curves: &[Curve],
     boundaries: &[(f64, u32)],
+    void_from: Option<f64>,
 ) -> Result<(), String> {
     let (lo, hi) = range(curves);
     let mut chart = ChartBuilder::on(area)
@@ -84,18 +138,25 @@ fn panel(
             )))
             .map_err(err)?;
     }
+    shade_void(&mut chart, void_from, t_end, lo, hi)?;
+    let n = curves.len();
     for (k, c) in curves.iter().enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
-        chart
-            .draw_series(LineSeries::new(
-                c.points.iter().copied(),
-                colour.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(c.label.clone())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
+        let w = width(k, n);
+        // a curve given in pieces (the grip command, drawn only while GR is in force) is one series per piece
+        for (i, piece) in c.points.split(|p| p.1.is_nan()).enumerate() {
+            let series = chart
+                .draw_series(LineSeries::new(
+                    piece.iter().copied(),
+                    colour.stroke_width(w),
+                ))
+                .map_err(err)?;
+            if i == 0 {
+                series.label(c.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(w))
+                });
+            }
+        }
     }
     chart
         .configure_series_labels()
@@ -108,15 +169,20 @@ fn panel(
     Ok(())
 }
 
-/// What to draw: the function names of the d modes, the z modes, the grasping function, the tip radius for θ
-/// modes, and the step boundaries.
+/// What to draw: the function names of the d modes, the z modes, the grasping function, the step boundaries, the
+/// subtitle and the void part.
 pub struct FigureSpec<'a> {
     pub names: &'a [String],
     pub d_modes: &'a [usize],
     pub z_modes: &'a [usize],
     pub grasp: Option<usize>,
-    pub grasp_command: f64,
+    /// The grip command (t, F) while GR is in force; a NaN force separates the stretches it is in force.
+    pub grasp_command: Vec<(f64, f64)>,
     pub boundaries: Vec<(f64, u32)>,
+    /// The run's mode and settings, across the top of every figure.
+    pub subtitle: String,
+    /// From here on the drives were in their safe stop \[s\].
+    pub void_from: Option<f64>,
 }
 
 fn series(records: &[Record], f: impl Fn(&Record) -> f64) -> Vec<(f64, f64)> {
@@ -149,9 +215,10 @@ pub fn write_figures(
         }
         let path = dir.join(file);
         {
-            let root = BitMapBackend::new(&path, (1400, 1000)).into_drawing_area();
+            let root = BitMapBackend::new(&path, (1400, 1026)).into_drawing_area();
             root.fill(&WHITE).map_err(err)?;
-            let (top, bottom) = root.split_vertically(500);
+            let body = with_subtitle(&root, &spec.subtitle)?;
+            let (top, bottom) = body.split_vertically(500);
             let position: Vec<Curve> = modes
                 .iter()
                 .map(|&k| Curve {
@@ -166,6 +233,7 @@ pub fn write_figures(
                 t_end,
                 &position,
                 &spec.boundaries,
+                spec.void_from,
             )?;
             let force: Vec<Curve> = modes
                 .iter()
@@ -181,6 +249,7 @@ pub fn write_figures(
                 t_end,
                 &force,
                 &spec.boundaries,
+                spec.void_from,
             )?;
             root.present().map_err(err)?;
         }
@@ -188,8 +257,9 @@ pub fn write_figures(
     }
     let path = dir.join("fig_grasp_force.png");
     {
-        let root = BitMapBackend::new(&path, (1400, 600)).into_drawing_area();
+        let root = BitMapBackend::new(&path, (1400, 626)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
+        let body = with_subtitle(&root, &spec.subtitle)?;
         let mut curves = vec![Curve {
             label: "plant: Σ normal force".into(),
             points: series(records, |r| r.normal.iter().sum()),
@@ -199,18 +269,21 @@ pub fn write_figures(
                 label: format!("RFOB: {}", spec.names[g]),
                 points: series(records, |r| r.f_f[g]),
             });
-            curves.push(Curve {
-                label: "command".into(),
-                points: vec![(0.0, spec.grasp_command), (t_end, spec.grasp_command)],
-            });
+            if !spec.grasp_command.is_empty() {
+                curves.push(Curve {
+                    label: "command (while GR is in force)".into(),
+                    points: spec.grasp_command.clone(),
+                });
+            }
         }
         panel(
-            &root,
+            &body,
             "Grasp force",
             "force [N]",
             t_end,
             &curves,
             &spec.boundaries,
+            spec.void_from,
         )?;
         root.present().map_err(err)?;
     }
@@ -236,8 +309,9 @@ pub fn write_limit_figure(
     records: &[Record],
     limits: &[LimitPlot],
     events: &[supervisor::exceptions::ExceptionEvent],
-    boundaries: &[(f64, u32)],
+    spec: &FigureSpec,
 ) -> Result<Option<PathBuf>, String> {
+    let boundaries = &spec.boundaries;
     use supervisor::exceptions::EventKind;
     let _ = register_font("sans-serif", FontStyle::Normal, FONT);
     if limits.is_empty() || records.is_empty() {
@@ -246,10 +320,11 @@ pub fn write_limit_figure(
     let t_end = records.last().map_or(1.0, |r| r.t).max(1e-3);
     let path = dir.join("fig_limits.png");
     {
-        let height = 260 * limits.len() as u32 + 20;
+        let height = 260 * limits.len() as u32 + 46;
         let root = BitMapBackend::new(&path, (1400, height)).into_drawing_area();
         root.fill(&WHITE).map_err(err)?;
-        let panels = root.split_evenly((limits.len(), 1));
+        let body = with_subtitle(&root, &spec.subtitle)?;
+        let panels = body.split_evenly((limits.len(), 1));
         for (l, (area, lim)) in panels.iter().zip(limits).enumerate() {
             let points: Vec<(f64, f64)> = records
                 .iter()
@@ -307,6 +382,7 @@ pub fn write_limit_figure(
                     Rectangle::new([(a, lo), (b, hi)], COLOURS[4].mix(0.15).filled())
                 }))
                 .map_err(err)?;
+            shade_void(&mut chart, spec.void_from, t_end, lo, hi)?;
             for &(t, step) in boundaries {
                 chart
                     .draw_series(std::iter::once(PathElement::new(

@@ -4,6 +4,7 @@
 //! processes; deterministic, and faster than real time.
 
 use crate::scenario::Scenario;
+use fbc_timing::PlanCadence;
 use hal_sim::params::PlantParams;
 use hal_sim::plant::Plant;
 use nalgebra::{DVector, Vector3};
@@ -81,12 +82,17 @@ pub struct Record {
 /// What a run produced.
 #[derive(Debug, Clone)]
 pub struct RunOutput {
-    /// `in-process` or `realtime`.
+    /// `in-process`, `realtime` or `lockstep`.
     pub mode: String,
-    /// Ticks whose command was missing or late (always 0 in-process).
-    pub deadline_misses: u64,
-    /// What the real-time processes reported (timing, counters, what they were granted); `None` in-process.
+    /// Ticks whose command was missing or late: in real time; `Some(0)` in process (the runner cannot miss) and
+    /// `None` in lockstep, which has no deadlines.
+    pub deadline_misses: Option<u64>,
+    /// What the real-time processes reported (timing, counters, what they were granted); `None` otherwise.
     pub realtime: Option<serde_json::Value>,
+    /// What the lockstep processes reported; `None` otherwise.
+    pub lockstep: Option<serde_json::Value>,
+    /// Simulated time of the first safe stop of the drives, if they stopped (real time only).
+    pub safe_stop_s: Option<f64>,
     pub records: Vec<Record>,
     pub ticks: u64,
     pub plans: SoftLoopStats,
@@ -94,7 +100,7 @@ pub struct RunOutput {
     pub exceptions: Vec<supervisor::exceptions::ExceptionEvent>,
     /// Per engagement, ticks from the first state beyond the bound to the first cycle using the limit's plan.
     pub limit_latency_ticks: Vec<u64>,
-    /// Minimum |ω| over all motors after the first 0.2 s, at full rate.
+    /// Minimum |ω| over all motors after the first 0.2 s, at full rate ([`crate::metrics::counts_for_min_speed`]).
     pub min_motor_speed: f64,
     pub wall_s: f64,
 }
@@ -117,13 +123,8 @@ pub fn run<const M: usize>(
         )));
     }
     let ts = 1.0 / settings.rate_hz;
-    let plan_ticks = (settings.plan_period_s / ts).round() as u64;
-    if !(settings.plan_period_s.is_finite() && plan_ticks >= 1) {
-        return Err(RunError::Settings(format!(
-            "plan period {} s: must be at least one control period ({ts} s)",
-            settings.plan_period_s
-        )));
-    }
+    let cadence = PlanCadence::new(settings.plan_period_s, ts)
+        .map_err(|e| RunError::Settings(e.to_string()))?;
     if !(duration.is_finite() && duration > 0.0) {
         return Err(RunError::Settings(format!(
             "duration {duration} s: must be finite and > 0"
@@ -148,34 +149,33 @@ pub fn run<const M: usize>(
     let mut tel = Telemetry::<M>::zeroed();
     let ticks = (duration * settings.rate_hz).round() as u64;
     let mut records = Vec::with_capacity((ticks as usize) / settings.record_every.max(1) + 1);
-    let mut steps = scenario.steps.iter().peekable();
-    let mut inserts = scenario.inserts.iter().peekable();
+    let (mut steps, mut inserts) = scenario.timelines();
     let mut min_speed = f64::INFINITY;
     let mut latency = crate::metrics::LimitLatency::new(soft.builder().role());
     let arms = robot.arms;
     for k in 0..ticks {
         let t = k as f64 * ts;
-        while let Some(ins) = inserts.next_if(|i| i.t <= t + 0.5 * ts) {
-            plant.insert_object(ins.release_s);
+        while let Some(release_s) = inserts.take_due(k, ts) {
+            plant.insert_object(release_s);
         }
         for arm in 0..arms {
             plant.set_operator_force(arm, scenario.operator_force(&robot, arm, t));
         }
         let state = plant.state();
         let mut switched = false;
-        while let Some(change) = steps.next_if(|s| s.t <= t + 0.5 * ts) {
-            soft.switch_step(change.step, &state, &tel.tau_reac, t)
+        while let Some(step) = steps.take_due(k, ts) {
+            soft.switch_step(step, &state, &tel.tau_reac, t)
                 .map_err(|source| RunError::Plan { t, source })?;
             switched = true;
         }
-        if !switched && k > 0 && k % plan_ticks == 0 {
+        if !switched && cadence.refresh_due(k) {
             // A refused plan (say, a singular pose) leaves the plan in force, as in the real-time supervisor; the
             // soft loop counts it and the summary reports it.
             let _ = soft.refresh(&state, &tel.tau_reac, t);
         }
         cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
         latency.observe(k, &state.theta[..], &state.omega[..], tel.active_limits);
-        if t >= 0.2 {
+        if crate::metrics::counts_for_min_speed(t) {
             min_speed = state.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
         }
         if k % settings.record_every as u64 == 0 {
@@ -188,8 +188,10 @@ pub fn run<const M: usize>(
     }
     Ok(RunOutput {
         mode: "in-process".into(),
-        deadline_misses: 0,
+        deadline_misses: Some(0),
         realtime: None,
+        lockstep: None,
+        safe_stop_s: None,
         records,
         ticks,
         plans: soft.stats(),

@@ -5,15 +5,19 @@
 //! - [`realtime`]: the real-time mode — hal-sim, supervisor and rt-core as processes over iceoryx2, the scenario
 //!   played into them, the run recorded from their telemetry.
 //! - [`metrics`]: the metrics contract of SPEC §8, `summary.json`.
+//! - [`claims`]: the paper's claims as a table of targets, values and verdicts.
 //! - [`recording`]: the run's recording (MCAP and CSV).
+//! - [`outputs`]: the folder a run writes to, never an earlier run's.
 //! - [`jitter`]: `rt-jitter`'s measurements — statistics, the machine's baselines, attaching to a running system.
 //! - [`figures`]: PNG figures in the manner of the paper's Figs. 9 and 10.
 //! - [`fixtures`]: the paper's system at any number of arms in a known state, for benchmarks.
 
+pub mod claims;
 pub mod figures;
 pub mod in_process;
 pub mod jitter;
 pub mod metrics;
+pub mod outputs;
 pub mod realtime;
 pub mod recording;
 pub mod scenario;

@@ -43,7 +43,8 @@ pub struct Summary {
     pub ticks: u64,
     pub plans_built: u64,
     pub plans_refused: u64,
-    pub deadline_misses: u64,
+    /// `null` in lockstep, which has no deadlines.
+    pub deadline_misses: Option<u64>,
     pub rank_min: u32,
     pub cond_min: f64,
     pub cond_max: f64,
@@ -59,6 +60,25 @@ pub struct Summary {
     /// The real-time processes' own report (timing, misses, plans refused, what each was granted).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub realtime: Option<serde_json::Value>,
+    /// The lockstep processes' report (and why it has no deadline figures).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lockstep: Option<serde_json::Value>,
+    /// Simulated time of the first safe stop while the scenario ran; `null` when the drives never stopped.
+    pub safe_stop_s: Option<f64>,
+    /// Steps whose figures are void: their window reached into the safe stop.
+    pub void_steps: Vec<u32>,
+    /// The paper's claims, each with its target, the value measured and whether it holds ([`crate::claims`]).
+    pub claims: Vec<crate::claims::Claim>,
+}
+
+/// When the minimum motor speed starts counting: after the first 0.2 s, in which the sum motors spin up and the
+/// observers converge (SPEC §8, "Sum-motor speed").
+pub const MIN_SPEED_FROM_S: f64 = 0.2;
+
+/// Whether a tick at simulated time `t` counts for the minimum motor speed; one rule for every mode, so that a
+/// tick on the boundary counts alike in all of them.
+pub fn counts_for_min_speed(t: f64) -> bool {
+    t >= MIN_SPEED_FROM_S - 1e-9
 }
 
 /// Whether a function's coordinate is a tip mode (no sum motors), and whether it involves an azimuth.
@@ -208,7 +228,13 @@ pub fn summarise(
             operator_peak_n: peak,
         });
     }
-    Summary {
+    let safe_stop_s = out.safe_stop_s.filter(|&t| t < duration);
+    let void_steps = steps
+        .iter()
+        .filter(|s| safe_stop_s.is_some_and(|t| t < s.t_end))
+        .map(|s| s.step)
+        .collect();
+    let mut summary = Summary {
         mode: out.mode.clone(),
         dob: settings.dob,
         rate_hz: settings.rate_hz,
@@ -238,7 +264,13 @@ pub fn summarise(
             settings.plan_period_s,
         ),
         realtime: out.realtime.clone(),
-    }
+        lockstep: out.lockstep.clone(),
+        safe_stop_s,
+        void_steps,
+        claims: Vec::new(),
+    };
+    summary.claims = crate::claims::claims(role, &summary, safe_stop_s);
+    summary
 }
 
 /// Measures, per engagement, the time from the first state beyond a limit's bound to the first cycle that runs a

@@ -1,6 +1,11 @@
 //! The real-time run mode: hal-sim, supervisor and rt-core as child processes over iceoryx2 under a fresh instance,
 //! the scenario played into them, the run recorded from their telemetry and hal-sim's ground truth.
 //!
+//! On either of hal-sim's clocks ([`LaunchClock`]): `realtime`, the product, where hal-sim keeps wall-clock
+//! deadlines and the fault contract applies; or `lockstep`, where the three step together and the run is the
+//! in-process runner's, byte for byte (`fbc_timing::lockstep`). In lockstep the launcher's recorder publishes how
+//! far it has read (`fbc/recorder_mark`) and hal-sim stays within a window of it, so that no record is lost.
+//!
 //! The scenario's pushes and insertions go to hal-sim, and its step changes to the supervisor, as requests
 //! scheduled at their simulated times before the brakes come off, so they take effect at the same ticks as in the
 //! in-process runner (a step change within one plan period of its time). Records pair rt-core's telemetry of tick
@@ -12,9 +17,11 @@
 
 use crate::in_process::{Record, RunOutput, make_record};
 use crate::scenario::{Profile, Scenario};
+use fbc_timing::StopAfter;
 use rt_core::abi::{
     CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HAL_OP_INSERT, HAL_OP_PUSH,
-    HAL_OP_SHUTDOWN, HalRequest, HalStatus, Telemetry,
+    HAL_OP_SHUTDOWN, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus, RecorderMark,
+    Telemetry,
 };
 use rt_core::ipc::{self, Instance, MOTORS};
 use std::collections::VecDeque;
@@ -24,6 +31,26 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::Role;
+
+/// hal-sim's clock in a launched system.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LaunchClock {
+    /// Wall-clock deadlines, the fault contract, real-time scheduling where granted.
+    Realtime,
+    /// The three processes in lockstep, at `pace` times real time (`None`: as fast as they go), at normal
+    /// scheduling (they take turns on the CPUs).
+    Lockstep { pace: Option<f64> },
+}
+
+impl LaunchClock {
+    /// `realtime` or `lockstep`: also the run's mode in `summary.json`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            LaunchClock::Realtime => "realtime",
+            LaunchClock::Lockstep { .. } => "lockstep",
+        }
+    }
+}
 
 /// How the processes are started.
 #[derive(Debug, Clone)]
@@ -35,8 +62,9 @@ pub struct RealtimeSettings {
     pub record_every: u64,
     /// rt-core's wait strategy (`spin`, `hybrid`, `event`).
     pub wait: String,
-    /// hal-sim's consecutive-miss limit.
-    pub max_misses: u32,
+    /// hal-sim's fault contract.
+    pub stop_after: StopAfter,
+    pub clock: LaunchClock,
     /// SCHED_FIFO priorities of hal-sim's clock and rt-core's loop; `None`: normal scheduling.
     pub priorities: Option<(i32, i32)>,
     /// CPUs for hal-sim and rt-core.
@@ -59,7 +87,8 @@ impl Default for RealtimeSettings {
             dob: true,
             record_every: 10,
             wait: "hybrid".into(),
-            max_misses: 20,
+            stop_after: StopAfter::Default,
+            clock: LaunchClock::Realtime,
             priorities: None,
             cpus: None,
             bin_dir: None,
@@ -163,6 +192,15 @@ impl System {
         None
     }
 
+    /// The end of every child's log, for an error that cannot name one.
+    fn tails(&self) -> String {
+        self.procs
+            .iter()
+            .map(|p| format!("{} ({}):\n    {}", p.name, p.log.display(), p.tail()))
+            .collect::<Vec<_>>()
+            .join("\n    ")
+    }
+
     /// Asks every process to stop, waits, and kills what is left after `grace`.
     fn stop(&mut self, grace: Duration) {
         if let Ok(node) = self.instance.node("rt-launch-stop") {
@@ -253,15 +291,20 @@ pub struct RealtimeReport {
     pub safe_stops: u64,
     /// Simulated time of the first safe stop, as the status records seen around it tell \[s\].
     pub first_safe_stop_s: Option<f64>,
-    /// The run's consecutive-miss limit for a safe stop.
-    pub max_misses: u32,
+    /// The fault contract: the time without a fresh command that stops the drives \[ms\].
+    pub stop_after_ms: f64,
+    /// The same in control periods.
+    pub stop_after_periods: u64,
+    /// The simulator's own stalls (hal-sim woke more than half a period late): the simulated world stood still
+    /// for each; not deadline misses.
+    pub simulator_stalls: u64,
+    /// Their total length \[ms\].
+    pub simulator_stalled_ms: f64,
     /// The most deadline misses in any window of [`BURST_WINDOW_S`] of simulated time: a host stall during a
     /// transient shows here even when the run's share of misses is small.
     pub worst_burst_misses: u64,
     /// Simulated time at which that window starts \[s\].
     pub worst_burst_from_s: Option<f64>,
-    /// hal-sim wake-ups later than half a period.
-    pub late_wakeups: u64,
     pub hal_wake_late_p50_us: f64,
     pub hal_wake_late_p99_us: f64,
     /// State published → command published, from the processes' own stamps.
@@ -274,6 +317,34 @@ pub struct RealtimeReport {
     pub ticks_without_telemetry: u64,
     pub leftover_files: Vec<String>,
     pub stopped_by_user: bool,
+}
+
+/// What a lockstep run saw of its processes. It has no deadline figures: hal-sim waited for every command, so
+/// nothing could miss, and timing is measured in real time (`rt-jitter`).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct LockstepReport {
+    pub instance: String,
+    /// Real-time factor held to; `null`: as fast as the processes went.
+    pub pace: Option<f64>,
+    /// Why there are no deadline figures.
+    pub deadline_figures: &'static str,
+    pub plans_refused_by_rt_core: u64,
+    pub rt_core_heap_allocs: u64,
+    pub leftover_files: Vec<String>,
+    pub stopped_by_user: bool,
+}
+
+/// [`LockstepReport::deadline_figures`].
+pub const NO_DEADLINE_FIGURES: &str = "none: in lockstep hal-sim waits for every command, so nothing can miss; \
+     deadlines are measured in realtime mode (rt-launch --clock realtime, rt-jitter)";
+
+/// Something the launcher tells its user about while a run goes on.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Notice {
+    /// hal-sim's drives went to their safe stop at simulated time `t_s`.
+    SafeStop { t_s: f64 },
+    /// They resumed.
+    Resumed { t_s: f64 },
 }
 
 /// Length of the window in which [`RealtimeReport::worst_burst_misses`] counts misses \[s\].
@@ -327,8 +398,99 @@ fn percentile(sorted: &[u64], q: f64) -> f64 {
     sorted[i] as f64 / 1e3
 }
 
+/// The command lines of hal-sim, rt-core and the supervisor for a run of `settings`.
+fn child_args(
+    name: &str,
+    sources: &Sources,
+    scenario: &Scenario,
+    settings: &RealtimeSettings,
+) -> [Vec<String>; 3] {
+    let rate = settings.rate_hz.to_string();
+    let inst = ["--instance".to_string(), name.to_string()];
+    let mut hal: Vec<String> = inst.to_vec();
+    hal.extend(
+        [
+            "run",
+            "--rate-hz",
+            &rate,
+            "--sum-speed",
+            &scenario.sum_speed.to_string(),
+            "--allow-degraded",
+        ]
+        .map(String::from),
+    );
+    hal.extend(settings.stop_after.to_args());
+    if let Some(p) = &sources.plant {
+        hal.extend(["--plant".into(), p.display().to_string()]);
+    }
+    let mut rt: Vec<String> = inst.to_vec();
+    rt.extend(
+        [
+            "--wait",
+            &settings.wait,
+            "--rate-hz",
+            &rate,
+            "--allow-degraded",
+            "--stats-every",
+            "1",
+        ]
+        .map(String::from),
+    );
+    let mut sup: Vec<String> = inst.to_vec();
+    sup.extend(
+        [
+            "run",
+            "--step",
+            &scenario.initial_step.to_string(),
+            "--plan-period",
+            &settings.plan_period_s.to_string(),
+            "--rate-hz",
+            &rate,
+        ]
+        .map(String::from),
+    );
+    if let Some(p) = &sources.role {
+        sup.extend(["--role".into(), p.display().to_string()]);
+    }
+    if !settings.dob {
+        sup.push("--no-dob".into());
+    }
+    match settings.clock {
+        LaunchClock::Realtime => {
+            if let Some((hp, rp)) = settings.priorities {
+                hal.extend(["--priority".into(), hp.to_string(), "--mlock".into()]);
+                rt.extend(["--priority".into(), rp.to_string()]);
+            }
+            if let Some((hc, rc)) = settings.cpus {
+                hal.extend(["--cpu".into(), hc.to_string()]);
+                rt.extend(["--cpu".into(), rc.to_string()]);
+            }
+        }
+        // Normal scheduling, unpinned: the processes take turns and yield to each other while they wait; at
+        // SCHED_FIFO a yield would not let a lower-priority peer run.
+        LaunchClock::Lockstep { pace } => {
+            hal.extend(["--clock", "lockstep"].map(String::from));
+            if !settings.interactive {
+                hal.push("--wait-for-recorder".into());
+            }
+            if let Some(r) = pace {
+                hal.extend(["--pace".into(), r.to_string()]);
+            }
+            rt.extend(["--clock", "lockstep"].map(String::from));
+            sup.extend(["--clock", "lockstep"].map(String::from));
+        }
+    }
+    [hal, rt, sup]
+}
+
+/// How long a lockstep run may make no progress before the launcher gives up on it (a dead process is reported
+/// at once; this is for one that hangs).
+const LOCKSTEP_STALL: Duration = Duration::from_secs(5);
+
 /// Runs `scenario` for `duration` simulated seconds on the real processes. `progress(t)` is called about every
-/// 0.1 s of simulated time; `stop` (Ctrl-C) ends the run early with what was recorded so far.
+/// 0.1 s of simulated time and `notice` when the drives stop or resume; `stop` (Ctrl-C) ends the run early with
+/// what was recorded so far.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     role: &Role,
     sources: &Sources,
@@ -337,6 +499,7 @@ pub fn run(
     duration: f64,
     stop: &AtomicBool,
     mut progress: impl FnMut(f64),
+    mut notice: impl FnMut(Notice),
 ) -> Result<RunOutput, String> {
     let started = Instant::now();
     if role.motors() != MOTORS {
@@ -354,14 +517,17 @@ pub fn run(
             settings.rate_hz
         ));
     }
-    let plan_ticks = settings.plan_period_s * settings.rate_hz;
-    if !(plan_ticks.is_finite() && plan_ticks >= 0.999 && settings.plan_period_s <= 1.0) {
-        return Err(format!(
-            "plan period {} s: must be at least one control period ({} s) and at most 1 s",
-            settings.plan_period_s,
-            1.0 / settings.rate_hz
-        ));
+    let ts = 1.0 / settings.rate_hz;
+    let period_ns = fbc_timing::period_ns(settings.rate_hz);
+    fbc_timing::PlanCadence::new(settings.plan_period_s, ts).map_err(|e| e.to_string())?;
+    let contract = settings
+        .stop_after
+        .contract(period_ns)
+        .map_err(|e| e.to_string())?;
+    if let LaunchClock::Lockstep { pace } = settings.clock {
+        fbc_timing::Pace::new(pace, period_ns, 0).map_err(|e| e.to_string())?;
     }
+    let lockstep = matches!(settings.clock, LaunchClock::Lockstep { .. });
     scenario.check_against(role).map_err(|e| e.to_string())?;
     let [hal_bin, sup_bin, rt_bin] = binaries(settings.bin_dir.as_deref())?;
     std::fs::create_dir_all(&settings.log_dir)
@@ -378,65 +544,7 @@ pub fn run(
         instance: instance.clone(),
         procs: Vec::new(),
     };
-    let rate = settings.rate_hz.to_string();
-    let inst = ["--instance".to_string(), name.clone()];
-    let mut hal_args: Vec<String> = inst.to_vec();
-    hal_args.extend(
-        [
-            "run",
-            "--rate-hz",
-            &rate,
-            "--max-misses",
-            &settings.max_misses.to_string(),
-            "--sum-speed",
-            &scenario.sum_speed.to_string(),
-            "--allow-degraded",
-        ]
-        .map(String::from),
-    );
-    if let Some(p) = &sources.plant {
-        hal_args.extend(["--plant".into(), p.display().to_string()]);
-    }
-    let mut rt_args: Vec<String> = inst.to_vec();
-    rt_args.extend(
-        [
-            "--wait",
-            &settings.wait,
-            "--rate-hz",
-            &rate,
-            "--allow-degraded",
-            "--stats-every",
-            "1",
-        ]
-        .map(String::from),
-    );
-    if let Some((hp, rp)) = settings.priorities {
-        hal_args.extend(["--priority".into(), hp.to_string(), "--mlock".into()]);
-        rt_args.extend(["--priority".into(), rp.to_string()]);
-    }
-    if let Some((hc, rc)) = settings.cpus {
-        hal_args.extend(["--cpu".into(), hc.to_string()]);
-        rt_args.extend(["--cpu".into(), rc.to_string()]);
-    }
-    let mut sup_args: Vec<String> = inst.to_vec();
-    sup_args.extend(
-        [
-            "run",
-            "--step",
-            &scenario.initial_step.to_string(),
-            "--plan-period",
-            &settings.plan_period_s.to_string(),
-            "--rate-hz",
-            &rate,
-        ]
-        .map(String::from),
-    );
-    if let Some(p) = &sources.role {
-        sup_args.extend(["--role".into(), p.display().to_string()]);
-    }
-    if !settings.dob {
-        sup_args.push("--no-dob".into());
-    }
+    let [hal_args, rt_args, sup_args] = child_args(&name, sources, scenario, settings);
 
     // The launcher's own ports exist before the children, so no record is lost at the start.
     let node = instance.node("rt-launch").map_err(|e| e.to_string())?;
@@ -454,6 +562,21 @@ pub fn run(
         .buffer_size(ipc::RECORD_BUFFER)
         .create()
         .map_err(|e| instance.port_error("hal-status subscriber", e).to_string())?;
+    let mark_pub = match lockstep && !settings.interactive {
+        true => Some(
+            instance
+                .recorder_mark(&node)
+                .map_err(|e| e.to_string())?
+                .publisher_builder()
+                .create()
+                .map_err(|e| {
+                    instance
+                        .port_error("recorder-mark publisher", e)
+                        .to_string()
+                })?,
+        ),
+        false => None,
+    };
     let hal_ctl = instance.hal_control(&node).map_err(|e| e.to_string())?;
     let sup_ctl = instance.supervisor_cli(&node).map_err(|e| e.to_string())?;
 
@@ -471,22 +594,16 @@ pub fn run(
             Err(format!("hal-sim refused the scenario: {}", reply.text()))
         }
     };
-    let scenario_pushes = if settings.interactive {
-        &[][..]
+    let (pushes, inserts, steps) = if settings.interactive {
+        (&[][..], &[][..], &[][..])
     } else {
-        &scenario.pushes[..]
+        (
+            &scenario.pushes[..],
+            &scenario.inserts[..],
+            &scenario.steps[..],
+        )
     };
-    let scenario_inserts = if settings.interactive {
-        &[][..]
-    } else {
-        &scenario.inserts[..]
-    };
-    let scenario_steps = if settings.interactive {
-        &[][..]
-    } else {
-        &scenario.steps[..]
-    };
-    for p in scenario_pushes {
+    for p in pushes {
         request_hal(HalRequest {
             arm: p.arm as u64,
             scheduled: 1,
@@ -502,7 +619,7 @@ pub fn run(
         })
         .map_err(|e| with_dead(&mut sys, e))?;
     }
-    for i in scenario_inserts {
+    for i in inserts {
         request_hal(HalRequest {
             scheduled: 1,
             at_s: i.t,
@@ -511,7 +628,7 @@ pub fn run(
         })
         .map_err(|e| with_dead(&mut sys, e))?;
     }
-    for s in scenario_steps {
+    for s in steps {
         let reply = ipc::call(
             &instance,
             &sup_ctl,
@@ -529,12 +646,13 @@ pub fn run(
     }
     sys.spawn("rt-core", &rt_bin, &rt_args, &settings.log_dir)?;
 
-    let ts = 1.0 / settings.rate_hz;
     let ticks_total = if settings.interactive {
         0
     } else {
         (duration * settings.rate_hz).round() as u64
     };
+    // Interactive runs are open-ended: they keep counters, not samples.
+    let keep = !settings.interactive;
     let mut records: Vec<Record> =
         Vec::with_capacity((ticks_total / settings.record_every.max(1)) as usize + 1);
     let mut pending: VecDeque<HalStatus<MOTORS>> = VecDeque::new();
@@ -542,63 +660,87 @@ pub fn run(
     let mut report = RealtimeReport {
         instance: name.clone(),
         wait: settings.wait.clone(),
-        max_misses: settings.max_misses,
+        stop_after_ms: contract.stop_after_ns() as f64 / 1e6,
+        stop_after_periods: contract.periods(period_ns),
         ..RealtimeReport::default()
     };
-    let mut wake_late: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
-    let mut response: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
-    let mut compute: Vec<u64> = Vec::with_capacity(ticks_total as usize + 1);
+    let samples = if keep && !lockstep {
+        ticks_total as usize + 1
+    } else {
+        0
+    };
+    let mut wake_late: Vec<u64> = Vec::with_capacity(samples);
+    let mut response: Vec<u64> = Vec::with_capacity(samples);
+    let mut compute: Vec<u64> = Vec::with_capacity(samples);
     let mut hal_publish: VecDeque<(u64, u64)> = VecDeque::new();
     let mut min_speed = f64::INFINITY;
     let mut bursts = MissBursts::default();
     let mut latency = crate::metrics::LimitLatency::new(role);
     let mut last_hal: Option<HalStatus<MOTORS>> = None;
+    let mut last_mode = HAL_WAITING;
     let mut last_tel_tick = 0u64;
+    // every tick before this one is paired (lockstep: all of them; real time: those that came)
+    let mut paired_up_to = 0u64;
     let mut last_progress = 0.0;
     let mut last_activity = Instant::now();
     let record_every = settings.record_every.max(1);
+    // lockstep runs as fast as it goes: poll often enough that hal-sim rarely waits for the recorder's window
+    let poll = if lockstep {
+        Duration::from_micros(200)
+    } else {
+        Duration::from_millis(1)
+    };
     loop {
-        std::thread::sleep(Duration::from_millis(1));
+        std::thread::sleep(poll);
         let mut got = false;
         while let Ok(Some(h)) = hal_sub.receive() {
             let h = *h;
             got = true;
-            if h.mode != rt_core::abi::HAL_WAITING {
-                // Interactive runs are open-ended: they keep counters, not samples.
-                if !settings.interactive {
+            if h.mode != HAL_WAITING {
+                if keep && !lockstep {
                     wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
                     hal_publish.push_back((h.tick, h.stamp_ns));
                 }
                 bursts.observe(h.time_s, h.misses);
-                if h.mode == rt_core::abi::HAL_RUNNING
-                    && h.time_s >= 0.2 - 1e-9
-                    && h.time_s < duration - 0.5 * ts
+                if h.mode == HAL_RUNNING
+                    && h.tick < ticks_total
+                    && crate::metrics::counts_for_min_speed(h.time_s)
                 {
                     min_speed = h.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));
                 }
-                if !settings.interactive {
+                if keep {
                     pending.push_back(h);
                 }
+            }
+            if h.mode != last_mode {
+                match h.mode {
+                    HAL_SAFE_STOP => notice(Notice::SafeStop { t_s: h.time_s }),
+                    HAL_RUNNING if last_mode == HAL_SAFE_STOP => {
+                        notice(Notice::Resumed { t_s: h.time_s })
+                    }
+                    _ => {}
+                }
+                last_mode = h.mode;
             }
             last_hal = Some(h);
         }
         while let Ok(Some(t)) = tel_sub.receive() {
             let t = *t;
             last_tel_tick = t.tick;
-            if !settings.interactive {
-                compute.push(t.compute_ns);
-            }
             report.plans_refused_by_rt_core = t.plans_refused;
             report.rt_core_heap_allocs = t.heap_allocs;
-            while hal_publish.front().is_some_and(|&(k, _)| k < t.tick) {
-                hal_publish.pop_front();
+            if keep && !lockstep {
+                compute.push(t.compute_ns);
+                while hal_publish.front().is_some_and(|&(k, _)| k < t.tick) {
+                    hal_publish.pop_front();
+                }
+                if let Some(&(k, stamp)) = hal_publish.front()
+                    && k == t.tick
+                {
+                    response.push(t.command_stamp_ns.saturating_sub(stamp));
+                }
             }
-            if let Some(&(k, stamp)) = hal_publish.front()
-                && k == t.tick
-            {
-                response.push(t.command_stamp_ns.saturating_sub(stamp));
-            }
-            if !settings.interactive {
+            if keep {
                 tels.push_back(t);
             }
         }
@@ -611,24 +753,37 @@ pub fn run(
                 tels.pop_front();
             } else {
                 let t_s = h.time_s;
-                latency.observe(h.tick, &h.theta, &h.omega, t.active_limits);
-                if t_s < duration - 0.5 * ts && h.tick % record_every == 0 {
-                    let normal = h.normal[..role.robot.arms].to_vec();
-                    records.push(make_record(
-                        &builder,
-                        t.step as u32,
-                        &h.theta,
-                        &h.omega,
-                        t,
-                        &t.tau,
-                        normal,
-                        scenario,
-                        t_s,
-                    ));
+                if h.tick < ticks_total {
+                    latency.observe(h.tick, &h.theta, &h.omega, t.active_limits);
+                    if h.tick % record_every == 0 {
+                        let normal = h.normal[..role.robot.arms].to_vec();
+                        records.push(make_record(
+                            &builder,
+                            t.step as u32,
+                            &h.theta,
+                            &h.omega,
+                            t,
+                            &t.tau,
+                            normal,
+                            scenario,
+                            t_s,
+                        ));
+                    }
                 }
+                paired_up_to = h.tick + 1;
                 pending.pop_front();
                 tels.pop_front();
             }
+        }
+        if let Some(mark) = &mark_pub
+            && let Ok(s) = mark.loan_uninit()
+        {
+            let _ = s
+                .write_payload(RecorderMark {
+                    read_up_to: paired_up_to,
+                    last_tick: ticks_total.saturating_sub(1),
+                })
+                .send();
         }
         if got {
             last_activity = Instant::now();
@@ -644,8 +799,15 @@ pub fn run(
                 report.first_safe_stop_s = Some(h.time_s);
             }
             report.safe_stops = h.safe_stops;
+            report.simulator_stalls = h.stalls;
+            report.simulator_stalled_ms = h.stalled_ns as f64 / 1e6;
         }
-        if !settings.interactive && t_now >= duration && last_tel_tick + 1 >= ticks_total {
+        let done = if lockstep {
+            paired_up_to >= ticks_total
+        } else {
+            t_now >= duration && last_tel_tick + 1 >= ticks_total
+        };
+        if !settings.interactive && done {
             break;
         }
         if stop.load(Ordering::Relaxed) {
@@ -655,7 +817,17 @@ pub fn run(
         if let Some(dead) = sys.dead_child() {
             return Err(format!("the run stopped at t = {t_now:.3} s: {dead}"));
         }
-        if last_activity.elapsed() > startup {
+        let silent = last_activity.elapsed();
+        if lockstep && silent > LOCKSTEP_STALL && !settings.interactive {
+            return Err(format!(
+                "lockstep: no progress for {} s at t = {t_now:.4} s (tick {}); the processes' logs are in {}:\n    {}",
+                LOCKSTEP_STALL.as_secs(),
+                last_hal.map_or(0, |h| h.tick),
+                settings.log_dir.display(),
+                sys.tails()
+            ));
+        }
+        if silent > startup && !(lockstep && settings.interactive) {
             return Err(format!(
                 "no status from hal-sim for {} s (logs in {})",
                 startup.as_secs(),
@@ -673,7 +845,7 @@ pub fn run(
     )
     .ok()
     .and_then(|r| serde_json::from_str::<serde_json::Value>(r.text()).ok());
-    drop((tel_sub, hal_sub, hal_ctl, sup_ctl));
+    drop((tel_sub, hal_sub, hal_ctl, sup_ctl, mark_pub));
     sys.stop(Duration::from_secs(3));
     drop(node);
     instance.remove_dead_nodes();
@@ -685,8 +857,6 @@ pub fn run(
         .collect();
     report.worst_burst_misses = bursts.worst();
     report.worst_burst_from_s = bursts.worst_from_s();
-    let late_half = (0.5 * ts * 1e9) as u64;
-    report.late_wakeups = wake_late.iter().filter(|&&l| l > late_half).count() as u64;
     for v in [&mut wake_late, &mut response, &mut compute] {
         v.sort_unstable();
     }
@@ -705,15 +875,9 @@ pub fn run(
         rank_min: num("rank_min").unwrap_or(0.0) as u32,
         condition_min: num("condition_min").unwrap_or(f64::NAN),
         condition_max: num("condition_max").unwrap_or(f64::NAN),
-        substitutions: 0,
-        refusals: 0,
-        releases: 0,
-    };
-    let plans = supervisor::soft_loop::SoftLoopStats {
         substitutions: num("substitutions").unwrap_or(0.0) as u64,
         refusals: num("refusals").unwrap_or(0.0) as u64,
         releases: num("releases").unwrap_or(0.0) as u64,
-        ..plans
     };
     // the supervisor keeps its newest 64 events in its status; the counters above count them all
     let exceptions = sup_status
@@ -723,13 +887,39 @@ pub fn run(
         .into_iter()
         .filter_map(|e| serde_json::from_value(e).ok())
         .collect();
-    let ticks = last_hal.map_or(0, |h| h.tick);
+    let (mode, deadline_misses, realtime, lockstep_report, ticks) = match settings.clock {
+        LaunchClock::Realtime => (
+            "realtime",
+            Some(report.deadline_misses),
+            serde_json::to_value(&report).ok(),
+            None,
+            last_hal.map_or(0, |h| h.tick),
+        ),
+        LaunchClock::Lockstep { pace } => (
+            "lockstep",
+            None,
+            None,
+            serde_json::to_value(LockstepReport {
+                instance: name.clone(),
+                pace,
+                deadline_figures: NO_DEADLINE_FIGURES,
+                plans_refused_by_rt_core: report.plans_refused_by_rt_core,
+                rt_core_heap_allocs: report.rt_core_heap_allocs,
+                leftover_files: report.leftover_files.clone(),
+                stopped_by_user: report.stopped_by_user,
+            })
+            .ok(),
+            paired_up_to.min(ticks_total),
+        ),
+    };
     Ok(RunOutput {
         exceptions,
         limit_latency_ticks: latency.latencies,
-        mode: "realtime".into(),
-        deadline_misses: report.deadline_misses,
-        realtime: serde_json::to_value(&report).ok(),
+        mode: mode.into(),
+        deadline_misses,
+        realtime,
+        lockstep: lockstep_report,
+        safe_stop_s: report.first_safe_stop_s,
         records,
         ticks,
         plans,

@@ -2,6 +2,7 @@
 //! paper's experiment, compiled in. Unknown keys are refused; values are checked against the role and the robot
 //! before a run starts.
 
+use fbc_timing::Timeline;
 use nalgebra::Vector3;
 use rt_core::model::{ArmName, Robot};
 use serde::Deserialize;
@@ -197,19 +198,18 @@ impl Scenario {
                     "must be finite and >= 0",
                 ));
             }
-            let n = (p.direction.iter().map(|x| x * x).sum::<f64>()).sqrt();
-            if !(n.is_finite() && n > 0.0) {
+            let Some(direction) = hal_sim::operator::unit_direction(p.direction) else {
                 return Err(bad(
                     format!("push[{k}].direction = {:?}", p.direction),
                     "must be a finite, non-zero vector",
                 ));
-            }
+            };
             pushes.push(Push {
                 arm,
                 start: p.start,
                 duration: p.duration,
                 peak: p.peak,
-                direction: p.direction.map(|x| x / n),
+                direction,
                 profile: p.profile,
             });
         }
@@ -261,6 +261,20 @@ impl Scenario {
     /// The operator's Cartesian force on arm `arm`'s tip at time `t` (the sum of its active pushes).
     pub fn operator_force(&self, robot: &Robot, arm: usize, t: f64) -> Vector3<f64> {
         hal_sim::operator::force_on(robot, &self.pushes, arm, t)
+    }
+
+    /// The scenario's step changes (the step each switches to) and object insertions (each one's release time) as
+    /// timelines, which put each on the tick the mid-period rule gives ([`fbc_timing::schedule`]).
+    pub fn timelines(&self) -> (Timeline<u32>, Timeline<f64>) {
+        let mut steps = Timeline::new();
+        for s in &self.steps {
+            steps.add(s.t, s.step);
+        }
+        let mut inserts = Timeline::new();
+        for i in &self.inserts {
+            inserts.add(i.t, i.release_s);
+        }
+        (steps, inserts)
     }
 
     /// The step in force at time `t`.

@@ -2,7 +2,8 @@
 //! subcommands talk to a running one (operator pushes, object insertion, leaving the safe stop).
 
 use clap::{Parser, Subcommand, ValueEnum};
-use hal_sim::hardware::{self, HardwareEvent, HardwareSettings};
+use fbc_timing::StopAfter;
+use hal_sim::hardware::{self, Clock, HardwareEvent, HardwareSettings};
 use hal_sim::params::PlantParams;
 use rt_core::abi::{
     HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
@@ -27,6 +28,15 @@ struct Cli {
 }
 
 #[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum ClockArg {
+    /// Absolute wall-clock deadlines at --rate-hz, as a drive's sampling clock has them.
+    Realtime,
+    /// Step the plant only when the command answering the last state has come (PX4 SITL's lockstep): nothing can
+    /// miss, and the run is the in-process runner's, tick for tick.
+    Lockstep,
+}
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
 enum ProfileArg {
     RaisedCosine,
     Constant,
@@ -45,18 +55,33 @@ enum Command {
     /// Run the plant at --rate-hz until stopped (Ctrl-C, `hal-sim shutdown`, or --duration).
     ///
     /// The brakes stay on (the plant frozen at tick 0) until rt-core's first command. A missing or late command is
-    /// a deadline miss: the last torque is held. After --max-misses consecutive misses the drives go to a safe
-    /// stop (zero torque, damping) until `hal-sim resume`.
+    /// a deadline miss: the last torque is held. After --stop-after without a fresh command (20 ms by default,
+    /// libfranka's contract, whatever the rate) the drives go to a safe stop (zero torque, damping) until
+    /// `hal-sim resume`. A wake-up of hal-sim itself later than half a period is the simulator's stall, not a miss:
+    /// the simulated world stood still, and rt-core gets its time again.
     Run {
-        /// Plant file (TOML). Default: SPEC §3–4's plant, compiled in.
+        /// Plant file (TOML). Default: the paper's plant (plants/paper.toml), compiled in.
         #[arg(long, value_name = "FILE")]
         plant: Option<PathBuf>,
         /// Clock rate [Hz].
         #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
         rate_hz: f64,
-        /// Consecutive deadline misses that trigger the safe stop.
-        #[arg(long, default_value_t = 20, value_name = "N")]
-        max_misses: u32,
+        /// The clock: wall-clock deadlines, or lockstep with rt-core.
+        #[arg(long, value_enum, default_value = "realtime")]
+        clock: ClockArg,
+        /// Lockstep: hold to R× real time (1: real time). Default: as fast as the processes go.
+        #[arg(long, value_name = "R")]
+        pace: Option<f64>,
+        /// Lockstep: stay within a window of the recorder's mark (`fbc/recorder_mark`), so that a recorder
+        /// (rt-launch) reads every tick.
+        #[arg(long)]
+        wait_for_recorder: bool,
+        /// Safe stop after this long without a fresh command [s]. Default 0.02 (20 ms).
+        #[arg(long, value_name = "S", conflicts_with = "max_misses")]
+        stop_after: Option<f64>,
+        /// Safe stop after N control periods without a fresh command (instead of --stop-after).
+        #[arg(long, value_name = "N")]
+        max_misses: Option<u32>,
         /// Initial speed of every sum motor [rad/s].
         #[arg(
             long,
@@ -162,6 +187,10 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Run {
             plant,
             rate_hz,
+            clock,
+            pace,
+            wait_for_recorder,
+            stop_after,
             max_misses,
             sum_speed,
             damping,
@@ -183,11 +212,23 @@ fn run(cli: Cli) -> Result<(), String> {
             if !sum_speed.is_finite() {
                 return Err(format!("--sum-speed {sum_speed}: must be finite"));
             }
+            if clock == ClockArg::Realtime && (pace.is_some() || wait_for_recorder) {
+                return Err("--pace and --wait-for-recorder are for --clock lockstep".into());
+            }
+            let stop_after =
+                StopAfter::from_options(stop_after, max_misses).map_err(|e| e.to_string())?;
             platform::terminate_with_parent(None);
             let stop = platform::install_stop_flag();
             let settings = HardwareSettings {
                 rate_hz,
-                max_misses,
+                clock: match clock {
+                    ClockArg::Realtime => Clock::Realtime,
+                    ClockArg::Lockstep => Clock::Lockstep {
+                        pace,
+                        recorder: wait_for_recorder,
+                    },
+                },
+                stop_after,
                 sum_speed,
                 damping,
                 realtime: RealtimeRequest {
@@ -202,17 +243,38 @@ fn run(cli: Cli) -> Result<(), String> {
             };
             let summary = hardware::run::<MOTORS>(&instance, params, &settings, stop, |event| {
                 match event {
-                    HardwareEvent::Ready(grant) => log::info!(
-                        "instance {}, {rate_hz} Hz, brakes on until the first command; {}",
+                    HardwareEvent::Ready {
+                        grant,
+                        contract,
+                        period_ns,
+                    } => log::info!(
+                        "instance {}, {rate_hz} Hz, {} clock, safe stop after {} without a fresh command; brakes \
+                         on until the first command; {}",
                         instance.name(),
+                        settings.clock.name(),
+                        contract.describe(period_ns),
                         grant.describe()
                     ),
                     HardwareEvent::Engaged { tick } => {
                         log::info!("first command at tick {tick}: running")
                     }
-                    HardwareEvent::SafeStop { tick, misses } => log::warn!(
-                        "{misses} consecutive deadline misses at tick {tick}: SAFE STOP (zero torque, damping); \
-                         `hal-sim resume` when rt-core is back"
+                    HardwareEvent::SafeStop {
+                        tick,
+                        without_ns,
+                        misses,
+                    } => log::warn!(
+                        "no fresh command for {:.1} ms ({misses} periods) at tick {tick} (t = {:.4} s): SAFE STOP \
+                         (zero torque, damping); `hal-sim resume` when rt-core is back",
+                        without_ns as f64 / 1e6,
+                        tick as f64 / rate_hz
+                    ),
+                    HardwareEvent::Stalled { tick, ns } => log::info!(
+                        "hal-sim itself did not run for {:.1} ms at tick {tick} (the host took its CPU): the \
+                         simulated world stood still; not a deadline miss",
+                        ns as f64 / 1e6
+                    ),
+                    HardwareEvent::Waiting { tick, peer } => log::warn!(
+                        "lockstep: {peer} has not answered state {tick} for a second; is it running?"
                     ),
                     HardwareEvent::Resumed { tick } => log::info!("resumed at tick {tick}"),
                     HardwareEvent::Request { ok: true, text } => log::info!("{text}"),
@@ -224,12 +286,14 @@ fn run(cli: Cli) -> Result<(), String> {
             instance.leave();
             let summary = summary.map_err(|e| e.to_string())?;
             log::info!(
-                "stopped at tick {}: {} deadline misses, {} safe stops, {} wake-ups later than half a period; \
-                 plant step mean {:.1} µs, max {:.1} µs",
+                "stopped at tick {}: {} deadline misses, {} safe stops, {} simulator stalls ({:.1} ms in all, \
+                 longest {:.1} ms: the world stood still, not misses); plant step mean {:.1} µs, max {:.1} µs",
                 summary.ticks,
                 summary.misses,
                 summary.safe_stops,
-                summary.late_wakeups,
+                summary.stalls,
+                summary.stalled_ns as f64 / 1e6,
+                summary.longest_stall_ns as f64 / 1e6,
                 summary.work_mean_ns as f64 / 1e3,
                 summary.work_max_ns as f64 / 1e3
             );

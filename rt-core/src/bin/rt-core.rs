@@ -18,6 +18,15 @@ const PLAN_STALE_AFTER: Duration = Duration::from_millis(500);
 static ALLOCATOR: rt_alloc::RtAllocator = rt_alloc::RtAllocator;
 
 #[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum ClockArg {
+    /// Answer each state as it comes, on hal-sim's wall clock.
+    Realtime,
+    /// Step with hal-sim and the supervisor in lockstep (`hal-sim run --clock lockstep`, `supervisor run --clock
+    /// lockstep`): wait for each state by polling, and at the supervisor's ticks for its word and plan.
+    Lockstep,
+}
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
 enum Wait {
     /// Poll without pause (a whole CPU; throttled at SCHED_FIFO by sched_rt_runtime_us).
     Spin,
@@ -59,9 +68,13 @@ struct Cli {
     /// Run even if the priority, pinning or memory lock asked for was refused.
     #[arg(long)]
     allow_degraded: bool,
-    /// Periods without a new state after which hal-sim counts as gone.
-    #[arg(long, default_value_t = 50, value_name = "N")]
-    stale_after: u32,
+    /// Time without a new state after which hal-sim counts as gone, and the gap between two states answered beyond
+    /// which the states between are reported as skipped [s].
+    #[arg(long, default_value_t = fbc_timing::StateWatch::DEFAULT_STALE_AFTER_S, value_name = "S")]
+    stale_after: f64,
+    /// The clock hal-sim runs on: realtime, or lockstep with hal-sim and the supervisor.
+    #[arg(long, value_enum, default_value = "realtime")]
+    clock: ClockArg,
     /// Seconds between statistics lines (0: only the final one).
     #[arg(long, default_value_t = 1.0, value_name = "S")]
     stats_every: f64,
@@ -98,7 +111,8 @@ fn run(cli: Cli) -> Result<(), String> {
         },
         rate_hz: cli.rate_hz,
         spin_margin_ns: cli.spin_margin_us * 1000,
-        stale_after: cli.stale_after,
+        stale_after_s: cli.stale_after,
+        lockstep: cli.clock == ClockArg::Lockstep,
         realtime: RealtimeRequest {
             priority: cli.priority,
             cpu: cli.cpu,
@@ -189,6 +203,17 @@ fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64)
                     tick - last_tick - 1,
                     last_tick + 1,
                     tick - 1
+                ),
+                LoopEvent::LockstepWaiting { tick, peer } => log::warn!(
+                    "lockstep: {peer} has kept the cycle of tick {tick} waiting for a second; is it running?"
+                ),
+                LoopEvent::LockstepMismatch {
+                    tick,
+                    word_tick,
+                    next_tick,
+                } => log::warn!(
+                    "lockstep: the supervisor's word is for tick {word_tick} (next {next_tick}) at tick {tick}; \
+                     the plan in force stays"
                 ),
                 LoopEvent::StateResumed { tick, reprimed } => log::info!(
                     "motor state back at tick {tick}{}",

@@ -25,6 +25,12 @@ struct Cli {
     command: Command,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum, Debug, PartialEq, Eq)]
+enum ClockArg {
+    Realtime,
+    Lockstep,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run the daemon: a plan every --plan-period from the latest motor state, published to rt-core.
@@ -47,6 +53,10 @@ enum Command {
         /// Build plans that do not feed the disturbance observer back (the paper's ablation).
         #[arg(long)]
         no_dob: bool,
+        /// The clock hal-sim runs on: realtime (a plan every --plan-period of wall-clock time), or lockstep (a plan
+        /// at every --plan-period of simulated time, in step with hal-sim and rt-core).
+        #[arg(long, value_enum, default_value = "realtime")]
+        clock: ClockArg,
     },
     /// Switch the running daemon to step N, bumpless (references latched at the switch).
     Step {
@@ -121,6 +131,7 @@ fn run(cli: Cli) -> Result<(), String> {
             plan_period,
             rate_hz,
             no_dob,
+            clock,
         } => {
             let role = match role {
                 Some(path) => Role::load(&path).map_err(|e| e.to_string())?,
@@ -139,6 +150,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 initial_step: step,
                 plan_period_s: plan_period,
                 rate_hz,
+                lockstep: clock == ClockArg::Lockstep,
             };
             let result = daemon::run::<MOTORS>(&instance, builder, &settings, stop, |event| {
                 match event {
@@ -163,6 +175,9 @@ fn run(cli: Cli) -> Result<(), String> {
                     DaemonEvent::RefreshRefused(e) => {
                         log::warn!("plan refresh refused, the plan in force stays: {e}")
                     }
+                    DaemonEvent::Waiting { tick, peer } => log::warn!(
+                        "lockstep: {peer} has kept the supervisor waiting at tick {tick} for a second; is it running?"
+                    ),
                 }
             });
             instance.leave();

@@ -8,7 +8,12 @@
 //! - `suite`: the benchmark suite: the baseline, the system at 1, 10 and 20 kHz with each wait strategy, the
 //!   kernel, plan-building and substitution benchmarks; one JSON file and one markdown table.
 
+// clap shows these doc comments as `--help` verbatim, where a unit reads best in brackets ("[s]", "[Hz]"); rustdoc
+// would take the brackets for links, and escaping them (`\[s\]`) shows the backslashes in `--help`.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 use clap::{Args, Parser, Subcommand};
+use fbc_timing::StopAfter;
 use fbc_tools::jitter::{self, AttachData, Histogram, Stats};
 use rt_core::ipc::Instance;
 use rt_core::platform::{self, RealtimeRequest};
@@ -52,7 +57,7 @@ enum Command {
         /// Instance of the running system (`rt-launch --interactive --instance NAME`).
         #[arg(long, default_value = "fbc")]
         instance: String,
-        /// How long to measure \[s\].
+        /// How long to measure [s].
         #[arg(long, value_name = "S")]
         duration: f64,
         #[command(flatten)]
@@ -62,7 +67,7 @@ enum Command {
     Baseline {
         #[command(flatten)]
         rate: Rate,
-        /// How long to measure each \[s\].
+        /// How long to measure each [s].
         #[arg(long, value_name = "S")]
         duration: f64,
         /// SCHED_FIFO priority of the timer loop and the ping (the pong runs 5 below).
@@ -78,7 +83,7 @@ enum Command {
     Run {
         #[command(flatten)]
         system: SystemArgs,
-        /// How long to measure \[s\] (the baseline takes as long again).
+        /// How long to measure [s] (the baseline takes as long again).
         #[arg(long, value_name = "S")]
         duration: f64,
         #[command(flatten)]
@@ -86,7 +91,7 @@ enum Command {
     },
     /// The benchmark suite: one JSON file and one markdown table in --out.
     Suite {
-        /// Length of each system run and of the baseline \[s\].
+        /// Length of each system run and of the baseline [s].
         #[arg(long, value_name = "S", default_value_t = 10.0)]
         duration: f64,
         /// Output folder for suite.json and suite.md.
@@ -103,15 +108,12 @@ enum Command {
     Soak {
         #[command(flatten)]
         system: SystemArgs,
-        /// How long \[s\].
+        /// How long [s].
         #[arg(long, value_name = "S")]
         duration: f64,
-        /// Time in each step of the loop \[s\].
+        /// Time in each step of the loop [s].
         #[arg(long, value_name = "S", default_value_t = 2.0)]
         step_every: f64,
-        /// hal-sim's consecutive-miss limit; a safe stop is reported, and the soak goes on in it.
-        #[arg(long, value_name = "N", default_value_t = 20)]
-        max_misses: u32,
         #[command(flatten)]
         output: Output,
     },
@@ -129,7 +131,7 @@ enum Command {
 
 #[derive(Args, Clone)]
 struct Rate {
-    /// Control rate \[Hz\].
+    /// Control rate [Hz].
     #[arg(long, value_name = "HZ", default_value_t = 10_000.0)]
     rate_hz: f64,
 }
@@ -153,6 +155,25 @@ struct SystemArgs {
     /// Folder with the hal-sim, supervisor and rt-core binaries (default: beside rt-jitter).
     #[arg(long, value_name = "DIR")]
     bin_dir: Option<PathBuf>,
+    /// hal-sim's fault contract: the safe stop after this long without a fresh command [s]. Default: `soak` the
+    /// product's 0.02 (20 ms; a safe stop is reported, and the soak goes on in it), `run` 60 (a measurement is not
+    /// cut short).
+    #[arg(long, value_name = "S", conflicts_with = "max_misses")]
+    stop_after: Option<f64>,
+    /// The fault contract as N control periods without a fresh command (instead of --stop-after).
+    #[arg(long, value_name = "N")]
+    max_misses: Option<u32>,
+}
+
+impl SystemArgs {
+    /// The fault contract asked for, or `default`.
+    fn stop_after(&self, default: StopAfter) -> Result<StopAfter, String> {
+        match StopAfter::from_options(self.stop_after, self.max_misses) {
+            Ok(StopAfter::Default) => Ok(default),
+            Ok(s) => Ok(s),
+            Err(e) => Err(e.to_string()),
+        }
+    }
 }
 
 fn parse_cpus(s: &str) -> Result<(usize, usize), String> {
@@ -556,7 +577,10 @@ fn scheduling(sys: &SystemArgs) -> Result<Scheduling, String> {
 
 /// Launches hal-sim, supervisor and rt-core with no scenario and waits until they run, then 1 s more for their
 /// caches and observers to settle.
-fn launch(sys: &SystemArgs, max_misses: u32) -> Result<Launched, String> {
+fn launch(sys: &SystemArgs, stop_after: StopAfter) -> Result<Launched, String> {
+    stop_after
+        .contract(fbc_timing::period_ns(sys.rate.rate_hz))
+        .map_err(|e| e.to_string())?;
     let (priorities, cpus) = scheduling(sys)?;
     let name = fbc_tools::realtime::fresh_instance_name();
     let log_dir = std::env::temp_dir().join(format!("{name}-logs"));
@@ -564,7 +588,7 @@ fn launch(sys: &SystemArgs, max_misses: u32) -> Result<Launched, String> {
     let settings = fbc_tools::realtime::RealtimeSettings {
         rate_hz: sys.rate.rate_hz,
         wait: sys.wait.clone(),
-        max_misses,
+        stop_after,
         priorities,
         cpus,
         bin_dir: sys.bin_dir.clone(),
@@ -583,6 +607,7 @@ fn launch(sys: &SystemArgs, max_misses: u32) -> Result<Launched, String> {
             &settings,
             1.0,
             system_stop,
+            |_| {},
             |_| {},
         )
         .map(|_| ())
@@ -651,7 +676,7 @@ fn run_and_compare(
     if stop.load(Ordering::Relaxed) {
         return Err("stopped during the baseline".into());
     }
-    let sys_run = launch(sys, u32::MAX)?;
+    let sys_run = launch(sys, sys.stop_after(StopAfter::Seconds(60.0))?)?;
     if progress {
         eprintln!(
             "rt-jitter: system ({} wait, {:.0} Hz) for {:.1} s …",
@@ -837,6 +862,8 @@ fn suite(
             cpus: None,
             normal_scheduling: false,
             bin_dir: bin_dir.clone(),
+            stop_after: None,
+            max_misses: None,
         };
         match run_and_compare(&sys, d, stop, false) {
             Ok((r, _, _)) => runs.push(r),
@@ -1052,9 +1079,8 @@ fn run(cli: Cli) -> Result<(), String> {
             system,
             duration,
             step_every,
-            max_misses,
             output,
-        } => soak(&system, duration, step_every, max_misses, &output, stop),
+        } => soak(&system, duration, step_every, &output, stop),
     }
 }
 
@@ -1179,7 +1205,6 @@ fn soak(
     sys: &SystemArgs,
     duration: f64,
     step_every: f64,
-    max_misses: u32,
     output: &Output,
     stop: &'static AtomicBool,
 ) -> Result<(), String> {
@@ -1194,11 +1219,12 @@ fn soak(
             sys.priority
         ));
     }
-    if max_misses == 0 {
-        return Err("--max-misses 0: must be at least 1".into());
-    }
+    let stop_after = sys.stop_after(StopAfter::Default)?;
+    let contract = stop_after
+        .contract(fbc_timing::period_ns(sys.rate.rate_hz))
+        .map_err(|e| e.to_string())?;
     fbc_tools::realtime::binaries(sys.bin_dir.as_deref())?;
-    let l = launch(sys, max_misses)?;
+    let l = launch(sys, stop_after)?;
     let granted = granted(&l.instance);
     let (rss_0, status_0) = (resident(&l.instance), supervisor_status(&l.instance)?);
     let done: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
@@ -1245,7 +1271,8 @@ fn soak(
             "cpus": cpus.map(|(h, r)| json!({"hal_sim": h, "rt_core": r})),
             "duration_s": duration,
             "step_every_s": step_every,
-            "max_misses": max_misses,
+            "stop_after_ms": contract.stop_after_ns() as f64 / 1e6,
+            "stop_after_periods": contract.periods(fbc_timing::period_ns(sys.rate.rate_hz)),
         },
         "granted": granted,
         "system": attach_json(&data),

@@ -1,23 +1,41 @@
-//! `rt-launch`: runs the paper's experiment (or any role, plant and scenario) and writes the summary, the
-//! recording and the figures.
+//! `rt-launch`: runs the paper's experiment (or any role, plant and scenario), writes the summary, the recording
+//! and the figures, and ends with the paper's claims as a table.
+//!
+//! Exit status: 0 when the run completed (with `--check`: and every claim holds); 1 with `--check` when a claim
+//! fails; 2 for bad arguments, bad files or a run that could not be carried out; 3 when the drives went to their
+//! safe stop while the scenario ran, so that some steps' figures are void.
+
+// clap shows these doc comments as `--help` verbatim, where a unit reads best in brackets ("[s]", "[Hz]"); rustdoc
+// would take the brackets for links, and escaping them (`\[s\]`) shows the backslashes in `--help`.
+#![allow(rustdoc::broken_intra_doc_links)]
 
 use clap::{Parser, ValueEnum};
+use fbc_timing::StopAfter;
 use fbc_tools::in_process::{RunOutput, RunSettings, run};
-use fbc_tools::metrics::summarise;
-use fbc_tools::realtime::{self, RealtimeSettings, Sources};
+use fbc_tools::metrics::{Summary, summarise};
+use fbc_tools::realtime::{self, LaunchClock, Notice, RealtimeSettings, Sources};
 use fbc_tools::scenario::Scenario;
 use hal_sim::params::PlantParams;
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use supervisor::role::Role;
 
 #[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
 enum Mode {
-    /// hal-sim, supervisor and rt-core as separate processes over iceoryx2 shared memory, in real time.
+    /// hal-sim, supervisor and rt-core as separate processes over iceoryx2 shared memory.
     Realtime,
     /// Plant, kernel and supervisor stepped in one thread: deterministic, faster than real time.
     InProcess,
+}
+
+#[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
+enum ClockArg {
+    /// hal-sim keeps wall-clock deadlines (the product; deadline misses and the fault contract apply).
+    Realtime,
+    /// The three processes step together (PX4 SITL's lockstep): the run is --mode in-process's, byte for byte,
+    /// and nothing can miss.
+    Lockstep,
 }
 
 #[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
@@ -28,14 +46,26 @@ enum Wait {
 }
 
 /// Runs fbc's experiment: the default role, plant and scenario reproduce the paper's Figs. 9 and 10.
+///
+/// The run ends with the paper's claims as a table (target, value, ✓/✗), also in summary.json. Exit status: 0 when
+/// the run completed (with --check: and every claim holds), 1 with --check when a claim fails, 2 for bad
+/// arguments or files, 3 when the drives went to their safe stop during the scenario (the figures from then on
+/// are void).
 #[derive(Parser, Debug)]
-#[command(name = "rt-launch", version, about, long_about = None)]
+#[command(name = "rt-launch", version, about, long_about)]
 struct Cli {
     /// How the components run.
     #[arg(long, value_enum, default_value = "realtime")]
     mode: Mode,
+    /// Realtime mode: hal-sim's clock. lockstep computes exactly what --mode in-process computes, over the same
+    /// processes and shared memory.
+    #[arg(long, value_enum, default_value = "realtime")]
+    clock: ClockArg,
+    /// Lockstep: run at R× real time (1: real time). Default: as fast as the processes go.
+    #[arg(long, value_name = "R")]
+    pace: Option<f64>,
     /// Realtime: start the system with no scenario and leave it running until Ctrl-C, to drive it from another
-    /// terminal (`supervisor step N`, `hal-sim push …`, `supervisor status`).
+    /// terminal (the commands to do so are printed).
     #[arg(long)]
     interactive: bool,
     /// Realtime: instance name (default: a fresh one per run; `fbc` is what the CLIs talk to by default).
@@ -54,42 +84,62 @@ struct Cli {
     /// Realtime: run every process at normal priority, unpinned (no SCHED_FIFO, no pinning).
     #[arg(long)]
     normal_scheduling: bool,
-    /// Realtime: consecutive deadline misses before hal-sim's safe stop.
-    #[arg(long, default_value_t = 20, value_name = "N")]
-    max_misses: u32,
+    /// Realtime: the fault contract, hal-sim's safe stop after this long without a fresh command [s]. Default
+    /// 0.02 (20 ms, libfranka's), at any rate.
+    #[arg(long, value_name = "S", conflicts_with = "max_misses")]
+    stop_after: Option<f64>,
+    /// Realtime: the fault contract as N control periods without a fresh command (instead of --stop-after).
+    #[arg(long, value_name = "N")]
+    max_misses: Option<u32>,
     /// Realtime: folder with the hal-sim, supervisor and rt-core binaries (default: beside rt-launch).
     #[arg(long, value_name = "DIR")]
     bin_dir: Option<PathBuf>,
-    /// Role file (TOML). Default: the paper's role, compiled in.
+    /// Role file (TOML). Default: the paper's role (roles/paper.toml), compiled in.
     #[arg(long, value_name = "FILE")]
     role: Option<PathBuf>,
-    /// Plant file (TOML). Default: SPEC §3–4's plant, compiled in.
+    /// Plant file (TOML). Default: the paper's plant (plants/paper.toml), compiled in.
     #[arg(long, value_name = "FILE")]
     plant: Option<PathBuf>,
-    /// Scenario file (TOML). Default: the paper's experiment, compiled in.
+    /// Scenario file (TOML). Default: the paper's experiment (scenarios/paper.toml), compiled in.
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
-    /// Control rate \[Hz\].
+    /// Control rate [Hz].
     #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
     rate_hz: f64,
     /// Soft-loop period: a new plan every this many seconds.
     #[arg(long, default_value_t = 1e-3, value_name = "S")]
     plan_period: f64,
-    /// Simulated duration \[s\]. Default: the scenario's.
+    /// Simulated duration [s]. Default: the scenario's.
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
-    /// Output folder for summary.json, the recording and the figures.
-    #[arg(long, default_value = "out", value_name = "DIR")]
-    out: PathBuf,
+    /// Output folder for summary.json, the recording, the figures and the logs. Default: a new folder per run
+    /// under out/ (out/latest points to the newest).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Replace an earlier run's outputs in --out.
+    #[arg(long)]
+    overwrite: bool,
+    /// Exit with status 1 when any of the paper's claims fails.
+    #[arg(long)]
+    check: bool,
     /// Run without feeding the disturbance observer back (the paper's ablation).
     #[arg(long)]
     no_dob: bool,
 }
 
+/// How a run that completed ended.
+enum Ending {
+    Completed,
+    ClaimsFailed,
+    SafeStop,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match rt_core::platform::check_cpu().and_then(|()| launch(cli)) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(Ending::Completed) => ExitCode::SUCCESS,
+        Ok(Ending::ClaimsFailed) => ExitCode::from(1),
+        Ok(Ending::SafeStop) => ExitCode::from(3),
         Err(e) => {
             eprintln!("rt-launch: {e}");
             ExitCode::from(2)
@@ -97,7 +147,17 @@ fn main() -> ExitCode {
     }
 }
 
-fn launch(cli: Cli) -> Result<(), String> {
+/// `path` as the user would type it from here: relative to the working folder when it is below it.
+fn shown(path: &Path) -> String {
+    std::env::current_dir()
+        .ok()
+        .and_then(|cwd| path.strip_prefix(&cwd).ok().map(Path::to_path_buf))
+        .unwrap_or_else(|| path.to_path_buf())
+        .display()
+        .to_string()
+}
+
+fn launch(cli: Cli) -> Result<Ending, String> {
     let role = match &cli.role {
         Some(p) => Role::load(p).map_err(|e| e.to_string())?,
         None => Role::paper(),
@@ -110,15 +170,62 @@ fn launch(cli: Cli) -> Result<(), String> {
         Some(p) => Scenario::load(p).map_err(|e| e.to_string())?,
         None => Scenario::paper(),
     };
+    let stop_after =
+        StopAfter::from_options(cli.stop_after, cli.max_misses).map_err(|e| e.to_string())?;
+    let lockstep = cli.clock == ClockArg::Lockstep;
+    if cli.mode == Mode::InProcess {
+        if lockstep || cli.interactive {
+            return Err(
+                "--clock lockstep and --interactive are for --mode realtime (the processes); --mode in-process \
+                 has no clock to choose"
+                    .into(),
+            );
+        }
+        if cli.stop_after.is_some() || cli.max_misses.is_some() {
+            return Err(
+                "--stop-after and --max-misses set hal-sim's fault contract: they are for --mode realtime".into(),
+            );
+        }
+    }
+    if cli.pace.is_some() && !lockstep {
+        return Err("--pace is for --clock lockstep".into());
+    }
+    if lockstep && (cli.stop_after.is_some() || cli.max_misses.is_some()) {
+        return Err(
+            "--stop-after and --max-misses do not apply to --clock lockstep: nothing can miss there".into(),
+        );
+    }
     let duration = cli.duration.unwrap_or(scenario.duration);
+    // Everything a run checks, checked before anything is created: a refused run leaves no folder behind.
+    if !(cli.rate_hz.is_finite() && (100.0..=100_000.0).contains(&cli.rate_hz)) {
+        return Err(format!("rate {} Hz: must be 100 to 100000", cli.rate_hz));
+    }
+    if !(duration.is_finite() && duration > 0.0) {
+        return Err(format!("duration {duration} s: must be finite and > 0"));
+    }
+    let period_ns = fbc_timing::period_ns(cli.rate_hz);
+    fbc_timing::PlanCadence::new(cli.plan_period, 1.0 / cli.rate_hz).map_err(|e| e.to_string())?;
+    stop_after.contract(period_ns).map_err(|e| e.to_string())?;
+    fbc_timing::Pace::new(cli.pace, period_ns, 0).map_err(|e| e.to_string())?;
+    scenario.check_against(&role).map_err(|e| e.to_string())?;
     let settings = RunSettings {
         rate_hz: cli.rate_hz,
         plan_period_s: cli.plan_period,
         dob: !cli.no_dob,
         ..RunSettings::default()
     };
-    std::fs::create_dir_all(&cli.out)
-        .map_err(|e| format!("cannot create {}: {e}", cli.out.display()))?;
+    let mode_name = match (cli.mode, cli.clock) {
+        (Mode::InProcess, _) => "in-process",
+        (Mode::Realtime, ClockArg::Lockstep) => "lockstep",
+        (Mode::Realtime, ClockArg::Realtime) if cli.interactive => "interactive",
+        (Mode::Realtime, ClockArg::Realtime) => "realtime",
+    };
+    let out_dir = fbc_tools::outputs::run_folder(
+        Path::new("out"),
+        cli.out.as_deref(),
+        cli.overwrite,
+        mode_name,
+    )?;
     let sources = [
         role.origin.clone(),
         plant_origin(&cli),
@@ -158,7 +265,11 @@ fn launch(cli: Cli) -> Result<(), String> {
                 plan_period_s: cli.plan_period,
                 dob: !cli.no_dob,
                 wait: format!("{:?}", cli.wait).to_lowercase(),
-                max_misses: cli.max_misses,
+                stop_after,
+                clock: match cli.clock {
+                    ClockArg::Realtime => LaunchClock::Realtime,
+                    ClockArg::Lockstep => LaunchClock::Lockstep { pace: cli.pace },
+                },
                 priorities: (!cli.normal_scheduling).then_some((cli.priority + 5, cli.priority)),
                 cpus: match &cli.cpus {
                     _ if cli.normal_scheduling => None,
@@ -169,7 +280,7 @@ fn launch(cli: Cli) -> Result<(), String> {
                     }
                 },
                 bin_dir: cli.bin_dir.clone(),
-                log_dir: cli.out.join("logs"),
+                log_dir: out_dir.join("logs"),
                 instance: cli.instance.clone(),
                 interactive: cli.interactive,
                 ..RealtimeSettings::default()
@@ -179,27 +290,35 @@ fn launch(cli: Cli) -> Result<(), String> {
                 plant: cli.plant.clone(),
             };
             if cli.interactive {
-                let name = rt
-                    .instance
-                    .clone()
-                    .unwrap_or_else(realtime::fresh_instance_name);
-                eprintln!(
-                    "rt-launch: instance {name}: drive it from another terminal, e.g.\n  \
-                     supervisor --instance {name} status\n  supervisor --instance {name} step 2\n  \
-                     hal-sim --instance {name} insert-object\n  \
-                     hal-sim --instance {name} push --arm A --force 5 --duration 1\n\
-                     Ctrl-C stops everything; logs in {}",
-                    rt.log_dir.display()
-                );
-                let rt = RealtimeSettings {
-                    instance: Some(name),
-                    ..rt
-                };
-                realtime::run(&role, &sources, &scenario, &rt, f64::MAX, stop, |_| {})?;
-                eprintln!("rt-launch: stopped");
-                return Ok(());
+                return interactive(&role, &sources, &scenario, rt, stop);
             }
-            realtime::run(&role, &sources, &scenario, &rt, duration, stop, progress)?
+            let mut stopped_at = None;
+            realtime::run(
+                &role,
+                &sources,
+                &scenario,
+                &rt,
+                duration,
+                stop,
+                progress,
+                |n| {
+                    if let Notice::SafeStop { t_s } = n
+                        && stopped_at.is_none()
+                    {
+                        stopped_at = Some(t_s);
+                        let line = format!(
+                            "rt-launch: SAFE STOP at t = {t_s:.3} s: hal-sim had no fresh command for {}; the \
+                             run goes on with the drives stopped",
+                            stop_after_text(&stop_after, cli.rate_hz)
+                        );
+                        if terminal {
+                            eprintln!("\r{line}");
+                        } else {
+                            eprintln!("{line}");
+                        }
+                    }
+                },
+            )?
         }
         Mode::InProcess => match role.motors() {
             18 => run::<18>(
@@ -249,17 +368,161 @@ fn launch(cli: Cli) -> Result<(), String> {
         .step(scenario.initial_step)
         .map(|s| s.functions.iter().map(|f| f.name.clone()).collect())
         .unwrap_or_default();
-    let csv = cli.out.join("telemetry.csv");
+    let csv = out_dir.join("telemetry.csv");
     let limit_names: Vec<String> = role.limits.iter().map(|l| l.name.clone()).collect();
     fbc_tools::recording::write_csv(&csv, &names, &limit_names, role.robot.arms, &out.records)
         .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
-    let mcap = cli.out.join("telemetry.mcap");
+    let mcap = out_dir.join("telemetry.mcap");
     fbc_tools::recording::write_mcap(&mcap, &names, &limit_names, &out.records, &out.exceptions)?;
-    let figures = write_figures_for(&cli, &role, &scenario, &names, &out)?;
-    let path = cli.out.join("summary.json");
+    let subtitle = subtitle(&cli, &summary, mode_name);
+    let figures = write_figures_for(
+        &out_dir, &role, &scenario, &names, &out, &summary, &subtitle,
+    )?;
+    let path = out_dir.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
     std::fs::write(&path, json + "\n")
         .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    print_report(&cli, &role, &summary, &out, duration);
+    println!("summary   {}", shown(&path));
+    println!(
+        "recording {} (Foxglove, Rerun) and {}",
+        shown(&mcap),
+        shown(&csv)
+    );
+    for f in figures {
+        println!("figure    {}", shown(&f));
+    }
+    if out_dir.join("logs").is_dir() {
+        println!("logs      {}", shown(&out_dir.join("logs")));
+    }
+    Ok(ending(&cli, &summary))
+}
+
+/// How the run ended: a safe stop during the scenario (3) before failed claims under --check (1).
+fn ending(cli: &Cli, summary: &Summary) -> Ending {
+    if summary.safe_stop_s.is_some() {
+        let steps: Vec<String> = summary.void_steps.iter().map(|s| s.to_string()).collect();
+        eprintln!(
+            "rt-launch: the drives went to their safe stop at t = {:.3} s: the figures of step{} {} are void (the \
+             robot was stopped, not controlled). Exit status 3.",
+            summary.safe_stop_s.unwrap_or(f64::NAN),
+            if steps.len() == 1 { "" } else { "s" },
+            steps.join(", ")
+        );
+        return Ending::SafeStop;
+    }
+    if cli.check && !fbc_tools::claims::all_pass(&summary.claims) {
+        let failed: Vec<&str> = summary
+            .claims
+            .iter()
+            .filter(|c| !c.pass)
+            .map(|c| c.name.as_str())
+            .collect();
+        eprintln!(
+            "rt-launch: --check: {} of {} claims failed ({}). Exit status 1.",
+            failed.len(),
+            summary.claims.len(),
+            failed.join(", ")
+        );
+        return Ending::ClaimsFailed;
+    }
+    Ending::Completed
+}
+
+/// "20 ms (200 periods at 10000 Hz)".
+fn stop_after_text(stop_after: &StopAfter, rate_hz: f64) -> String {
+    let period = fbc_timing::period_ns(rate_hz);
+    stop_after
+        .contract(period)
+        .map_or_else(|e| e.to_string(), |c| c.describe(period))
+}
+
+/// The figures' subtitle: the mode and the settings that shape the run.
+fn subtitle(cli: &Cli, summary: &Summary, mode: &str) -> String {
+    let mut s = format!(
+        "{mode}, {} Hz, plan every {} ms, DOB {}",
+        cli.rate_hz,
+        cli.plan_period * 1e3,
+        if cli.no_dob { "off" } else { "on" }
+    );
+    if mode == "realtime" {
+        s += &format!(
+            ", {} wait, safe stop after {}",
+            format!("{:?}", cli.wait).to_lowercase(),
+            stop_after_text(
+                &StopAfter::from_options(cli.stop_after, cli.max_misses).unwrap_or_default(),
+                cli.rate_hz
+            )
+        );
+        if let Some(m) = summary.deadline_misses {
+            s += &format!(", {m} misses");
+        }
+    }
+    for (what, path) in [
+        ("role", &cli.role),
+        ("plant", &cli.plant),
+        ("scenario", &cli.scenario),
+    ] {
+        if let Some(p) = path {
+            s += &format!(", {what} {}", p.display());
+        }
+    }
+    s
+}
+
+/// The interactive system: no scenario, running until Ctrl-C, the commands to drive it printed, the safe stops
+/// announced.
+fn interactive(
+    role: &Role,
+    sources: &Sources,
+    scenario: &Scenario,
+    rt: RealtimeSettings,
+    stop: &'static std::sync::atomic::AtomicBool,
+) -> Result<Ending, String> {
+    let name = rt
+        .instance
+        .clone()
+        .unwrap_or_else(realtime::fresh_instance_name);
+    let [hal, sup, _] = realtime::binaries(rt.bin_dir.as_deref())?;
+    let (hal, sup) = (shown(&hal), shown(&sup));
+    eprintln!(
+        "rt-launch: instance {name} is running in step {}, with no scenario. Drive it from another terminal:\n  \
+         {sup} --instance {name} status\n  \
+         {sup} --instance {name} step 2\n  \
+         {hal} --instance {name} insert-object\n  \
+         {hal} --instance {name} push --arm A --force 5 --duration 1\n  \
+         {hal} --instance {name} resume        # after a safe stop\n\
+         Ctrl-C stops everything; logs in {}",
+        scenario.initial_step,
+        shown(&rt.log_dir)
+    );
+    let rt = RealtimeSettings {
+        instance: Some(name.clone()),
+        ..rt
+    };
+    realtime::run(
+        role,
+        sources,
+        scenario,
+        &rt,
+        f64::MAX,
+        stop,
+        |_| {},
+        |n| match n {
+            Notice::SafeStop { t_s } => eprintln!(
+                "rt-launch: SAFE STOP at t = {t_s:.3} s: hal-sim had no fresh command for {}. The drives hold \
+                 zero torque with damping; when rt-core answers again, resume with:\n  {hal} --instance {name} resume",
+                stop_after_text(&rt.stop_after, rt.rate_hz)
+            ),
+            Notice::Resumed { t_s } => eprintln!("rt-launch: resumed at t = {t_s:.3} s"),
+        },
+    )?;
+    eprintln!("rt-launch: stopped");
+    Ok(Ending::Completed)
+}
+
+/// The console report: the run's totals, every step's metrics, the exceptions, the timing, the claims.
+fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, duration: f64) {
     println!(
         "{} s simulated in {:.2} s ({:.1}× real time), {} ticks, {} plans, rank ≥ {}, condition ≤ {:.3e}",
         duration,
@@ -323,8 +586,9 @@ fn launch(cli: Cli) -> Result<(), String> {
     if let Some(rt) = &out.realtime {
         let f = |k: &str| rt[k].as_f64().unwrap_or(f64::NAN);
         println!(
-            "realtime ({} wait): {} deadline misses{}, {} safe stops, {} late wake-ups (> T/2); hal-sim wake-up \
-             lateness p50 {:.1} µs p99 {:.1} µs; rt-core response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
+            "realtime ({} wait): {} deadline misses{}, {} safe stops (contract: {} ms without a fresh command); \
+             {} simulator stalls ({:.1} ms: hal-sim itself late, the world stood still, not misses); hal-sim \
+             wake-up lateness p50 {:.1} µs p99 {:.1} µs; rt-core response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
              {} plans refused by rt-core; {} heap allocations in rt-core's loop",
             rt["wait"].as_str().unwrap_or("?"),
             rt["deadline_misses"],
@@ -337,7 +601,9 @@ fn launch(cli: Cli) -> Result<(), String> {
                 None => String::new(),
             },
             rt["safe_stops"],
-            rt["late_wakeups"],
+            f("stop_after_ms"),
+            rt["simulator_stalls"],
+            f("simulator_stalled_ms"),
             f("hal_wake_late_p50_us"),
             f("hal_wake_late_p99_us"),
             f("response_p50_us"),
@@ -347,19 +613,16 @@ fn launch(cli: Cli) -> Result<(), String> {
             rt["rt_core_heap_allocs"],
         );
         if let Some(t) = rt["first_safe_stop_s"].as_f64() {
-            let n = rt["max_misses"].as_u64().unwrap_or(0);
-            // 200 at 10 kHz is libfranka's 20 ms; a run that already had that many gets ten times its own.
-            let more = if n < 200 { 200 } else { n * 10 };
             println!(
-                "warning: hal-sim went to its safe stop at about t = {t:.3} s, after {n} consecutive deadline misses \
-                 ({:.1} ms without an answer at {} Hz; {} has each process's account). The drives stayed \
-                 stopped, so the metrics from then on are not the controller's. On a shared VM this is the host \
-                 taking the CPUs: `--max-misses {more}` rides out stalls of up to {:.0} ms, and `--mode in-process` \
-                 gives reproducible figures.",
-                n as f64 / cli.rate_hz * 1e3,
-                cli.rate_hz,
-                cli.out.join("logs").display(),
-                more as f64 / cli.rate_hz * 1e3,
+                "warning: hal-sim went to its safe stop at about t = {t:.3} s: no fresh command for {:.1} ms, the \
+                 fault contract ({} has each process's account). The drives stayed stopped, so the figures from \
+                 then on are not the controller's. A longer stall of rt-core than the contract allows means the \
+                 host took its CPU for that long: `--stop-after S` sets a longer contract, and `--clock lockstep` \
+                 or `--mode in-process` give figures no host can disturb.",
+                f("stop_after_ms"),
+                cli.out
+                    .as_deref()
+                    .map_or("the run's logs/".to_string(), |o| shown(&o.join("logs")))
             );
         }
         if let Some(left) = rt["leftover_files"].as_array().filter(|l| !l.is_empty()) {
@@ -369,27 +632,49 @@ fn launch(cli: Cli) -> Result<(), String> {
             println!("stopped by the user: the outputs cover the run up to then");
         }
     }
-    println!("summary   {}", path.display());
-    println!(
-        "recording {} (Foxglove, Rerun) and {}",
-        mcap.display(),
-        csv.display()
-    );
-    for f in figures {
-        println!("figure    {}", f.display());
+    if let Some(ls) = &out.lockstep {
+        println!(
+            "lockstep{}: no deadline figures ({}); {} plans refused by rt-core; {} heap allocations in rt-core's \
+             loop",
+            ls["pace"]
+                .as_f64()
+                .map_or(" (as fast as the processes go)".to_string(), |p| format!(
+                    " at {p}× real time"
+                )),
+            realtime::NO_DEADLINE_FIGURES
+                .split(';')
+                .next()
+                .unwrap_or_default()
+                .trim_start_matches("none: "),
+            ls["plans_refused_by_rt_core"],
+            ls["rt_core_heap_allocs"],
+        );
+        if let Some(left) = ls["leftover_files"].as_array().filter(|l| !l.is_empty()) {
+            println!("warning: shared-memory files left behind: {left:?}");
+        }
+        if ls["stopped_by_user"].as_bool() == Some(true) {
+            println!("stopped by the user: the outputs cover the run up to then");
+        }
     }
-    Ok(())
+    let passed = summary.claims.iter().filter(|c| c.pass).count();
+    println!(
+        "the paper's claims: {passed} of {} hold",
+        summary.claims.len()
+    );
+    print!("{}", fbc_tools::claims::render(&summary.claims));
 }
 
 /// The figures' modes: the d modes, z modes and grasping function of the initial step, by their coordinates.
 use fbc_tools::figures::LimitPlot;
 
 fn write_figures_for(
-    cli: &Cli,
+    dir: &Path,
     role: &Role,
     scenario: &Scenario,
     names: &[String],
     out: &RunOutput,
+    summary: &Summary,
+    subtitle: &str,
 ) -> Result<Vec<PathBuf>, String> {
     use rt_core::abi::Law;
     use rt_core::model::{ArmAxis, arm_coordinate_index};
@@ -416,14 +701,18 @@ fn write_figures_for(
         d_modes: &d_modes,
         z_modes: &z_modes,
         grasp: grasp.map(|(i, _)| i),
-        grasp_command: grasp.and_then(|(_, f)| f.grasp).map_or(0.0, |g| g.force),
+        grasp_command: grasp
+            .map(|(i, _)| grasp_command(role, &out.records, i))
+            .unwrap_or_default(),
         boundaries: (scenario.settle > 0.0)
             .then_some((scenario.settle, scenario.initial_step))
             .into_iter()
             .chain(scenario.steps.iter().map(|s| (s.t, s.step)))
             .collect(),
+        subtitle: subtitle.to_string(),
+        void_from: summary.safe_stop_s,
     };
-    let mut written = fbc_tools::figures::write_figures(&cli.out, &out.records, &spec)?;
+    let mut written = fbc_tools::figures::write_figures(dir, &out.records, &spec)?;
     let limits: Vec<LimitPlot> = role
         .limits
         .iter()
@@ -451,16 +740,45 @@ fn write_figures_for(
             }
         })
         .collect();
-    if let Some(p) = fbc_tools::figures::write_limit_figure(
-        &cli.out,
-        &out.records,
-        &limits,
-        &out.exceptions,
-        &spec.boundaries,
-    )? {
+    if let Some(p) =
+        fbc_tools::figures::write_limit_figure(dir, &out.records, &limits, &out.exceptions, &spec)?
+    {
         written.push(p);
     }
     Ok(written)
+}
+
+/// The grip command over the run, (t, F), where the record's step has function `row` under GR; NaN between the
+/// stretches. The command ramps from the start of each stretch (the soft loop's rule:
+/// a GR function that stays GR across a step switch keeps its ramp).
+fn grasp_command(
+    role: &Role,
+    records: &[fbc_tools::in_process::Record],
+    row: usize,
+) -> Vec<(f64, f64)> {
+    use rt_core::abi::Law;
+    let mut pts = Vec::new();
+    let mut since: Option<f64> = None;
+    for r in records {
+        let gr = role
+            .step(r.step)
+            .ok()
+            .and_then(|s| s.functions.get(row))
+            .filter(|f| f.law == Law::Grasp)
+            .and_then(|f| f.grasp);
+        match gr {
+            Some(g) => {
+                let t0 = *since.get_or_insert(r.t);
+                pts.push((r.t, g.at(r.t - t0)));
+            }
+            None => {
+                if since.take().is_some() {
+                    pts.push((r.t, f64::NAN));
+                }
+            }
+        }
+    }
+    pts
 }
 
 fn plant_origin(cli: &Cli) -> String {

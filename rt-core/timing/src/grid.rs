@@ -1,0 +1,172 @@
+//! hal-sim's clock in real time: absolute deadlines one period apart, as a drive's sampling clock has them, and the
+//! simulator's own stalls told apart from the controller's misses.
+//!
+//! Hardware samples on a fixed grid and is never late; a simulator on a shared host is. When hal-sim wakes more
+//! than half a period after its deadline, it was not running: the plant did not step, and the simulated world
+//! stood still for as long. That is a *simulator stall*, counted and reported as such. If the command answering
+//! the last state is not there either, hal-sim does not hold it against the controller — the host that stopped
+//! hal-sim may have stopped rt-core too — but looks again half a period later, on a grid moved by the stall. The
+//! same holds when hal-sim published that state late (it was preempted between its wake-up and its publication),
+//! so that the controller has had less than half a period to answer it.
+//!
+//! So the controller always gets at least half a period of the simulated world's time per state, and a miss is
+//! the controller's: a state it had that long to answer and did not.
+
+/// What to do at a wake-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// Judge the command now ([`crate::DeadlineMonitor::judge`]) and step.
+    Judge,
+    /// The simulator was late and the command is not there: the world stood still; sleep until `until_ns` and
+    /// look again (the grid has moved there).
+    Wait { until_ns: u64 },
+}
+
+/// The realtime grid of one hal-sim.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WallGrid {
+    period_ns: u64,
+    deadline_ns: u64,
+    stalls: u64,
+    stalled_ns: u64,
+    longest_stall_ns: u64,
+}
+
+impl WallGrid {
+    /// A grid whose first deadline is a period after `now_ns`.
+    pub fn start(now_ns: u64, period_ns: u64) -> WallGrid {
+        WallGrid {
+            period_ns,
+            deadline_ns: now_ns + period_ns,
+            stalls: 0,
+            stalled_ns: 0,
+            longest_stall_ns: 0,
+        }
+    }
+
+    /// The deadline to sleep until [ns, the caller's clock].
+    pub fn deadline_ns(&self) -> u64 {
+        self.deadline_ns
+    }
+
+    fn stall(&mut self, ns: u64) {
+        self.stalls += 1;
+        self.stalled_ns += ns;
+        self.longest_stall_ns = self.longest_stall_ns.max(ns);
+    }
+
+    /// A wake-up at `wake_ns`, the last state having been published at `published_ns`; `answered` when the command
+    /// answering it is there.
+    pub fn on_wake(&mut self, wake_ns: u64, published_ns: u64, answered: bool) -> Wake {
+        let half = self.period_ns / 2;
+        let late = wake_ns.saturating_sub(self.deadline_ns);
+        if late > half {
+            self.stall(late);
+        }
+        let window = wake_ns.saturating_sub(published_ns);
+        if !answered && (late > half || window < half) {
+            self.deadline_ns = wake_ns.max(published_ns) + half;
+            return Wake::Wait {
+                until_ns: self.deadline_ns,
+            };
+        }
+        Wake::Judge
+    }
+
+    /// After a tick's work, at `now_ns`: the next deadline, a period on. A deadline already passed by more than a
+    /// period (hal-sim lost its CPU during the tick) is not caught up tick by tick: the grid moves on from now,
+    /// and the gap is a stall.
+    pub fn advance(&mut self, now_ns: u64) {
+        self.deadline_ns += self.period_ns;
+        if now_ns > self.deadline_ns + self.period_ns {
+            self.stall(now_ns - self.deadline_ns);
+            self.deadline_ns = now_ns + self.period_ns;
+        }
+    }
+
+    /// Simulator stalls since start: wake-ups later than half a period, and ticks that overran by more than one.
+    pub fn stalls(&self) -> u64 {
+        self.stalls
+    }
+
+    /// Their total and longest length \[ns\].
+    pub fn stalled_ns(&self) -> u64 {
+        self.stalled_ns
+    }
+
+    pub fn longest_stall_ns(&self) -> u64 {
+        self.longest_stall_ns
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const T: u64 = 100_000;
+
+    #[test]
+    fn on_time_wake_ups_judge_and_the_grid_keeps_its_period() {
+        let mut g = WallGrid::start(0, T);
+        for k in 1..=100u64 {
+            assert_eq!(g.deadline_ns(), k * T);
+            // published 15 µs after the previous deadline, woke 8 µs late
+            let published = (k - 1) * T + 15_000;
+            assert_eq!(g.on_wake(k * T + 8_000, published, false), Wake::Judge);
+            g.advance(k * T + 20_000);
+        }
+        assert_eq!(g.stalls(), 0);
+    }
+
+    #[test]
+    fn a_late_wake_up_is_the_simulator_s_stall_and_gives_the_controller_more_time() {
+        let mut g = WallGrid::start(0, T);
+        // woke 5 ms late with no command: not judged; the grid moves to half a period after the wake-up
+        let wake = T + 5_000_000;
+        assert_eq!(
+            g.on_wake(wake, 15_000, false),
+            Wake::Wait {
+                until_ns: wake + T / 2
+            }
+        );
+        assert_eq!((g.stalls(), g.stalled_ns()), (1, 5_000_000));
+        // on time at the new deadline: judged (a miss now is the controller's)
+        assert_eq!(g.on_wake(wake + T / 2 + 3_000, 15_000, false), Wake::Judge);
+        g.advance(wake + T / 2 + 10_000);
+        assert_eq!(g.deadline_ns(), wake + T / 2 + T);
+        assert_eq!(g.stalls(), 1);
+    }
+
+    #[test]
+    fn a_late_wake_up_with_the_command_there_is_judged_and_still_a_stall() {
+        let mut g = WallGrid::start(0, T);
+        assert_eq!(g.on_wake(T + 3_000_000, 15_000, true), Wake::Judge);
+        assert_eq!((g.stalls(), g.longest_stall_ns()), (1, 3_000_000));
+    }
+
+    #[test]
+    fn a_state_published_late_gets_half_a_period_before_it_is_judged() {
+        let mut g = WallGrid::start(0, T);
+        // woke on time, but the state was published only 20 µs ago (hal-sim preempted before publishing it)
+        let published = T - 20_000;
+        assert_eq!(
+            g.on_wake(T + 1_000, published, false),
+            Wake::Wait {
+                until_ns: T + 1_000 + T / 2
+            }
+        );
+        // the late publication itself is no stall: hal-sim woke on time
+        assert_eq!(g.stalls(), 0);
+        assert_eq!(g.on_wake(T + 1_000 + T / 2, published, false), Wake::Judge);
+    }
+
+    #[test]
+    fn a_tick_that_overran_by_more_than_a_period_moves_the_grid_on_from_now() {
+        let mut g = WallGrid::start(0, T);
+        assert_eq!(g.on_wake(T, 10_000, true), Wake::Judge);
+        // the tick's work ended 3 ms after its deadline
+        g.advance(T + 3_000_000);
+        assert_eq!(g.deadline_ns(), T + 3_000_000 + T);
+        assert_eq!(g.stalls(), 1);
+    }
+}

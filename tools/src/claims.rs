@@ -1,0 +1,213 @@
+//! The paper's claims as a table: each row a target, the measured value and whether it holds.
+//!
+//! The targets are the experiment's (SPEC §8 and the paper's Figs. 9 and 10): with the disturbance observer the
+//! position-held modes stay put while the compliant mode moves as its spring says and comes back, the grasped
+//! object holds still under a push, the grip holds its command, and velocity control keeps every motor turning.
+//! A row is made for each step of the scenario that has the figure; a step whose window reaches into a safe stop
+//! is *void*: the drives were stopped, so its figures are not the controller's.
+
+use crate::metrics::{StepMetrics, Summary};
+use serde::Serialize;
+use supervisor::role::Role;
+
+/// One claim.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Claim {
+    /// What is claimed, e.g. "Step 1 CCR".
+    pub name: String,
+    /// The target, e.g. "≤ 0.02".
+    pub target: String,
+    /// The measured value, in `unit`.
+    pub value: Option<f64>,
+    /// The unit of `value` and `target` ("" for ratios).
+    pub unit: &'static str,
+    /// Whether the value meets the target; false for a void row.
+    pub pass: bool,
+    /// The step's window reached into a safe stop: the figure is not the controller's.
+    pub void: bool,
+}
+
+/// Whether every claim holds.
+pub fn all_pass(claims: &[Claim]) -> bool {
+    claims.iter().all(|c| c.pass)
+}
+
+enum Target {
+    AtMost(f64),
+    AtLeast(f64),
+    Within(f64, f64),
+}
+
+impl Target {
+    fn text(&self, unit: &str) -> String {
+        let u = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {unit}")
+        };
+        match self {
+            Target::AtMost(x) => format!("≤ {x}{u}"),
+            Target::AtLeast(x) => format!("≥ {x}{u}"),
+            Target::Within(a, b) => format!("{a}–{b}{u}"),
+        }
+    }
+
+    fn holds(&self, v: f64) -> bool {
+        match *self {
+            Target::AtMost(x) => v <= x,
+            Target::AtLeast(x) => v >= x,
+            Target::Within(a, b) => (a..=b).contains(&v),
+        }
+    }
+}
+
+/// The claims of a run's summary. `void_from_s`: the simulated time of the first safe stop, if the drives stopped
+/// while the scenario ran.
+pub fn claims(role: &Role, summary: &Summary, void_from_s: Option<f64>) -> Vec<Claim> {
+    let mut out = Vec::new();
+    let void = |s: &StepMetrics| void_from_s.is_some_and(|t| t < s.t_end);
+    let mut row =
+        |name: String, target: Target, unit: &'static str, value: Option<f64>, void: bool| {
+            let pass = !void && value.is_some_and(|v| v.is_finite() && target.holds(v));
+            out.push(Claim {
+                name,
+                target: target.text(unit),
+                value,
+                unit,
+                pass,
+                void,
+            });
+        };
+    let step = |id: u32| summary.steps.iter().find(|s| s.step == id);
+    for (id, limit) in [(1, 0.02), (3, 0.05), (4, 0.05)] {
+        if let Some(s) = step(id).filter(|s| s.ccr.is_some()) {
+            row(
+                format!("Step {id} CCR"),
+                Target::AtMost(limit),
+                "",
+                s.ccr,
+                void(s),
+            );
+        }
+    }
+    for id in [1, 3, 4] {
+        if let Some(s) = step(id).filter(|s| s.compliance_ratio.is_some()) {
+            row(
+                format!("Step {id} compliance ratio"),
+                Target::Within(0.7, 1.3),
+                "",
+                s.compliance_ratio,
+                void(s),
+            );
+        }
+    }
+    for id in [1, 3, 4] {
+        if let Some(s) = step(id).filter(|s| s.return_m.is_some()) {
+            row(
+                format!("Step {id} return"),
+                Target::AtMost(1.0),
+                "mm",
+                s.return_m.map(|m| m * 1e3),
+                void(s),
+            );
+        }
+    }
+    if let Some(s) = step(2).filter(|s| s.hold_error_m.is_some()) {
+        row(
+            "Step 2 hold error".into(),
+            Target::AtMost(0.5),
+            "mm",
+            s.hold_error_m.map(|m| m * 1e3),
+            void(s),
+        );
+    }
+    // the grip's target is the role's own grasp command (9 N in the paper's role)
+    let command = role
+        .steps
+        .iter()
+        .flat_map(|s| &s.functions)
+        .find_map(|f| f.grasp.map(|g| g.force));
+    if let Some(g) = command {
+        for id in [2, 3, 4] {
+            if let Some(s) = step(id).filter(|s| s.grasp_force_mean_n.is_some()) {
+                row(
+                    format!("Step {id} grip mean"),
+                    Target::Within(round3(0.9 * g), round3(1.1 * g)),
+                    "N",
+                    s.grasp_force_mean_n,
+                    void(s),
+                );
+                row(
+                    format!("Step {id} grip minimum"),
+                    Target::AtLeast(round3(0.5 * g)),
+                    "N",
+                    s.grasp_force_min_n,
+                    void(s),
+                );
+            }
+        }
+    }
+    // VC keeps every motor away from zero speed; 1 rad/s is well below where a motor passes through zero between
+    // two samples at 10 kHz (|ω̇| would have to exceed 10⁴ rad/s², twice what the torque limit gives)
+    let run_void = void_from_s.is_some_and(|t| t < summary.duration_s);
+    row(
+        "every motor turning (min |ω|)".into(),
+        Target::AtLeast(1.0),
+        "rad/s",
+        Some(summary.min_motor_speed_rad_s).filter(|v| v.is_finite()),
+        run_void,
+    );
+    out
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1e3).round() / 1e3
+}
+
+/// The claims as a console table.
+pub fn render(claims: &[Claim]) -> String {
+    use std::fmt::Write;
+    let name_w = claims
+        .iter()
+        .map(|c| c.name.chars().count())
+        .max()
+        .unwrap_or(5)
+        .max(5);
+    let target_w = claims
+        .iter()
+        .map(|c| c.target.chars().count())
+        .max()
+        .unwrap_or(6)
+        .max(6);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "  {:<name_w$}  {:<target_w$}  {:>10}",
+        "claim", "target", "value"
+    );
+    for c in claims {
+        let value = match c.value {
+            Some(v) if v.abs() >= 100.0 => format!("{v:.1}"),
+            Some(v) => format!("{v:.3}"),
+            None => "—".into(),
+        };
+        let unit = if c.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {}", c.unit)
+        };
+        let mark = if c.void {
+            "void (safe stop)"
+        } else if c.pass {
+            "✓"
+        } else {
+            "✗"
+        };
+        let _ = writeln!(
+            s,
+            "  {:<name_w$}  {:<target_w$}  {:>10}{unit:<6}  {mark}",
+            c.name, c.target, value
+        );
+    }
+    s
+}
