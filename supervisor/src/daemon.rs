@@ -183,11 +183,13 @@ impl<const M: usize> Daemon<M> {
                         let by = subs.iter().find(|sub| sub.row == i).map(|sub| {
                             let l = &role.limits[sub.limit];
                             json!({
-                                "limit": l.name,
-                                "variable": l.variable_text,
-                                "bound": l.bound_on(sub.side),
-                                "law": if l.variable.is_speed() { "PLV" } else { "PLP" },
-                            })
+                                    "limit": l.name,
+                                    "variable": l.variable_text,
+                                    "bound": l.bound_on(sub.side),
+                            "unit": l.variable.unit(),
+                                    "unit": l.variable.unit(),
+                                    "law": if l.variable.is_speed() { "PLV" } else { "PLP" },
+                                })
                         });
                         json!({
                             "name": f.name,
@@ -236,6 +238,7 @@ impl<const M: usize> Daemon<M> {
                         "limit": l.name,
                         "variable": l.variable_text,
                         "bound": l.bound_on(sub.side),
+                        "unit": l.variable.unit(),
                         "displaced": step
                             .and_then(|id| role.step(id).ok())
                             .map(|st| st.functions[sub.row].name.clone()),
@@ -251,6 +254,7 @@ impl<const M: usize> Daemon<M> {
                     "name": l.name,
                     "variable": l.variable_text,
                     "bound": format!("{:?}", l.bound),
+                    "unit": l.variable.unit(),
                     "hysteresis": l.hysteresis,
                 })).collect::<Vec<_>>(),
                 "active": active,

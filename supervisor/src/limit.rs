@@ -85,6 +85,19 @@ impl LimitVariable {
         matches!(self, LimitVariable::MotorSpeed { .. })
     }
 
+    /// The unit of the variable, its bound and its hysteresis: "rad", "m" or "rad/s".
+    pub fn unit(&self) -> &'static str {
+        match self {
+            LimitVariable::Joint { .. }
+            | LimitVariable::Tip {
+                axis: ArmAxis::Theta,
+                ..
+            } => "rad",
+            LimitVariable::Tip { .. } => "m",
+            LimitVariable::MotorSpeed { .. } => "rad/s",
+        }
+    }
+
     /// The variable's value at motor angles `theta` and speeds `omega`, with exact kinematics.
     pub fn value(&self, robot: &Robot, theta: &[f64], omega: &[f64]) -> f64 {
         match *self {

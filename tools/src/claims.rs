@@ -211,3 +211,106 @@ pub fn render(claims: &[Claim]) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::metrics::StepMetrics;
+
+    fn step(id: u32, t0: f64, t1: f64) -> StepMetrics {
+        StepMetrics {
+            step: id,
+            t_start: t0,
+            t_end: t1,
+            compliant: Vec::new(),
+            delta_m: Default::default(),
+            ccr: None,
+            compliance_ratio: None,
+            return_m: None,
+            hold_error_m: None,
+            grasp_force_mean_n: None,
+            grasp_force_min_n: None,
+            grasp_force_rfob_mean_n: None,
+            operator_peak_n: None,
+        }
+    }
+
+    fn summary(steps: Vec<StepMetrics>) -> Summary {
+        Summary {
+            mode: "in-process".into(),
+            dob: true,
+            rate_hz: 1e4,
+            plan_period_s: 1e-3,
+            duration_s: 13.0,
+            wall_s: 1.0,
+            ticks: 130_000,
+            plans_built: 1,
+            plans_refused: 0,
+            deadline_misses: Some(0),
+            rank_min: 18,
+            cond_min: 1.0,
+            cond_max: 1.0,
+            min_motor_speed_rad_s: 52.0,
+            role: String::new(),
+            plant: String::new(),
+            scenario: String::new(),
+            steps,
+            exceptions: Vec::new(),
+            exception_latency: None,
+            realtime: None,
+            lockstep: None,
+            safe_stop_s: None,
+            void_steps: Vec::new(),
+            claims: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn each_claim_holds_only_within_its_target() {
+        let role = Role::paper();
+        let mut s1 = step(1, 1.0, 4.0);
+        (s1.ccr, s1.compliance_ratio, s1.return_m) = (Some(0.019), Some(1.31), Some(0.0009));
+        let mut s2 = step(2, 4.0, 7.0);
+        (s2.hold_error_m, s2.grasp_force_mean_n, s2.grasp_force_min_n) =
+            (Some(0.0006), Some(8.1), Some(4.49));
+        let c = claims(&role, &summary(vec![s1, s2]), None);
+        let get = |n: &str| c.iter().find(|c| c.name == n).unwrap();
+        assert!(get("Step 1 CCR").pass);
+        assert!(
+            !get("Step 1 compliance ratio").pass,
+            "1.31 is outside 0.7–1.3"
+        );
+        assert!(get("Step 1 return").pass);
+        assert_eq!(get("Step 1 return").value, Some(0.9));
+        assert!(!get("Step 2 hold error").pass, "0.6 mm > 0.5 mm");
+        assert!(
+            get("Step 2 grip mean").pass,
+            "8.1 N is the edge of 9 N ± 10 %"
+        );
+        assert_eq!(get("Step 2 grip mean").target, "8.1–9.9 N");
+        assert!(!get("Step 2 grip minimum").pass);
+        assert!(get("every motor turning (min |ω|)").pass);
+        assert!(!all_pass(&c));
+        // no row for a step the scenario does not have
+        assert!(c.iter().all(|c| !c.name.starts_with("Step 3")));
+    }
+
+    #[test]
+    fn a_safe_stop_voids_the_steps_it_reaches_into() {
+        let role = Role::paper();
+        let mut s1 = step(1, 1.0, 4.0);
+        s1.ccr = Some(0.001);
+        let mut s3 = step(3, 7.0, 10.0);
+        s3.ccr = Some(0.001);
+        let c = claims(&role, &summary(vec![s1, s3]), Some(5.0));
+        let get = |n: &str| c.iter().find(|c| c.name == n).unwrap();
+        assert!(get("Step 1 CCR").pass && !get("Step 1 CCR").void);
+        assert!(get("Step 3 CCR").void && !get("Step 3 CCR").pass);
+        assert!(get("every motor turning (min |ω|)").void);
+        let table = render(&c);
+        assert!(
+            table.contains("void (safe stop)") && table.contains('✓'),
+            "{table}"
+        );
+    }
+}

@@ -3,8 +3,8 @@
 //!
 //! Every figure carries a subtitle with the run's mode and settings. The time after a safe stop is shaded and
 //! marked void: the drives were stopped, so what the curves show there is not the controller's. Curves that lie
-//! on top of each other (d2 and d3 move alike in Step 1) stay visible: each is drawn narrower than the one before
-//! it, so a curve under another shows as its coloured edge.
+//! on top of each other (d2 and d3 move alike in Step 1, z2 and z3 in Steps 1, 2 and 4) stay visible: every second
+//! curve is dashed and drawn last, so where it lies on a solid one both colours show.
 //!
 //! Text is drawn with the DejaVu Sans font shipped in `tools/assets` (its licence beside it), so the figures need no
 //! system fonts.
@@ -50,9 +50,9 @@ fn range(curves: &[Curve]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// The stroke width of curve `k` of `n`: the first widest, the last 2 px, so that coinciding curves all show.
-fn width(k: usize, n: usize) -> u32 {
-    2 + 2 * (n.saturating_sub(1) - k.min(n.saturating_sub(1))) as u32
+/// Whether curve `k` of a panel is dashed: every second one, drawn after the solid ones.
+fn dashed(k: usize) -> bool {
+    k % 2 == 1
 }
 
 /// Shades the void part of a panel, from the safe stop on.
@@ -139,21 +139,26 @@ fn panel(
             .map_err(err)?;
     }
     shade_void(&mut chart, void_from, t_end, lo, hi)?;
-    let n = curves.len();
-    for (k, c) in curves.iter().enumerate() {
+    let order = (0..curves.len())
+        .filter(|&k| !dashed(k))
+        .chain((0..curves.len()).filter(|&k| dashed(k)));
+    for k in order {
+        let c = &curves[k];
         let colour = COLOURS[k % COLOURS.len()];
-        let w = width(k, n);
+        let style = colour.stroke_width(if dashed(k) { 2 } else { 3 });
         // a curve given in pieces (the grip command, drawn only while GR is in force) is one series per piece
         for (i, piece) in c.points.split(|p| p.1.is_nan()).enumerate() {
-            let series = chart
-                .draw_series(LineSeries::new(
-                    piece.iter().copied(),
-                    colour.stroke_width(w),
-                ))
-                .map_err(err)?;
+            let points = piece.iter().copied();
+            let series = if dashed(k) {
+                chart.draw_series(DashedLineSeries::new(points, 10, 6, style))
+            } else {
+                chart.draw_series(LineSeries::new(points, style))
+            }
+            .map_err(err)?;
             if i == 0 {
                 series.label(c.label.clone()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(w))
+                    let end = if dashed(k) { x + 8 } else { x + 20 };
+                    PathElement::new(vec![(x, y), (end, y)], style)
                 });
             }
         }

@@ -404,6 +404,10 @@ pub struct AttachData {
     pub worst_burst_from_s: Option<f64>,
     /// Safe stops while attached.
     pub safe_stops: u64,
+    /// The simulator's own stalls while attached (hal-sim woke more than half a period late: the world stood still,
+    /// not a miss), and their total length \[ns\].
+    pub simulator_stalls: u64,
+    pub simulator_stalled_ns: u64,
     /// Plan versions rt-core changed to while attached.
     pub plan_swaps: u64,
     /// Control period, from hal-sim's deadlines \[ns\].
@@ -568,6 +572,8 @@ pub fn attach(
         d.ticks = b.tick.saturating_sub(a.tick) + 1;
         d.misses = b.misses.saturating_sub(a.misses);
         d.safe_stops = b.safe_stops.saturating_sub(a.safe_stops);
+        d.simulator_stalls = b.stalls.saturating_sub(a.stalls);
+        d.simulator_stalled_ns = b.stalled_ns.saturating_sub(a.stalled_ns);
     }
     d.miss_causes = causes.finish(d.period_ns);
     d.worst_burst_misses = bursts.worst();

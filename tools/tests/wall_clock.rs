@@ -1293,6 +1293,81 @@ mod wall_clock {
         }
     }
 
+    /// A process that dies in lockstep is reported within a second, never waited on: rt-core killed (SIGKILL) in the
+    /// middle of a lockstep run, the launcher ends within a second with exit status 2 and a line naming rt-core, and
+    /// leaves nothing of the instance behind. (Wall clock: the bound is a time.)
+    #[test]
+    fn a_dead_process_in_lockstep_is_reported_within_a_second() {
+        let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+        let dir = scratch("lsdead");
+        let name = instance_name("lsdead");
+        let mut launch = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+            .args([
+                "--clock",
+                "lockstep",
+                "--duration",
+                "600",
+                "--instance",
+                &name,
+                "--out",
+            ])
+            .arg(dir.join("out"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        let rt_core = loop {
+            if let Some(&p) = children_named(launch.id(), "rt-core").first() {
+                break p;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(20), "no rt-core");
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let hal_log = dir.join("out/logs/hal-sim.log");
+        while !std::fs::read_to_string(&hal_log)
+            .unwrap_or_default()
+            .contains("first command at tick")
+        {
+            assert!(t0.elapsed() < Duration::from_secs(20), "lockstep never ran");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        // SAFETY: a signal to rt-launch's child, found by pid under rt-launch and still running.
+        unsafe { libc::kill(rt_core, libc::SIGKILL) };
+        let killed = Instant::now();
+        let status = loop {
+            if let Some(s) = launch.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                killed.elapsed() < Duration::from_secs(10),
+                "rt-launch still waits 10 s after rt-core died"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        let took = killed.elapsed();
+        let mut err = String::new();
+        use std::io::Read;
+        launch
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        eprintln!(
+            "rt-launch ended {:.0} ms after rt-core died",
+            took.as_secs_f64() * 1e3
+        );
+        assert_eq!(status.code(), Some(2), "{err}");
+        assert!(err.contains("rt-core exited"), "{err}");
+        assert!(took < Duration::from_secs(1), "{took:?}: {err}");
+        let instance = Instance::new(&name).unwrap();
+        assert_eq!(instance.live_nodes(), Vec::<String>::new());
+        assert_eq!(instance.leftover_files(), Vec::<PathBuf>::new());
+    }
+
     /// rt-core itself stalled (SIGSTOP for 60 ms, twenty times, as a host that takes its CPU away): hal-sim kept
     /// publishing, so rt-core reports each gap as states it skipped, never as "hal-sim is gone", and answers again.
     /// Before, a stall that fell between rt-core's look for a state and its clock read was logged as a lost hal-sim

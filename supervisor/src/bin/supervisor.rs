@@ -308,27 +308,52 @@ fn render_status(v: &serde_json::Value) -> String {
         }
     }
     if let Some(fs) = v["functions"].as_array() {
-        let _ = writeln!(out, "  prio  function law  coordinate");
+        // by priority (1 first), as the role's table and the substitution rule read them
+        let mut fs: Vec<&serde_json::Value> = fs.iter().collect();
+        fs.sort_by_key(|f| f["priority"].as_u64().unwrap_or(u64::MAX));
+        let text = |f: &serde_json::Value, k: &str| f[k].as_str().unwrap_or("?").to_string();
+        let width = |k: &str, min: usize| {
+            fs.iter()
+                .map(|f| text(f, k).chars().count())
+                .max()
+                .unwrap_or(0)
+                .max(min)
+        };
+        let (wp, wn, wl) = (
+            fs.iter()
+                .map(|f| f["priority"].to_string().len())
+                .max()
+                .unwrap_or(0)
+                .max(4),
+            width("name", 8),
+            width("law", 3),
+        );
+        let _ = writeln!(
+            out,
+            "  {:>wp$}  {:<wn$}  {:<wl$}  coordinate",
+            "prio", "function", "law"
+        );
         for f in fs {
             let by = &f["displaced_by"];
             let displaced = if by.is_null() {
                 String::new()
             } else {
                 format!(
-                    "   ← displaced by limit {} ({} {} at {})",
+                    "   ← displaced by limit {} ({} {} at {} {})",
                     by["limit"].as_str().unwrap_or("?"),
                     by["law"].as_str().unwrap_or("?"),
                     by["variable"].as_str().unwrap_or("?"),
-                    by["bound"]
+                    by["bound"],
+                    by["unit"].as_str().unwrap_or("")
                 )
             };
             let _ = writeln!(
                 out,
-                "  {:>4}  {:<8} {:<3}  {}{displaced}",
-                f["priority"],
-                f["name"].as_str().unwrap_or("?"),
-                f["law"].as_str().unwrap_or("?"),
-                f["coordinate"].as_str().unwrap_or("?")
+                "  {:>wp$}  {:<wn$}  {:<wl$}  {}{displaced}",
+                f["priority"].to_string(),
+                text(f, "name"),
+                text(f, "law"),
+                text(f, "coordinate")
             );
         }
     }
@@ -478,10 +503,11 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
         );
         for l in &role.limits {
             use supervisor::limit::Bound;
+            let unit = l.variable.unit();
             let bound = match l.bound {
-                Bound::Upper(x) => format!("≤ {x}"),
-                Bound::Lower(x) => format!("≥ {x}"),
-                Bound::Magnitude(v) => format!("|·| ≤ {v}"),
+                Bound::Upper(x) => format!("≤ {x} {unit}"),
+                Bound::Lower(x) => format!("≥ {x} {unit}"),
+                Bound::Magnitude(v) => format!("|·| ≤ {v} {unit}"),
             };
             let (law, gains) = if l.variable.is_speed() {
                 ("PLV", format!("kv {}", l.kv))
@@ -501,10 +527,44 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
             };
             let _ = writeln!(
                 out,
-                "  {:<14} {law}  {:<12} {bound:<14} hysteresis {}  {gains}",
+                "  {:<14} {law}  {:<12} {bound:<18} hysteresis {} {unit}  {gains}",
                 l.name, l.variable_text, l.hysteresis
             );
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::render_status;
+
+    #[test]
+    fn status_lists_functions_by_priority_in_aligned_columns() {
+        let v = serde_json::json!({
+            "role": "r", "role_origin": "o", "step": 1, "steps": [1],
+            "functions": [
+                {"name": "s9", "coordinate": "s(C,3)", "law": "VC", "priority": 18, "displaced_by": null},
+                {"name": "d1", "coordinate": "d(A) + d(B) + d(C)", "law": "SC", "priority": 1,
+                 "displaced_by": null},
+                {"name": "th1", "coordinate": "th(A) + th(B) + th(C)", "law": "RC", "priority": 9,
+                 "displaced_by": {"limit": "elbow-A", "law": "PLP", "variable": "q(A,3)", "bound": -0.6,
+                                  "unit": "rad"}},
+            ],
+        });
+        let text = render_status(&v);
+        let rows: Vec<&str> = text.lines().skip_while(|l| !l.contains("prio")).collect();
+        assert_eq!(rows.len(), 4, "{text}");
+        let order: Vec<&str> = rows[1..]
+            .iter()
+            .map(|r| r.split_whitespace().nth(1).unwrap())
+            .collect();
+        assert_eq!(order, ["d1", "th1", "s9"], "{text}");
+        let col = |r: &str, needle: &str| r.find(needle).unwrap();
+        let at = col(rows[0], "coordinate");
+        assert_eq!(col(rows[1], "d(A)"), at, "{text}");
+        assert_eq!(col(rows[2], "th(A)"), at, "{text}");
+        assert_eq!(col(rows[3], "s(C,3)"), at, "{text}");
+        assert!(rows[2].contains("at -0.6 rad"), "{text}");
+    }
 }

@@ -380,6 +380,8 @@ fn attach_json(d: &AttachData) -> Value {
         "worst_burst_from_s": d.worst_burst_from_s,
         "miss_causes": d.miss_causes,
         "safe_stops": d.safe_stops,
+        "simulator_stalls": d.simulator_stalls,
+        "simulator_stalled_ms": d.simulator_stalled_ns as f64 / 1e6,
         "plan_swaps": d.plan_swaps,
         "telemetry_gaps": d.telemetry_gaps,
         "rate_hz": if d.period_ns > 0 { 1e9 / d.period_ns as f64 } else { f64::NAN },
@@ -388,7 +390,8 @@ fn attach_json(d: &AttachData) -> Value {
 
 fn print_attach(d: &AttachData, granted: &Value) {
     println!(
-        "system: {} ticks at {:.0} Hz, {} deadline misses{}, {} safe stops, {} plan swaps{}",
+        "system: {} ticks at {:.0} Hz, {} deadline misses{}, {} safe stops, {} simulator stalls ({:.1} ms: hal-sim \
+         itself late, the world stood still, not misses), {} plan swaps{}",
         d.ticks,
         if d.period_ns > 0 {
             1e9 / d.period_ns as f64
@@ -405,6 +408,8 @@ fn print_attach(d: &AttachData, granted: &Value) {
             None => String::new(),
         },
         d.safe_stops,
+        d.simulator_stalls,
+        d.simulator_stalled_ns as f64 / 1e6,
         d.plan_swaps,
         if d.telemetry_gaps > 0 {
             format!(

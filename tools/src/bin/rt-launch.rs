@@ -657,9 +657,15 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         }
     }
     let passed = summary.claims.iter().filter(|c| c.pass).count();
+    let void = summary.claims.iter().filter(|c| c.void).count();
     println!(
-        "the paper's claims: {passed} of {} hold",
-        summary.claims.len()
+        "the paper's claims: {passed} of {} hold{}",
+        summary.claims.len(),
+        if void > 0 {
+            format!(", {void} void (the drives were in their safe stop)")
+        } else {
+            String::new()
+        }
     );
     print!("{}", fbc_tools::claims::render(&summary.claims));
 }
