@@ -1,16 +1,16 @@
 //! Fixtures for fbc's end-to-end tests: plans built by the real supervisor code for the paper's role, and a
 //! closed loop of the real kernel with the real plant.
 
+use fbc_contract::{MotorState, Plan, Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle};
 use hal_sim::rotor::Rotors;
-use rt_core::abi::{MotorState, Plan, Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::Role;
 use supervisor::soft_loop::{RefreshOutcome, SoftLoop};
 
 /// Motors of the paper's machine.
 pub const M: usize = 18;
-/// The control period of SPEC §1: 0.1 ms.
+/// The control period of docs/control.md §1: 0.1 ms.
 pub const TS: f64 = 1e-4;
 
 /// A builder for the paper's role at 10 kHz.
@@ -82,7 +82,7 @@ pub fn state_with_elbow(q3: f64) -> MotorState<M> {
     let mut s = MotorState::<M>::zeroed();
     s.theta.copy_from_slice(&role.robot.nominal_motor_angles());
     // q = (θ1 − θ2)/(2N): arm A's joint 3, and joint 2 at −q3/2, which keeps the tip at the base height (the
-    // symmetric pose z = h0 of SPEC §5 case (a)) so that no other limit is involved
+    // symmetric pose z = h0 of docs/control.md §5 case (a)) so that no other limit is involved
     for (k, q) in [(1, -0.5 * q3), (2, q3)] {
         let half = role.robot.gear_ratio * q;
         s.theta[2 * k] = half;

@@ -23,20 +23,20 @@
 use crate::operator::{Profile, Push, force_on, unit_direction};
 use crate::params::PlantParams;
 use crate::plant::Plant;
-use fbc_timing::lockstep::Patience;
-use fbc_timing::{
-    DeadlineMonitor, Drives, FaultContract, Pace, RecorderWindow, StopAfter, Timeline, Verdict,
-    Wake, WallGrid,
-};
-use rt_core::abi::{
+use fbc_contract::{
     CLOCK_LOCKSTEP, CLOCK_REALTIME, DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP,
     HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
     HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus,
     MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply, TorqueCommand,
 };
-use rt_core::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
-use rt_core::model::ArmName;
-use rt_core::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
+use fbc_model::ArmName;
+use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
+use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
+use fbc_timing::lockstep::Patience;
+use fbc_timing::{
+    DeadlineMonitor, Drives, FaultContract, Pace, RecorderWindow, StopAfter, Timeline, Verdict,
+    Wake, WallGrid,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// hal-sim's clock.
@@ -65,7 +65,7 @@ impl Clock {
 
 /// How far hal-sim may run ahead of a recorder in lockstep: half the recorder's buffer (`ipc::RECORD_BUFFER`), so
 /// that it never drops a sample.
-pub const RECORDER_WINDOW: u64 = (rt_core::ipc::RECORD_BUFFER / 2) as u64;
+pub const RECORDER_WINDOW: u64 = (fbc_process::ipc::RECORD_BUFFER / 2) as u64;
 
 /// How hal-sim runs.
 #[derive(Debug, Clone)]
@@ -380,7 +380,7 @@ struct Ports<const M: usize> {
     torque: Subscriber<TorqueCommand<M>>,
     notifier: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
     server: Server<HalRequest>,
-    recorder: Option<Subscriber<rt_core::abi::RecorderMark>>,
+    recorder: Option<Subscriber<fbc_contract::RecorderMark>>,
 }
 
 impl<const M: usize> Ports<M> {
@@ -413,7 +413,7 @@ impl<const M: usize> Ports<M> {
 /// The simulated machine: the plant, what acts on it, and the drives' contract.
 struct Machine<const M: usize> {
     plant: Plant<M>,
-    robot: rt_core::model::Robot,
+    robot: fbc_model::Robot,
     ctl: Control<M>,
     tau: [f64; M],
     ts: f64,
@@ -789,7 +789,7 @@ fn lockstep<const M: usize>(
     // checked in `run`
     let pace = Pace::new(pace, period_ns, monotonic_ns())
         .unwrap_or_else(|_| Pace::new(None, period_ns, 0).expect("no pace is always a pace"));
-    let mut mark: Option<rt_core::abi::RecorderMark> = None;
+    let mut mark: Option<fbc_contract::RecorderMark> = None;
     let mut iteration = 0u64;
     let (mut work_sum, mut work_max) = (0u64, 0u64);
     let now = monotonic_ns();

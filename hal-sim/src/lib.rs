@@ -1,6 +1,6 @@
 //! The simulated hardware of fbc: what the drives would be.
 //!
-//! - [`plant`]: the machine (SPEC §3–4) — motors with Coulomb, Stribeck and viscous friction; twin-drive joints;
+//! - [`plant`]: the machine (docs/control.md §3–4) — motors with Coulomb, Stribeck and viscous friction; twin-drive joints;
 //!   link dynamics with configuration-dependent inertia, Coriolis and gravity; the cylinder as a rigid body that
 //!   translates and tilts; spring-damper tip contacts with Coulomb friction; the operator's force on a tip.
 //! - [`operator`]: the operator's pushes on the tips, shared by the scenario runner and hal-sim.
@@ -8,7 +8,7 @@
 //!   stop and control service over iceoryx2.
 //! - [`params`]: the plant file (TOML, defaults compiled in, unknown keys refused).
 //! - [`rotor`]: bare rotors, J ω̇ = τ − τ_dis per motor, exact under a zero-order hold — the nominal plant of
-//!   SPEC §6.2 on which the DOB must decouple the functions to machine precision.
+//!   docs/control.md §6.2 on which the DOB must decouple the functions to machine precision.
 
 pub mod hardware;
 pub mod operator;

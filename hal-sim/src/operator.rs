@@ -2,8 +2,8 @@
 //! (in-process) and hal-sim's control service (real-time) evaluate the same pushes here, so both modes apply the
 //! same force at the same simulated time.
 
+use fbc_model::Robot;
 use nalgebra::Vector3;
-use rt_core::model::Robot;
 use serde::Deserialize;
 
 /// The time course of a push.

@@ -1,8 +1,8 @@
-//! Plant parameters from TOML. The defaults are SPEC §3–4's values and are compiled in; a plant file changes any
+//! Plant parameters from TOML. The defaults are docs/control.md §3–4's values and are compiled in; a plant file changes any
 //! of them, so the plant can differ from the controller's nominal model. Unknown keys are refused.
 
-use rt_core::config::{RobotSection, RobotSectionError, toml_error};
-use rt_core::model::{LinkMasses, Robot};
+use fbc_model::config::{RobotSection, RobotSectionError, toml_error};
+use fbc_model::{LinkMasses, Robot};
 use serde::Deserialize;
 
 /// The default plant file.
@@ -34,7 +34,7 @@ pub enum PlantError {
     },
 }
 
-/// Friction of one motor (SPEC §3): f(ω) = [F_c + (F_s − F_c) e^{−(ω/ω_st)²}] tanh(ω/ε) + B ω.
+/// Friction of one motor (docs/control.md §3): f(ω) = [F_c + (F_s − F_c) e^{−(ω/ω_st)²}] tanh(ω/ε) + B ω.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MotorParams {
@@ -77,7 +77,7 @@ impl MotorParams {
     }
 }
 
-/// The cylinder and the tip pads (SPEC §4).
+/// The cylinder and the tip pads (docs/control.md §4).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObjectParams {
@@ -155,12 +155,12 @@ pub struct PlantParams {
     pub masses: LinkMasses,
     pub motors: MotorParams,
     pub object: ObjectParams,
-    /// RK4 substeps per control period (SPEC §1: T_s/5 to T_s/10).
+    /// RK4 substeps per control period (docs/control.md §1: T_s/5 to T_s/10).
     pub substeps: usize,
 }
 
 impl PlantParams {
-    /// The compiled-in default plant: SPEC §3–4.
+    /// The compiled-in default plant: docs/control.md §3–4.
     pub fn paper() -> PlantParams {
         PlantParams::from_toml(DEFAULT_PLANT_TOML, "plants/paper.toml (compiled in)")
             .expect("the shipped plant is valid")

@@ -1,4 +1,4 @@
-//! The simulated machine (SPEC §3–4): N arms with twin-drive joints, the cylinder as a rigid body held by contact
+//! The simulated machine (docs/control.md §3–4): N arms with twin-drive joints, the cylinder as a rigid body held by contact
 //! forces at the tips, and an operator pushing one tip. Integrated with RK4 over `substeps` steps per control
 //! period, the motor torques held over the period (zero-order hold, as a drive applies a command).
 //!
@@ -8,8 +8,8 @@
 //! with τ_s,d = (τ_1 ± τ_2)/2 and f_i the friction of motor i, which couples s and d through ω_i = (ṡ ± ḋ)/2.
 
 use crate::params::PlantParams;
+use fbc_contract::MotorState;
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
-use rt_core::abi::MotorState;
 
 /// What the plant knows and a drive would not report: for metrics and figures.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,6 +1,6 @@
 //! Motor rotors: J_j ω̇_j = τ_j − τ_dis,j, each motor on its own.
 
-use rt_core::abi::{Column, MotorState};
+use fbc_contract::{Column, MotorState};
 
 /// The rotors of M motors.
 #[derive(Debug, Clone)]

@@ -16,16 +16,16 @@
 //! ticks the supervisor acts at it waits for the supervisor's word and the plan it names before the cycle, so
 //! that every cycle runs the plan the in-process runner's would.
 
-use crate::abi::{MotorState, PlanError, Telemetry, TorqueCommand};
-use crate::ipc::{Instance, IpcError};
-use crate::kernel::{ObserverState, cycle};
 use crate::plan_intake::{PlanReader, PlanSlots, PlanWriter};
-use crate::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use crate::rt_alloc;
+use fbc_contract::{MotorState, PlanError, Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle};
+use fbc_process::ipc::{Instance, IpcError};
+use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
+use fbc_sync::spsc::{Consumer, Producer, Ring};
 use fbc_timing::lockstep::Patience;
 use fbc_timing::{StateWatch, WordGate};
 use iceoryx2::port::update_connections::UpdateConnections;
-use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -129,53 +129,66 @@ pub enum LoopEvent {
     },
 }
 
-/// A single-producer, single-consumer ring of events: the loop (or the intake thread, which has its own ring)
-/// pushes without blocking or allocating, the reporter pops. When the reporter falls [`EVENT_RING`] events behind,
-/// further events are counted in `dropped` instead.
-struct EventRing {
-    slots: [UnsafeCell<Option<LoopEvent>>; EVENT_RING],
-    head: AtomicU64,
-    tail: AtomicU64,
-    dropped: AtomicU64,
-}
-
-/// Events the reporter may fall behind by.
+/// Events the reporter may fall behind by, per ring.
 pub const EVENT_RING: usize = 32;
 
-// SAFETY: slot `i mod N` is written only by the producer while `head − tail < N` says the consumer is not reading
-// it, and read only by the consumer while `tail < head`; Release/Acquire on head and tail order the accesses.
-unsafe impl Sync for EventRing {}
+/// The rings that carry the loop's and the plan-intake thread's events to the reporter: one ring for each producer
+/// (`fbc_sync::spsc`), so that neither waits for the other or for the reporter, and a full ring counts what it
+/// drops. [`EventRings::split`] gives the producers to [`run`] and the consumer to the reporter; no other pair can
+/// be made while they live.
+pub struct EventRings {
+    hard_loop: Ring<LoopEvent, EVENT_RING>,
+    intake: Ring<LoopEvent, EVENT_RING>,
+}
 
-impl EventRing {
-    fn new() -> Self {
-        EventRing {
-            slots: std::array::from_fn(|_| UnsafeCell::new(None)),
-            head: AtomicU64::new(0),
-            tail: AtomicU64::new(0),
-            dropped: AtomicU64::new(0),
+impl Default for EventRings {
+    fn default() -> Self {
+        EventRings {
+            hard_loop: Ring::new(),
+            intake: Ring::new(),
         }
     }
+}
 
-    fn put(&self, event: LoopEvent) {
-        let head = self.head.load(Ordering::Relaxed);
-        if head - self.tail.load(Ordering::Acquire) >= EVENT_RING as u64 {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-            return;
-        }
-        // SAFETY: the consumer is behind this slot (see the Sync impl).
-        unsafe { *self.slots[head as usize % EVENT_RING].get() = Some(event) };
-        self.head.store(head + 1, Ordering::Release);
+impl EventRings {
+    /// The producers (for [`run`]) and the reader (for the reporter).
+    pub fn split(&mut self) -> (LoopEvents<'_>, EventReader<'_>) {
+        let (hp, hc) = self.hard_loop.split();
+        let (ip, ic) = self.intake.split();
+        (
+            LoopEvents {
+                hard_loop: hp,
+                intake: ip,
+            },
+            EventReader {
+                hard_loop: hc,
+                intake: ic,
+            },
+        )
+    }
+}
+
+/// The loop's and the intake thread's ends of the event rings.
+pub struct LoopEvents<'a> {
+    hard_loop: Producer<'a, LoopEvent, EVENT_RING>,
+    intake: Producer<'a, LoopEvent, EVENT_RING>,
+}
+
+/// The reporter's end of the event rings.
+pub struct EventReader<'a> {
+    hard_loop: Consumer<'a, LoopEvent, EVENT_RING>,
+    intake: Consumer<'a, LoopEvent, EVENT_RING>,
+}
+
+impl EventReader<'_> {
+    /// The next event, if one is pending.
+    pub fn take(&mut self) -> Option<LoopEvent> {
+        self.hard_loop.pop().or_else(|| self.intake.pop())
     }
 
-    fn take(&self) -> Option<LoopEvent> {
-        let tail = self.tail.load(Ordering::Relaxed);
-        if tail == self.head.load(Ordering::Acquire) {
-            return None;
-        }
-        // SAFETY: the producer has published this slot and will not touch it until tail moves past it.
-        let e = unsafe { (*self.slots[tail as usize % EVENT_RING].get()).take() };
-        self.tail.store(tail + 1, Ordering::Release);
-        e
+    /// Events lost because the reporter fell behind.
+    pub fn dropped(&self) -> u64 {
+        self.hard_loop.dropped() + self.intake.dropped()
     }
 }
 
@@ -203,36 +216,10 @@ pub struct LoopCounters {
     pub stale: AtomicU64,
 }
 
-/// The loop's shared state with the reporter thread.
+/// The loop's shared state with the reporter thread: counters only (the events go through [`EventRings`]).
+#[derive(Default)]
 pub struct LoopShared {
     pub counters: LoopCounters,
-    /// The loop's events.
-    events: EventRing,
-    /// The plan-intake thread's (each ring has one producer).
-    intake_events: EventRing,
-}
-
-impl Default for LoopShared {
-    fn default() -> Self {
-        LoopShared {
-            counters: LoopCounters::default(),
-            events: EventRing::new(),
-            intake_events: EventRing::new(),
-        }
-    }
-}
-
-impl LoopShared {
-    /// The next event, if one is pending.
-    pub fn take_event(&self) -> Option<LoopEvent> {
-        self.events.take().or_else(|| self.intake_events.take())
-    }
-
-    /// Events lost because the reporter fell behind.
-    pub fn dropped_events(&self) -> u64 {
-        self.events.dropped.load(Ordering::Relaxed)
-            + self.intake_events.dropped.load(Ordering::Relaxed)
-    }
 }
 
 /// What a finished run did.
@@ -289,15 +276,15 @@ const WARM_LEAD_NS: u64 = 3_000;
 
 /// A command sample loaned and written with a zeroed command, ready for the next cycle's torques.
 fn fresh_command<const M: usize>(
-    publisher: &crate::ipc::Publisher<TorqueCommand<M>>,
-) -> Result<crate::ipc::SampleMut<TorqueCommand<M>>, iceoryx2::port::LoanError> {
+    publisher: &fbc_process::ipc::Publisher<TorqueCommand<M>>,
+) -> Result<fbc_process::ipc::SampleMut<TorqueCommand<M>>, iceoryx2::port::LoanError> {
     publisher
         .loan_uninit()
         .map(|s| s.write_payload(TorqueCommand::zeroed()))
 }
 
 fn new_state<const M: usize>(
-    sub: &crate::ipc::Subscriber<MotorState<M>>,
+    sub: &fbc_process::ipc::Subscriber<MotorState<M>>,
     watch: &StateWatch,
 ) -> Option<MotorState<M>> {
     // The service keeps one sample per subscriber with safe overflow (ipc::motor_state): one receive returns the
@@ -322,6 +309,7 @@ pub fn run<const M: usize>(
     instance: &Instance,
     settings: &HardLoopSettings,
     shared: &LoopShared,
+    events: LoopEvents<'_>,
     stop: &AtomicBool,
     on_ready: impl FnOnce(&RealtimeGrant),
 ) -> Result<HardLoopSummary, HardLoopError> {
@@ -340,6 +328,10 @@ pub fn run<const M: usize>(
     // Allocated here, before the memory is locked and the loop starts.
     let mut slots = PlanSlots::<M>::new();
     let (writer, reader) = slots.split();
+    let LoopEvents {
+        hard_loop: mut loop_events,
+        intake: intake_events,
+    } = events;
     let intake_stop = AtomicBool::new(false);
     std::thread::scope(|scope| {
         let (opened_tx, opened) = std::sync::mpsc::channel();
@@ -348,11 +340,27 @@ pub fn run<const M: usize>(
         std::thread::Builder::new()
             .name("rt-core-plans".into())
             .spawn_scoped(scope, move || {
-                intake(instance, writer, shared, intake_stop, avoid_cpu, opened_tx)
+                intake(
+                    instance,
+                    writer,
+                    shared,
+                    intake_events,
+                    intake_stop,
+                    avoid_cpu,
+                    opened_tx,
+                )
             })
             .map_err(|e| HardLoopError::Thread(e.to_string()))?;
         let result = match opened.recv() {
-            Ok(Ok(())) => hard_loop(instance, settings, shared, stop, on_ready, reader),
+            Ok(Ok(())) => hard_loop(
+                instance,
+                settings,
+                shared,
+                &mut loop_events,
+                stop,
+                on_ready,
+                reader,
+            ),
             Ok(Err(e)) => Err(e.into()),
             Err(_) => Err(HardLoopError::Thread(
                 "it stopped before opening its port".into(),
@@ -370,6 +378,7 @@ fn intake<const M: usize>(
     instance: &Instance,
     mut writer: PlanWriter<'_, M>,
     shared: &LoopShared,
+    mut events: Producer<'_, LoopEvent, EVENT_RING>,
     stop: &AtomicBool,
     avoid_cpu: Option<usize>,
     opened: std::sync::mpsc::Sender<Result<(), IpcError>>,
@@ -415,7 +424,7 @@ fn intake<const M: usize>(
                     counters
                         .last_refused_version
                         .fetch_max(p.header.version, Ordering::Relaxed);
-                    shared.intake_events.put(LoopEvent::PlanRefused {
+                    events.push(LoopEvent::PlanRefused {
                         version: p.header.version,
                         error,
                     });
@@ -444,6 +453,7 @@ fn hard_loop<const M: usize>(
     instance: &Instance,
     settings: &HardLoopSettings,
     shared: &LoopShared,
+    events: &mut Producer<'_, LoopEvent, EVENT_RING>,
     stop: &AtomicBool,
     on_ready: impl FnOnce(&RealtimeGrant),
     mut plans: PlanReader<'_, M>,
@@ -591,7 +601,7 @@ fn hard_loop<const M: usize>(
                 }
                 let last_tick = watch.lose();
                 counters.stale.store(1, Ordering::Relaxed);
-                shared.events.put(if settings.lockstep {
+                events.push(if settings.lockstep {
                     LoopEvent::LockstepWaiting {
                         tick: last_tick + 1,
                         peer: "hal-sim",
@@ -606,7 +616,7 @@ fn hard_loop<const M: usize>(
         delay.observe(received.saturating_sub(state.stamp_ns), period_ns);
         let arrival = watch.on_state(state.tick, state.stamp_ns, state.drives_off != 0, received);
         if let Some(skipped) = arrival.skipped {
-            shared.events.put(LoopEvent::StatesSkipped {
+            events.push(LoopEvent::StatesSkipped {
                 last_tick: skipped.last_tick,
                 tick: skipped.tick,
             });
@@ -621,7 +631,7 @@ fn hard_loop<const M: usize>(
         if arrival.resumed {
             counters.stale.store(0, Ordering::Relaxed);
             if !settings.lockstep {
-                shared.events.put(LoopEvent::StateResumed {
+                events.push(LoopEvent::StateResumed {
                     tick: state.tick,
                     reprimed: arrival.restarted,
                 });
@@ -646,7 +656,7 @@ fn hard_loop<const M: usize>(
                     break None;
                 }
                 if patience.run_out(monotonic_ns()) {
-                    shared.events.put(LoopEvent::LockstepWaiting {
+                    events.push(LoopEvent::LockstepWaiting {
                         tick: state.tick,
                         peer: "the supervisor",
                     });
@@ -655,7 +665,7 @@ fn hard_loop<const M: usize>(
             };
             let Some(word) = word else { break };
             if gate.accept(state.tick, word.tick, word.next_tick).is_err() {
-                shared.events.put(LoopEvent::LockstepMismatch {
+                events.push(LoopEvent::LockstepMismatch {
                     tick: state.tick,
                     word_tick: word.tick,
                     next_tick: word.next_tick,
@@ -677,7 +687,7 @@ fn hard_loop<const M: usize>(
                     break;
                 }
                 if patience.run_out(monotonic_ns()) {
-                    shared.events.put(LoopEvent::LockstepWaiting {
+                    events.push(LoopEvent::LockstepWaiting {
                         tick: state.tick,
                         peer: "the plan-intake thread",
                     });
@@ -689,7 +699,7 @@ fn hard_loop<const M: usize>(
         // 2. The cycle.
         cycle(&state, plans.plan(), &mut obs, &mut cmd, &mut tel);
         let computed = monotonic_ns();
-        if tel.status & crate::abi::STATUS_SAFE_OUTPUT != 0 {
+        if tel.status & fbc_contract::STATUS_SAFE_OUTPUT != 0 {
             counters.safe_outputs.fetch_add(1, Ordering::Relaxed);
         }
 

@@ -1,29 +1,15 @@
-//! The hard-loop side of fbc: the shared-memory contract, the robot model, and the control kernel.
+//! The rt-core process: fbc's hard loop over iceoryx2, and nothing else.
 //!
-//! - [`abi`]: the `#[repr(C)]` types that cross process boundaries (motor state, torque command, plan, telemetry)
-//!   and the validation a plan must pass before the kernel may use it.
-//! - [`model`]: the robot description — kinematics of N cylindrical-coordinate arms with twin-drive joints, and the
-//!   transformation chain fT_r = fT_a aT_v vT_r of the paper (eqs. 7, 15–26). Used by the supervisor and the plant;
-//!   never called from the cycle.
-//! - [`kernel`]: one control cycle — disturbance and reaction-force observers, function laws, torque superposition
-//!   (eq. 8). No allocation, no solver, no panic path.
-//! - [`config`]: the `[robot]` section that role and plant files share, and TOML error positions.
-//! - [`platform`]: what the machine must offer (the build targets x86-64-v3), and the real-time set-up, clock and
-//!   signals of the process binaries.
-//! - [`ipc`]: the iceoryx2 instance, the services and their QoS, clean-up after dead processes.
-//! - [`rt_alloc`]: the hard-loop process's allocator (a lock-free block pool for iceoryx2's per-loan `Rc`).
-//! - [`plan_intake`]: the triple buffer through which validated plans reach the hard loop.
-//! - [`hard_loop`]: the rt-core process's loop: wait for the state, take the newest plan, run the cycle, publish;
-//!   and the thread that receives and validates the plans.
+//! - [`hard_loop`]: the process's loop — wait for the motor state, run the kernel's cycle, publish the command and
+//!   the telemetry, take the newest plan — and the thread that receives and validates the plans.
+//! - [`plan_intake`]: the triple buffer through which validated plans reach the loop.
+//! - [`rt_alloc`]: the process's allocator (a lock-free block pool for iceoryx2's per-loan `Rc`).
 //!
-//! This crate depends on neither the plant nor the supervisor; both depend on it.
+//! What it stands on, each a crate of its own under `rt-core/`: `fbc-contract` (the records and the plan),
+//! `fbc-kernel` (one cycle), `fbc-process` (iceoryx2 services, the real-time set-up), `fbc-timing` (the state
+//! watch, the lockstep gate) and `fbc-sync` (the lock-free primitives). Neither hal-sim nor the supervisor depends
+//! on this crate.
 
-pub mod abi;
-pub mod config;
 pub mod hard_loop;
-pub mod ipc;
-pub mod kernel;
-pub mod model;
 pub mod plan_intake;
-pub mod platform;
 pub mod rt_alloc;

@@ -2,7 +2,7 @@
 //! the system allocator for everything else, and counters that prove the loop's steady state allocates nothing.
 //!
 //! Why it exists: iceoryx2 0.10 allocates once on the heap for every publisher loan (`SampleMutUninit::new` →
-//! `ChunkMutSharedState::new` → `Rc::new`; NOTES-iceoryx2.md §8), and rt-core loans twice a cycle (torque and
+//! `ChunkMutSharedState::new` → `Rc::new`; docs/design.md, "iceoryx2"), and rt-core loans twice a cycle (torque and
 //! telemetry). glibc's fast path would usually serve that from a thread cache, but "usually" is not a bound: a
 //! trim, a consolidation or a fresh arena can take a lock or an `mmap`. The alternatives were weighed:
 //! - pinning iceoryx2 0.9.3 (no allocation per loan) would tie the project to an old release and its event costs;
@@ -16,6 +16,7 @@
 //! every block is taken, falls through to the system allocator and is counted in [`hard_loop_heap_allocations`], which
 //! rt-core reports in its telemetry and statistics (the contract is that it stays at 0 after start-up).
 
+use fbc_sync::bitpool::BitPool;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::{Cell, UnsafeCell};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -23,7 +24,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// Size of one pool block \[bytes\]; the largest request the pool serves.
 pub const BLOCK: usize = 256;
 /// Number of blocks: one bit of a `u64` each, so claiming is one find-first-zero and one CAS.
-pub const BLOCKS: usize = 64;
+pub const BLOCKS: usize = BitPool::BLOCKS;
 /// Largest alignment the pool serves.
 pub const BLOCK_ALIGN: usize = 64;
 
@@ -34,7 +35,8 @@ struct Arena(UnsafeCell<[[u8; BLOCK]; BLOCKS]>);
 unsafe impl Sync for Arena {}
 
 static ARENA: Arena = Arena(UnsafeCell::new([[0; BLOCK]; BLOCKS]));
-static USED: AtomicU64 = AtomicU64::new(0);
+/// Which blocks are claimed: `fbc_sync::bitpool`, one CAS a claim (model-checked there with loom).
+static USED: BitPool = BitPool::new();
 static POOL_ALLOCS: AtomicU64 = AtomicU64::new(0);
 static HARD_LOOP_HEAP_ALLOCS: AtomicU64 = AtomicU64::new(0);
 
@@ -61,30 +63,11 @@ pub fn pool_allocations() -> u64 {
 
 /// Pool blocks in use now.
 pub fn pool_blocks_in_use() -> u32 {
-    USED.load(Ordering::Relaxed).count_ones()
+    USED.in_use()
 }
 
 fn on_hard_loop() -> bool {
     HARD_LOOP.try_with(Cell::get).unwrap_or(false)
-}
-
-fn claim() -> Option<usize> {
-    let mut used = USED.load(Ordering::Relaxed);
-    loop {
-        if used == u64::MAX {
-            return None;
-        }
-        let bit = (!used).trailing_zeros() as usize;
-        match USED.compare_exchange_weak(
-            used,
-            used | (1 << bit),
-            Ordering::Acquire,
-            Ordering::Relaxed,
-        ) {
-            Ok(_) => return Some(bit),
-            Err(now) => used = now,
-        }
-    }
 }
 
 fn arena_index(ptr: *mut u8) -> Option<usize> {
@@ -104,7 +87,7 @@ unsafe impl GlobalAlloc for RtAllocator {
         if on_hard_loop() {
             if layout.size() <= BLOCK
                 && layout.align() <= BLOCK_ALIGN
-                && let Some(i) = claim()
+                && let Some(i) = USED.claim()
             {
                 POOL_ALLOCS.fetch_add(1, Ordering::Relaxed);
                 // SAFETY: i < BLOCKS, so the offset stays inside the arena.
@@ -118,9 +101,7 @@ unsafe impl GlobalAlloc for RtAllocator {
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         match arena_index(ptr) {
-            Some(i) => {
-                USED.fetch_and(!(1u64 << i), Ordering::Release);
-            }
+            Some(i) => USED.release(i),
             // SAFETY: not a pool block, so `System` allocated it with this layout.
             None => unsafe { System.dealloc(ptr, layout) },
         }
@@ -133,11 +114,11 @@ mod tests {
 
     #[test]
     fn blocks_are_claimed_once_and_released() {
-        let a = claim().unwrap();
-        let b = claim().unwrap();
+        let a = USED.claim().unwrap();
+        let b = USED.claim().unwrap();
         assert_ne!(a, b);
-        USED.fetch_and(!(1u64 << a), Ordering::Release);
-        USED.fetch_and(!(1u64 << b), Ordering::Release);
+        USED.release(a);
+        USED.release(b);
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! `atom := ('d'|'th'|'z') '(' ARM ')' | 's' '(' ARM ',' JOINT ')'`, ARM an arm name (A, B, …, AA, …),
 //! JOINT 1, 2 or 3.
 
-use rt_core::model::{ArmAxis, ArmName, arm_coordinate_index};
+use fbc_model::{ArmAxis, ArmName, arm_coordinate_index};
 
 /// Why a coordinate expression cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -170,7 +170,7 @@ pub fn parse_coordinate(text: &str, arms: usize) -> Result<Vec<f64>, CoordinateE
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rt_core::model::{ArmAxis::*, arm_coordinate_index as idx};
+    use fbc_model::{ArmAxis::*, arm_coordinate_index as idx};
 
     #[test]
     fn parses_paper_modes() {

@@ -16,15 +16,15 @@
 
 use crate::plan::PlanBuilder;
 use crate::soft_loop::SoftLoop;
-use fbc_timing::lockstep::Patience;
-use fbc_timing::{PlanCadence, Timeline};
-use iceoryx2::port::update_connections::UpdateConnections;
-use rt_core::abi::{
+use fbc_contract::{
     CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HalStatus, LockstepWord, MotorState,
     Plan, Telemetry, TextReply,
 };
-use rt_core::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
-use rt_core::platform::{self, monotonic_ns};
+use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
+use fbc_process::platform::{self, monotonic_ns};
+use fbc_timing::lockstep::Patience;
+use fbc_timing::{PlanCadence, Timeline};
+use iceoryx2::port::update_connections::UpdateConnections;
 use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -161,7 +161,7 @@ impl<const M: usize> Daemon<M> {
         let mut events = 64;
         loop {
             let text = self.status(events).to_string();
-            if text.len() <= rt_core::abi::REPLY_BYTES || events == 0 {
+            if text.len() <= fbc_contract::REPLY_BYTES || events == 0 {
                 return text;
             }
             events /= 2;
@@ -275,9 +275,9 @@ impl<const M: usize> Daemon<M> {
         let hal = self.hal.map(|h| {
             json!({
                 "mode": match h.mode {
-                    rt_core::abi::HAL_WAITING => "waiting",
-                    rt_core::abi::HAL_RUNNING => "running",
-                    rt_core::abi::HAL_SAFE_STOP => "safe-stop",
+                    fbc_contract::HAL_WAITING => "waiting",
+                    fbc_contract::HAL_RUNNING => "running",
+                    fbc_contract::HAL_SAFE_STOP => "safe-stop",
                     _ => "unknown",
                 },
                 "tick": h.tick,
@@ -401,7 +401,7 @@ impl<const M: usize> Daemon<M> {
     }
 
     /// Publishes the plan in force if it is new; otherwise pushes the history to subscribers that joined since
-    /// (NOTES-iceoryx2.md §1).
+    /// (docs/design.md, "iceoryx2").
     fn publish(&mut self, ports: &Ports<M>) {
         let Some(soft) = self.soft.as_ref() else {
             return;
@@ -554,7 +554,7 @@ fn realtime<const M: usize>(
         let mut switched = false;
         // hal-sim running means an rt-core is answering it with a plan: take that rt-core over rather than start
         // afresh, so wait (a bounded time) for its telemetry, which may arrive a period after the state.
-        let answered = d.hal.is_none_or(|h| h.mode == rt_core::abi::HAL_RUNNING);
+        let answered = d.hal.is_none_or(|h| h.mode == fbc_contract::HAL_RUNNING);
         if d.soft.is_none() && d.state.is_some() && d.tel.is_none() && answered && waited < 200 {
             waited += 1;
             continue;
@@ -657,7 +657,7 @@ fn lockstep<const M: usize>(
                 if d.serve(ports, on_event).1 || stop.load(Ordering::Relaxed) {
                     return Ok(());
                 }
-                // the plan and the word to an rt-core that joined since (history 1, NOTES-iceoryx2.md §1)
+                // the plan and the word to an rt-core that joined since (history 1, docs/design.md, "iceoryx2")
                 let _ = ports.plan.update_connections();
                 if let Some(w) = &ports.word {
                     let _ = w.update_connections();

@@ -1,4 +1,4 @@
-//! Function-mode substitution (paper §III-C, procedure 1–6; SPEC §5): which task function a performance-limit
+//! Function-mode substitution (paper §III-C, procedure 1–6; docs/control.md §5): which task function a performance-limit
 //! function displaces, the O(M²) Sherman–Morrison update of T⁻¹, and the record of what happened.
 //!
 //! Where fbc departs from the paper, and why. The paper's test (step 5) displaces the lowest-priority function
@@ -17,7 +17,7 @@
 //! where it is and only loses the limit. With the hand empty the grasp pulls the arms toward the stretched pose
 //! and cond(T) in force climbs past the cap (3e4 to 9e7 at the refusals of a 60-s soak); the absolute cap alone
 //! refused 50 substitutions there, 43 of them with a T′ no worse than T, most of them the speed limit displacing
-//! its own VC (SPEC §5 case (d)).
+//! its own VC (docs/control.md §5 case (d)).
 
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
@@ -330,7 +330,7 @@ pub enum EventKind {
     Released,
 }
 
-/// One substitution, refusal or release, as `supervisor status` and `summary.json` (`exceptions`, SPEC §8) report
+/// One substitution, refusal or release, as `supervisor status` and `summary.json` (`exceptions`, docs/control.md §8) report
 /// it; the telemetry carries the mask of limits in force per cycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExceptionEvent {

@@ -6,7 +6,7 @@
 //! - [`plan`]: plan building — exact kinematics at the linearisation point, fT_r (eq. 7), its pseudo-inverse by
 //!   SVD, K = M_n fT_r⁺ (eq. 8), the force map (eq. 4), the rank/condition certificate (condition (9)).
 //! - [`limit`]: performance-limit variables, their values and function modes t_PL (eqs. 10–13).
-//! - [`exceptions`]: function-mode substitution — the paper's rule, the rank-safe rule, Sherman–Morrison (SPEC §5).
+//! - [`exceptions`]: function-mode substitution — the paper's rule, the rank-safe rule, Sherman–Morrison (docs/control.md §5).
 //! - [`soft_loop`]: the active step, bumpless step switching, and the plan refreshed every soft-loop period.
 //! - [`daemon`]: `supervisor run` — the soft loop over iceoryx2: plans published every period, the CLI served.
 //! - [`linalg`]: faer's SVD behind a small interface.

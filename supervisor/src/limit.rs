@@ -8,7 +8,7 @@
 //! - `omega(X,n)`: the speed of real motor n ∈ 1…6 of arm X (motors 2k+1 and 2k+2 drive joint k): t_PL = e_k
 //!   (eq. 11).
 
-use rt_core::model::{ArmAxis, ArmName, Robot, arm_coordinate_index, arm_to_motor_transform};
+use fbc_model::{ArmAxis, ArmName, Robot, arm_coordinate_index, arm_to_motor_transform};
 
 /// What a limit bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -177,7 +177,7 @@ pub enum Bound {
 /// A position limit watches its variable's stopping point ([`Limit::watched`]), a speed limit the speed itself.
 /// Engaged when the watched value crosses the bound; its law then holds the variable `hysteresis` inside the bound
 /// (u = K_p (x_hold − x) − K_v ẋ, or u = K_v (±v_hold − ẋ)); released once the watched value is at least half the
-/// hysteresis inside and the original functions would not drive it back (SPEC §5, "Practical"). Engaging at the
+/// hysteresis inside and the original functions would not drive it back (docs/control.md §5, "Practical"). Engaging at the
 /// bound, holding a full margin inside it and releasing half-way leaves a dead band of h/2 against chatter.
 ///
 /// The paper engages at the crossing itself (`braking` = 0 here). That cannot hold a variable that arrives fast:

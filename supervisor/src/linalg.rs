@@ -1,6 +1,6 @@
 //! The supervisor's dense linear algebra: faer's SVD, single-threaded (faer is built without rayon), which gives
 //! both the pseudo-inverse of eq. (8) and the singular values that certify condition (9). A plain LU inverse of a
-//! rank-deficient T returns garbage without an error (NOTES-numerics.md §5); the SVD never does.
+//! rank-deficient T returns garbage without an error (docs/design.md, "Numerics"); the SVD never does.
 
 use faer::Mat;
 use nalgebra::DMatrix;

@@ -3,21 +3,21 @@
 //! At the linearisation point θ0 (the latest measured motor angles) the builder evaluates the exact kinematics
 //! (x_f0 = fT_a x_a(θ0)), the cooperative Jacobian T = fT_r(θ0) (eq. 7), its SVD, the pseudo-inverse and
 //! K = M_n T⁺ (eq. 8), and the force map from the RFOB's motor torques to function forces (eq. 4 with
-//! F̂_ext,a = −aT_r^{-T} τ̂_reac, SPEC §1). A plan whose T is rank-deficient is refused: condition (9) must hold
+//! F̂_ext,a = −aT_r^{-T} τ̂_reac, docs/control.md §1). A plan whose T is rank-deficient is refused: condition (9) must hold
 //! for every plan that reaches the hard loop.
 
 use crate::limit::Limit;
 use crate::linalg::svd;
 use crate::role::{ForceMap, Role, Step};
+use fbc_contract::{ABI_VERSION, Law, Plan};
+use fbc_model::{arm_to_motor_transform, cooperative_jacobian, times_block_diagonal};
 use nalgebra::{DMatrix, DVector, Matrix6};
-use rt_core::abi::{ABI_VERSION, Law, Plan};
-use rt_core::model::{arm_to_motor_transform, cooperative_jacobian, times_block_diagonal};
 
 /// Why no plan was built. Nothing is published; the running plan stays in force.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanBuildError {
     #[error("the built plan failed its own validation: {0}")]
-    Invalid(rt_core::abi::PlanError),
+    Invalid(fbc_contract::PlanError),
     #[error("role \"{role}\" has {role_motors} motors but the plan type holds {plan_motors}")]
     MotorCount {
         role: String,
@@ -63,7 +63,7 @@ pub struct References {
 }
 
 impl References {
-    /// Bumpless activation of `step` (SPEC §2): RC and SC hold the position they have now, SC also the force it
+    /// Bumpless activation of `step` (docs/control.md §2): RC and SC hold the position they have now, SC also the force it
     /// feels now (without the force latch, Step 4's spring would start by carrying the object's weight); GR's
     /// command is set by the caller (it ramps from the law's activation); a function with a fixed `reference` takes it.
     pub fn latch(step: &Step, x_f: &[f64], f_f: &[f64]) -> References {
@@ -93,7 +93,7 @@ pub struct PlanReport {
     pub sigma_max: f64,
 }
 
-/// A performance-limit function in place of a task function's row (SPEC §5).
+/// A performance-limit function in place of a task function's row (docs/control.md §5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Substitution {
     /// The row (task function) displaced.
@@ -390,7 +390,7 @@ pub fn write_task_row<const M: usize>(
     f: &crate::role::Function,
     refs: &References,
     row: usize,
-    ft: &mut rt_core::abi::FunctionTable<M>,
+    ft: &mut fbc_contract::FunctionTable<M>,
 ) {
     ft.law[row] = f.law as u32;
     ft.priority[row] = f.priority;
@@ -404,13 +404,13 @@ pub fn write_task_row<const M: usize>(
     ft.f_ref[row] = refs.f_ref[row];
 }
 
-/// Row `row` of the function table as limit `limit`'s law on `side` (SPEC §2, performance-limit controllers).
+/// Row `row` of the function table as limit `limit`'s law on `side` (docs/control.md §2, performance-limit controllers).
 pub fn write_limit_row<const M: usize>(
     limit: &Limit,
     index: usize,
     side: f64,
     row: usize,
-    ft: &mut rt_core::abi::FunctionTable<M>,
+    ft: &mut fbc_contract::FunctionTable<M>,
 ) {
     let hold = limit.hold(side);
     let speed = limit.variable.is_speed();

@@ -7,10 +7,10 @@ use crate::coordinate::parse_coordinate;
 use crate::exceptions::{Policy, Rule};
 use crate::limit::{Bound, Limit, LimitVariable};
 use crate::linalg::{Svd, svd};
+use fbc_contract::Law;
+use fbc_model::config::{RobotSection, RobotSectionError, toml_error};
+use fbc_model::{LinkMasses, Robot, cooperative_jacobian};
 use nalgebra::DMatrix;
-use rt_core::abi::Law;
-use rt_core::config::{RobotSection, RobotSectionError, toml_error};
-use rt_core::model::{LinkMasses, Robot, cooperative_jacobian};
 use serde::Deserialize;
 use std::collections::HashSet;
 use std::path::Path;
@@ -251,7 +251,7 @@ enum LawName {
 pub enum ForceMap {
     /// F_f = fT_a F_a, the paper's eq. (4).
     Paper,
-    /// F_f = fT_a^{-T} F_a, the virtual-work dual (SPEC §2, "Note on force duality").
+    /// F_f = fT_a^{-T} F_a, the virtual-work dual (docs/control.md §2, "Note on force duality").
     Dual,
 }
 
@@ -359,7 +359,7 @@ pub struct Role {
     /// Where it came from, for messages.
     pub origin: String,
     pub robot: Robot,
-    /// The nominal link masses, for the gravity the RFOB removes (τ_known, SPEC §1).
+    /// The nominal link masses, for the gravity the RFOB removes (τ_known, docs/control.md §1).
     pub masses: LinkMasses,
     pub motors: MotorModel,
     pub observer: ObserverModel,
@@ -899,7 +899,7 @@ fn build_step(
 /// (d modes, then z modes from the last, then θ modes from the last, then the sums). For three arms it states the
 /// same role as `roles/paper.toml`. This is how the 12- and 48-arm systems (72 and 288 motors) are built.
 pub fn paper_pattern_toml(arms: usize) -> String {
-    use rt_core::model::ArmName;
+    use fbc_model::ArmName;
     use std::fmt::Write;
     let n = arms;
     let name = |i: usize| ArmName(i).to_string();

@@ -1,6 +1,6 @@
 //! The supervisor's soft loop: the active step, its latched references, the plan refreshed at the latest motor
 //! angles, and exception handling — performance limits watched every period, substituted in and released (paper
-//! §III-C, SPEC §5). The in-process runner and the supervisor daemon both drive this.
+//! §III-C, docs/control.md §5). The in-process runner and the supervisor daemon both drive this.
 //!
 //! A substitution or release is made on the plan in force with an O(M²) Sherman–Morrison update and published at
 //! once; the next period's full build (faer's SVD at the new linearisation point, with the substitutions in its
@@ -16,9 +16,9 @@ use crate::plan::{
     BuildProducts, PlanBuildError, PlanBuilder, PlanRequest, References, Substitution,
     write_limit_row, write_task_row,
 };
+use fbc_contract::{Law, MotorState, Plan};
+use fbc_kernel::linalg::mat_vec;
 use nalgebra::DMatrix;
-use rt_core::abi::{Law, MotorState, Plan};
-use rt_core::kernel::linalg::mat_vec;
 
 /// Sets every GR row's force reference to its command at time `t`, its ramp having started at `since`.
 fn set_grasp_commands(
@@ -172,7 +172,7 @@ impl<const M: usize> SoftLoop<M> {
         builder: PlanBuilder,
         step: u32,
         state: &MotorState<M>,
-        tel: &rt_core::abi::Telemetry<M>,
+        tel: &fbc_contract::Telemetry<M>,
         t: f64,
         first_version: u64,
     ) -> Result<Self, PlanBuildError> {
@@ -300,7 +300,7 @@ impl<const M: usize> SoftLoop<M> {
         &self.substitutions
     }
 
-    /// Switches to `step` with bumpless transfer (SPEC §2): every position reference is the exact function
+    /// Switches to `step` with bumpless transfer (docs/control.md §2): every position reference is the exact function
     /// coordinate now, every SC force reference the force the RFOB measures now in the new step's coordinates
     /// (F τ̂_reac through the new plan's force map), and a GR function that was GR in the old step keeps its
     /// command where it was. On error nothing changes.
@@ -440,7 +440,7 @@ impl<const M: usize> SoftLoop<M> {
     /// resume starts from where the robot is: no position error to correct at once and no spin-up at the torque
     /// limit. At the resume each VC speed reference returns to the role's over `resume_ramp_s`.
     fn follow_drives(&mut self, state: &MotorState<M>, tau_reac: &[f64; M], t: f64) {
-        let stopped = state.drives_off == rt_core::abi::DRIVES_SAFE_STOP;
+        let stopped = state.drives_off == fbc_contract::DRIVES_SAFE_STOP;
         let Ok(step) = self.builder.role().step(self.step) else {
             return;
         };
@@ -565,23 +565,12 @@ impl<const M: usize> SoftLoop<M> {
         Ok(changed)
     }
 
-    /// The current laws' u_f at `state` through `plan` (the kernel's formula, SPEC §2).
+    /// The current laws' u_f at `state` through `plan`: the kernel's own law function (docs/control.md §2).
     fn laws(plan: &Plan<M>, state: &MotorState<M>, tau_reac: &[f64; M]) -> [f64; M] {
-        let mut dtheta = [0.0; M];
-        for ((d, t), t0) in dtheta.iter_mut().zip(&state.theta).zip(&plan.theta0) {
-            *d = t - t0;
-        }
-        let (mut x, mut v, mut f) = ([0.0; M], [0.0; M], [0.0; M]);
-        mat_vec(&plan.jacobian.cols, &dtheta, &mut x);
-        mat_vec(&plan.jacobian.cols, &state.omega, &mut v);
-        mat_vec(&plan.force_map.cols, tau_reac, &mut f);
-        let ft = &plan.functions;
-        let mut u = [0.0; M];
-        for i in 0..M {
-            let xi = plan.x_f0[i] + x[i];
-            u[i] = ft.u_bias[i] - ft.kp[i] * xi - ft.kv[i] * v[i] + ft.kf[i] * f[i];
-        }
-        u
+        // the kernel writes its scratch into a telemetry record, as the cycle does
+        let mut tel = Box::new(fbc_contract::Telemetry::<M>::zeroed());
+        fbc_kernel::function_state_and_laws(state, plan, tau_reac, &mut tel);
+        *tel.u_f
     }
 
     /// Releases substitution `k` if its variable is back inside by half the hysteresis and the original function

@@ -1,4 +1,4 @@
-//! Function-mode substitution against SPEC §5: the four cases of its table, the paper's flaw as a regression test,
+//! Function-mode substitution against docs/control.md §5: the four cases of its table, the paper's flaw as a regression test,
 //! Sherman–Morrison against a fresh inverse, and limits refused at load time.
 
 use nalgebra::DMatrix;
@@ -23,7 +23,7 @@ fn case(step: u32, theta: &[f64], limit: &str) -> Case {
 
 fn case_of(role: Role, step: u32, theta: &[f64], limit: &str) -> Case {
     let s = role.step(step).unwrap();
-    let t = rt_core::model::cooperative_jacobian(&s.function_matrix, &role.robot, theta);
+    let t = fbc_model::cooperative_jacobian(&s.function_matrix, &role.robot, theta);
     let inverse = t.clone().try_inverse().unwrap();
     let (_, l) = role.limit(limit).unwrap();
     let t_pl = l.variable.mode(&role.robot, theta);
@@ -119,7 +119,10 @@ fn paper_rule_makes_the_elbow_limit_singular_at_the_symmetric_pose() {
     );
     let (rank, cond) = substituted(&c, choice.row);
     assert_eq!(rank, 18);
-    assert!(cond < 1e4, "cond {cond:.3e} (SPEC: about 2.8e3)");
+    assert!(
+        cond < 1e4,
+        "cond {cond:.3e} (docs/control.md §5: about 2.8e3)"
+    );
     assert!(
         choice.condition_bound >= cond * (1.0 - 1e-9),
         "the F-norm bound bounds"

@@ -1,14 +1,14 @@
 //! Role files: the shipped paper role is well-formed and full rank; bad files are refused with one line that
 //! names the problem.
 
-use rt_core::abi::Law;
+use fbc_contract::Law;
 use supervisor::role::{PAPER_ROLE_TOML, Role, RoleError};
 
 fn load(text: &str) -> Result<Role, RoleError> {
     Role::from_toml(text, "test.toml")
 }
 
-/// SPEC §6.1: rank 18 in Steps 1–4, condition bounded (about 1.7e3 at the nominal pose, SPEC §4).
+/// docs/control.md §6.1: rank 18 in Steps 1–4, condition bounded (about 1.7e3 at the nominal pose, docs/control.md §4).
 #[test]
 fn paper_role_has_rank_18_and_bounded_condition_in_every_step() {
     let role = Role::paper();

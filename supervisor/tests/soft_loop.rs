@@ -1,7 +1,7 @@
 //! The soft loop: bumpless step switching, the GR ramp across steps, the SC force latch, refused plans.
 
-use rt_core::abi::MotorState;
-use rt_core::kernel::linalg::mat_vec;
+use fbc_contract::MotorState;
+use fbc_kernel::linalg::mat_vec;
 use supervisor::plan::{PlanBuildError, PlanBuilder};
 use supervisor::role::Role;
 use supervisor::soft_loop::SoftLoop;
@@ -109,7 +109,7 @@ fn refused_plans_leave_the_plan_in_force() {
 /// speed reference is touched.
 #[test]
 fn a_speed_reference_returning_after_a_safe_stop_goes_on_across_a_step_switch() {
-    use rt_core::abi::{DRIVES_ON, DRIVES_SAFE_STOP, Law};
+    use fbc_contract::{DRIVES_ON, DRIVES_SAFE_STOP, Law};
     let role = Role::paper();
     let ramp_s = role.resume_ramp_s;
     let mut s = soft(1);

@@ -1,11 +1,11 @@
-//! Exception handling end to end (SPEC §5, §6.9), in-process with the real plant, kernel and supervisor: the shipped
+//! Exception handling end to end (docs/control.md §5, §6.9), in-process with the real plant, kernel and supervisor: the shipped
 //! limits scenario, the paper's rule against the rank-safe rule in the soft loop, release restoring the function set.
 
+use fbc_contract::Law;
 use fbc_tests::{M, state_with_elbow};
 use fbc_tools::in_process::{Record, RunOutput, RunSettings, run};
 use fbc_tools::scenario::Scenario;
 use hal_sim::params::PlantParams;
-use rt_core::abi::Law;
 use std::sync::OnceLock;
 use supervisor::exceptions::{EventKind, ExceptionEvent};
 use supervisor::plan::PlanBuilder;
@@ -96,7 +96,7 @@ fn closing_the_grasp_without_an_object_stops_the_elbows_at_their_limit() {
 }
 
 /// A short sharp push speeds motor A5 past its 165 rad/s limit: its speed limit displaces its own sum motor's VC
-/// (s3, c = 1/2, SPEC §5 case (d)) and holds the motor at the limit; then the VC returns.
+/// (s3, c = 1/2, docs/control.md §5 case (d)) and holds the motor at the limit; then the VC returns.
 #[test]
 fn a_speed_limit_on_one_motor_engages_and_holds_its_speed() {
     let out = limits_run();
@@ -142,7 +142,7 @@ fn a_speed_limit_on_one_motor_engages_and_holds_its_speed() {
 }
 
 /// A push up on A's tip in Step 4 (the up-down mode spring-coupled) reaches the tip-height limit: it displaces
-/// the up-down mode z1 (SPEC §5 case (b): c = 1/3) and holds the tip, until the push ends.
+/// the up-down mode z1 (docs/control.md §5 case (b): c = 1/3) and holds the tip, until the push ends.
 #[test]
 fn a_tip_height_limit_holds_the_tip_and_releases_after_the_push() {
     let out = limits_run();
@@ -305,8 +305,8 @@ fn release_restores_the_original_function_set() {
 /// Latching the references afresh instead would drop the position errors the RC functions were correcting.
 #[test]
 fn a_takeover_continues_the_plan_in_force() {
-    use rt_core::abi::{Telemetry, TorqueCommand};
-    use rt_core::kernel::{ObserverState, cycle};
+    use fbc_contract::{Telemetry, TorqueCommand};
+    use fbc_kernel::{ObserverState, cycle};
     let start = state_with_elbow(-0.902_053_623_592_524_7);
     let builder = PlanBuilder::new(Role::paper(), 1e-4).unwrap();
     let mut s = SoftLoop::<M>::start(builder.clone(), 1, &start, 0.0).unwrap();
@@ -336,7 +336,7 @@ fn a_takeover_continues_the_plan_in_force() {
     cycle(&moved, &frozen, &mut obs, &mut cmd, &mut tel);
     assert_eq!(tel.row_limit[2], 1, "elbow-A (limit 0) holds d3's row");
 
-    let u_with = |plan: &rt_core::abi::Plan<M>| {
+    let u_with = |plan: &fbc_contract::Plan<M>| {
         let (mut o, mut c, mut t) = (
             before,
             TorqueCommand::<M>::zeroed(),

@@ -1,4 +1,4 @@
-//! SPEC §6 oracles 5–8 and the paper's experiment, run in-process with the real plant, kernel and supervisor.
+//! docs/control.md §6 oracles 5–8 and the paper's experiment, run in-process with the real plant, kernel and supervisor.
 
 use fbc_tests::M;
 use fbc_tools::in_process::{RunOutput, RunSettings, run};
@@ -394,7 +394,7 @@ fn assert_targets(s: &Summary, case: &str) {
 }
 
 /// The targets hold with motors whose inertia and friction are 30 % above the nominal model (J_n ≤ J: the safer
-/// side, SPEC §1).
+/// side, docs/control.md §1).
 #[test]
 fn targets_hold_with_motor_inertia_and_friction_30_percent_off() {
     let path = concat!(

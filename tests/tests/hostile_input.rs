@@ -3,11 +3,11 @@
 //! panic; a role that loads either builds its plans or says why not. A valid plan with any one bit flipped (a
 //! torn or corrupted copy) is refused, and so is one with any source field made non-finite, even resealed.
 
+use fbc_contract::{Column, MotorState, Plan, PlanError};
 use fbc_tests::M;
 use fbc_tools::scenario::{DEFAULT_SCENARIO_TOML, Scenario};
 use hal_sim::params::{DEFAULT_PLANT_TOML, PlantParams};
 use proptest::prelude::*;
-use rt_core::abi::{Column, MotorState, Plan, PlanError};
 use std::mem::{offset_of, size_of};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::{PAPER_ROLE_TOML, Role};
@@ -251,7 +251,7 @@ proptest! {
     }
 }
 
-/// Sum of the field sizes, as declared in rt_core::abi, with each matrix column padded to a multiple of four
+/// Sum of the field sizes, as declared in fbc_contract, with each matrix column padded to a multiple of four
 /// values: a padding byte would be a bit flip the checksum cannot see (and need not: it carries nothing).
 fn fields_size() -> usize {
     let header = 4 + 4 + 8 + 8 + 4 + 4 + 8 + 8 + 8 + 8;

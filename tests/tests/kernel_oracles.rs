@@ -1,11 +1,11 @@
-//! SPEC §6.2–6.4: the kernel's decoupling and its observers against their analytic responses, with the real
+//! docs/control.md §6.2–6.4: the kernel's decoupling and its observers against their analytic responses, with the real
 //! kernel, plans from the real supervisor code, and the rotor plant.
 
 use fbc_tests::*;
 use hal_sim::rotor::Rotors;
 use nalgebra::{DMatrix, DVector};
 
-fn jacobian(plan: &rt_core::abi::Plan<M>) -> DMatrix<f64> {
+fn jacobian(plan: &fbc_contract::Plan<M>) -> DMatrix<f64> {
     DMatrix::from_fn(M, M, |i, j| plan.jacobian.get(i, j))
 }
 
@@ -14,11 +14,11 @@ fn plan_at(
     builder: &supervisor::PlanBuilder,
     theta: &[f64],
     a_ff: [f64; M],
-) -> Box<rt_core::abi::Plan<M>> {
+) -> Box<fbc_contract::Plan<M>> {
     let step = builder.role().step(1).unwrap();
     let refs =
         supervisor::References::latch(step, &builder.function_coordinates(step, theta), &[0.0; M]);
-    let mut plan = rt_core::abi::Plan::<M>::boxed_zeroed();
+    let mut plan = fbc_contract::Plan::<M>::boxed_zeroed();
     let req = supervisor::plan::PlanRequest {
         step: 1,
         theta0: theta,
@@ -76,7 +76,7 @@ fn ideal_dob_decouples_every_function_to_machine_precision() {
             "DOB must see no disturbance"
         );
         // Through the exact kinematics the remaining coupling is Ṫ ẋ_r, which the kernel does not compensate
-        // (SPEC §2 leaves it optional): CCR over the tip modes.
+        // (docs/control.md §2 leaves it optional): CCR over the tip modes.
         let xf = builder.function_coordinates(step, &lp.rotors.theta);
         let moved = (xf[i] - xf0[i]).abs();
         assert!(
@@ -246,7 +246,7 @@ fn rfob_step_response_matches_analytic_curve() {
 /// through the plan's force map approach fT_a f_ext (eq. 4), the force acting on the robot.
 #[test]
 fn rfob_recovers_tip_force_through_the_force_map() {
-    use rt_core::model::arm_to_motor_transform;
+    use fbc_model::arm_to_motor_transform;
     let builder = paper_builder();
     let role = builder.role();
     let theta0 = role.robot.nominal_motor_angles();
@@ -298,8 +298,8 @@ fn rfob_recovers_tip_force_through_the_force_map() {
 /// A state with a NaN or an infinity gives zero torque and the safe-output flag; the observers keep their memory.
 #[test]
 fn non_finite_state_gives_safe_output() {
-    use rt_core::abi::{STATUS_SAFE_OUTPUT, Telemetry, TorqueCommand};
-    use rt_core::kernel::{ObserverState, cycle};
+    use fbc_contract::{STATUS_SAFE_OUTPUT, Telemetry, TorqueCommand};
+    use fbc_kernel::{ObserverState, cycle};
     let builder = paper_builder();
     let plan = nominal_plan(&builder, 1);
     let role = builder.role();

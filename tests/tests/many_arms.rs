@@ -1,10 +1,10 @@
 //! The number of arms is a parameter: the 12-arm machine (72 motors) is built, certified and decoupled by the same
 //! code as the paper's three arms.
 
+use fbc_contract::{Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle};
 use hal_sim::rotor::Rotors;
 use nalgebra::{DMatrix, DVector};
-use rt_core::abi::{Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::{Role, paper_pattern_toml};
 

@@ -2,10 +2,10 @@
 //! allocations. Counted with a global allocator that counts per thread (the test harness's own threads do not
 //! disturb the count).
 
+use fbc_contract::{Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle};
 use fbc_tests::*;
 use hal_sim::rotor::Rotors;
-use rt_core::abi::{Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 

@@ -1,7 +1,7 @@
 //! A plan that fails validation never reaches the kernel: each defect is refused with its own error.
 
+use fbc_contract::{Plan, PlanError};
 use fbc_tests::*;
-use rt_core::abi::{Plan, PlanError};
 
 fn valid() -> Box<Plan<M>> {
     let p = nominal_plan(&paper_builder(), 1);

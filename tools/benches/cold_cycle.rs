@@ -8,10 +8,10 @@
 //! `cargo build --release -p fbc-tools --bench cold_cycle && chrt -f 80 taskset -c 1 target/release/deps/cold_cycle-*`
 //! (or `cargo bench -p fbc-tools --bench cold_cycle`).
 
+use fbc_contract::{Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle};
+use fbc_process::platform::{keep_vector_units_warm, monotonic_ns, sleep_until_ns};
 use fbc_tools::fixtures::{paper_builder, running_state};
-use rt_core::abi::{Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle};
-use rt_core::platform::{keep_vector_units_warm, monotonic_ns, sleep_until_ns};
 use std::hint::black_box;
 
 /// What runs before the timed cycle, given the observers in force.
@@ -34,7 +34,7 @@ fn main() {
     let mut tel = Box::new(Telemetry::<18>::zeroed());
     // One byte of each of the plan's cache lines, read as `MaybeUninit` since some fall in a column's padding.
     let plan_lines = {
-        let p: *const std::mem::MaybeUninit<u8> = (&*plan as *const rt_core::abi::Plan<18>).cast();
+        let p: *const std::mem::MaybeUninit<u8> = (&*plan as *const fbc_contract::Plan<18>).cast();
         // SAFETY: the plan is alive for the run, and MaybeUninit<u8> may hold any byte, padding included.
         unsafe { std::slice::from_raw_parts(p, std::mem::size_of_val(&*plan)) }
     };

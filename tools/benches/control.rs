@@ -8,9 +8,9 @@
 //! Run: `cargo bench -p fbc-tools --bench control`.
 
 use divan::{Bencher, black_box};
+use fbc_contract::{ColMajor, Plan, Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle, linalg::mat_vec};
 use fbc_tools::fixtures::{paper_builder, running_state};
-use rt_core::abi::{ColMajor, Plan, Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle, linalg::mat_vec};
 use supervisor::plan::{PlanRequest, References};
 
 fn main() {

@@ -1,4 +1,4 @@
-//! Function-mode substitution (SPEC §5) at 18, 72 and 288 motors (3, 12 and 48 arms), against a full faer
+//! Function-mode substitution (docs/control.md §5) at 18, 72 and 288 motors (3, 12 and 48 arms), against a full faer
 //! recompute of the substituted matrix measured in the same run.
 //!
 //! - `decision_and_update`: the rank-safe rule's decision for arm A's elbow limit at the nominal pose —
@@ -12,10 +12,10 @@
 //! Run: `cargo bench -p fbc-tools --bench exceptions`.
 
 use divan::{Bencher, black_box};
+use fbc_contract::MotorState;
+use fbc_model::cooperative_jacobian;
 use fbc_tools::fixtures::paper_builder;
 use nalgebra::DMatrix;
-use rt_core::abi::MotorState;
-use rt_core::model::cooperative_jacobian;
 use supervisor::exceptions::{Policy, substitute};
 use supervisor::limit::LimitVariable;
 use supervisor::linalg::svd;

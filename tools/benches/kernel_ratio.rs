@@ -8,7 +8,7 @@
 //! the other tenants' load shows: on a quiet host it is narrow, and rounds under load form a second, higher mode.
 //!
 //! The bare mat-vec is on plain `[[f64; M]; M]` columns. At M = 18 the plan's own columns are padded to 20 values
-//! (plan ABI 8, [`rt_core::abi::Column`]), which makes a mat-vec on them faster too, so that line also gives the
+//! (plan ABI 8, [`fbc_contract::Column`]), which makes a mat-vec on them faster too, so that line also gives the
 //! ratio against a mat-vec on those.
 //!
 //! A second line per size times the cycle's matrix passes alone, in the same rounds: x_f and ẋ_f through T, then
@@ -20,10 +20,10 @@
 //!
 //! Run: `cargo bench -p fbc-tools --bench kernel_ratio`.
 
+use fbc_contract::{Column, Telemetry, TorqueCommand};
+use fbc_kernel::linalg::{mat_vec, mat_vec_pair};
+use fbc_kernel::{ObserverState, cycle};
 use fbc_tools::fixtures::{paper_builder, running_state};
-use rt_core::abi::{Column, Telemetry, TorqueCommand};
-use rt_core::kernel::linalg::{mat_vec, mat_vec_pair};
-use rt_core::kernel::{ObserverState, cycle};
 use std::hint::black_box;
 use std::mem::size_of;
 use std::time::{Duration, Instant};
@@ -59,7 +59,7 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Plain `[[f64; M]; M]` columns, as NOTES-numerics.md §3 times them, 64-byte aligned: the issue's "bare M×M
+/// Plain `[[f64; M]; M]` columns, as docs/design.md, "Numerics" times them, 64-byte aligned: the issue's "bare M×M
 /// mat-vec". At M = 18 its columns are 144 bytes apart, so every second one starts 16 bytes off a 32-byte line.
 #[repr(C, align(64))]
 struct Plain<const M: usize>([[f64; M]; M]);

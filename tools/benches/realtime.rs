@@ -12,9 +12,9 @@
 //! (default `hybrid,spin,event`). SCHED_FIFO and pinning are requested as rt-launch does (rt-core 80 on the last
 //! CPU, hal-sim 85 on the one before, the ping-pong likewise) and the figures say what was granted.
 
-use rt_core::abi::{CLI_OP_STEP, CliRequest, HalStatus, Telemetry};
-use rt_core::ipc::{self, Instance, MOTORS, RECORD_BUFFER};
-use rt_core::platform::{self, RealtimeRequest, monotonic_ns};
+use fbc_contract::{CLI_OP_STEP, CliRequest, HalStatus, Telemetry};
+use fbc_process::ipc::{self, Instance, MOTORS, RECORD_BUFFER};
+use fbc_process::platform::{self, RealtimeRequest, monotonic_ns};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;

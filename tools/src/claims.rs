@@ -1,6 +1,6 @@
 //! The paper's claims as a table: each row a target, the measured value and whether it holds.
 //!
-//! The targets are the experiment's (SPEC §8 and the paper's Figs. 9 and 10): with the disturbance observer the
+//! The targets are the experiment's (docs/control.md §8 and the paper's Figs. 9 and 10): with the disturbance observer the
 //! position-held modes stay put while the compliant mode moves as its spring says and comes back, the grasped
 //! object holds still under a push, the grip holds its command, and velocity control keeps every motor turning.
 //! A row is made for each step of the scenario that has the figure; a step whose window reaches into a safe stop

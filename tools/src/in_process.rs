@@ -1,16 +1,16 @@
-//! The in-process runner (ARCHITECTURE.md, run modes): the plant, the kernel and the supervisor's soft loop stepped
+//! The in-process runner (docs/design.md, "Run modes"): the plant, the kernel and the supervisor's soft loop stepped
 //! in one thread in a fixed order — state of tick k, the kernel's cycle on it, the plant advanced one period under
 //! the command, and every plan period a new plan linearised at the state. The same library code as the real-time
 //! processes; deterministic, and faster than real time.
 
 use crate::scenario::Scenario;
+use fbc_contract::{Telemetry, TorqueCommand};
+use fbc_kernel::{ObserverState, cycle};
+use fbc_model::ARM_COORDINATES;
 use fbc_timing::PlanCadence;
 use hal_sim::params::PlantParams;
 use hal_sim::plant::Plant;
 use nalgebra::{DVector, Vector3};
-use rt_core::abi::{Telemetry, TorqueCommand};
-use rt_core::kernel::{ObserverState, cycle};
-use rt_core::model::ARM_COORDINATES;
 use supervisor::plan::{PlanBuildError, PlanBuilder};
 use supervisor::role::Role;
 use supervisor::soft_loop::{SoftLoop, SoftLoopStats};
@@ -205,7 +205,7 @@ pub fn run<const M: usize>(
 fn record<const M: usize>(
     soft: &SoftLoop<M>,
     plant: &Plant<M>,
-    state: &rt_core::abi::MotorState<M>,
+    state: &fbc_contract::MotorState<M>,
     tel: &Telemetry<M>,
     cmd: &TorqueCommand<M>,
     scenario: &Scenario,

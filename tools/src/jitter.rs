@@ -10,9 +10,9 @@
 //!   end-to-end (hal-sim wake-up → command published), deadline misses and plan swaps.
 //! - [`MissClassifier`]: which side used up the period in each deadline miss.
 
-use rt_core::abi::{HalStatus, MotorState, Telemetry, TorqueCommand};
-use rt_core::ipc::{Instance, MOTORS, RECORD_BUFFER};
-use rt_core::platform::{monotonic_ns, sleep_until_ns};
+use fbc_contract::{HalStatus, MotorState, Telemetry, TorqueCommand};
+use fbc_process::ipc::{Instance, MOTORS, RECORD_BUFFER};
+use fbc_process::platform::{monotonic_ns, sleep_until_ns};
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -483,7 +483,7 @@ pub fn attach(
             let h: HalStatus<MOTORS> = *h;
             got = true;
             causes.hal(&h, d.period_ns);
-            if h.mode != rt_core::abi::HAL_RUNNING {
+            if h.mode != fbc_contract::HAL_RUNNING {
                 last_hal = Some(h);
                 continue;
             }

@@ -4,7 +4,7 @@
 //! - [`in_process`]: the in-process runner, plant → kernel → supervisor in one thread.
 //! - [`realtime`]: the real-time mode — hal-sim, supervisor and rt-core as processes over iceoryx2, the scenario
 //!   played into them, the run recorded from their telemetry.
-//! - [`metrics`]: the metrics contract of SPEC §8, `summary.json`.
+//! - [`metrics`]: the metrics contract of docs/control.md §8, `summary.json`.
 //! - [`claims`]: the paper's claims as a table of targets, values and verdicts.
 //! - [`recording`]: the run's recording (MCAP and CSV).
 //! - [`outputs`]: the folder a run writes to, never an earlier run's.
@@ -23,7 +23,7 @@ pub mod recording;
 pub mod scenario;
 
 pub mod fixtures {
-    use rt_core::abi::MotorState;
+    use fbc_contract::MotorState;
     use supervisor::plan::PlanBuilder;
     use supervisor::role::{Role, paper_pattern_toml};
 

@@ -1,11 +1,11 @@
-//! The metrics contract of SPEC §8: per step window the Δ of every tip mode, the cross-coupling ratio (CCR), the
+//! The metrics contract of docs/control.md §8: per step window the Δ of every tip mode, the cross-coupling ratio (CCR), the
 //! compliance ratio, the return, the hold error and the grasp force; and the run's totals. Field names are the
 //! contract of `summary.json`.
 
 use crate::in_process::{Record, RunOutput, RunSettings};
 use crate::scenario::Scenario;
-use rt_core::abi::Law;
-use rt_core::model::ArmAxis;
+use fbc_contract::Law;
+use fbc_model::ArmAxis;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use supervisor::role::{Role, Step};
@@ -72,7 +72,7 @@ pub struct Summary {
 }
 
 /// When the minimum motor speed starts counting: after the first 0.2 s, in which the sum motors spin up and the
-/// observers converge (SPEC §8, "Sum-motor speed").
+/// observers converge (docs/control.md §8, "Sum-motor speed").
 pub const MIN_SPEED_FROM_S: f64 = 0.2;
 
 /// Whether a tick at simulated time `t` counts for the minimum motor speed; one rule for every mode, so that a
@@ -87,11 +87,11 @@ fn tip_mode(role: &Role, step: &Step, i: usize) -> Option<bool> {
     let mut angular = false;
     for arm in 0..role.robot.arms {
         for k in 0..3 {
-            if row[rt_core::model::arm_coordinate_index(arm, ArmAxis::Sum(k))] != 0.0 {
+            if row[fbc_model::arm_coordinate_index(arm, ArmAxis::Sum(k))] != 0.0 {
                 return None;
             }
         }
-        angular |= row[rt_core::model::arm_coordinate_index(arm, ArmAxis::Theta)] != 0.0;
+        angular |= row[fbc_model::arm_coordinate_index(arm, ArmAxis::Theta)] != 0.0;
     }
     Some(angular)
 }
@@ -279,7 +279,7 @@ pub fn summarise(
 /// plan the cycle on that state used.
 #[derive(Debug, Clone)]
 pub struct LimitLatency {
-    robot: rt_core::model::Robot,
+    robot: fbc_model::Robot,
     limits: Vec<supervisor::limit::Limit>,
     pending: Vec<Option<u64>>,
     /// The mask of limits in force at the last tick.

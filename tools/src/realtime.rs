@@ -17,13 +17,13 @@
 
 use crate::in_process::{Record, RunOutput, make_record};
 use crate::scenario::{Profile, Scenario};
-use fbc_timing::StopAfter;
-use rt_core::abi::{
+use fbc_contract::{
     CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HAL_OP_INSERT, HAL_OP_PUSH,
     HAL_OP_SHUTDOWN, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus, RecorderMark,
     Telemetry,
 };
-use rt_core::ipc::{self, Instance, MOTORS};
+use fbc_process::ipc::{self, Instance, MOTORS};
+use fbc_timing::StopAfter;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -20,7 +20,7 @@ pub fn write_csv(
         write!(w, ",x_{n},f_{n},operator_{n},u_{n}")?;
     }
     for a in 0..arms {
-        write!(w, ",normal_{}_n", rt_core::model::ArmName(a))?;
+        write!(w, ",normal_{}_n", fbc_model::ArmName(a))?;
     }
     let motors = records.first().map_or(0, |r| r.omega.len());
     for m in 0..motors {

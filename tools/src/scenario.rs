@@ -1,10 +1,10 @@
-//! Scenario files: a timeline of step changes, operator pushes and object insertion (SPEC §8). The default is the
+//! Scenario files: a timeline of step changes, operator pushes and object insertion (docs/control.md §8). The default is the
 //! paper's experiment, compiled in. Unknown keys are refused; values are checked against the role and the robot
 //! before a run starts.
 
+use fbc_model::{ArmName, Robot};
 use fbc_timing::Timeline;
 use nalgebra::Vector3;
-use rt_core::model::{ArmName, Robot};
 use serde::Deserialize;
 
 pub use hal_sim::operator::{Profile, Push};
@@ -118,7 +118,7 @@ impl Scenario {
     /// Parses scenario TOML and checks what can be checked without the role.
     pub fn from_toml(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
         let f: ScenarioFile = toml::from_str(text).map_err(|e| {
-            let (line, column, message) = rt_core::config::toml_error(text, &e);
+            let (line, column, message) = fbc_model::config::toml_error(text, &e);
             ScenarioError::Syntax {
                 origin: origin.to_string(),
                 line,

@@ -16,10 +16,10 @@ mod wall_clock {
     use super::common;
 
     use common::Scratch;
+    use fbc_contract::{HalStatus, Plan, Telemetry};
+    use fbc_process::ipc::{Instance, MOTORS, Subscriber};
     use iceoryx2::node::Node;
     use iceoryx2::service::ipc;
-    use rt_core::abi::{HalStatus, Plan, Telemetry};
-    use rt_core::ipc::{Instance, MOTORS, Subscriber};
     use std::path::{Path, PathBuf};
     use std::process::{Child, Command, Output, Stdio};
     use std::sync::Mutex;
@@ -154,7 +154,7 @@ mod wall_clock {
                 .telemetry::<MOTORS>(node)
                 .unwrap()
                 .subscriber_builder()
-                .buffer_size(rt_core::ipc::RECORD_BUFFER)
+                .buffer_size(fbc_process::ipc::RECORD_BUFFER)
                 .create()
                 .unwrap()
         }
@@ -165,7 +165,7 @@ mod wall_clock {
                 .hal_status::<MOTORS>(node)
                 .unwrap()
                 .subscriber_builder()
-                .buffer_size(rt_core::ipc::RECORD_BUFFER)
+                .buffer_size(fbc_process::ipc::RECORD_BUFFER)
                 .create()
                 .unwrap()
         }
@@ -386,7 +386,7 @@ mod wall_clock {
         assert!(after["plan"]["version"].as_u64() > before["plan"]["version"].as_u64());
 
         // Step 2 grips with nothing to grip: the grasp closes until the elbows reach their limits, which displace the
-        // d modes in SPEC §6.9's order, dA − dC (d3), dA − dB (d2), the grasp (d1) last, and hold the arms off their
+        // d modes in docs/control.md §6.9's order, dA − dC (d3), dA − dB (d2), the grasp (d1) last, and hold the arms off their
         // stretched pose, rank 18. Which elbow comes first is a race between three arms at a symmetric pose (this test
         // in a real-time run with 8 % misses, CI 2026-12-18, had B and C in one period and A in the next), and once
         // the grasp is displaced the other two may return their d modes (the held elbow stops the closing). So the
@@ -520,7 +520,7 @@ mod wall_clock {
     }
 
     fn latest_telemetry(
-        sub: &rt_core::ipc::Subscriber<Telemetry<MOTORS>>,
+        sub: &fbc_process::ipc::Subscriber<Telemetry<MOTORS>>,
     ) -> Vec<Telemetry<MOTORS>> {
         let mut out = Vec::new();
         while let Ok(Some(t)) = sub.receive() {
@@ -674,9 +674,10 @@ mod wall_clock {
     /// two seconds — every fifth one defective (a NaN, a bad checksum, an old version, a torn copy) — while the
     /// telemetry is watched: every plan rt-core runs is one of the valid ones, versions only increase, the defective
     /// ones are refused, and every swap reports its intake time (the hard loop's atomic exchange; the validation is
-    /// the plan-intake thread's). The misses in a quiet, a loaded and the flooded window are printed.
+    /// the plan-intake thread's). The misses in a quiet, a loaded and the flooded window are printed, not asserted:
+    /// how many there are is the host's, which a benchmark measures, not a test.
     #[test]
-    fn plans_published_as_fast_as_possible_are_swapped_whole_and_cost_no_deadline() {
+    fn plans_published_as_fast_as_possible_are_swapped_whole_and_never_torn() {
         let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         // hal-sim and rt-core at SCHED_FIFO, each on its own CPU, as they run in production, so that the publisher
         // (an ordinary thread at 100 % of a CPU) competes for the CPUs only with what the real-time threads leave.
@@ -1518,7 +1519,7 @@ mod wall_clock {
     /// first cycle after the fault starts from the estimates it had before; and nothing else changes.
     #[test]
     fn a_non_finite_motor_state_gets_zero_torque_and_is_reported() {
-        use rt_core::abi::STATUS_SAFE_OUTPUT;
+        use fbc_contract::STATUS_SAFE_OUTPUT;
         let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         let trio = Trio::start("nanstate", &[]);
         let node = trio.instance.node("observer").unwrap();
@@ -1622,7 +1623,7 @@ mod wall_clock {
     /// the torque the drives apply at the resume does not jump.
     #[test]
     fn a_killed_rt_core_stops_the_drives_and_a_new_one_resumes_when_told() {
-        use rt_core::abi::{HAL_RUNNING, HAL_SAFE_STOP, HalStatus};
+        use fbc_contract::{HAL_RUNNING, HAL_SAFE_STOP, HalStatus};
         let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         // 100 misses (10 ms) rather than the default 20: a host stall on the shared VM must not stop the drives
         // before the kill does
@@ -1791,14 +1792,19 @@ mod wall_clock {
     /// run as another, unprivileged user (`nobody`) can neither read the motor state nor send a step change, a push or
     /// a plan (a supervisor daemon of its own): each attempt ends with one line saying why and a non-zero exit, and
     /// the running system is unchanged.
+    ///
+    /// It needs root (to run the clients as `nobody` with setpriv), so it is ignored unless asked for: `.ci/run`
+    /// runs the wall-clock group as root with `--include-ignored`. Asked for without root, it fails and says why.
     #[test]
+    #[ignore = "needs root (runs clients as the user nobody); .ci/run runs it with --include-ignored"]
     fn another_user_can_neither_read_the_state_nor_command_the_robot() {
         let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
         // SAFETY: geteuid has no preconditions.
-        if unsafe { libc::geteuid() } != 0 {
-            eprintln!("skipped: running as another user needs root (setpriv)");
-            return;
-        }
+        assert_eq!(
+            unsafe { libc::geteuid() },
+            0,
+            "this test runs clients as another user (setpriv) and needs root"
+        );
         let trio = Trio::start("perms", &[]);
         let files = trio.instance.leftover_files();
         assert!(files.len() > 5, "the instance's files: {files:?}");

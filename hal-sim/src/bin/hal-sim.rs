@@ -2,16 +2,16 @@
 //! subcommands talk to a running one (operator pushes, object insertion, leaving the safe stop).
 
 use clap::{Parser, Subcommand, ValueEnum};
-use fbc_timing::StopAfter;
-use hal_sim::hardware::{self, Clock, HardwareEvent, HardwareSettings};
-use hal_sim::params::PlantParams;
-use rt_core::abi::{
+use fbc_contract::{
     HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
     HAL_OP_SHUTDOWN, HAL_OP_STATUS, HalRequest, SIGNAL_ANGLE, SIGNAL_SPEED,
 };
-use rt_core::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
-use rt_core::model::ArmName;
-use rt_core::platform::{self, RealtimeRequest};
+use fbc_model::ArmName;
+use fbc_process::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
+use fbc_process::platform::{self, RealtimeRequest};
+use fbc_timing::StopAfter;
+use hal_sim::hardware::{self, Clock, HardwareEvent, HardwareSettings};
+use hal_sim::params::PlantParams;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;

@@ -2,9 +2,11 @@
 //! supervisor's current plan, publishes the torque command and a telemetry record.
 
 use clap::{Parser, ValueEnum};
-use rt_core::hard_loop::{self, HardLoopSettings, LoopEvent, LoopShared, WaitStrategy};
-use rt_core::ipc::{DEFAULT_INSTANCE, Instance, MOTORS};
-use rt_core::platform::{self, RealtimeRequest};
+use fbc_process::ipc::{DEFAULT_INSTANCE, Instance, MOTORS};
+use fbc_process::platform::{self, RealtimeRequest};
+use rt_core::hard_loop::{
+    self, EventReader, EventRings, HardLoopSettings, LoopEvent, LoopShared, WaitStrategy,
+};
 use rt_core::rt_alloc;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -123,6 +125,8 @@ fn run(cli: Cli) -> Result<(), String> {
         max_cycles: cli.cycles,
     };
     let shared = LoopShared::default();
+    let mut rings = EventRings::default();
+    let (events, reader) = rings.split();
     let done = AtomicBool::new(false);
     log::info!(
         "instance {}, {MOTORS} motors, wait {}, waiting for the supervisor's first plan",
@@ -130,8 +134,9 @@ fn run(cli: Cli) -> Result<(), String> {
         settings.wait.name()
     );
     let result = std::thread::scope(|scope| {
-        scope.spawn(|| report(&shared, &done, stop, cli.stats_every));
-        let r = hard_loop::run::<MOTORS>(&instance, &settings, &shared, stop, |grant| {
+        let (shared, done) = (&shared, &done);
+        scope.spawn(move || report(shared, reader, done, stop, cli.stats_every));
+        let r = hard_loop::run::<MOTORS>(&instance, &settings, shared, events, stop, |grant| {
             log::info!("running: {}", grant.describe());
             for s in grant.shortfalls() {
                 log::warn!("degraded: {s}");
@@ -153,7 +158,13 @@ fn run(cli: Cli) -> Result<(), String> {
 }
 
 /// The reporter thread: events as they happen, statistics every `every` seconds.
-fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64) {
+fn report(
+    shared: &LoopShared,
+    mut events: EventReader<'_>,
+    done: &AtomicBool,
+    stop: &AtomicBool,
+    every: f64,
+) {
     let c = &shared.counters;
     let mut last = Instant::now();
     let mut last_cycles = 0u64;
@@ -189,7 +200,7 @@ fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64)
             );
             stale_plan = true;
         }
-        while let Some(event) = shared.take_event() {
+        while let Some(event) = events.take() {
             match event {
                 LoopEvent::PlanRefused { version, error } => {
                     log::warn!("plan v{version} refused, the running plan stays: {error}")
@@ -225,7 +236,7 @@ fn report(shared: &LoopShared, done: &AtomicBool, stop: &AtomicBool, every: f64)
                 ),
             }
         }
-        let dropped = shared.dropped_events();
+        let dropped = events.dropped();
         if dropped > last_dropped {
             log::warn!(
                 "{} events not shown (the reporter fell behind); the counters include them",

@@ -5,9 +5,9 @@
 //! the cooperative Jacobian at the nominal pose) — and prints it as a table.
 
 use clap::{Parser, Subcommand};
-use rt_core::abi::{CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, Law};
-use rt_core::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
-use rt_core::platform;
+use fbc_contract::{CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, Law};
+use fbc_process::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
+use fbc_process::platform;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;

@@ -13,10 +13,10 @@
 #![allow(rustdoc::broken_intra_doc_links)]
 
 use clap::{Args, Parser, Subcommand};
+use fbc_process::ipc::Instance;
+use fbc_process::platform::{self, RealtimeRequest};
 use fbc_timing::StopAfter;
 use fbc_tools::jitter::{self, AttachData, Histogram, Stats};
-use rt_core::ipc::Instance;
-use rt_core::platform::{self, RealtimeRequest};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -763,9 +763,9 @@ fn time_median(rounds: usize, iters: u32, mut f: impl FnMut()) -> f64 {
 }
 
 fn compute_benchmarks() -> Result<Value, String> {
+    use fbc_contract::{Telemetry, TorqueCommand};
+    use fbc_kernel::{ObserverState, cycle, linalg::mat_vec};
     use fbc_tools::fixtures::{paper_builder, running_state};
-    use rt_core::abi::{Telemetry, TorqueCommand};
-    use rt_core::kernel::{ObserverState, cycle, linalg::mat_vec};
     use std::hint::black_box;
     fn one<const M: usize>() -> Result<Value, String> {
         let b = paper_builder(M / 6, 1e-4)?;
@@ -795,7 +795,7 @@ fn compute_benchmarks() -> Result<Value, String> {
             &b.function_coordinates(step, &theta),
             &vec![0.0; M],
         );
-        let mut p = rt_core::abi::Plan::<M>::boxed_zeroed();
+        let mut p = fbc_contract::Plan::<M>::boxed_zeroed();
         let mut version = 1;
         let iters = if M > 100 { 1 } else { 10 };
         let build_ns = time_median(9, iters, || {
@@ -811,8 +811,7 @@ fn compute_benchmarks() -> Result<Value, String> {
             };
             let _ = b.build(&req, &mut p);
         });
-        let t =
-            rt_core::model::cooperative_jacobian(&step.function_matrix, &b.role().robot, &theta);
+        let t = fbc_model::cooperative_jacobian(&step.function_matrix, &b.role().robot, &theta);
         let inv = supervisor::linalg::svd(&t).pseudoinverse();
         let t_pl = supervisor::limit::LimitVariable::Joint { arm: 0, joint: 2 }
             .mode(&b.role().robot, &theta);
@@ -1121,12 +1120,12 @@ fn resident(instance: &Instance) -> std::collections::BTreeMap<String, u64> {
 }
 
 fn supervisor_status(instance: &Instance) -> Result<Value, String> {
-    use rt_core::abi::{CLI_OP_STATUS, CliRequest};
+    use fbc_contract::{CLI_OP_STATUS, CliRequest};
     let node = instance
         .node("rt-jitter-status")
         .map_err(|e| e.to_string())?;
     let factory = instance.supervisor_cli(&node).map_err(|e| e.to_string())?;
-    let reply = rt_core::ipc::call(
+    let reply = fbc_process::ipc::call(
         instance,
         &factory,
         "supervisor",
@@ -1148,7 +1147,7 @@ struct TaskLoop {
 
 /// Steps 1 → 4 in a loop, `every` apart, with a push on arm A in each Step 2, until `done`.
 fn task_loop(name: &str, every: Duration, done: &AtomicBool) -> TaskLoop {
-    use rt_core::abi::{CLI_OP_STEP, CliRequest, HAL_OP_PUSH, HalRequest};
+    use fbc_contract::{CLI_OP_STEP, CliRequest, HAL_OP_PUSH, HalRequest};
     let mut r = TaskLoop::default();
     let setup = || -> Result<_, String> {
         let instance = Instance::new(name).map_err(|e| e.to_string())?;
@@ -1169,7 +1168,7 @@ fn task_loop(name: &str, every: Duration, done: &AtomicBool) -> TaskLoop {
     while !done.load(Ordering::Relaxed) {
         let step = 1 + k % 4;
         k += 1;
-        match rt_core::ipc::call(
+        match fbc_process::ipc::call(
             &instance,
             &sup,
             "supervisor",
@@ -1191,7 +1190,7 @@ fn task_loop(name: &str, every: Duration, done: &AtomicBool) -> TaskLoop {
                 direction: [0.0, 1.0, 0.0],
                 ..HalRequest::new(HAL_OP_PUSH)
             };
-            match rt_core::ipc::call(&instance, &hal, "hal-sim", push, timeout) {
+            match fbc_process::ipc::call(&instance, &hal, "hal-sim", push, timeout) {
                 Ok(reply) if reply.ok == 1 => r.pushes += 1,
                 Ok(reply) => r.errors.push(format!("push: {}", reply.text())),
                 Err(e) => r.errors.push(format!("push: {e}")),

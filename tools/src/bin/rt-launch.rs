@@ -136,7 +136,7 @@ enum Ending {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match rt_core::platform::check_cpu().and_then(|()| launch(cli)) {
+    match fbc_process::platform::check_cpu().and_then(|()| launch(cli)) {
         Ok(Ending::Completed) => ExitCode::SUCCESS,
         Ok(Ending::ClaimsFailed) => ExitCode::from(1),
         Ok(Ending::SafeStop) => ExitCode::from(3),
@@ -259,7 +259,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                     "--cpus takes two CPU numbers, hal-sim's and rt-core's (e.g. 0,1); got {c:?}"
                 ));
             }
-            let stop = rt_core::platform::install_stop_flag();
+            let stop = fbc_process::platform::install_stop_flag();
             let rt = RealtimeSettings {
                 rate_hz: cli.rate_hz,
                 plan_period_s: cli.plan_period,
@@ -682,8 +682,8 @@ fn write_figures_for(
     summary: &Summary,
     subtitle: &str,
 ) -> Result<Vec<PathBuf>, String> {
-    use rt_core::abi::Law;
-    use rt_core::model::{ArmAxis, arm_coordinate_index};
+    use fbc_contract::Law;
+    use fbc_model::{ArmAxis, arm_coordinate_index};
     let step = role.step(scenario.initial_step)?;
     let only = |axis: ArmAxis, row: &[f64]| {
         row.iter().any(|&c| c != 0.0)
@@ -762,7 +762,7 @@ fn grasp_command(
     records: &[fbc_tools::in_process::Record],
     row: usize,
 ) -> Vec<(f64, f64)> {
-    use rt_core::abi::Law;
+    use fbc_contract::Law;
     let mut pts = Vec::new();
     let mut since: Option<f64> = None;
     for r in records {

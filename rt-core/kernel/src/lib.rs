@@ -1,18 +1,18 @@
-//! One control cycle (SPEC §1–2): disturbance observer and reaction-force observer per motor, function-space
+//! One control cycle (docs/control.md §1–2): disturbance observer and reaction-force observer per motor, function-space
 //! position, velocity and force, the function laws, and the torque superposition τ = M_n fT_r⁺ u_f + τ̂_dis
 //! (eq. 8) with K = M_n fT_r⁺ precomputed in the plan.
 //!
 //! [`cycle`] is a pure function of (motor state, plan, observer state) that writes its results in place — into
 //! the torque command and the telemetry record, which in the real-time processes are loaned shared-memory samples.
 //! It allocates nothing, calls no solver, and has no panic path: every loop bound is the type's `M`, and every
-//! value the cycle divides by or relies on was checked once by [`Plan::validate`](crate::abi::Plan::validate).
+//! value the cycle divides by or relies on was checked once by [`Plan::validate`](fbc_contract::Plan::validate).
 
 mod lanes;
 pub mod linalg;
 
 use lanes::{Lane, Pass};
 
-use crate::abi::{
+use fbc_contract::{
     Column, MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry,
     TorqueCommand,
 };
@@ -121,7 +121,7 @@ impl<const M: usize> ObserverState<M> {
 /// Runs one control cycle.
 ///
 /// Per motor, with e = τ_ref[k−1] − J_n (ω\[k\] − ω[k−1]) / T_s the disturbance the last interval revealed:
-/// - DOB: τ̂_dis ← τ̂_dis + α (e − τ̂_dis), α = gT_s/(1 + gT_s). This is exactly the velocity-based form of SPEC §1
+/// - DOB: τ̂_dis ← τ̂_dis + α (e − τ̂_dis), α = gT_s/(1 + gT_s). This is exactly the velocity-based form of docs/control.md §1
 ///   (w = τ_ref + g J_n ω, backward-Euler low-pass, τ̂ = y − g J_n ω) rearranged so that it needs no
 ///   pseudo-derivative state; for a nominal plant driven through a zero-order hold, e is zero to rounding, so the
 ///   estimate is too.
@@ -226,6 +226,28 @@ pub fn cycle<const M: usize>(
     obs.resync = false;
     cmd.status = status;
     tel.status = status;
+}
+
+/// The function state and the laws at `state` through `plan`, with the RFOB's estimate `tau_reac`: x_f, ẋ_f, f_f
+/// and u_f into `tel`, by the cycle's own passes (the pass over T, then F τ̂_reac with the laws). A supervisor that
+/// needs a law's value (a release test, a takeover) calls this, so that it gets the bits the cycle computes, not a
+/// formula of its own that could drift from the kernel's at the last digit.
+pub fn function_state_and_laws<const M: usize>(
+    state: &MotorState<M>,
+    plan: &Plan<M>,
+    tau_reac: &[f64; M],
+    tel: &mut Telemetry<M>,
+) {
+    linalg::mat_vec_pair(
+        &plan.jacobian,
+        &plan.x_f_intercept,
+        &state.theta,
+        &state.omega,
+        &mut tel.x_f,
+        &mut tel.v_f,
+    );
+    tel.tau_reac = Column(*tau_reac);
+    force_and_laws(plan, tel);
 }
 
 /// f_f = F τ̂_reac (eq. 4), then the laws, which add F's two partial sums while they are still in registers.

@@ -204,7 +204,7 @@ mod tests {
 
 #[cfg(test)]
 mod oracle_tests {
-    //! SPEC §6.1 for the whole machine.
+    //! docs/control.md §6.1 for the whole machine.
     use super::*;
     use nalgebra::DVector;
 

@@ -8,10 +8,11 @@
 //!   coordinates about the common centre;
 //! - **function coordinates** x_f = fT_a x_a (eq. 1), defined by the role.
 //!
-//! Matrices here are `nalgebra` types: this module runs in the supervisor and the plant, at plan rate, never in
-//! the kernel's cycle.
+//! Matrices here are `nalgebra` types: this crate runs in the supervisor and the plant, at plan rate, never in the
+//! kernel's cycle. [`config`] is the `[robot]` section that role and plant files share.
 
 mod arm;
+pub mod config;
 mod dynamics;
 mod robot;
 mod transforms;

@@ -1,4 +1,4 @@
-//! Link dynamics of one arm from point masses (SPEC §3): the joint-space mass matrix M_q(q), the Coriolis and
+//! Link dynamics of one arm from point masses (docs/control.md §3): the joint-space mass matrix M_q(q), the Coriolis and
 //! centrifugal torque C_q(q, q̇) q̇, gravity g_q(q), and the Cartesian tip Jacobian. The plant integrates them
 //! with its own (true) parameters; the supervisor evaluates gravity with the role's nominal ones, to remove it from
 //! the reaction-force observer.
@@ -12,7 +12,7 @@
 use super::arm::Arm;
 use nalgebra::{Matrix3, Vector3};
 
-/// Masses of one arm (SPEC §3: link 1 0.3 kg, link 2 0.2 kg at their centres, 0.05 kg at the tip, base yaw
+/// Masses of one arm (docs/control.md §3: link 1 0.3 kg, link 2 0.2 kg at their centres, 0.05 kg at the tip, base yaw
 /// inertia 1e-3 kg·m²).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkMasses {
@@ -29,7 +29,7 @@ pub struct LinkMasses {
 }
 
 impl LinkMasses {
-    /// SPEC §3's values with gravity on.
+    /// docs/control.md §3's values with gravity on.
     pub fn paper() -> Self {
         LinkMasses {
             link1: 0.3,
@@ -128,7 +128,7 @@ impl Arm {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::Robot;
+    use crate::Robot;
 
     fn kinetic(arm: &Arm, m: &LinkMasses, q: [f64; 3], qd: [f64; 3]) -> f64 {
         let v = Vector3::from(qd);

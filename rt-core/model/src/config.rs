@@ -2,10 +2,10 @@
 //! `[robot]` section — geometry, nominal pose and link masses — and the position of a TOML error, so that both
 //! report `file:line:column: message` the same way. Never used by the cycle.
 
-use crate::model::{LinkMasses, Robot, RobotError};
+use crate::{LinkMasses, Robot, RobotError};
 use serde::Deserialize;
 
-/// The `[robot]` section as written. Every key has SPEC §3–4's default; unknown keys are refused.
+/// The `[robot]` section as written. Every key has docs/control.md §3–4's default; unknown keys are refused.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotSection {

@@ -70,7 +70,7 @@ pub struct Robot {
 }
 
 impl Robot {
-    /// SPEC §4's machine with `arms` arms: L1 = L2 = 0.15 m, R_b = 0.32 m, h0 = 0.10 m, n_gear = 50, nominal pose
+    /// docs/control.md §4's machine with `arms` arms: L1 = L2 = 0.15 m, R_b = 0.32 m, h0 = 0.10 m, n_gear = 50, nominal pose
     /// q3 = −2 arccos 0.9, q2 = −q3/2 (tip at d = 0.05 m, z = h0).
     pub fn paper(arms: usize) -> Self {
         let q3 = -2.0 * 0.9f64.acos();

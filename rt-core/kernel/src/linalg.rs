@@ -1,5 +1,5 @@
 //! Mat-vec kernels for the cycle: column-major axpy over compile-time sizes, which LLVM unrolls and vectorises
-//! over the rows (NOTES-numerics.md §3).
+//! over the rows (docs/design.md, "Numerics").
 //!
 //! Every multiply-add is one fused instruction where the build has FMA ([`mul_add`]): Rust never contracts
 //! `a * b + c` on its own. At M = 18 the bare mat-vec got 1.2–1.4× faster; the whole cycle gained much less
@@ -9,7 +9,7 @@
 //! output was 1.5–3× slower once inlined into a caller (measured in `tools/benches/control.rs`): LLVM then kept
 //! the output in memory and reloaded and stored it for every column.
 
-use crate::abi::ColMajor;
+use fbc_contract::ColMajor;
 use std::borrow::Borrow;
 
 /// Up to this many rows the mat-vecs use the forms tuned for registers (two partial sums, the AVX2 pair). Above
@@ -188,7 +188,7 @@ unsafe fn pair_avx2<const M: usize>(
 
 /// a b + c, rounded once, in one instruction when the build targets FMA (x86-64-v3, which `.cargo/config.toml`
 /// sets and `platform::check_cpu` enforces); otherwise the plain expression, since `f64::mul_add` without FMA is a
-/// libm call about 17× slower (NOTES-numerics.md).
+/// libm call about 17× slower (docs/design.md, "Numerics").
 #[inline(always)]
 pub fn mul_add(a: f64, b: f64, c: f64) -> f64 {
     #[cfg(target_feature = "fma")]
@@ -213,7 +213,7 @@ mod tests {
 
     fn check<const M: usize>() {
         let mut a = ColMajor::<M> {
-            cols: [crate::abi::Column([0.0; M]); M],
+            cols: [fbc_contract::Column([0.0; M]); M],
         };
         for j in 0..M {
             for i in 0..M {

@@ -2,7 +2,7 @@
 //! and the clean-up of what dead processes left behind.
 //!
 //! Each service is opened by exactly one function here, so every process asks for the same QoS and whichever comes
-//! first creates it. Payloads are the [`crate::abi`] types; their type names carry `M`, so a process built for
+//! first creates it. Payloads are the [`fbc_contract`] types; their type names carry `M`, so a process built for
 //! another motor count is refused at open (`IncompatibleTypes`) rather than misreading memory.
 //!
 //! | service | payload | from → to | QoS, and why |
@@ -18,7 +18,7 @@
 //! | `hal/control` | [`HalRequest`] → [`TextReply`] | CLI, launcher → hal-sim | request-response |
 //! | `supervisor/cli` | [`CliRequest`] → [`TextReply`] | CLI, launcher → supervisor | request-response |
 
-use crate::abi::{
+use fbc_contract::{
     CliRequest, HalRequest, HalStatus, LockstepWord, MotorState, Plan, RecorderMark, Telemetry,
     TextReply, TorqueCommand,
 };

@@ -4,7 +4,7 @@
 //! receiver reads them in place. The motor count `M` is a const parameter: shapes are part of the type, a
 //! subscriber of `Plan<18>` cannot open a service of `Plan<72>` (iceoryx2 checks type name, size and alignment),
 //! and the kernel's loops have compile-time bounds. Matrices are stored column-major (`cols[j][i]` is element
-//! (i, j)) because the kernel's axpy mat-vec reads them that way fastest (NOTES-numerics.md §3).
+//! (i, j)) because the kernel's axpy mat-vec reads them that way fastest (docs/design.md, "Numerics").
 //!
 //! There is no padding but that of [`Column`]s (at M = 18, 16 bytes after each one), the end of a [`Plan`] for an
 //! odd number of arms, and the end of a [`Telemetry`] record: every struct is built of 8-byte fields, of columns,
@@ -25,6 +25,7 @@
 //! 1.05× (one interleaved run, the same plan placed 8 bytes over): more of the kernel's 32-byte loads crossed a
 //! cache line.
 
+use bytemuck::Zeroable;
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
@@ -51,7 +52,7 @@ pub const STATUS_DOB_OFF: u64 = 1 << 2;
 /// the same bits.
 #[repr(C)]
 #[repr(align(32))]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Zeroable)]
 pub struct Column<const M: usize>(pub [f64; M]);
 
 impl<const M: usize> std::ops::Deref for Column<M> {
@@ -96,7 +97,7 @@ impl<'a, const M: usize> IntoIterator for &'a Column<M> {
 
 /// A column-major M×M matrix.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct ColMajor<const M: usize> {
     /// `cols[j]` is column j.
     pub cols: [Column<M>; M],
@@ -583,7 +584,7 @@ impl Law {
 
 /// Plan identity and provenance.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct PlanHeader {
     /// [`ABI_VERSION`] of the build that wrote it.
     pub abi_version: u32,
@@ -609,7 +610,7 @@ pub struct PlanHeader {
 
 /// The rank and conditioning certificate of condition (9), from the singular values of T.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct Certificate {
     /// Numerical rank of T (singular values above eps · M · σ_max).
     pub rank: u32,
@@ -626,7 +627,7 @@ pub struct Certificate {
 /// Discrete-time observer parameters. The derived coefficients are computed by [`Plan::seal`] and checked against
 /// their sources by validation, so the cycle does no division.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct ObserverParams {
     /// Control period T_s \[s\].
     pub sample_period_s: f64,
@@ -649,7 +650,7 @@ pub struct ObserverParams {
 /// Per-function law parameters. Every law is u_i = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref),
 /// so the cycle has no branch on the law.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct FunctionTable<const M: usize> {
     /// [`Law`] code per row (for reporting; the kernel ignores it).
     pub law: [u32; M],
@@ -682,7 +683,7 @@ pub struct FunctionTable<const M: usize> {
 
 /// Per-motor nominal parameters.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct MotorParams<const M: usize> {
     /// Nominal inertia J_n, the diagonal of M_n [kg·m²].
     pub inertia: [f64; M],
@@ -712,7 +713,7 @@ pub struct MotorParams<const M: usize> {
 /// arms, 16 bytes at the end; nothing reads either.
 #[repr(C)]
 #[repr(align(32))]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct Plan<const M: usize> {
     pub header: PlanHeader,
     pub certificate: Certificate,
@@ -725,7 +726,7 @@ pub struct Plan<const M: usize> {
     pub jacobian: ColMajor<M>,
     /// K = M_n T⁺ (eq. 8).
     pub gain: ColMajor<M>,
-    /// Force map: function forces f_f = F τ̂_reac (eq. 4 with the RFOB's tip forces, SPEC §1).
+    /// Force map: function forces f_f = F τ̂_reac (eq. 4 with the RFOB's tip forces, docs/control.md §1).
     pub force_map: ColMajor<M>,
     /// Derived by [`Plan::seal`]: x_f0 − T θ0, so that the cycle evaluates x_f = x_f0 + T(θ − θ0) as this + T θ and
     /// reads θ alone. The rounding of T θ0 grows with |θ0| (the sum motors turn without end): at 1e7 rad, about a
@@ -801,10 +802,9 @@ fn hash_u32s(h: &mut Xxh3, v: &[u32]) {
 impl<const M: usize> Plan<M> {
     /// A plan of all zeros, on the heap (a `Plan<288>` is about 2 MB: never build one on the stack).
     pub fn boxed_zeroed() -> Box<Self> {
-        let b = Box::<Self>::new_zeroed();
-        // SAFETY: every field of Plan is, recursively, an f64, u32 or u64 (or an array of them), for which the
-        // all-zero bit pattern is a valid value.
-        unsafe { b.assume_init() }
+        // Zeroable is derived for the plan and every part of it: the all-zero bit pattern is a valid value of each
+        // field, checked by the derive, not asserted by hand. zeroed_box allocates the zeroed memory in place.
+        bytemuck::zeroed_box()
     }
 
     /// xxh3-64 over every field except `header.checksum`, in declaration order. Every struct is destructured
@@ -1281,13 +1281,11 @@ impl<const M: usize> Plan<M> {
                 -0.5 - unit
             };
         }
-        let mut ky = [0.0; M];
-        crate::kernel::linalg::mat_vec(&self.gain.cols, &y, &mut ky);
+        let mut ky = column_product(&self.gain, &y);
         for (v, &j) in ky.iter_mut().zip(&self.motors.inertia) {
             *v /= j;
         }
-        let mut tky = [0.0; M];
-        crate::kernel::linalg::mat_vec(&self.jacobian.cols, &ky, &mut tky);
+        let tky = column_product(&self.jacobian, &ky);
         let mut num = 0.0f64;
         let mut den = 0.0f64;
         for (&a, &b) in tky.iter().zip(&y) {
@@ -1296,6 +1294,19 @@ impl<const M: usize> Plan<M> {
         }
         num / den
     }
+}
+
+/// A · x for a column-major matrix, column by column: the validation's own product, so that the contract calls no
+/// kernel code (it validates what the kernel will compute with; it need not compute it the kernel's way, only to
+/// within the tolerance it checks).
+fn column_product<const M: usize>(a: &ColMajor<M>, x: &[f64; M]) -> [f64; M] {
+    let mut y = [0.0; M];
+    for (col, &xj) in a.cols.iter().zip(x) {
+        for (yi, &aij) in y.iter_mut().zip(col.iter()) {
+            *yi += aij * xj;
+        }
+    }
+    y
 }
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-//! One arm: yaw q1, shoulder pitch q2, elbow q3 (relative), tip in cylindrical coordinates (SPEC §4).
+//! One arm: yaw q1, shoulder pitch q2, elbow q3 (relative), tip in cylindrical coordinates (docs/control.md §4).
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -92,7 +92,7 @@ impl Arm {
         Vector3::new(p.a * cp - p.b * sp, p.a * sp + p.b * cp, p.z)
     }
 
-    /// Analytic Jacobian ∂(d, θ, z)/∂(q1, q2, q3) (SPEC §4, verified against finite differences in the tests).
+    /// Analytic Jacobian ∂(d, θ, z)/∂(q1, q2, q3) (docs/control.md §4, verified against finite differences in the tests).
     pub fn jacobian(&self, q: [f64; 3]) -> Matrix3<f64> {
         let p = self.planar(q);
         let d = p.a.hypot(p.b);
@@ -120,7 +120,7 @@ impl Arm {
 
     /// det J_q = −(ρ/d) L1 L2 sin q3: zero when the arm is stretched (q3 = 0), and at ρ = 0 or d = 0.
     ///
-    /// SPEC §4 writes (ρ/d) L1 L2 sin q3; expanding the determinant gives
+    /// docs/control.md §4 writes (ρ/d) L1 L2 sin q3; expanding the determinant gives
     /// (∂ρ/∂q2 ∂z/∂q3 − ∂ρ/∂q3 ∂z/∂q2)(∂d/∂q1 ∂θ/∂ρ − ∂θ/∂q1 ∂d/∂ρ) = (L1 L2 sin q3)(−ρ/d), so the sign differs.
     /// Only |det| enters the |det T| oracle, which holds either way.
     pub fn jacobian_determinant(&self, q: [f64; 3]) -> f64 {
@@ -131,7 +131,7 @@ impl Arm {
 
 #[cfg(test)]
 mod tests {
-    use crate::model::Robot;
+    use crate::Robot;
 
     fn poses() -> Vec<[f64; 3]> {
         let q0 = Robot::paper(3).nominal_joints;
@@ -144,7 +144,7 @@ mod tests {
         ]
     }
 
-    /// SPEC §6.1: the analytic Jacobian matches central differences of the forward kinematics.
+    /// docs/control.md §6.1: the analytic Jacobian matches central differences of the forward kinematics.
     #[test]
     fn jacobian_matches_finite_differences() {
         let robot = Robot::paper(3);
@@ -171,7 +171,7 @@ mod tests {
         }
     }
 
-    /// det J_q = (ρ/d) L1 L2 sin q3, the closed form of SPEC §4, and zero when the arm is stretched.
+    /// det J_q = (ρ/d) L1 L2 sin q3, the closed form of docs/control.md §4, and zero when the arm is stretched.
     #[test]
     fn jacobian_determinant_closed_form() {
         let arm = Robot::paper(3).arm(1);
