@@ -47,12 +47,13 @@ fn pong(instance: &str) {
         lock_memory: true,
         prefault_stack: 0,
     });
-    fbc_tools::jitter::pong(&inst, Duration::from_secs(120), &AtomicBool::new(false)).unwrap();
+    fbc_tools::jitter::baseline::pong(&inst, Duration::from_secs(120), &AtomicBool::new(false))
+        .unwrap();
 }
 
 /// Ping at the control rate, with rt-jitter's ping-pong (the pong in a child process); returns one-way times
 /// "ping published → pong published" [ns].
-fn ping_pong(n: u64) -> (Vec<u64>, String) {
+fn ping_pong(n: u64) -> (fbc_tools::jitter::Recorder, String) {
     let name = format!("bench-pp-{}", std::process::id());
     let inst = Instance::new(&name).unwrap();
     let mut child = Command::new(std::env::current_exe().unwrap())
@@ -65,7 +66,8 @@ fn ping_pong(n: u64) -> (Vec<u64>, String) {
         lock_memory: true,
         prefault_stack: 0,
     });
-    let out = fbc_tools::jitter::ping(&inst, PERIOD_NS, n, 2000, &AtomicBool::new(false)).unwrap();
+    let out = fbc_tools::jitter::baseline::ping(&inst, PERIOD_NS, n, 2000, &AtomicBool::new(false))
+        .unwrap();
     let _ = child.wait();
     inst.remove_dead_nodes();
     inst.remove_management_segment();
@@ -104,22 +106,11 @@ fn bin(name: &str) -> PathBuf {
 }
 
 fn proc_cpu_s(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let after = stat.rsplit(')').next().unwrap_or("");
-    let f: Vec<&str> = after.split_whitespace().collect();
-    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    // SAFETY: sysconf with a constant name.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
-    (ticks(11) + ticks(12)) / hz
+    fbc_process::procinfo::cpu_time_s(pid as i32).unwrap_or(0.0)
 }
 
 fn proc_rss_kib(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .unwrap_or_default()
-        .lines()
-        .find(|l| l.starts_with("VmRSS:"))
-        .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
-        .unwrap_or(0)
+    fbc_process::procinfo::resident_bytes(Some(pid as i32)).unwrap_or(0) / 1024
 }
 
 struct Kill(Vec<Child>);
@@ -347,12 +338,12 @@ fn main() {
         100.0 * late_half as f64 / n as f64
     );
     // On its own thread, so that its SCHED_FIFO and pinning do not stay with the thread that watches the system.
-    let (mut pp, grant) = std::thread::spawn(move || ping_pong(n)).join().unwrap();
+    let (pp, grant) = std::thread::spawn(move || ping_pong(n)).join().unwrap();
     println!(
         "ping-pong (2 processes, 10 kHz, busy-poll; {grant}): published → answer published p50 {:.2} µs \
          p99 {:.2} µs ({} samples)",
-        pct(&mut pp, 0.5),
-        pct(&mut pp, 0.99),
+        pp.quantile_ns(0.5) as f64 / 1e3,
+        pp.quantile_ns(0.99) as f64 / 1e3,
         pp.len()
     );
     for w in waits.split(',') {

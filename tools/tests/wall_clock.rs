@@ -1141,23 +1141,7 @@ mod wall_clock {
 
     /// The pids of `parent`'s children whose command name is `name`.
     fn children_named(parent: u32, name: &str) -> Vec<libc::pid_t> {
-        let mut out = Vec::new();
-        let Ok(tasks) = std::fs::read_dir(format!("/proc/{parent}/task")) else {
-            return out;
-        };
-        for t in tasks.flatten() {
-            let kids = std::fs::read_to_string(t.path().join("children")).unwrap_or_default();
-            for k in kids
-                .split_whitespace()
-                .filter_map(|k| k.parse::<libc::pid_t>().ok())
-            {
-                let comm = std::fs::read_to_string(format!("/proc/{k}/comm")).unwrap_or_default();
-                if comm.trim() == name {
-                    out.push(k);
-                }
-            }
-        }
-        out
+        fbc_process::procinfo::children_named(parent as i32, name)
     }
 
     /// One run of the main job at `rate` Hz for 1.5 s with rt-core stopped (SIGSTOP, as a host that takes its CPU away)
@@ -1395,21 +1379,12 @@ mod wall_clock {
         let stopped = |pid: libc::pid_t| {
             let t0 = Instant::now();
             loop {
-                let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-                // the state follows the command name, which is in parentheses
-                let state = stat
-                    .rsplit(')')
-                    .next()
-                    .unwrap_or("")
-                    .trim_start()
-                    .chars()
-                    .next();
-                if state == Some('T') {
+                if fbc_process::procinfo::is_stopped(pid) {
                     return;
                 }
                 assert!(
                     t0.elapsed() < Duration::from_secs(2),
-                    "process {pid} did not stop: {stat}"
+                    "process {pid} did not stop"
                 );
                 std::thread::sleep(Duration::from_micros(200));
             }

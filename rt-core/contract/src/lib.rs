@@ -1303,7 +1303,8 @@ fn column_product<const M: usize>(a: &ColMajor<M>, x: &[f64; M]) -> [f64; M] {
     let mut y = [0.0; M];
     for (col, &xj) in a.cols.iter().zip(x) {
         for (yi, &aij) in y.iter_mut().zip(col.iter()) {
-            *yi += aij * xj;
+            // fused: one instruction with the build's FMA, and vectorised over the column
+            *yi = aij.mul_add(xj, *yi);
         }
     }
     y

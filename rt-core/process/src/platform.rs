@@ -195,9 +195,7 @@ pub fn apply_realtime(req: &RealtimeRequest) -> RealtimeGrant {
         cpu,
         memory_locked,
         timer_slack_ns: slack.max(0) as u64,
-        rt_runtime_us: std::fs::read_to_string("/proc/sys/kernel/sched_rt_runtime_us")
-            .ok()
-            .and_then(|s| s.trim().parse().ok()),
+        rt_runtime_us: crate::procinfo::sched_rt_runtime_us(),
         kernel: kernel_release(),
     }
 }
@@ -256,19 +254,7 @@ pub fn prefault_stack(bytes: usize) {
     touch(bytes);
 }
 
-/// The kernel release, as `uname -r` prints it.
-pub fn kernel_release() -> String {
-    // SAFETY: `u` is a zeroed utsname that uname fills; release is NUL-terminated.
-    unsafe {
-        let mut u: libc::utsname = std::mem::zeroed();
-        if libc::uname(&mut u) != 0 {
-            return "unknown".into();
-        }
-        std::ffi::CStr::from_ptr(u.release.as_ptr())
-            .to_string_lossy()
-            .into_owned()
-    }
-}
+pub use crate::procinfo::kernel_release;
 
 /// Minor and major page faults of the whole process so far (`getrusage`).
 pub fn page_faults() -> (u64, u64) {
@@ -291,13 +277,9 @@ pub fn cpu_time_s() -> f64 {
     }
 }
 
-/// Resident set size of the process \[bytes\], from `/proc/self/statm`.
+/// Resident set size of the process \[bytes\].
 pub fn resident_bytes() -> Option<u64> {
-    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
-    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
-    // SAFETY: sysconf with a constant name.
-    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
-    Some(pages * page)
+    crate::procinfo::resident_bytes(None)
 }
 
 static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -360,65 +342,4 @@ pub fn init_logging(process: &'static str) {
         .try_init();
 }
 
-/// What a running process got, read from `/proc`: its most real-time thread's policy, priority and allowed CPUs,
-/// and how much of its memory is locked. How `rt-jitter attach` says what the measured system actually ran with.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
-pub struct ProcessRealtime {
-    pub pid: i32,
-    /// `SCHED_FIFO`, `SCHED_RR` or `SCHED_OTHER` (or the number of another policy).
-    pub policy: String,
-    /// Real-time priority (0 for SCHED_OTHER).
-    pub priority: u32,
-    /// `Cpus_allowed_list` of that thread.
-    pub cpus: String,
-    /// `VmLck` of the process \[KiB\].
-    pub locked_kib: u64,
-}
-
-/// [`ProcessRealtime`] of process `pid`, `None` if it is gone or `/proc` cannot be read.
-pub fn process_realtime(pid: i32) -> Option<ProcessRealtime> {
-    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
-    let mut best: Option<(u32, u32, String)> = None; // (priority, policy, tid)
-    for t in tasks.flatten() {
-        let tid = t.file_name().to_string_lossy().to_string();
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")) else {
-            continue;
-        };
-        // fields after the command name, which may hold spaces and ends with ')': field 3 is index 0
-        let after = stat.rsplit_once(')').map_or("", |(_, a)| a);
-        let f: Vec<&str> = after.split_whitespace().collect();
-        let num = |i: usize| f.get(i).and_then(|v| v.parse::<u32>().ok()).unwrap_or(0);
-        let (prio, policy) = (num(37), num(38));
-        if best.as_ref().is_none_or(|b| prio > b.0) {
-            best = Some((prio, policy, tid));
-        }
-    }
-    let (priority, policy, tid) = best?;
-    let status = |path: String, key: &str| -> Option<String> {
-        std::fs::read_to_string(path)
-            .ok()?
-            .lines()
-            .find(|l| l.starts_with(key))
-            .map(|l| l[key.len()..].trim().to_string())
-    };
-    let cpus = status(
-        format!("/proc/{pid}/task/{tid}/status"),
-        "Cpus_allowed_list:",
-    )
-    .unwrap_or_default();
-    let locked_kib = status(format!("/proc/{pid}/status"), "VmLck:")
-        .and_then(|v| v.split_whitespace().next()?.parse().ok())
-        .unwrap_or(0);
-    Some(ProcessRealtime {
-        pid,
-        policy: match policy {
-            0 => "SCHED_OTHER".into(),
-            1 => "SCHED_FIFO".into(),
-            2 => "SCHED_RR".into(),
-            p => format!("policy {p}"),
-        },
-        priority,
-        cpus,
-        locked_kib,
-    })
-}
+pub use crate::procinfo::{ProcessRealtime, process_realtime};

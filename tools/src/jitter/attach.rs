@@ -1,241 +1,19 @@
-//! `rt-jitter`'s measurements: how close the hard loop comes to what the machine allows, in the spirit of
-//! `cyclictest` but for this system.
-//!
-//! - [`Stats`] and [`Histogram`]: min / avg / max, p50 … p99.99 and 1-µs bins of a set of durations.
-//! - [`timer_loop`]: the machine's limit for a periodic task, a bare `clock_nanosleep(TIMER_ABSTIME)` loop.
-//! - [`ping`] / [`pong`]: the limit for a shared-memory round trip, a bare iceoryx2 ping-pong of the system's own
-//!   message types between two processes.
-//! - [`attach`]: a running system, from its own CLOCK_MONOTONIC stamps: hal-sim's wake-up lateness against its
-//!   absolute deadlines, rt-core's response (state published → command published), compute time per cycle,
-//!   end-to-end (hal-sim wake-up → command published), deadline misses and plan swaps.
-//! - [`MissClassifier`]: which side used up the period in each deadline miss.
+//! A running system measured from its own CLOCK_MONOTONIC stamps: hal-sim's wake-up lateness against its absolute
+//! deadlines, rt-core's response (state published → command published) in its three parts, the plan intake, end to
+//! end (hal-sim's wake-up → command published), deadline misses and what each is put down to, plan swaps, the
+//! simulator's stalls. Every distribution in constant memory ([`Recorder`]).
 
-use fbc_contract::{HalStatus, MotorState, Telemetry, TorqueCommand};
+use super::stats::Recorder;
+use fbc_contract::{HalStatus, Telemetry};
 use fbc_process::ipc::{Instance, MOTORS, RECORD_BUFFER};
-use fbc_process::platform::{monotonic_ns, sleep_until_ns};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// Summary statistics of durations, in µs.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Stats {
-    pub count: usize,
-    pub min_us: f64,
-    pub avg_us: f64,
-    pub max_us: f64,
-    pub p50_us: f64,
-    pub p90_us: f64,
-    pub p99_us: f64,
-    pub p99_9_us: f64,
-    pub p99_99_us: f64,
-}
-
-/// The q-quantile of sorted values by the nearest-rank rule: the smallest value with at least q·n values at or
-/// below it.
-pub fn nearest_rank(sorted: &[u64], q: f64) -> u64 {
-    if sorted.is_empty() {
-        return 0;
-    }
-    let rank = (q * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
-}
-
-impl Stats {
-    /// Statistics of `ns` (nanoseconds); `None` for no samples.
-    pub fn from_ns(ns: &[u64]) -> Option<Stats> {
-        if ns.is_empty() {
-            return None;
-        }
-        let mut v = ns.to_vec();
-        v.sort_unstable();
-        let us = |x: u64| x as f64 / 1e3;
-        let sum: u128 = v.iter().map(|&x| x as u128).sum();
-        Some(Stats {
-            count: v.len(),
-            min_us: us(v[0]),
-            avg_us: sum as f64 / v.len() as f64 / 1e3,
-            max_us: us(v[v.len() - 1]),
-            p50_us: us(nearest_rank(&v, 0.5)),
-            p90_us: us(nearest_rank(&v, 0.9)),
-            p99_us: us(nearest_rank(&v, 0.99)),
-            p99_9_us: us(nearest_rank(&v, 0.999)),
-            p99_99_us: us(nearest_rank(&v, 0.9999)),
-        })
-    }
-
-    /// A cyclictest-style line: `label  Min  Avg  Max | p50 p90 p99 p99.9 p99.99` (µs).
-    pub fn line(&self, label: &str) -> String {
-        format!(
-            "{label:<34} Min {:>8.2} Avg {:>8.2} Max {:>9.2} µs | p50 {:>7.2} p90 {:>7.2} p99 {:>8.2} \
-             p99.9 {:>8.2} p99.99 {:>8.2}  ({} samples)",
-            self.min_us,
-            self.avg_us,
-            self.max_us,
-            self.p50_us,
-            self.p90_us,
-            self.p99_us,
-            self.p99_9_us,
-            self.p99_99_us,
-            self.count
-        )
-    }
-}
-
-/// Counts in 1-µs bins: bin k holds the values in [k, k+1) µs; values from `bins` µs up go to `overflow`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Histogram {
-    pub bin_us: f64,
-    pub counts: Vec<u64>,
-    pub overflow: u64,
-}
-
-impl Histogram {
-    pub fn from_ns(ns: &[u64], bins: usize) -> Histogram {
-        let mut counts = vec![0u64; bins];
-        let mut overflow = 0;
-        for &x in ns {
-            match counts.get_mut((x / 1000) as usize) {
-                Some(c) => *c += 1,
-                None => overflow += 1,
-            }
-        }
-        Histogram {
-            bin_us: 1.0,
-            counts,
-            overflow,
-        }
-    }
-}
-
-/// A bare periodic loop at `period_ns` on the calling thread (whose scheduling the caller has set): per tick,
-/// how late `clock_nanosleep(TIMER_ABSTIME)` woke it \[ns\]. Runs `ticks` ticks or until `stop`.
-pub fn timer_loop(period_ns: u64, ticks: u64, stop: &AtomicBool) -> Vec<u64> {
-    let mut out = Vec::with_capacity(ticks as usize);
-    let mut deadline = monotonic_ns() + period_ns;
-    for _ in 0..ticks {
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
-        sleep_until_ns(deadline);
-        out.push(monotonic_ns().saturating_sub(deadline));
-        deadline += period_ns;
-    }
-    out
-}
-
-/// The pong side of [`ping`]: answers every state on `instance` with a command stamped when it was published,
-/// busy-polling as rt-core's spin wait does, until the ping says stop (tick `u64::MAX`), `stop` is set (SIGTERM,
-/// SIGINT) or `limit` has passed. Returning drops its node, so nothing of it is left in shared memory.
-pub fn pong(instance: &Instance, limit: Duration, stop: &AtomicBool) -> Result<(), String> {
-    let node = instance.node("pong").map_err(|e| e.to_string())?;
-    let sub = instance
-        .motor_state::<MOTORS>(&node)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("{e:?}"))?;
-    let publ = instance
-        .torque::<MOTORS>(&node)
-        .map_err(|e| e.to_string())?
-        .publisher_builder()
-        .create()
-        .map_err(|e| format!("{e:?}"))?;
-    let t0 = Instant::now();
-    while t0.elapsed() < limit && !stop.load(Ordering::Relaxed) {
-        if let Ok(Some(s)) = sub.receive() {
-            if s.tick == u64::MAX {
-                return Ok(());
-            }
-            let mut c = TorqueCommand::<MOTORS>::zeroed();
-            c.tick = s.tick;
-            if let Ok(l) = publ.loan_uninit() {
-                let mut l = l.write_payload(c);
-                // Stamped once the payload is written, just before the send, as rt-core stamps its command. The
-                // stamp travels in `status`: this is a measurement, not a command.
-                l.payload_mut().status = monotonic_ns();
-                let _ = l.send();
-            }
-        }
-        std::hint::spin_loop();
-    }
-    Ok(())
-}
-
-/// The ping side: publishes a state every `period_ns` on `instance` (whose pong runs in another process) and
-/// returns, per answered tick, "state published → answer published" \[ns\] from the two processes' stamps. The
-/// first `warmup` ticks are not counted.
-pub fn ping(
-    instance: &Instance,
-    period_ns: u64,
-    ticks: u64,
-    warmup: u64,
-    stop: &AtomicBool,
-) -> Result<Vec<u64>, String> {
-    let node = instance.node("ping").map_err(|e| e.to_string())?;
-    let publ = instance
-        .motor_state::<MOTORS>(&node)
-        .map_err(|e| e.to_string())?
-        .publisher_builder()
-        .create()
-        .map_err(|e| format!("{e:?}"))?;
-    let sub = instance
-        .torque::<MOTORS>(&node)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| format!("{e:?}"))?;
-    // wait for the pong to connect
-    let t0 = Instant::now();
-    while !instance.live_nodes().iter().any(|n| n == "pong") {
-        if t0.elapsed() > Duration::from_secs(5) || stop.load(Ordering::Relaxed) {
-            return Err("the ping-pong partner process did not start".into());
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    std::thread::sleep(Duration::from_millis(100));
-    let mut out = Vec::with_capacity(ticks as usize);
-    let mut deadline = monotonic_ns() + period_ns;
-    for k in 1..=ticks + warmup {
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
-        sleep_until_ns(deadline);
-        deadline += period_ns;
-        let mut s = MotorState::<MOTORS>::zeroed();
-        s.tick = k;
-        let Ok(l) = publ.loan_uninit() else { continue };
-        // stamped once the payload is written, just before the send, as hal-sim stamps its state
-        let l = l.write_payload(s);
-        let sent = monotonic_ns();
-        let _ = l.send();
-        let start = monotonic_ns();
-        loop {
-            if let Ok(Some(c)) = sub.receive()
-                && c.tick == k
-            {
-                if k > warmup {
-                    out.push(c.status.saturating_sub(sent));
-                }
-                break;
-            }
-            if monotonic_ns() - start > 50 * period_ns {
-                break;
-            }
-        }
-    }
-    let mut s = MotorState::<MOTORS>::zeroed();
-    s.tick = u64::MAX;
-    if let Ok(l) = publ.loan_uninit() {
-        let _ = l.write_payload(s).send();
-    }
-    Ok(out)
-}
-
 /// Why the deadline misses happened. hal-sim misses at tick k+1 when rt-core's answer to state k is not there as
 /// it wakes; each miss is put down to the side that used up the period, from the processes' own stamps.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct MissCauses {
     /// hal-sim published state k late, and mostly because it woke late: the machine's timer.
     pub hal_woke_late: u64,
@@ -379,21 +157,21 @@ impl MissClassifier {
 /// What [`attach`] measured.
 #[derive(Debug, Clone, Default)]
 pub struct AttachData {
-    /// hal-sim's wake-up lateness against its absolute deadline, per tick \[ns\].
-    pub wake_late: Vec<u64>,
-    /// rt-core: state published → command published \[ns\].
-    pub response: Vec<u64>,
-    /// rt-core's arithmetic per cycle \[ns\].
-    pub compute: Vec<u64>,
-    /// The first part of `response`: state published → rt-core has it (detected and copied) \[ns\].
-    pub receive: Vec<u64>,
-    /// The last part of `response`: cycle done → command published (loan and write) \[ns\]. The three parts sum
-    /// to the response, record by record.
-    pub publish: Vec<u64>,
-    /// Plan intake after a command, per cycle that took a plan in: the exchange in rt-core's plan buffer \[ns\].
-    pub intake: Vec<u64>,
-    /// hal-sim's wake-up → rt-core's command published \[ns\].
-    pub end_to_end: Vec<u64>,
+    /// hal-sim's wake-up lateness against its absolute deadline, per tick.
+    pub wake_late: Recorder,
+    /// rt-core: state published → command published.
+    pub response: Recorder,
+    /// rt-core's arithmetic per cycle.
+    pub compute: Recorder,
+    /// The first part of `response`: state published → rt-core has it (detected and copied).
+    pub receive: Recorder,
+    /// The last part of `response`: cycle done → command published (loan and write). The three parts sum to the
+    /// response, record by record.
+    pub publish: Recorder,
+    /// Plan intake after a command, per cycle that took a plan in: the exchange in rt-core's plan buffer.
+    pub intake: Recorder,
+    /// hal-sim's wake-up → rt-core's command published.
+    pub end_to_end: Recorder,
     /// Ticks hal-sim ran while attached.
     pub ticks: u64,
     /// Deadline misses hal-sim counted while attached.
@@ -473,6 +251,8 @@ pub fn attach(
     let mut last_hal: Option<HalStatus<MOTORS>> = None;
     let mut last_version: Option<u64> = None;
     let mut last_tel: Option<(u64, u64)> = None;
+    // rt-core's response over the last second, for the progress line
+    let mut recent = Recorder::new();
     let t0 = Instant::now();
     let mut next_progress = 1.0;
     let mut last_seen = Instant::now();
@@ -489,7 +269,7 @@ pub fn attach(
             }
             first_hal.get_or_insert(h);
             bursts.observe(h.time_s, h.misses);
-            d.wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
+            d.wake_late.record(h.wake_ns.saturating_sub(h.deadline_ns));
             published.push_back((h.tick, h.wake_ns, h.stamp_ns));
             // the smallest step between consecutive ticks' deadlines: hal-sim moves its deadline on after a stall,
             // so one pair may be longer than a period, never shorter
@@ -519,9 +299,9 @@ pub fn attach(
                 d.plan_swaps += 1;
             }
             last_version = Some(t.plan_version);
-            d.compute.push(t.compute_ns);
+            d.compute.record(t.compute_ns);
             if t.intake_ns > 0 {
-                d.intake.push(t.intake_ns);
+                d.intake.record(t.intake_ns);
             }
             causes.answer(t.tick, t.command_stamp_ns);
             while published.front().is_some_and(|&(k, _, _)| k < t.tick) {
@@ -530,14 +310,15 @@ pub fn attach(
             if let Some(&(k, wake, stamp)) = published.front()
                 && k == t.tick
             {
-                d.response.push(t.command_stamp_ns.saturating_sub(stamp));
-                d.receive.push(t.received_ns.saturating_sub(stamp));
-                d.publish.push(
+                d.response.record(t.command_stamp_ns.saturating_sub(stamp));
+                recent.record(t.command_stamp_ns.saturating_sub(stamp));
+                d.receive.record(t.received_ns.saturating_sub(stamp));
+                d.publish.record(
                     t.command_stamp_ns
                         .saturating_sub(t.received_ns)
                         .saturating_sub(t.compute_ns),
                 );
-                d.end_to_end.push(t.command_stamp_ns.saturating_sub(wake));
+                d.end_to_end.record(t.command_stamp_ns.saturating_sub(wake));
             }
         }
         if got {
@@ -551,21 +332,21 @@ pub fn attach(
         let elapsed = t0.elapsed().as_secs_f64();
         if elapsed >= next_progress {
             next_progress += 1.0;
-            let tail = &d.response[d.response.len().saturating_sub(10_000)..];
             progress(&Progress {
                 elapsed_s: elapsed,
-                ticks: d.wake_late.len() as u64,
+                ticks: d.wake_late.len(),
                 misses: match (first_hal, last_hal) {
                     (Some(a), Some(b)) => b.misses.saturating_sub(a.misses),
                     _ => 0,
                 },
-                response_p50_us: Stats::from_ns(tail).map_or(f64::NAN, |s| s.p50_us),
-                wake_late_max_us: d.wake_late.iter().max().map_or(0.0, |&x| x as f64 / 1e3),
+                response_p50_us: recent.stats().map_or(f64::NAN, |s| s.p50_us),
+                wake_late_max_us: d.wake_late.max_ns() as f64 / 1e3,
                 safe_stops: match (first_hal, last_hal) {
                     (Some(a), Some(b)) => b.safe_stops.saturating_sub(a.safe_stops),
                     _ => 0,
                 },
             });
+            recent.reset();
         }
     }
     if let (Some(a), Some(b)) = (first_hal, last_hal) {
@@ -584,26 +365,6 @@ pub fn attach(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn stats_of_known_inputs() {
-        // 1 … 10000 µs
-        let v: Vec<u64> = (1..=10_000u64).rev().map(|k| k * 1000).collect();
-        let s = Stats::from_ns(&v).unwrap();
-        assert_eq!(s.count, 10_000);
-        assert_eq!((s.min_us, s.max_us), (1.0, 10_000.0));
-        assert!((s.avg_us - 5000.5).abs() < 1e-9);
-        assert_eq!(s.p50_us, 5000.0);
-        assert_eq!(s.p90_us, 9000.0);
-        assert_eq!(s.p99_us, 9900.0);
-        assert_eq!(s.p99_9_us, 9990.0);
-        assert_eq!(s.p99_99_us, 9999.0);
-        let one = Stats::from_ns(&[2500]).unwrap();
-        assert_eq!((one.p50_us, one.p99_99_us, one.avg_us), (2.5, 2.5, 2.5));
-        assert!(Stats::from_ns(&[]).is_none());
-        assert_eq!(nearest_rank(&[1, 2, 3, 4], 0.5), 2);
-        assert_eq!(nearest_rank(&[1, 2, 3, 4], 0.51), 3);
-    }
 
     /// Each cause from known stamps: a 100-µs period, states due every 100 µs, hal-sim's miss counter going up at
     /// the tick after each missed state.
@@ -679,13 +440,5 @@ mod tests {
         c.answers_lost(1..2);
         let causes = c.finish(T);
         assert_eq!((causes.unknown, causes.rt_core_no_answer), (1, 0));
-    }
-
-    #[test]
-    fn histogram_bins_by_microsecond() {
-        let h = Histogram::from_ns(&[0, 999, 1000, 1999, 2000, 5_000, 9_999_999], 5);
-        assert_eq!(h.counts, vec![2, 2, 1, 0, 0]);
-        assert_eq!(h.overflow, 2);
-        assert_eq!(h.counts.iter().sum::<u64>() + h.overflow, 7);
     }
 }
