@@ -123,6 +123,37 @@ impl Default for ObjectParams {
     }
 }
 
+/// What the drives measure (docs/files.md, "Plant files"): the ideal sensors by default. A real drive reports its
+/// angle through an encoder of finite resolution and its speed with noise; these let a plant do the same, so that
+/// what runs on it (the observers, an identification) meets a measurement and not the truth.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorParams {
+    /// Encoder counts per motor revolution; the reported angle is the count's. 0: the exact angle.
+    pub encoder_counts: u64,
+    /// Standard deviation of white Gaussian noise on the reported speed [rad/s]. 0: the exact speed.
+    pub speed_noise: f64,
+    /// Seed of the noise, so that a noisy run repeats exactly.
+    pub seed: u64,
+}
+
+impl Default for SensorParams {
+    fn default() -> Self {
+        SensorParams {
+            encoder_counts: 0,
+            speed_noise: 0.0,
+            seed: 1,
+        }
+    }
+}
+
+impl SensorParams {
+    /// Whether the drives report the truth.
+    pub fn ideal(&self) -> bool {
+        self.encoder_counts == 0 && self.speed_noise == 0.0
+    }
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct IntegratorSection {
@@ -145,6 +176,8 @@ struct PlantFile {
     #[serde(default)]
     object: ObjectParams,
     #[serde(default)]
+    sensors: SensorParams,
+    #[serde(default)]
     integrator: IntegratorSection,
 }
 
@@ -155,6 +188,7 @@ pub struct PlantParams {
     pub masses: LinkMasses,
     pub motors: MotorParams,
     pub object: ObjectParams,
+    pub sensors: SensorParams,
     /// RK4 substeps per control period (docs/control.md §1: T_s/5 to T_s/10).
     pub substeps: usize,
 }
@@ -238,6 +272,24 @@ impl PlantParams {
                 });
             }
         }
+        let sn = file.sensors.speed_noise;
+        if !(sn.is_finite() && sn >= 0.0) {
+            return Err(PlantError::Value {
+                origin: o(),
+                field: "sensors.speed_noise",
+                value: sn,
+                expected: "must be finite and >= 0",
+            });
+        }
+        let counts = file.sensors.encoder_counts;
+        if counts != 0 && !(16..=1 << 32).contains(&counts) {
+            return Err(PlantError::Value {
+                origin: o(),
+                field: "sensors.encoder_counts",
+                value: counts as f64,
+                expected: "must be 0 (exact) or 16 to 2^32 counts per revolution",
+            });
+        }
         let substeps = file.integrator.substeps;
         if !(1..=100).contains(&substeps) {
             return Err(PlantError::Value {
@@ -252,6 +304,7 @@ impl PlantParams {
             masses,
             motors: file.motors,
             object: file.object,
+            sensors: file.sensors,
             substeps,
         })
     }

@@ -95,6 +95,47 @@ pub struct Plant<const M: usize> {
     tick: u64,
     truth: Truth,
     scratch: [Vec<f64>; 5],
+    /// What the drives report of the current state: the truth through the sensors (`[sensors]`).
+    measured: MotorState<M>,
+    noise: Noise,
+}
+
+/// The speed sensors' noise: a SplitMix64 stream turned Gaussian by Box–Muller, seeded from the plant file, so a
+/// noisy run repeats exactly and needs no dependency.
+#[derive(Debug, Clone)]
+struct Noise {
+    state: u64,
+    spare: Option<f64>,
+}
+
+impl Noise {
+    fn new(seed: u64) -> Self {
+        Noise {
+            state: seed,
+            spare: None,
+        }
+    }
+
+    fn uniform(&mut self) -> f64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        // 53 bits in (0, 1]: the logarithm below never sees 0
+        ((z >> 11) + 1) as f64 / (1u64 << 53) as f64
+    }
+
+    fn gaussian(&mut self) -> f64 {
+        if let Some(s) = self.spare.take() {
+            return s;
+        }
+        let (u, v) = (self.uniform(), self.uniform());
+        let r = (-2.0 * u.ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * v).sin_cos();
+        self.spare = Some(r * s);
+        r * c
+    }
 }
 
 impl<const M: usize> Plant<M> {
@@ -114,7 +155,8 @@ impl<const M: usize> Plant<M> {
         x[layout.quat()] = 1.0;
         let arms = params.robot.arms;
         let n = layout.len();
-        Plant {
+        let params_seed = params.sensors.seed;
+        let mut plant = Plant {
             params,
             dt,
             x,
@@ -131,6 +173,32 @@ impl<const M: usize> Plant<M> {
                 object_axis: None,
             },
             scratch: std::array::from_fn(|_| vec![0.0; n]),
+            measured: MotorState::<M>::zeroed(),
+            noise: Noise::new(params_seed),
+        };
+        plant.measure();
+        plant
+    }
+
+    /// Reads the sensors: the state the drives report until the next step.
+    fn measure(&mut self) {
+        let l = Layout { m: M };
+        let s = &mut self.measured;
+        s.tick = self.tick;
+        s.stamp_ns = (self.time * 1e9).round() as u64;
+        s.theta.copy_from_slice(&self.x[l.theta()]);
+        s.omega.copy_from_slice(&self.x[l.omega()]);
+        let sensors = self.params.sensors;
+        if sensors.encoder_counts > 0 {
+            let per_count = std::f64::consts::TAU / sensors.encoder_counts as f64;
+            for th in s.theta.iter_mut() {
+                *th = (*th / per_count).round() * per_count;
+            }
+        }
+        if sensors.speed_noise > 0.0 {
+            for w in s.omega.iter_mut() {
+                *w += sensors.speed_noise * self.noise.gaussian();
+            }
         }
     }
 
@@ -143,15 +211,10 @@ impl<const M: usize> Plant<M> {
         self.time
     }
 
-    /// The state a drive reports now.
+    /// The state the drives report now: the truth through the sensors of the plant file's `[sensors]` (exact by
+    /// default).
     pub fn state(&self) -> MotorState<M> {
-        let l = Layout { m: M };
-        let mut s = MotorState::<M>::zeroed();
-        s.tick = self.tick;
-        s.stamp_ns = (self.time * 1e9).round() as u64;
-        s.theta.copy_from_slice(&self.x[l.theta()]);
-        s.omega.copy_from_slice(&self.x[l.omega()]);
-        s
+        self.measured
     }
 
     /// Ground truth at the last step.
@@ -204,6 +267,7 @@ impl<const M: usize> Plant<M> {
         }
         self.tick += 1;
         self.update_contacts();
+        self.measure();
     }
 
     fn rk4(&mut self, tau: &[f64; M], h: f64) {

@@ -10,10 +10,15 @@
 //! - [`soft_loop`]: the active step, bumpless step switching, and the plan refreshed every soft-loop period.
 //! - [`daemon`]: `supervisor run` — the soft loop over iceoryx2: plans published every period, the CLI served.
 //! - [`linalg`]: faer's SVD behind a small interface.
+//! - [`excitation`]: the identification's excitation — the role's first step on position laws, its references
+//!   moved through poses and speeds, inside the role's limits.
+//! - [`calibration`]: an excitation's recording fitted (fbc-identify) and the calibrated role written.
 
+pub mod calibration;
 pub mod coordinate;
 pub mod daemon;
 pub mod exceptions;
+pub mod excitation;
 pub mod limit;
 pub mod linalg;
 pub mod plan;

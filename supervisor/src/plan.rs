@@ -347,7 +347,7 @@ impl PlanBuilder {
         plan.x_f0.copy_from_slice(&x_f0);
         plan.jacobian.fill_with(|i, j| t[(i, j)]);
         let inverse = dec.pseudoinverse();
-        plan.gain.fill_with(|i, j| mo.inertia * inverse[(i, j)]);
+        plan.gain.fill_with(|i, j| mo.inertia[i] * inverse[(i, j)]);
         plan.force_map.fill_with(|i, j| force_map[(i, j)]);
         let ft = &mut plan.functions;
         for (i, f) in step.functions.iter().enumerate() {
@@ -357,11 +357,13 @@ impl PlanBuilder {
             write_limit_row(&role.limits[sub.limit], sub.limit, sub.side, sub.row, ft);
         }
         let mp = &mut plan.motors;
-        mp.inertia = [mo.inertia; M];
-        mp.rfob_inertia = [mo.inertia * role.observer.rfob_inertia_scale; M];
+        mp.inertia.copy_from_slice(&mo.inertia);
+        for (f, &j) in mp.rfob_inertia.iter_mut().zip(&mo.inertia) {
+            *f = j * role.observer.rfob_inertia_scale;
+        }
         mp.tau_max = [mo.tau_max; M];
-        mp.coulomb = [mo.coulomb; M];
-        mp.viscous = [mo.viscous; M];
+        mp.coulomb.copy_from_slice(&mo.coulomb);
+        mp.viscous.copy_from_slice(&mo.viscous);
         // Gravity at θ0 as the motors feel it: q = (θ1 − θ2)/(2N), so joint torque g_q loads the pair ±g_q/(2N).
         for arm in 0..robot.arms {
             let q = robot.joint_angles(req.theta0, arm);

@@ -42,6 +42,16 @@ pub enum RoleError {
         value: f64,
         expected: &'static str,
     },
+    #[error(
+        "{origin}: {field} has {given} values and the robot {motors} motors: give one value for every motor, or \
+         one per motor"
+    )]
+    PerMotor {
+        origin: String,
+        field: String,
+        given: usize,
+        motors: usize,
+    },
     #[error("{origin}: the role has no [[step]]")]
     NoSteps { origin: String },
     #[error("{origin}: step {step} is defined twice")]
@@ -142,22 +152,101 @@ struct LimitSection {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct MotorSection {
-    inertia: f64,
+    inertia: PerMotor,
     tau_max: f64,
-    coulomb: f64,
-    viscous: f64,
+    coulomb: PerMotor,
+    viscous: PerMotor,
     friction_epsilon: f64,
 }
 
 impl Default for MotorSection {
     fn default() -> Self {
         MotorSection {
-            inertia: 2e-5,
+            inertia: PerMotor::One(2e-5),
             tau_max: 0.1,
-            coulomb: 2e-3,
-            viscous: 1e-5,
+            coulomb: PerMotor::One(2e-3),
+            viscous: PerMotor::One(1e-5),
             friction_epsilon: 0.01,
         }
+    }
+}
+
+/// A motor parameter as written: one value for every motor, or one per motor (what an identification writes).
+#[derive(Debug, Clone, PartialEq)]
+enum PerMotor {
+    One(f64),
+    Each(Vec<f64>),
+}
+
+impl<'de> Deserialize<'de> for PerMotor {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = PerMotor;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a number, or an array of numbers with one per motor")
+            }
+            fn visit_f64<E>(self, v: f64) -> Result<PerMotor, E> {
+                Ok(PerMotor::One(v))
+            }
+            fn visit_i64<E>(self, v: i64) -> Result<PerMotor, E> {
+                Ok(PerMotor::One(v as f64))
+            }
+            fn visit_u64<E>(self, v: u64) -> Result<PerMotor, E> {
+                Ok(PerMotor::One(v as f64))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<PerMotor, A::Error> {
+                let mut v = Vec::new();
+                while let Some(x) = seq.next_element::<f64>()? {
+                    v.push(x);
+                }
+                Ok(PerMotor::Each(v))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
+impl PerMotor {
+    /// One value per motor, each checked by `ok`; the field is named with its index where one is wrong.
+    fn resolve(
+        &self,
+        field: &str,
+        motors: usize,
+        origin: &str,
+        expected: &'static str,
+        ok: impl Fn(f64) -> bool,
+    ) -> Result<Vec<f64>, RoleError> {
+        let values = match self {
+            PerMotor::One(v) => vec![*v; motors],
+            PerMotor::Each(v) if v.len() == motors => v.clone(),
+            PerMotor::Each(v) => {
+                return Err(RoleError::PerMotor {
+                    origin: origin.to_string(),
+                    field: field.to_string(),
+                    given: v.len(),
+                    motors,
+                });
+            }
+        };
+        for (j, &v) in values.iter().enumerate() {
+            if !ok(v) {
+                let field = match self {
+                    PerMotor::One(_) => field.to_string(),
+                    PerMotor::Each(_) => format!("{field}[{j}]"),
+                };
+                return Err(RoleError::Parameter {
+                    origin: origin.to_string(),
+                    field,
+                    value: v,
+                    expected,
+                });
+            }
+        }
+        Ok(values)
     }
 }
 
@@ -255,17 +344,18 @@ pub enum ForceMap {
     Dual,
 }
 
-/// The controller's nominal motor model, the same for every motor.
+/// The controller's nominal motor model: inertia and friction per motor (one value for all in the paper's role,
+/// one each after an identification), the torque limit and the friction model's ε for all.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotorModel {
-    /// J_n [kg·m²].
-    pub inertia: f64,
+    /// J_n per motor [kg·m²]: the diagonal of M_n.
+    pub inertia: Vec<f64>,
     /// |τ| ≤ τ_max [N·m].
     pub tau_max: f64,
-    /// F̂_c [N·m].
-    pub coulomb: f64,
-    /// B̂ [N·m·s/rad].
-    pub viscous: f64,
+    /// F̂_c per motor [N·m].
+    pub coulomb: Vec<f64>,
+    /// B̂ per motor [N·m·s/rad].
+    pub viscous: Vec<f64>,
     /// ε of sat(ω/ε) in the friction model [rad/s].
     pub friction_epsilon: f64,
 }
@@ -441,10 +531,22 @@ impl Role {
             }
         };
         let m = &file.motors;
-        positive("motors.inertia", m.inertia)?;
+        let motors = robot.motors();
+        let inertia = m.inertia.resolve(
+            "motors.inertia",
+            motors,
+            origin,
+            "must be finite and > 0",
+            |v| v.is_finite() && v > 0.0,
+        )?;
         positive("motors.tau_max", m.tau_max)?;
-        non_negative("motors.coulomb", m.coulomb)?;
-        non_negative("motors.viscous", m.viscous)?;
+        let friction = |p: &PerMotor, field: &str| {
+            p.resolve(field, motors, origin, "must be finite and >= 0", |v| {
+                v.is_finite() && v >= 0.0
+            })
+        };
+        let coulomb = friction(&m.coulomb, "motors.coulomb")?;
+        let viscous = friction(&m.viscous, "motors.viscous")?;
         positive("motors.friction_epsilon", m.friction_epsilon)?;
         let ob = &file.observer;
         positive("observer.dob_cutoff", ob.dob_cutoff)?;
@@ -510,9 +612,11 @@ impl Role {
                 expected: "must be in [0, 1] (a fraction of the torque limit; 0 engages at the crossing)",
             });
         }
+        // The slowest motor sets what every position limit counts on: a limit then never expects more.
+        let heaviest = inertia.iter().copied().fold(0.0, f64::max);
         let braking = Braking {
             fraction: ex.braking,
-            motor_acceleration: m.tau_max / m.inertia,
+            motor_acceleration: m.tau_max / heaviest,
         };
         let limits = build_limits(&file.limit, &robot, g, braking, origin)?;
         Ok(Role {
@@ -521,10 +625,10 @@ impl Role {
             robot,
             masses,
             motors: MotorModel {
-                inertia: m.inertia,
+                inertia,
                 tau_max: m.tau_max,
-                coulomb: m.coulomb,
-                viscous: m.viscous,
+                coulomb,
+                viscous,
                 friction_epsilon: m.friction_epsilon,
             },
             observer: ObserverModel {

@@ -11,6 +11,7 @@ use crate::exceptions::{
     EventKind, ExceptionEvent, Refusal, admits, coefficients, condition, condition_after,
     substitute,
 };
+use crate::excitation::Excitation;
 use crate::linalg::svd;
 use crate::plan::{
     BuildProducts, PlanBuildError, PlanBuilder, PlanRequest, References, Substitution,
@@ -102,6 +103,9 @@ pub struct SoftLoop<const M: usize> {
     events: Vec<ExceptionEvent>,
     /// Events whose Sherman–Morrison update the next refresh checks against a fresh SVD.
     unverified: Vec<usize>,
+    /// The identification's excitation, and the references its step latched (taken at its first refresh).
+    excitation: Option<Excitation>,
+    excitation_base: Option<References>,
 }
 
 impl<const M: usize> SoftLoop<M> {
@@ -153,6 +157,8 @@ impl<const M: usize> SoftLoop<M> {
             refused: Vec::new(),
             events: Vec::new(),
             unverified: Vec::new(),
+            excitation: None,
+            excitation_base: None,
         };
         s.refused = vec![false; s.builder.role().limits.len()];
         s.switch_step(step, state, &[0.0; M], t)?;
@@ -276,6 +282,13 @@ impl<const M: usize> SoftLoop<M> {
         &self.builder
     }
 
+    /// Runs `excitation` while its step is in force: every refresh moves the step's references, latched when the
+    /// step began, by the excitation's offsets at that time (docs/calibration.md, "The excitation").
+    pub fn set_excitation(&mut self, excitation: Excitation) {
+        self.excitation = Some(excitation);
+        self.excitation_base = None;
+    }
+
     /// The plan in force.
     pub fn plan(&self) -> &Plan<M> {
         &self.plan
@@ -359,6 +372,7 @@ impl<const M: usize> SoftLoop<M> {
         let products = self.build_into(step, state, &refs, &[], &mut plan)?;
         self.step = step;
         self.references = refs;
+        self.excitation_base = None;
         self.grasp_since = since;
         self.speed_ramp = speed_ramp;
         self.plan = plan;
@@ -408,6 +422,22 @@ impl<const M: usize> SoftLoop<M> {
             t,
             &mut self.references,
         );
+        if let Some(ex) = self
+            .excitation
+            .as_ref()
+            .filter(|e| e.step_id() == self.step)
+        {
+            let base = self
+                .excitation_base
+                .get_or_insert_with(|| self.references.clone());
+            let m = base.x_ref.len();
+            let (mut dx, mut dv) = (vec![0.0; m], vec![0.0; m]);
+            ex.reference_offsets(t, &mut dx, &mut dv);
+            for i in 0..m {
+                self.references.x_ref[i] = base.x_ref[i] + dx[i];
+                self.references.v_ref[i] = base.v_ref[i] + dv[i];
+            }
+        }
         self.verify_updates();
         if self.handle_limits(state, tau_reac, t)? {
             return Ok(RefreshOutcome::Exception);

@@ -50,7 +50,7 @@ fn ideal_dob_decouples_every_function_to_machine_precision() {
     let theta0 = role.robot.nominal_motor_angles();
     let step = role.step(1).unwrap();
     let xf0 = builder.function_coordinates(step, &theta0);
-    let jn = role.motors.inertia;
+    let jn = role.motors.inertia[0];
     let ticks = 200; // 20 ms
     let t_end = ticks as f64 * TS;
     let mut worst_accel: f64 = 0.0;
@@ -109,7 +109,7 @@ fn without_dob_mismatched_inertia_couples_the_functions() {
     let builder = paper_builder().with_dob(false);
     let role = builder.role();
     let theta0 = role.robot.nominal_motor_angles();
-    let inertia = inertia_30_percent_off(role.motors.inertia);
+    let inertia = inertia_30_percent_off(role.motors.inertia[0]);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, unit(1));
     let mut lp = Loop::new(Rotors::at_rest(inertia, &theta0));
@@ -132,7 +132,7 @@ fn dob_restores_nominal_response_under_inertia_error() {
     let builder = paper_builder();
     let role = builder.role();
     let theta0 = role.robot.nominal_motor_angles();
-    let inertia = inertia_30_percent_off(role.motors.inertia);
+    let inertia = inertia_30_percent_off(role.motors.inertia[0]);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, unit(6)); // the up-down mode z1
     let t = jacobian(&plan);
@@ -158,7 +158,7 @@ fn dob_restores_nominal_response_under_inertia_error() {
 fn dob_step_response_matches_analytic_curve() {
     let builder = paper_builder();
     let role = builder.role();
-    let (jn, g) = (role.motors.inertia, role.observer.dob_cutoff);
+    let (jn, g) = (role.motors.inertia[0], role.observer.dob_cutoff);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, [0.0; M]);
     let d0 = 1e-3;
@@ -213,7 +213,7 @@ fn dob_step_response_matches_analytic_curve() {
 fn rfob_step_response_matches_analytic_curve() {
     let builder = paper_builder();
     let role = builder.role();
-    let (jn, gf) = (role.motors.inertia, role.observer.rfob_cutoff);
+    let (jn, gf) = (role.motors.inertia[0], role.observer.rfob_cutoff);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, [0.0; M]);
     // The friction and gravity models are removed from τ̂_reac; the rotor plant has neither.
@@ -272,7 +272,7 @@ fn rfob_recovers_tip_force_through_the_force_map() {
         let tau = -(b.transpose() * fa);
         load[6 * arm..6 * arm + 6].copy_from_slice(tau.as_slice());
     }
-    let mut lp = Loop::new(Rotors::at_rest([role.motors.inertia; M], &theta0));
+    let mut lp = Loop::new(Rotors::at_rest([role.motors.inertia[0]; M], &theta0));
     lp.run(&plan, 20_000, |_| load); // 2 s ≫ 1/g_f
     let expected = &role.step(2).unwrap().function_matrix * &f_a;
     for k in 0..M {
@@ -303,8 +303,10 @@ fn non_finite_state_gives_safe_output() {
     let builder = paper_builder();
     let plan = nominal_plan(&builder, 1);
     let role = builder.role();
-    let mut rotors =
-        Rotors::<M>::at_rest([role.motors.inertia; M], &role.robot.nominal_motor_angles());
+    let mut rotors = Rotors::<M>::at_rest(
+        [role.motors.inertia[0]; M],
+        &role.robot.nominal_motor_angles(),
+    );
     rotors.omega = [60.0; M]; // sums at 120 rad/s, below the VC reference: the laws act
     let (mut obs, mut cmd, mut tel) = (
         ObserverState::<M>::new(),

@@ -17,7 +17,7 @@ fn twelve_arms_decouple_like_three() {
     assert_eq!(role.motors(), M);
     let builder = PlanBuilder::new(role, TS).unwrap();
     let theta0 = builder.role().robot.nominal_motor_angles();
-    let jn = builder.role().motors.inertia;
+    let jn = builder.role().motors.inertia[0];
     for i in [0, 5, 13, 30, 50, 71] {
         let mut plan = builder.build_nominal::<M>(3).unwrap();
         plan.validate().unwrap();

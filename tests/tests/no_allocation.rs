@@ -41,8 +41,10 @@ fn kernel_cycle_and_plan_validation_do_not_allocate() {
     let builder = paper_builder();
     let plan = nominal_plan(&builder, 2);
     let role = builder.role();
-    let mut rotors =
-        Rotors::<M>::at_rest([role.motors.inertia; M], &role.robot.nominal_motor_angles());
+    let mut rotors = Rotors::<M>::at_rest(
+        [role.motors.inertia[0]; M],
+        &role.robot.nominal_motor_angles(),
+    );
     let (mut obs, mut cmd, mut tel) = (
         ObserverState::<M>::new(),
         TorqueCommand::zeroed(),

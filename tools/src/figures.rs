@@ -6,7 +6,7 @@
 //! on top of each other (d2 and d3 move alike in Step 1, z2 and z3 in Steps 1, 2 and 4) stay visible: every second
 //! curve is dashed and drawn last, so where it lies on a solid one both colours show.
 //!
-//! Text is drawn with the DejaVu Sans font shipped in `tools/assets` (its licence beside it), so the figures need no
+//! Text is drawn with the DejaVu Sans font shipped in `assets/` (its licence beside it), so the figures need no
 //! system fonts.
 
 use crate::in_process::Record;
@@ -15,7 +15,7 @@ use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 use std::path::{Path, PathBuf};
 
-static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
 const COLOURS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),

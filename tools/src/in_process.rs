@@ -4,13 +4,14 @@
 //! processes; deterministic, and faster than real time.
 
 use crate::scenario::Scenario;
-use fbc_contract::{Telemetry, TorqueCommand};
+use fbc_contract::{MotorState, Telemetry, TorqueCommand};
 use fbc_kernel::{ObserverState, cycle};
 use fbc_model::ARM_COORDINATES;
 use fbc_timing::PlanCadence;
 use hal_sim::params::PlantParams;
 use hal_sim::plant::Plant;
 use nalgebra::{DVector, Vector3};
+use supervisor::excitation::Excitation;
 use supervisor::plan::{PlanBuildError, PlanBuilder};
 use supervisor::role::Role;
 use supervisor::soft_loop::{SoftLoop, SoftLoopStats};
@@ -48,6 +49,9 @@ pub enum RunError {
     ArmCount { role: usize, plant: usize },
     #[error("{0}")]
     Scenario(#[from] crate::scenario::ScenarioError),
+    /// A hook ended the run.
+    #[error("{0}")]
+    Hook(String),
     /// The start or a step switch could not build its plan.
     #[error("at t = {t:.4} s: {source}")]
     Plan { t: f64, source: PlanBuildError },
@@ -105,6 +109,26 @@ pub struct RunOutput {
     pub wall_s: f64,
 }
 
+/// What a caller adds to a run: the identification's excitation, and a look at every cycle (its state and
+/// telemetry), which may end the run with an error.
+pub struct Hooks<'a, const M: usize> {
+    pub excitation: Option<Excitation>,
+    pub on_cycle: Option<CycleHook<'a, M>>,
+}
+
+/// See [`Hooks::on_cycle`].
+pub type CycleHook<'a, const M: usize> =
+    &'a mut dyn FnMut(&MotorState<M>, &Telemetry<M>) -> Result<(), String>;
+
+impl<const M: usize> Hooks<'_, M> {
+    pub fn none() -> Self {
+        Hooks {
+            excitation: None,
+            on_cycle: None,
+        }
+    }
+}
+
 /// Runs `scenario` with `role` on `plant` for `duration` seconds. `progress(simulated_s)` is called about
 /// every 0.1 s of simulated time.
 pub fn run<const M: usize>(
@@ -113,7 +137,28 @@ pub fn run<const M: usize>(
     scenario: &Scenario,
     settings: &RunSettings,
     duration: f64,
+    progress: impl FnMut(f64),
+) -> Result<RunOutput, RunError> {
+    run_with::<M>(
+        role,
+        plant,
+        scenario,
+        settings,
+        duration,
+        progress,
+        Hooks::none(),
+    )
+}
+
+/// [`run`] with `hooks`.
+pub fn run_with<const M: usize>(
+    role: Role,
+    plant: PlantParams,
+    scenario: &Scenario,
+    settings: &RunSettings,
+    duration: f64,
     mut progress: impl FnMut(f64),
+    mut hooks: Hooks<'_, M>,
 ) -> Result<RunOutput, RunError> {
     let started = std::time::Instant::now();
     if !(settings.rate_hz.is_finite() && (100.0..=100_000.0).contains(&settings.rate_hz)) {
@@ -144,6 +189,9 @@ pub fn run<const M: usize>(
     let mut plant = Plant::<M>::new(plant, ts, scenario.sum_speed);
     let mut soft = SoftLoop::<M>::start(builder, scenario.initial_step, &plant.state(), 0.0)
         .map_err(|source| RunError::Plan { t: 0.0, source })?;
+    if let Some(ex) = hooks.excitation.take() {
+        soft.set_excitation(ex);
+    }
     let mut obs = ObserverState::<M>::new();
     let mut cmd = TorqueCommand::<M>::zeroed();
     let mut tel = Telemetry::<M>::zeroed();
@@ -174,6 +222,9 @@ pub fn run<const M: usize>(
             let _ = soft.refresh(&state, &tel.tau_reac, t);
         }
         cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
+        if let Some(hook) = hooks.on_cycle.as_mut() {
+            hook(&state, &tel).map_err(RunError::Hook)?;
+        }
         latency.observe(k, &state.theta[..], &state.omega[..], tel.active_limits);
         if crate::metrics::counts_for_min_speed(t) {
             min_speed = state.omega.iter().fold(min_speed, |m, w| m.min(w.abs()));

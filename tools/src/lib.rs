@@ -10,10 +10,12 @@
 //! - [`outputs`]: the folder a run writes to, never an earlier run's.
 //! - [`jitter`]: `rt-jitter`'s measurements — statistics, the machine's baselines, attaching to a running system.
 //! - [`figures`]: PNG figures in the manner of the paper's Figs. 9 and 10.
+//! - [`identify`]: `rt-launch identify` — the excitation run and recorded, then fitted (docs/calibration.md).
 //! - [`fixtures`]: the paper's system at any number of arms in a known state, for benchmarks.
 
 pub mod claims;
 pub mod figures;
+pub mod identify;
 pub mod in_process;
 pub mod jitter;
 pub mod metrics;

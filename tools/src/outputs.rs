@@ -7,7 +7,15 @@
 use std::path::{Path, PathBuf};
 
 /// The files and folders a run writes; a folder holding any of them holds an earlier run.
-pub const RUN_FILES: [&str; 4] = ["summary.json", "telemetry.csv", "telemetry.mcap", "logs"];
+pub const RUN_FILES: [&str; 7] = [
+    "summary.json",
+    "telemetry.csv",
+    "telemetry.mcap",
+    "logs",
+    "identification.mcap",
+    "identification.json",
+    "role.toml",
+];
 
 /// The folder for a run: `explicit` (from `--out`, checked) or a fresh one under `base`.
 pub fn run_folder(

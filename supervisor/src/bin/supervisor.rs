@@ -88,6 +88,35 @@ enum Command {
         #[arg(long, value_name = "N")]
         step: Option<u32>,
     },
+    /// Fit a recorded excitation (an `identification.mcap` from `rt-launch identify`, or one made on the machine)
+    /// and write the calibrated role (DIR/role.toml), the report (DIR/identification.json) and the figure
+    /// (DIR/fig_identification.png).
+    ///
+    /// The recording carries the role it ran with, so the fit needs nothing else. --role names the role file to
+    /// write the identified values into instead (the same machine's geometry; its laws and steps may differ).
+    Identify {
+        /// The recording (MCAP) to fit.
+        #[arg(long, value_name = "FILE.mcap")]
+        recording: PathBuf,
+        /// Role file (TOML) to write the identified values into. Default: the role recorded in the file.
+        #[arg(long, value_name = "FILE")]
+        role: Option<PathBuf>,
+        /// Output folder; created if missing.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Replace an earlier calibration's files in --out.
+        #[arg(long)]
+        overwrite: bool,
+        /// The largest standard error at which a direction of parameter space counts as identified, as a
+        /// fraction of the parameters' size; weaker directions keep their nominal values.
+        #[arg(long, default_value_t = 0.05, value_name = "FRACTION")]
+        tolerance: f64,
+        /// Half-width of the centred window the regressors' angles and speeds are averaged over, in cycles:
+        /// wider takes more of the speed sensors' noise out of the regressors and smooths more of the motion
+        /// (docs/calibration.md, "Noise"). 0 uses the samples as they are.
+        #[arg(long, default_value_t = 3, value_name = "CYCLES")]
+        smoothing: usize,
+    },
 }
 
 fn main() -> ExitCode {
@@ -221,6 +250,65 @@ fn run(cli: Cli) -> Result<(), String> {
                 None => role.steps.iter().collect(),
             };
             emit(&render_role(&role, &steps))
+        }
+        Command::Identify {
+            recording,
+            role,
+            out,
+            overwrite,
+            tolerance,
+            smoothing,
+        } => {
+            if !(tolerance.is_finite() && tolerance > 0.0 && tolerance < 1.0) {
+                return Err(format!(
+                    "--tolerance {tolerance}: must be a fraction between 0 and 1"
+                ));
+            }
+            let written = supervisor::calibration::OUTPUTS
+                .iter()
+                .map(|f| out.join(f))
+                .filter(|p| p.exists())
+                .collect::<Vec<_>>();
+            if !overwrite && let Some(first) = written.first() {
+                return Err(format!(
+                    "{}: an earlier calibration is there; pass --overwrite to replace it, or choose another --out",
+                    first.display()
+                ));
+            }
+            let text = match &role {
+                Some(p) => Some((
+                    std::fs::read_to_string(p)
+                        .map_err(|e| format!("{}: cannot read: {e}", p.display()))?,
+                    p.display().to_string(),
+                )),
+                None => None,
+            };
+            if smoothing > 1000 {
+                return Err(format!(
+                    "--smoothing {smoothing}: at most 1000 cycles (a window longer than that smooths the motion \
+                     the fit explains)"
+                ));
+            }
+            let settings = fbc_identify::FitSettings {
+                tolerance,
+                smoothing,
+                ..Default::default()
+            };
+            let cal = supervisor::calibration::calibrate(
+                &recording,
+                text.as_ref().map(|(t, o)| (t.as_str(), o.as_str())),
+                &out,
+                &settings,
+            )?;
+            let mut text = supervisor::calibration::render(&cal);
+            text += &format!(
+                "role      {}\nreport    {}\nfigure    {}\nnext      rt-launch --role {}\n",
+                cal.role_path.display(),
+                cal.report_path.display(),
+                cal.figure_path.display(),
+                cal.role_path.display()
+            );
+            emit(&text)
         }
     }
 }
@@ -389,6 +477,20 @@ fn render_status(v: &serde_json::Value) -> String {
     out
 }
 
+/// One value if every motor has it, else the range and "per motor".
+fn per_motor(values: &[f64]) -> String {
+    let (lo, hi) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    if lo == hi {
+        format!("{lo:e}")
+    } else {
+        format!("{lo:e} to {hi:e} (per motor)")
+    }
+}
+
 fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
     use std::fmt::Write;
     let mut out = String::new();
@@ -405,14 +507,14 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
     );
     let _ = writeln!(
         out,
-        "observers g_dis {} rad/s, g_f {} rad/s, force map {}; motors J_n {:e} kg·m², |τ| ≤ {} N·m",
+        "observers g_dis {} rad/s, g_f {} rad/s, force map {}; motors J_n {} kg·m², |τ| ≤ {} N·m",
         o.dob_cutoff,
         o.rfob_cutoff,
         match o.force_map {
             supervisor::role::ForceMap::Paper => "eq. (4) F_f = fT_a F_a",
             supervisor::role::ForceMap::Dual => "dual F_f = fT_a^-T F_a",
         },
-        m.inertia,
+        per_motor(&m.inertia),
         m.tau_max
     );
     for s in steps {

@@ -9,7 +9,7 @@
 // would take the brackets for links, and escaping them (`\[s\]`) shows the backslashes in `--help`.
 #![allow(rustdoc::broken_intra_doc_links)]
 
-use clap::{Parser, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use fbc_timing::StopAfter;
 use fbc_tools::in_process::{RunOutput, RunSettings, run};
 use fbc_tools::metrics::{Summary, summarise};
@@ -52,8 +52,16 @@ enum Wait {
 /// arguments or files, 3 when the drives went to their safe stop during the scenario (the figures from then on
 /// are void).
 #[derive(Parser, Debug)]
-#[command(name = "rt-launch", version, about, long_about)]
+#[command(
+    name = "rt-launch",
+    version,
+    about,
+    long_about,
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
     /// How the components run.
     #[arg(long, value_enum, default_value = "realtime")]
     mode: Mode,
@@ -127,6 +135,50 @@ struct Cli {
     no_dob: bool,
 }
 
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Calibrate the controller from the machine: run an excitation with the hand empty, fit the motors'
+    /// inertia and friction and the arms' masses to the disturbance observers' estimates, and write the
+    /// calibrated role (DIR/role.toml), the report (DIR/identification.json), the figure
+    /// (DIR/fig_identification.png) and the recording (DIR/identification.mcap, which `supervisor identify`
+    /// fits again anywhere). Then run the experiment with `rt-launch --role DIR/role.toml`.
+    Identify(IdentifyArgs),
+}
+
+#[derive(Args, Debug)]
+struct IdentifyArgs {
+    /// How the components run (in-process: under a minute for the 18-motor machine).
+    #[arg(long, value_enum, default_value = "in-process")]
+    mode: Mode,
+    /// Role file (TOML) to calibrate. Default: the paper's role, compiled in.
+    #[arg(long, value_name = "FILE")]
+    role: Option<PathBuf>,
+    /// Plant file (TOML): the simulated machine. Default: the paper's plant, compiled in.
+    #[arg(long, value_name = "FILE")]
+    plant: Option<PathBuf>,
+    /// Length of the excitation [s], the settling and the window's ramps included.
+    #[arg(long, default_value_t = 12.0, value_name = "S")]
+    duration: f64,
+    /// Amplitude of each tip's d and z motion [m] (reduced, if need be, to stay inside the role's limits).
+    #[arg(long, default_value_t = 0.015, value_name = "M")]
+    tip_amplitude: f64,
+    /// Amplitude of each tip's azimuth motion [rad] (reduced likewise).
+    #[arg(long, default_value_t = 0.1, value_name = "RAD")]
+    azimuth_amplitude: f64,
+    /// Amplitude of each sum motor's speed, as a fraction of its velocity-control reference.
+    #[arg(long, default_value_t = 0.4, value_name = "FRACTION")]
+    speed_fraction: f64,
+    /// Control rate [Hz].
+    #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
+    rate_hz: f64,
+    /// Output folder. Default: a new folder under out/ (out/latest points to the newest).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Replace an earlier run's outputs in --out.
+    #[arg(long)]
+    overwrite: bool,
+}
+
 /// How a run that completed ended.
 enum Ending {
     Completed,
@@ -157,7 +209,126 @@ fn shown(path: &Path) -> String {
         .to_string()
 }
 
+/// `rt-launch identify`.
+fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
+    let (role, role_text) = match &a.role {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("{}: cannot read: {e}", p.display()))?;
+            (Role::load(p).map_err(|e| e.to_string())?, text)
+        }
+        None => (Role::paper(), supervisor::role::PAPER_ROLE_TOML.to_string()),
+    };
+    let plant = match &a.plant {
+        Some(p) => PlantParams::load(p).map_err(|e| e.to_string())?,
+        None => PlantParams::paper(),
+    };
+    let plant_origin = a
+        .plant
+        .as_ref()
+        .map_or("plants/paper.toml (compiled in)".to_string(), |p| {
+            p.display().to_string()
+        });
+    if a.mode == Mode::Realtime {
+        return Err("identify --mode realtime is not built yet: use --mode in-process".into());
+    }
+    for (name, v, hi) in [
+        ("--tip-amplitude", a.tip_amplitude, 0.1),
+        ("--azimuth-amplitude", a.azimuth_amplitude, 1.0),
+        ("--speed-fraction", a.speed_fraction, 0.9),
+    ] {
+        if !(v.is_finite() && (0.0..=hi).contains(&v)) {
+            return Err(format!("{name} {v}: must be 0 to {hi}"));
+        }
+    }
+    let excitation = supervisor::excitation::ExcitationSettings {
+        duration_s: a.duration,
+        tip_amplitude_m: a.tip_amplitude,
+        azimuth_amplitude_rad: a.azimuth_amplitude,
+        speed_fraction: a.speed_fraction,
+        ..Default::default()
+    };
+    // checked before anything is created
+    supervisor::excitation::Excitation::for_role(&role, &excitation).map_err(|e| e.to_string())?;
+    let settings = RunSettings {
+        rate_hz: a.rate_hz,
+        ..RunSettings::default()
+    };
+    if !(a.rate_hz.is_finite() && (100.0..=100_000.0).contains(&a.rate_hz)) {
+        return Err(format!("rate {} Hz: must be 100 to 100000", a.rate_hz));
+    }
+    let dir = fbc_tools::outputs::run_folder(
+        Path::new("out"),
+        a.out.as_deref(),
+        a.overwrite,
+        "identify",
+    )?;
+    let started = std::time::Instant::now();
+    let mut last = started;
+    let progress = |t: f64| {
+        if last.elapsed().as_secs_f64() >= 2.0 {
+            last = std::time::Instant::now();
+            eprintln!(
+                "rt-launch identify: {t:5.1} / {:.1} s of excitation",
+                a.duration
+            );
+        }
+    };
+    let (recording, run) = match role.motors() {
+        18 => fbc_tools::identify::record_in_process::<18>(
+            &role,
+            &role_text,
+            plant,
+            &plant_origin,
+            &excitation,
+            &settings,
+            &dir,
+            progress,
+        ),
+        n => Err(format!("{n} motors: identify runs the 18-motor machine")),
+    }?;
+    println!(
+        "excitation: {:.1} s simulated in {:.1} s, {} plans, {} limit substitutions; recording {}",
+        a.duration,
+        run.wall_s,
+        run.plans.plans_built,
+        run.plans.substitutions,
+        shown(&recording)
+    );
+    let origin = a
+        .role
+        .as_ref()
+        .map_or("roles/paper.toml (compiled in)".to_string(), |p| {
+            p.display().to_string()
+        });
+    let cal = supervisor::calibration::calibrate(
+        &recording,
+        Some((&role_text, &origin)),
+        &dir,
+        &fbc_identify::FitSettings::default(),
+    )?;
+    print!("{}", supervisor::calibration::render(&cal));
+    println!("role      {}", shown(&cal.role_path));
+    println!("report    {}", shown(&cal.report_path));
+    println!("figure    {}", shown(&cal.figure_path));
+    println!(
+        "next      rt-launch --role {}{}",
+        shown(&cal.role_path),
+        a.plant
+            .as_ref()
+            .map_or(String::new(), |p| format!(" --plant {}", p.display()))
+    );
+    eprintln!(
+        "rt-launch identify: done in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    Ok(Ending::Completed)
+}
+
 fn launch(cli: Cli) -> Result<Ending, String> {
+    if let Some(Command::Identify(a)) = &cli.command {
+        return identify(a);
+    }
     let role = match &cli.role {
         Some(p) => Role::load(p).map_err(|e| e.to_string())?,
         None => Role::paper(),
