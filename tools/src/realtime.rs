@@ -305,6 +305,9 @@ pub struct RealtimeReport {
     pub worst_burst_misses: u64,
     /// Simulated time at which that window starts \[s\].
     pub worst_burst_from_s: Option<f64>,
+    /// The most the host (the hypervisor) took of one CPU within 250 ms during the run, from the kernel's steal
+    /// time \[ms\]: a theft longer than the contract stops the drives whatever fbc does.
+    pub host_steal_max_ms: f64,
     pub hal_wake_late_p50_us: f64,
     pub hal_wake_late_p99_us: f64,
     /// State published → command published, from the processes' own stamps.
@@ -657,6 +660,7 @@ pub fn run(
         Vec::with_capacity((ticks_total / settings.record_every.max(1)) as usize + 1);
     let mut pending: VecDeque<HalStatus<MOTORS>> = VecDeque::new();
     let mut tels: VecDeque<Telemetry<MOTORS>> = VecDeque::new();
+    let steal = fbc_process::procinfo::StealWatch::start();
     let mut report = RealtimeReport {
         instance: name.clone(),
         wait: settings.wait.clone(),
@@ -887,6 +891,7 @@ pub fn run(
         .into_iter()
         .filter_map(|e| serde_json::from_value(e).ok())
         .collect();
+    report.host_steal_max_ms = steal.finish();
     let (mode, deadline_misses, realtime, lockstep_report, ticks) = match settings.clock {
         LaunchClock::Realtime => (
             "realtime",

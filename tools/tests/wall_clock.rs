@@ -30,15 +30,12 @@ mod wall_clock {
 
     static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-    /// The host's steal time (`/proc/stat`, every CPU), sampled every 20 ms while a test's run goes on: the most the
-    /// hypervisor took from any one vCPU within any 250 ms, in ms. A run that went to a safe stop while the host took
-    /// a vCPU for longer than the fault contract did not test fbc, and such a test says it was skipped instead of
-    /// failing; a safe stop with no such theft still fails. (Seen on 2026-12-23, kernel 7.3: steal of 100–200 ms in
-    /// one second, several times a minute, with nothing else running.)
-    struct StealWatch {
-        stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-        thread: Option<std::thread::JoinHandle<f64>>,
-    }
+    /// The most the host took of one vCPU within 250 ms while a run went on (steal time, `/proc/stat`). A run
+    /// that went to a safe stop while the host took a vCPU for longer than the fault contract did not test fbc,
+    /// and such a test says it was skipped instead of failing; a safe stop with no such theft still fails. (Seen on
+    /// 2026-12-23, kernel 7.3: steal of 100–200 ms in one second, several times a minute, with nothing else
+    /// running.)
+    use fbc_process::procinfo::StealWatch;
 
     /// Says a test (or half of one) was skipped: on stderr, and into `skipped.txt` in cargo's scratch folder for
     /// integration tests, which `.ci/run` prints after the group, so that a skip is never read as a pass.
@@ -54,61 +51,6 @@ mod wall_clock {
             .open(path)
         {
             let _ = writeln!(f, "SKIPPED {message}");
-        }
-    }
-
-    impl StealWatch {
-        /// Steal per CPU in USER_HZ ticks (10 ms), or nothing where /proc/stat does not say.
-        fn read() -> Vec<u64> {
-            std::fs::read_to_string("/proc/stat")
-                .unwrap_or_default()
-                .lines()
-                .filter(|l| l.starts_with("cpu") && !l.starts_with("cpu "))
-                .map(|l| {
-                    l.split_whitespace()
-                        .nth(8)
-                        .and_then(|v| v.parse().ok())
-                        .unwrap_or(0)
-                })
-                .collect()
-        }
-
-        fn start() -> StealWatch {
-            use std::sync::atomic::Ordering;
-            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let flag = stop.clone();
-            let thread = std::thread::spawn(move || {
-                let mut history: std::collections::VecDeque<(Instant, Vec<u64>)> =
-                    Default::default();
-                let mut most = 0u64;
-                while !flag.load(Ordering::Relaxed) {
-                    let now = (Instant::now(), StealWatch::read());
-                    while history
-                        .front()
-                        .is_some_and(|(t, _)| now.0.duration_since(*t) > Duration::from_millis(250))
-                    {
-                        history.pop_front();
-                    }
-                    if let Some((_, old)) = history.front() {
-                        for (a, b) in now.1.iter().zip(old) {
-                            most = most.max(a.saturating_sub(*b));
-                        }
-                    }
-                    history.push_back(now);
-                    std::thread::sleep(Duration::from_millis(20));
-                }
-                most as f64 * 10.0
-            });
-            StealWatch {
-                stop,
-                thread: Some(thread),
-            }
-        }
-
-        /// The most stolen from one vCPU within 250 ms [ms].
-        fn finish(mut self) -> f64 {
-            self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-            self.thread.take().map_or(0.0, |t| t.join().unwrap_or(0.0))
         }
     }
 

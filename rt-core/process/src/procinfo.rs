@@ -123,6 +123,70 @@ pub fn kernel_release() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
+/// Steal time per CPU so far, in the kernel's ticks (`/proc/stat`, USER_HZ): the time the hypervisor ran something
+/// else while this CPU had work. Empty where the kernel does not say.
+pub fn steal_ticks() -> Vec<u64> {
+    use procfs::CurrentSI;
+    procfs::KernelStats::current()
+        .map(|k| k.cpu_time.iter().map(|c| c.steal.unwrap_or(0)).collect())
+        .unwrap_or_default()
+}
+
+/// Watches the host's steal time on every CPU, sampled every 20 ms by a thread of its own, for as long as it
+/// lives: the most the hypervisor took from any one CPU within any 250 ms. A real-time process whose CPU the host
+/// takes for longer than the fault contract cannot answer in time, whatever it does; this says whether that
+/// happened (docs/faults.md).
+pub struct StealWatch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<u64>>,
+}
+
+impl StealWatch {
+    /// The window the watch takes the most steal over.
+    pub const WINDOW: std::time::Duration = std::time::Duration::from_millis(250);
+
+    pub fn start() -> StealWatch {
+        use std::sync::atomic::Ordering;
+        use std::time::{Duration, Instant};
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("steal-watch".into())
+            .spawn(move || {
+                let mut history: std::collections::VecDeque<(Instant, Vec<u64>)> =
+                    Default::default();
+                let mut most = 0u64;
+                while !flag.load(Ordering::Relaxed) {
+                    let now = (Instant::now(), steal_ticks());
+                    while history
+                        .front()
+                        .is_some_and(|(t, _)| now.0.duration_since(*t) > StealWatch::WINDOW)
+                    {
+                        history.pop_front();
+                    }
+                    if let Some((_, old)) = history.front() {
+                        for (a, b) in now.1.iter().zip(old) {
+                            most = most.max(a.saturating_sub(*b));
+                        }
+                    }
+                    history.push_back(now);
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                most
+            })
+            .ok();
+        StealWatch { stop, thread }
+    }
+
+    /// Stops the watch: the most stolen from one CPU within [`StealWatch::WINDOW`] \[ms\], at the resolution of
+    /// the kernel's tick (10 ms at USER_HZ 100).
+    pub fn finish(mut self) -> f64 {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let ticks = self.thread.take().map_or(0, |t| t.join().unwrap_or(0));
+        ticks as f64 * 1000.0 / procfs::ticks_per_second() as f64
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

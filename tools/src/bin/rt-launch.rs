@@ -784,13 +784,23 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
             rt["rt_core_heap_allocs"],
         );
         if let Some(t) = rt["first_safe_stop_s"].as_f64() {
+            let (stolen, contract) = (f("host_steal_max_ms"), f("stop_after_ms"));
+            let why = if stolen >= contract {
+                format!(
+                    "The host took up to {stolen:.0} ms of one CPU within 250 ms during the run (steal time in \
+                     /proc/stat), longer than the contract: the machine, not the controller, stopped the drives."
+                )
+            } else {
+                format!(
+                    "The host's steal time shows at most {stolen:.0} ms taken from one CPU within 250 ms, less than \
+                     the contract: each process's account says what held rt-core's command back."
+                )
+            };
             println!(
-                "warning: hal-sim went to its safe stop at about t = {t:.3} s: no fresh command for {:.1} ms, the \
-                 fault contract ({} has each process's account). The drives stayed stopped, so the figures from \
-                 then on are not the controller's. A longer stall of rt-core than the contract allows means the \
-                 host took its CPU for that long: `--stop-after S` sets a longer contract, and `--clock lockstep` \
-                 or `--mode in-process` give figures no host can disturb.",
-                f("stop_after_ms"),
+                "warning: hal-sim went to its safe stop at about t = {t:.3} s: no fresh command for {contract:.1} ms, \
+                 the fault contract ({} has each process's account). The drives stayed stopped, so the figures \
+                 from then on are not the controller's. {why} `--stop-after S` sets a longer contract, and \
+                 `--clock lockstep` or `--mode in-process` give figures no host can disturb.",
                 cli.out
                     .as_deref()
                     .map_or("the run's logs/".to_string(), |o| shown(&o.join("logs")))
