@@ -46,6 +46,20 @@ fn ok(bin: &str, args: &[&str]) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// `supervisor identify --recording RECORDING --out OUT`.
+fn fit(sup: &str, recording: &Path, out: &Path) -> Output {
+    run(
+        sup,
+        &[
+            "identify",
+            "--recording",
+            recording.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    )
+}
+
 fn json(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
@@ -236,40 +250,26 @@ fn supervisor_identify_fits_the_recording_offline_to_the_same_role() {
     );
     let recording = online.join("identification.mcap");
     let offline = dir.join("offline");
-    let printed = ok(
-        sup,
-        &[
-            "identify",
-            "--recording",
-            recording.to_str().unwrap(),
-            "--out",
-            offline.to_str().unwrap(),
-        ],
-    );
+    let first = fit(sup, &recording, &offline);
+    assert!(first.status.success(), "{first:?}");
+    let printed = String::from_utf8_lossy(&first.stdout);
     assert!(printed.contains("motors.inertia"), "{printed}");
-    let strip = |p: &Path| {
-        // the comments name the recording's file, the same in both; nothing else may differ
-        std::fs::read_to_string(p).unwrap()
-    };
+    // the comments name the recording's file, the same in both; nothing else may differ
+    let calibrated = std::fs::read_to_string(offline.join("role.toml")).unwrap();
     assert_eq!(
-        strip(&online.join("role.toml")),
-        strip(&offline.join("role.toml"))
+        std::fs::read_to_string(online.join("role.toml")).unwrap(),
+        calibrated
     );
     // a second fit into the same folder is refused, and leaves the first one as it was
-    let again = run(
-        sup,
-        &[
-            "identify",
-            "--recording",
-            recording.to_str().unwrap(),
-            "--out",
-            offline.to_str().unwrap(),
-        ],
-    );
+    let again = fit(sup, &recording, &offline);
     assert_eq!(again.status.code(), Some(2));
     let err = String::from_utf8_lossy(&again.stderr);
     assert!(err.contains("--overwrite"), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert_eq!(
+        std::fs::read_to_string(offline.join("role.toml")).unwrap(),
+        calibrated
+    );
 }
 
 #[test]
@@ -280,16 +280,7 @@ fn a_recording_that_is_not_one_is_refused_in_one_line_and_writes_nothing() {
     std::fs::write(&bad, b"not an mcap file").unwrap();
     let out = dir.join("out");
     for recording in [bad.clone(), dir.join("missing.mcap")] {
-        let o = run(
-            sup,
-            &[
-                "identify",
-                "--recording",
-                recording.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-            ],
-        );
+        let o = fit(sup, &recording, &out);
         assert_eq!(o.status.code(), Some(2));
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(err.trim().lines().count(), 1, "{err}");

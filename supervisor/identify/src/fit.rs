@@ -172,7 +172,6 @@ struct Replay {
     correction: Vec<f64>,
     start: Vec<f64>,
     decay: f64,
-    running: bool,
 }
 
 /// One row of the problem before scaling: the motor, its filtered regressors, the measured estimate and the part
@@ -256,7 +255,6 @@ fn replay(
         correction: vec![0.0; m],
         start: vec![0.0; m],
         decay: 1.0,
-        running: false,
     };
     let mut phi = Regressors::zeros(m);
     let mut restarts = 0;
@@ -272,7 +270,6 @@ fn replay(
             r.correction.fill(0.0);
             r.start.copy_from_slice(samples.tau_dis(i));
             r.decay = 1.0;
-            r.running = true;
             smoother.at(i, &mut th1, &mut w1);
             continue;
         }
@@ -293,7 +290,7 @@ fn replay(
             }
         }
         r.decay *= 1.0 - a;
-        if r.running && samples.ticks[i].is_multiple_of(decimate as u64) {
+        if samples.ticks[i].is_multiple_of(decimate as u64) {
             let d = samples.tau_dis(i);
             for (k, &measured) in d.iter().enumerate() {
                 row(Row {
