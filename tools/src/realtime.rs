@@ -52,6 +52,21 @@ impl LaunchClock {
     }
 }
 
+/// Where hal-sim and rt-core run by default: both on the last CPU, the supervisor free on the others; `None` on a
+/// machine of one CPU (nothing is pinned there).
+///
+/// hal-sim is the machine's stand-in, and sharing rt-core's CPU puts the two in one clock domain. A hypervisor that
+/// takes that CPU (a shared VM's steal time: 100–200 ms several times a minute on the 2-vCPU VMs of 2026-12-23)
+/// stops the simulated world with its controller, and hal-sim reports a simulator stall, not a missed command. On
+/// two CPUs, a steal of either stopped one of the pair and not the other, which hal-sim had to call a dead
+/// controller: the main job safe-stopped in 3 of 3 runs that way, and completed in 5 of 5 sharing the CPU
+/// (docs/timing.md). The cost is a context switch in rt-core's response (about 6 µs instead of 1.5 µs at 10 kHz);
+/// `--cpus H,R` puts them apart to measure rt-core's own timing.
+pub fn default_cpus() -> Option<(usize, usize)> {
+    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (n >= 2).then_some((n - 1, n - 1))
+}
+
 /// How the processes are started.
 #[derive(Debug, Clone)]
 pub struct RealtimeSettings {

@@ -33,8 +33,8 @@ mod wall_clock {
     /// The most the host took of one vCPU within 250 ms while a run went on (steal time, `/proc/stat`). A run
     /// that went to a safe stop while the host took a vCPU for longer than the fault contract did not test fbc,
     /// and such a test says it was skipped instead of failing; a safe stop with no such theft still fails. (Seen on
-    /// 2026-12-23, kernel 7.3: steal of 100–200 ms in one second, several times a minute, with nothing else
-    /// running.)
+    /// 2026-12-23, kernel 7.3: steal of 100–200 ms in one second, several times a minute, while both vCPUs were
+    /// busy; the launchers now put hal-sim and rt-core on one CPU, docs/faults.md.)
     use fbc_process::procinfo::StealWatch;
 
     /// Says a test (or half of one) was skipped: on stderr, and into `skipped.txt` in cargo's scratch folder for
@@ -703,7 +703,7 @@ mod wall_clock {
     #[test]
     fn plans_published_as_fast_as_possible_are_swapped_whole_and_never_torn() {
         let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-        // hal-sim and rt-core at SCHED_FIFO, each on its own CPU, as they run in production, so that the publisher
+        // hal-sim and rt-core at SCHED_FIFO, each on its own CPU, so that the publisher
         // (an ordinary thread at 100 % of a CPU) competes for the CPUs only with what the real-time threads leave.
         let trio = Trio::start_with(
             "stress",

@@ -153,7 +153,8 @@ struct SystemArgs {
     /// SCHED_FIFO priority of rt-core; hal-sim's clock and the baseline timer run 5 above it.
     #[arg(long, value_name = "P", default_value_t = 80)]
     priority: i32,
-    /// CPUs of hal-sim and rt-core (and of the baseline's timer/ping and pong). Default: the last two.
+    /// CPUs of hal-sim and rt-core (and of the baseline's timer/ping and pong); H = R shares one. Default: both on
+    /// the last CPU, as rt-launch places them.
     #[arg(long, value_name = "H,R", value_parser = parse_cpus)]
     cpus: Option<(usize, usize)>,
     /// Run everything at normal priority, unpinned.
@@ -211,11 +212,6 @@ fn check_rate(r: f64) -> Result<u64, String> {
     }
 }
 
-fn last_two_cpus() -> Option<(usize, usize)> {
-    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-    (n >= 2).then(|| (n - 2, n - 1))
-}
-
 /// The system's settings from the command line: FIFO priorities (hal-sim 5 above rt-core) and CPUs unless
 /// `--normal-scheduling`, checked against this machine.
 fn system_settings(sys: &SystemArgs, default_stop: StopAfter) -> Result<SystemSettings, String> {
@@ -229,7 +225,7 @@ fn system_settings(sys: &SystemArgs, default_stop: StopAfter) -> Result<SystemSe
     let cpus = if sys.normal_scheduling {
         None
     } else {
-        sys.cpus.or_else(last_two_cpus)
+        sys.cpus.or_else(fbc_tools::realtime::default_cpus)
     };
     if let Some((h, r)) = cpus {
         let n = std::thread::available_parallelism().map_or(1, |n| n.get());

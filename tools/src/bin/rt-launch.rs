@@ -86,7 +86,8 @@ struct Cli {
     /// processes run degraded and their logs say so.
     #[arg(long, default_value_t = 80, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=94))]
     priority: i32,
-    /// Realtime: pin hal-sim to CPU H and rt-core to CPU R. Default: the last two CPUs.
+    /// Realtime: pin hal-sim to CPU H and rt-core to CPU R (H = R shares one). Default: both on the last CPU, so a
+    /// host that takes it stops the simulated world with its controller (docs/timing.md).
     #[arg(long, value_name = "H,R", value_delimiter = ',')]
     cpus: Option<Vec<usize>>,
     /// Realtime: run every process at normal priority, unpinned (no SCHED_FIFO, no pinning).
@@ -445,10 +446,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                 cpus: match &cli.cpus {
                     _ if cli.normal_scheduling => None,
                     Some(c) => Some((c[0], c[1])),
-                    None => {
-                        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-                        (n >= 2).then_some((n - 2, n - 1))
-                    }
+                    None => realtime::default_cpus(),
                 },
                 bin_dir: cli.bin_dir.clone(),
                 log_dir: out_dir.join("logs"),

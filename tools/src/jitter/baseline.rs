@@ -96,6 +96,20 @@ pub fn ping(
     }
     std::thread::sleep(Duration::from_millis(100));
     let mut out = Recorder::new();
+    // The answer carries the pong's own stamp, so the ping need not watch for it: it collects the answers after
+    // its next sleep, as hal-sim collects rt-core's commands. Spinning for them instead would starve a pong that
+    // shares the ping's CPU at a lower priority (rt-launch's default placement, docs/timing.md). A tick's send time
+    // is kept for `SENT` ticks; an answer later than that is not counted.
+    const SENT: usize = 64;
+    let mut sent_at = [(0u64, 0u64); SENT];
+    let collect = |out: &mut Recorder, sent_at: &[(u64, u64); SENT]| {
+        while let Ok(Some(c)) = sub.receive() {
+            let (tick, sent) = sent_at[c.tick as usize % SENT];
+            if tick == c.tick && tick > warmup {
+                out.record(c.status.saturating_sub(sent));
+            }
+        }
+    };
     let mut deadline = monotonic_ns() + period_ns;
     for k in 1..=ticks + warmup {
         if stop.load(Ordering::Relaxed) {
@@ -103,28 +117,17 @@ pub fn ping(
         }
         sleep_until_ns(deadline);
         deadline += period_ns;
+        collect(&mut out, &sent_at);
         let mut s = MotorState::<MOTORS>::zeroed();
         s.tick = k;
         let Ok(l) = publ.loan_uninit() else { continue };
         // stamped once the payload is written, just before the send, as hal-sim stamps its state
         let l = l.write_payload(s);
-        let sent = monotonic_ns();
+        sent_at[k as usize % SENT] = (k, monotonic_ns());
         let _ = l.send();
-        let start = monotonic_ns();
-        loop {
-            if let Ok(Some(c)) = sub.receive()
-                && c.tick == k
-            {
-                if k > warmup {
-                    out.record(c.status.saturating_sub(sent));
-                }
-                break;
-            }
-            if monotonic_ns() - start > 50 * period_ns {
-                break;
-            }
-        }
     }
+    sleep_until_ns(deadline);
+    collect(&mut out, &sent_at);
     let mut s = MotorState::<MOTORS>::zeroed();
     s.tick = u64::MAX;
     if let Ok(l) = publ.loan_uninit() {

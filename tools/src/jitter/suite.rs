@@ -23,7 +23,6 @@ pub fn run(
         .iter()
         .flat_map(|&r| ["hybrid", "spin", "event"].map(|w| (r, w)))
         .collect();
-    let n = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut runs = Vec::new();
     for (k, &(rate_hz, wait)) in configs.iter().enumerate() {
         if stop.load(Ordering::Relaxed) {
@@ -38,7 +37,7 @@ pub fn run(
             rate_hz,
             wait: wait.to_string(),
             priorities: Some((85, 80)),
-            cpus: (n >= 2).then(|| (n - 2, n - 1)),
+            cpus: crate::realtime::default_cpus(),
             // a measurement is not cut short by a safe stop
             stop_after: StopAfter::Seconds(60.0),
             bin_dir: bin_dir.clone(),
