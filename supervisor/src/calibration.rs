@@ -155,10 +155,18 @@ pub fn render(c: &Calibration) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "fit: {} cycles ({:.1} s), {} rows, {} restart{}; residual RMS {:.2e} N·m of the observers' {:.2e}; \
+        "fit: {} cycles ({:.1} s){}, {} rows, {} restart{}; residual RMS {:.2e} N·m of the observers' {:.2e}; \
          condition {:.2e}, {} of {} directions identified (tolerance {:.0} %)",
         id.cycles,
         id.duration_s,
+        if id.slow_cycles > 0 {
+            format!(
+                ", {} left out with a motor slower than {} rad/s",
+                id.slow_cycles, id.min_speed
+            )
+        } else {
+            String::new()
+        },
         id.rows,
         id.restarts,
         if id.restarts == 1 { "" } else { "s" },

@@ -14,6 +14,7 @@
 //! rt-core's telemetry of the tick before, and publishes after each plan its word for rt-core: the plan in force
 //! from that tick, and the next tick it acts at. A request to switch "now" acts at that next tick.
 
+use crate::excitation::Excitation;
 use crate::plan::PlanBuilder;
 use crate::soft_loop::SoftLoop;
 use fbc_contract::{
@@ -39,6 +40,10 @@ pub struct DaemonSettings {
     pub rate_hz: f64,
     /// Act at the in-process runner's ticks, in lockstep with hal-sim and rt-core.
     pub lockstep: bool,
+    /// The identification's excitation (docs/calibration.md), run from the start in its own step; the builder's
+    /// role must be the one [`Excitation::for_role`] returned with it. A daemon that takes over a running rt-core
+    /// does not excite.
+    pub excitation: Option<Excitation>,
 }
 
 /// Why the daemon could not run.
@@ -607,6 +612,10 @@ fn start<const M: usize>(
         _ => SoftLoop::<M>::start_at_version(d.builder.clone(), step, state, t, first_version),
     }
     .map_err(|e| DaemonError::FirstPlan(e.to_string()))?;
+    let mut soft = soft;
+    if let Some(ex) = settings.excitation.as_ref().filter(|_| !took_over) {
+        soft.set_excitation(ex.clone());
+    }
     d.soft = Some(soft);
     on_event(DaemonEvent::Started {
         step,

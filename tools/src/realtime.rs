@@ -92,6 +92,9 @@ pub struct RealtimeSettings {
     pub instance: Option<String>,
     /// Leave the system running with no scenario until `stop`; nothing is recorded.
     pub interactive: bool,
+    /// The supervisor runs the identification's excitation (`supervisor run --excite`) on the role of
+    /// [`Sources::role`]; the role given to [`run`] must be the one `Excitation::for_role` returns with it.
+    pub excitation: Option<supervisor::excitation::ExcitationSettings>,
 }
 
 impl Default for RealtimeSettings {
@@ -110,6 +113,7 @@ impl Default for RealtimeSettings {
             log_dir: PathBuf::from("out/logs"),
             instance: None,
             interactive: false,
+            excitation: None,
         }
     }
 }
@@ -473,6 +477,17 @@ fn child_args(
     if !settings.dob {
         sup.push("--no-dob".into());
     }
+    if let Some(ex) = &settings.excitation {
+        sup.push("--excite".into());
+        for (k, v) in [
+            ("--excite-duration", ex.duration_s),
+            ("--excite-tip-amplitude", ex.tip_amplitude_m),
+            ("--excite-azimuth-amplitude", ex.azimuth_amplitude_rad),
+            ("--excite-speed-fraction", ex.speed_fraction),
+        ] {
+            sup.extend([k.to_string(), v.to_string()]);
+        }
+    }
     match settings.clock {
         LaunchClock::Realtime => {
             if let Some((hp, rp)) = settings.priorities {
@@ -516,8 +531,32 @@ pub fn run(
     settings: &RealtimeSettings,
     duration: f64,
     stop: &AtomicBool,
+    progress: impl FnMut(f64),
+    notice: impl FnMut(Notice),
+) -> Result<RunOutput, String> {
+    run_with(
+        role, sources, scenario, settings, duration, stop, progress, notice, None,
+    )
+}
+
+/// A look at every tick of a run: hal-sim's status of tick k (the measured state, and whether the torque it
+/// applied over the period before was the answer to tick k − 1) with rt-core's telemetry of the same tick. An error
+/// ends the run.
+pub type CycleHook<'a> =
+    &'a mut dyn FnMut(&HalStatus<MOTORS>, &Telemetry<MOTORS>) -> Result<(), String>;
+
+/// [`run`], calling `on_cycle` for every tick of the scenario that both hal-sim and rt-core reported, in order.
+#[allow(clippy::too_many_arguments)]
+pub fn run_with(
+    role: &Role,
+    sources: &Sources,
+    scenario: &Scenario,
+    settings: &RealtimeSettings,
+    duration: f64,
+    stop: &AtomicBool,
     mut progress: impl FnMut(f64),
     mut notice: impl FnMut(Notice),
+    mut on_cycle: Option<CycleHook<'_>>,
 ) -> Result<RunOutput, String> {
     let started = Instant::now();
     if role.motors() != MOTORS {
@@ -773,6 +812,9 @@ pub fn run(
             } else {
                 let t_s = h.time_s;
                 if h.tick < ticks_total {
+                    if let Some(f) = on_cycle.as_mut() {
+                        f(h, t)?;
+                    }
                     latency.observe(h.tick, &h.theta, &h.omega, t.active_limits);
                     if h.tick % record_every == 0 {
                         let normal = h.normal[..role.robot.arms].to_vec();

@@ -1,13 +1,16 @@
 //! Calibration (docs/calibration.md) end to end, through the binaries a user runs: `rt-launch identify` on plants
 //! this test generates (unlike the role's model, with noisy speed sensors and a finite encoder), the accuracy of
 //! what it finds, the paper's claims on each plant with the calibrated role, `supervisor identify` fitting the
-//! same recording offline, and an excitation that cannot separate the masses.
+//! same recording offline, the same excitation on the real processes in lockstep, and an excitation that cannot
+//! separate the masses.
 //!
-//! All of it runs in process on the simulated clock, so nothing here depends on the host's timing.
+//! All of it runs on the simulated clock (in process, or the processes in lockstep), so nothing here depends on the
+//! host's timing. The real-time identification is in the wall-clock group (`wall_clock.rs`).
 
 mod common;
 
 use common::Scratch;
+use common::calibration::{Truth, check_accuracy, estimates, relative};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output};
@@ -81,17 +84,6 @@ impl Draw {
     }
 }
 
-/// The true values of a generated plant.
-struct Truth {
-    inertia: f64,
-    coulomb: f64,
-    viscous: f64,
-    link1: f64,
-    link2: f64,
-    tip: f64,
-    yaw: f64,
-}
-
 /// A plant unlike the paper's nominal model, within the ranges the calibration is specified for (docs/calibration.md):
 /// rotor inertia ×0.8 to ×1.35, friction ×0.6 to ×1.4, link and tip masses ×0.8 to ×1.25 (each its own factor), a
 /// 2^20-count encoder and speed noise of 2 mrad/s.
@@ -123,14 +115,6 @@ fn generated_plant(draw: &mut Draw, seed: u64) -> (String, Truth) {
     (text, t)
 }
 
-fn estimates(report: &Value) -> Vec<Value> {
-    report["fit"]["parameters"].as_array().unwrap().clone()
-}
-
-fn relative(e: &Value, truth: f64) -> f64 {
-    (e["identified"].as_f64().unwrap() - truth).abs() / truth
-}
-
 #[test]
 fn identification_recovers_three_generated_plants_and_the_calibrated_role_meets_every_claim() {
     let launch = env!("CARGO_BIN_EXE_rt-launch");
@@ -145,63 +129,7 @@ fn identification_recovers_three_generated_plants_and_the_calibrated_role_meets_
         let out_s = out.to_str().unwrap();
         ok(launch, &["identify", "--plant", plant, "--out", out_s]);
         let report = json(&out.join("identification.json"));
-        let mut worst = [0.0f64; 3];
-        for e in estimates(&report) {
-            let (family, want) = match e["parameter"]["kind"].as_str().unwrap() {
-                "inertia" => (0, truth.inertia),
-                "coulomb" => (1, truth.coulomb),
-                "viscous" => (2, truth.viscous),
-                _ => continue,
-            };
-            assert_eq!(e["status"], "identified", "plant {k}: {e}");
-            worst[family] = worst[family].max(relative(&e, want));
-        }
-        // docs/calibration.md's accuracy: J 2 %, Coulomb 10 %, viscous 25 %
-        assert!(
-            worst[0] <= 0.02 && worst[1] <= 0.10 && worst[2] <= 0.25,
-            "plant {k}: worst relative errors J {:.4}, F_c {:.4}, B {:.4}\n{text}",
-            worst[0],
-            worst[1],
-            worst[2]
-        );
-        let mut identified_masses = 0;
-        for e in estimates(&report) {
-            if e["parameter"]["kind"] != "mass" {
-                continue;
-            }
-            let want = match e["parameter"]["mass"].as_str().unwrap() {
-                "link1" => truth.link1,
-                "link2" => truth.link2,
-                "tip" => truth.tip,
-                _ => truth.yaw,
-            };
-            match e["status"].as_str().unwrap() {
-                "identified" => {
-                    identified_masses += 1;
-                    assert!(
-                        relative(&e, want) <= 0.05,
-                        "plant {k}: {} {} against {want}",
-                        e["name"],
-                        e["identified"]
-                    );
-                }
-                // left at its nominal value, never fitted to noise
-                _ => assert_eq!(e["identified"], e["nominal"], "plant {k}: {e}"),
-            }
-        }
-        assert!(
-            identified_masses >= 3,
-            "plant {k}: only {identified_masses} masses identified"
-        );
-        // what gravity depends on, always within 5 %
-        for c in report["fit"]["combinations"].as_array().unwrap() {
-            let want = match c["name"].as_str().unwrap() {
-                "upper_arm_mass" => truth.link1 / 2.0 + truth.link2 + truth.tip,
-                _ => truth.link2 / 2.0 + truth.tip,
-            };
-            assert_eq!(c["identifiable"], true, "plant {k}: {c}");
-            assert!(relative(c, want) <= 0.05, "plant {k}: {c} against {want}");
-        }
+        check_accuracy(&report, &truth, &format!("plant {k}\n{text}"));
         assert!(out.join("fig_identification.png").is_file());
 
         // the paper's experiment on the same plant with the calibrated role: every claim holds
@@ -348,4 +276,42 @@ fn an_excitation_that_does_not_move_the_arms_leaves_the_masses_at_their_nominal_
         "{calibrated}"
     );
     assert!(calibrated.contains("link1_mass = 0.3"), "{calibrated}");
+}
+
+#[test]
+fn the_processes_in_lockstep_record_and_identify_exactly_what_the_in_process_run_does() {
+    let launch = env!("CARGO_BIN_EXE_rt-launch");
+    let dir = scratch("lockstep");
+    let plant = concat!(env!("CARGO_MANIFEST_DIR"), "/../plants/mismatch-30.toml");
+    let (a, b) = (dir.join("in-process"), dir.join("lockstep"));
+    let common = ["identify", "--plant", plant, "--duration", "3"];
+    let mut args = common.to_vec();
+    args.extend(["--out", a.to_str().unwrap()]);
+    ok(launch, &args);
+    let mut args = common.to_vec();
+    args.extend([
+        "--mode",
+        "realtime",
+        "--clock",
+        "lockstep",
+        "--out",
+        b.to_str().unwrap(),
+    ]);
+    let printed = ok(launch, &args);
+    assert!(printed.contains("none late"), "{printed}");
+    let (ra, rb) = (
+        json(&a.join("identification.json")),
+        json(&b.join("identification.json")),
+    );
+    assert_eq!(ra["mode"], "in-process");
+    assert_eq!(rb["mode"], "lockstep");
+    // every figure of the fit, to the last bit
+    assert_eq!(ra["fit"], rb["fit"]);
+    assert_eq!(ra["rfob_inertia_scale"], rb["rfob_inertia_scale"]);
+    let role = |d: &Path| std::fs::read_to_string(d.join("role.toml")).unwrap();
+    assert_eq!(
+        role(&a),
+        role(&b).replace("(lockstep, ", "(in-process, "),
+        "the calibrated roles differ beyond the mode their comments name"
+    );
 }

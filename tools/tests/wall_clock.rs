@@ -16,6 +16,7 @@ mod wall_clock {
     use super::common;
 
     use common::Scratch;
+    use common::calibration::{Truth, check_accuracy};
     use fbc_contract::{HalStatus, Plan, Telemetry};
     use fbc_process::ipc::{Instance, MOTORS, Subscriber};
     use iceoryx2::node::Node;
@@ -1984,6 +1985,58 @@ mod wall_clock {
         }
         let growth = memory["supervisor"]["growth_bytes"].as_i64().unwrap();
         assert!(growth <= 4 << 20, "supervisor grew by {growth} bytes");
+    }
+
+    /// Issue 26 item 4: the identification on the real processes in real time (`rt-launch identify --mode
+    /// realtime`), with whatever deadline misses the host gives. The cycle after each late command is flagged and the
+    /// fit restarts there; the accuracy required is the in-process one (docs/calibration.md). A safe stop while the
+    /// host took a vCPU for at least the 20-ms contract says SKIPPED.
+    #[test]
+    fn identification_in_real_time_meets_the_accuracy_despite_deadline_misses() {
+        let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+        let _ = bin_dir();
+        let dir = scratch("identify");
+        let out = dir.join("id");
+        let watch = StealWatch::start();
+        let o = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+            .args([
+                "identify",
+                "--mode",
+                "realtime",
+                "--plant",
+                concat!(env!("CARGO_MANIFEST_DIR"), "/../plants/mismatch-30.toml"),
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stolen = watch.finish();
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        if o.status.code() == Some(3) && stolen >= 20.0 {
+            skipped(&format!(
+                "identification_in_real_time_…: the drives went to their safe stop and the host took {stolen:.0} ms \
+                 from one vCPU within 250 ms (steal time in /proc/stat), longer than the 20-ms contract"
+            ));
+            eprintln!("{stdout}\n{stderr}");
+            return;
+        }
+        assert!(
+            o.status.success(),
+            "most stolen by the host: {stolen:.0} ms\n{stdout}\n{stderr}"
+        );
+        eprintln!("{stdout}");
+        assert!(stdout.contains("real time: "), "{stdout}");
+        let report: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("identification.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(report["mode"], "realtime");
+        let worst = check_accuracy(&report, &Truth::mismatch_30(), "real time");
+        eprintln!(
+            "worst relative errors: J {:.2e}, F_c {:.2e}, B {:.2e}",
+            worst[0], worst[1], worst[2]
+        );
     }
 
     /// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every

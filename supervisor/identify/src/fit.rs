@@ -54,6 +54,9 @@ pub struct FitSettings {
     /// Half-width, in cycles, of the centred window the regressors' angles and speeds are averaged over (see
     /// "Noise in the regressors" above); 0 uses the samples as they are.
     pub smoothing: usize,
+    /// Cycles where a motor turns slower than this [rad/s] are left out (the replay restarts after them): near
+    /// standstill friction is not the model's Coulomb and viscous law (stiction, the Stribeck hump).
+    pub min_speed: f64,
 }
 
 impl Default for FitSettings {
@@ -65,6 +68,9 @@ impl Default for FitSettings {
             trace_every: 50,
             blocks: 32,
             smoothing: 3,
+            // 5× the simulated plant's Stribeck speed: the excitation's sum motors turn at 100 rad/s and more, so
+            // only a motion that went wrong comes this slow
+            min_speed: 10.0,
         }
     }
 }
@@ -135,8 +141,12 @@ pub struct Identification {
     pub duration_s: f64,
     /// Rows of the least-squares problem.
     pub rows: usize,
-    /// Where the replay restarted (late commands, stops, lost cycles), the start included.
+    /// Where the replay restarted (late commands, stops, lost cycles, the end of a slow stretch), the start
+    /// included.
     pub restarts: usize,
+    /// Cycles left out because a motor turned slower than `min_speed` [rad/s] ([`FitSettings::min_speed`]).
+    pub slow_cycles: usize,
+    pub min_speed: f64,
     /// Of the fitted rows: RMS of the observer's estimate, and of what the model leaves of it [N·m].
     pub observer_rms: f64,
     pub residual_rms: f64,
@@ -235,14 +245,21 @@ impl<'a> Smoother<'a> {
 }
 
 /// Replays the DOB's filter over `samples`, calling `row` every `decimate` cycles for every motor. Returns the
-/// number of restarts.
+/// number of restarts and of the cycles left out as slow.
 fn replay(
     n: &NominalModel,
     samples: &Samples,
-    decimate: usize,
-    smoothing: usize,
+    settings: &FitSettings,
     mut row: impl FnMut(Row<'_>),
-) -> usize {
+) -> (usize, usize) {
+    let decimate = settings.decimate.max(1);
+    let smoothing = settings.smoothing;
+    let slow = |i: usize| {
+        samples
+            .omega(i)
+            .iter()
+            .any(|w| w.abs() < settings.min_speed)
+    };
     let m = n.motors();
     let ts = n.sample_period_s;
     let smoother = Smoother::new(samples, smoothing);
@@ -257,14 +274,21 @@ fn replay(
         decay: 1.0,
     };
     let mut phi = Regressors::zeros(m);
-    let mut restarts = 0;
+    let (mut restarts, mut slow_cycles) = (0, 0);
+    let mut was_slow = false;
     for i in 0..samples.len() {
+        let is_slow = slow(i);
+        slow_cycles += is_slow as usize;
         let broken = i == 0
             || samples.ticks[i] != samples.ticks[i - 1] + 1
             || samples.flags[i] & (FLAG_COMMAND_LATE | FLAG_STOPPED) != 0
-            || samples.flags[i - 1] & FLAG_STOPPED != 0;
+            || samples.flags[i - 1] & FLAG_STOPPED != 0
+            || is_slow
+            || was_slow;
         if broken {
-            restarts += 1;
+            // a slow stretch counts once, where the replay starts again after it
+            restarts += !is_slow as usize;
+            was_slow = is_slow;
             r.local.iter_mut().for_each(|v| *v = [0.0; PER_MOTOR]);
             r.masses.iter_mut().for_each(|v| *v = [0.0; 4]);
             r.correction.fill(0.0);
@@ -304,7 +328,7 @@ fn replay(
             }
         }
     }
-    restarts
+    (restarts, slow_cycles)
 }
 
 /// The row's entries in the scaled unknowns: (column, value) for the motor's three and the four masses, and the
@@ -413,7 +437,7 @@ pub fn identify(
     // Pass 1: the R factor of the scaled problem.
     let mut qr = StreamingQr::new(p, settings.chunk_rows.max(64));
     let mut sum_measured = 0.0;
-    let restarts = replay(n, samples, decimate, settings.smoothing, |row| {
+    let (restarts, slow_cycles) = replay(n, samples, settings, |row| {
         let (cols, rhs) = scaled(&row, &layout, &offsets, &scales);
         qr.push(&cols, rhs);
         sum_measured += row.measured * row.measured;
@@ -459,7 +483,7 @@ pub fn identify(
     let blocks = settings.blocks.max(2);
     let block_len = samples.len().div_ceil(blocks).max(1);
     let mut scores = vec![vec![0.0; p]; blocks];
-    replay(n, samples, decimate, settings.smoothing, |row| {
+    replay(n, samples, settings, |row| {
         let (cols, rhs) = scaled(&row, &layout, &offsets, &scales);
         let e = rhs - cols.iter().map(|&(j, x)| x * delta0[j]).sum::<f64>();
         let g = &mut scores[(row.sample / block_len).min(blocks - 1)];
@@ -597,7 +621,7 @@ pub fn identify(
         predicted: vec![Vec::new(); m],
     };
     let every = settings.trace_every.max(decimate) as u64 / decimate as u64 * decimate as u64;
-    replay(n, samples, decimate, settings.smoothing, |row| {
+    replay(n, samples, settings, |row| {
         let (cols, rhs) = scaled(&row, &layout, &offsets, &scales);
         let fitted = cols.iter().map(|&(j, x)| x * delta[j]).sum::<f64>();
         let e = rhs - fitted;
@@ -626,6 +650,8 @@ pub fn identify(
         duration_s: samples.len() as f64 * n.sample_period_s,
         rows,
         restarts,
+        slow_cycles,
+        min_speed: settings.min_speed,
         observer_rms: (sum_measured / rows as f64).sqrt(),
         residual_rms: total.sqrt(),
         residual_rms_per_motor: per_motor,

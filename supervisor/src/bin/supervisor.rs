@@ -4,7 +4,7 @@
 //! role file — every step's functions, laws, gains and priorities, and condition (9) (rank and condition number of
 //! the cooperative Jacobian at the nominal pose) — and prints it as a table.
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use fbc_contract::{CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, Law};
 use fbc_process::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
 use fbc_process::platform;
@@ -29,6 +29,33 @@ struct Cli {
 enum ClockArg {
     Realtime,
     Lockstep,
+}
+
+/// `supervisor run --excite`: the identification's excitation, as `rt-launch identify` runs it
+/// (docs/calibration.md).
+#[derive(Args, Debug)]
+struct ExciteArgs {
+    /// Run the identification's excitation with the hand empty from the start, in a step of its own added to the
+    /// role, instead of the role's steps (a machine recorded for `supervisor identify`).
+    #[arg(long)]
+    excite: bool,
+    /// The excitation's length [s], its settling and ramps included.
+    #[arg(long, default_value_t = 12.0, value_name = "S", requires = "excite")]
+    excite_duration: f64,
+    /// Amplitude of each tip's d and z motion [m].
+    #[arg(long, default_value_t = 0.015, value_name = "M", requires = "excite")]
+    excite_tip_amplitude: f64,
+    /// Amplitude of each tip's azimuth motion [rad].
+    #[arg(long, default_value_t = 0.1, value_name = "RAD", requires = "excite")]
+    excite_azimuth_amplitude: f64,
+    /// Amplitude of each sum motor's speed, as a fraction of its velocity-control reference.
+    #[arg(
+        long,
+        default_value_t = 0.4,
+        value_name = "FRACTION",
+        requires = "excite"
+    )]
+    excite_speed_fraction: f64,
 }
 
 #[derive(Subcommand)]
@@ -57,6 +84,8 @@ enum Command {
         /// at every --plan-period of simulated time, in step with hal-sim and rt-core).
         #[arg(long, value_enum, default_value = "realtime")]
         clock: ClockArg,
+        #[command(flatten)]
+        excite: ExciteArgs,
     },
     /// Switch the running daemon to step N, bumpless (references latched at the switch).
     Step {
@@ -116,6 +145,10 @@ enum Command {
         /// (docs/calibration.md, "Noise"). 0 uses the samples as they are.
         #[arg(long, default_value_t = 3, value_name = "CYCLES")]
         smoothing: usize,
+        /// Leave out the cycles where a motor turns slower than this [rad/s]: near standstill, friction is not
+        /// the model's Coulomb and viscous law (stiction, the Stribeck hump). 0 keeps every cycle.
+        #[arg(long, default_value_t = 10.0, value_name = "RAD_PER_S")]
+        min_speed: f64,
     },
 }
 
@@ -161,10 +194,27 @@ fn run(cli: Cli) -> Result<(), String> {
             rate_hz,
             no_dob,
             clock,
+            excite,
         } => {
             let role = match role {
                 Some(path) => Role::load(&path).map_err(|e| e.to_string())?,
                 None => Role::paper(),
+            };
+            let (role, excitation, step) = if excite.excite {
+                let settings = supervisor::excitation::ExcitationSettings {
+                    duration_s: excite.excite_duration,
+                    tip_amplitude_m: excite.excite_tip_amplitude,
+                    azimuth_amplitude_rad: excite.excite_azimuth_amplitude,
+                    speed_fraction: excite.excite_speed_fraction,
+                    ..Default::default()
+                };
+                let (with_step, ex) =
+                    supervisor::excitation::Excitation::for_role(&role, &settings)
+                        .map_err(|e| e.to_string())?;
+                let step = ex.step_id();
+                (with_step, Some(ex), step)
+            } else {
+                (role, None, step)
             };
             if !(rate_hz.is_finite() && (100.0..=100_000.0).contains(&rate_hz)) {
                 return Err(format!("--rate-hz {rate_hz}: must be 100 to 100000"));
@@ -180,6 +230,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 plan_period_s: plan_period,
                 rate_hz,
                 lockstep: clock == ClockArg::Lockstep,
+                excitation,
             };
             let result = daemon::run::<MOTORS>(&instance, builder, &settings, stop, |event| {
                 match event {
@@ -258,7 +309,13 @@ fn run(cli: Cli) -> Result<(), String> {
             overwrite,
             tolerance,
             smoothing,
+            min_speed,
         } => {
+            if !(min_speed.is_finite() && min_speed >= 0.0) {
+                return Err(format!(
+                    "--min-speed {min_speed}: must be finite and ≥ 0 [rad/s]"
+                ));
+            }
             if !(tolerance.is_finite() && tolerance > 0.0 && tolerance < 1.0) {
                 return Err(format!(
                     "--tolerance {tolerance}: must be a fraction between 0 and 1"
@@ -292,6 +349,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let settings = fbc_identify::FitSettings {
                 tolerance,
                 smoothing,
+                min_speed,
                 ..Default::default()
             };
             let cal = supervisor::calibration::calibrate(

@@ -148,9 +148,16 @@ enum Command {
 
 #[derive(Args, Debug)]
 struct IdentifyArgs {
-    /// How the components run (in-process: under a minute for the 18-motor machine).
+    /// How the components run (in-process: under a minute for the 18-motor machine; realtime: the three
+    /// processes, a supervisor running the excitation, every tick recorded with whether its command came late).
     #[arg(long, value_enum, default_value = "in-process")]
     mode: Mode,
+    /// Realtime mode: hal-sim's clock (lockstep records exactly what --mode in-process records).
+    #[arg(long, value_enum, default_value = "realtime")]
+    clock: ClockArg,
+    /// Lockstep: run at R× real time. Default: as fast as the processes go.
+    #[arg(long, value_name = "R")]
+    pace: Option<f64>,
     /// Role file (TOML) to calibrate. Default: the paper's role, compiled in.
     #[arg(long, value_name = "FILE")]
     role: Option<PathBuf>,
@@ -230,8 +237,11 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
         .map_or("plants/paper.toml (compiled in)".to_string(), |p| {
             p.display().to_string()
         });
-    if a.mode == Mode::Realtime {
-        return Err("identify --mode realtime is not built yet: use --mode in-process".into());
+    if a.mode == Mode::InProcess && (a.clock != ClockArg::Realtime || a.pace.is_some()) {
+        return Err("--clock and --pace are for --mode realtime".into());
+    }
+    if a.pace.is_some() && a.clock != ClockArg::Lockstep {
+        return Err("--pace is for --clock lockstep".into());
     }
     for (name, v, hi) in [
         ("--tip-amplitude", a.tip_amplitude, 0.1),
@@ -275,8 +285,9 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
             );
         }
     };
-    let (recording, run) = match role.motors() {
-        18 => fbc_tools::identify::record_in_process::<18>(
+    let mut stopped_at = None;
+    let (recording, run) = match (a.mode, role.motors()) {
+        (Mode::InProcess, 18) => fbc_tools::identify::record_in_process::<18>(
             &role,
             &role_text,
             plant,
@@ -285,9 +296,75 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
             &settings,
             &dir,
             progress,
-        ),
-        n => Err(format!("{n} motors: identify runs the 18-motor machine")),
-    }?;
+        )?,
+        (Mode::Realtime, fbc_process::ipc::MOTORS) => {
+            let rt = RealtimeSettings {
+                rate_hz: a.rate_hz,
+                clock: match a.clock {
+                    ClockArg::Realtime => LaunchClock::Realtime,
+                    ClockArg::Lockstep => LaunchClock::Lockstep { pace: a.pace },
+                },
+                priorities: Some((85, 80)),
+                cpus: realtime::default_cpus(),
+                log_dir: dir.join("logs"),
+                ..RealtimeSettings::default()
+            };
+            let sources = Sources {
+                role: a.role.clone(),
+                plant: a.plant.clone(),
+            };
+            let stop = fbc_process::platform::install_stop_flag();
+            let (path, run, counts) = fbc_tools::identify::record_realtime(
+                &role,
+                &role_text,
+                &sources,
+                &plant_origin,
+                &excitation,
+                &rt,
+                &dir,
+                stop,
+                progress,
+                |n| {
+                    if let Notice::SafeStop { t_s } = n
+                        && stopped_at.is_none()
+                    {
+                        stopped_at = Some(t_s);
+                        eprintln!(
+                            "rt-launch identify: SAFE STOP at t = {t_s:.3} s: hal-sim had no fresh command for \
+                             20 ms; the samples from then on are left out of the fit"
+                        );
+                    }
+                },
+            )?;
+            if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err("stopped (Ctrl-C) before the excitation ended: nothing fitted".into());
+            }
+            match &run.realtime {
+                Some(r) => println!(
+                    "real time: {} samples recorded, {} after a late command, {} with the drives stopped; {} \
+                     deadline misses, {} simulator stalls, the host took up to {} ms of one CPU",
+                    counts.samples,
+                    counts.late,
+                    counts.stopped,
+                    r["deadline_misses"],
+                    r["simulator_stalls"],
+                    r["host_steal_max_ms"]
+                ),
+                None => println!(
+                    "lockstep: {} samples recorded, none late (nothing can miss in lockstep)",
+                    counts.samples
+                ),
+            }
+            (path, run)
+        }
+        (Mode::Realtime, n) => {
+            return Err(format!(
+                "{n} motors: the real-time processes are built for {} (use --mode in-process)",
+                fbc_process::ipc::MOTORS
+            ));
+        }
+        (_, n) => return Err(format!("{n} motors: identify runs the 18-motor machine")),
+    };
     println!(
         "excitation: {:.1} s simulated in {:.1} s, {} plans, {} limit substitutions; recording {}",
         a.duration,
@@ -323,6 +400,13 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
         "rt-launch identify: done in {:.1} s",
         started.elapsed().as_secs_f64()
     );
+    if let Some(t) = stopped_at {
+        eprintln!(
+            "warning: the drives went to their safe stop at t = {t:.3} s of the excitation; the fit used what came \
+             before (the report's samples and standard errors say how much). Run it again, or with --clock lockstep"
+        );
+        return Ok(Ending::SafeStop);
+    }
     Ok(Ending::Completed)
 }
 

@@ -1,5 +1,9 @@
 //! What the integration tests share.
 
+// each test crate that includes this module uses a part of it
+#[allow(dead_code)]
+pub mod calibration;
+
 use std::path::{Path, PathBuf};
 
 /// A test's directory for its logs and outputs, created empty: removed when the test passes, kept (and named on
