@@ -433,3 +433,43 @@ fn targets_hold_with_lighter_motors_when_the_rfob_inertia_is_conservative() {
     assert_eq!(role.observer.rfob_inertia_scale, 0.7);
     assert_targets(&run_files(role, plant), "motors −30 %, J_f = 0.7 J_n");
 }
+
+/// docs/calibration.md, "Not yet": roles/uncalibrated.toml, the candidate for a default on a machine not yet
+/// calibrated, meets every target on the model's own plant and keeps the object (grip at least 4.5 N in Steps 2–4,
+/// hold error at most 1 mm) on plants across the calibration's ranges where the paper's values lose it (J ×0.8 and
+/// ×0.9, and the corners below) or nearly do (masses ×0.8). It still loses the object at J ×1.35 with the masses
+/// ×0.8, which is why it is not the default; that plant is not asserted here.
+#[test]
+fn the_uncalibrated_role_keeps_the_object_across_the_ranges() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../roles/uncalibrated.toml");
+    let role = Role::load(std::path::Path::new(path)).unwrap();
+    assert_eq!(role.observer.rfob_inertia_scale, 0.75);
+    assert_targets(
+        &run_files(role.clone(), PlantParams::paper()),
+        "uncalibrated role, the model's plant",
+    );
+    for (case, j, f, m) in [
+        ("J ×0.8", 0.8, 1.0, 1.0),
+        ("J ×0.9", 0.9, 1.0, 1.0),
+        ("J ×1.35", 1.35, 1.0, 1.0),
+        ("masses ×0.8", 1.0, 1.0, 0.8),
+        ("J ×0.8, friction ×0.6, masses ×0.8", 0.8, 0.6, 0.8),
+        ("J ×1.35, friction ×1.4, masses ×1.25", 1.35, 1.4, 1.25),
+    ] {
+        let mut p = PlantParams::paper();
+        p.motors.inertia *= j;
+        p.motors.coulomb *= f;
+        p.motors.stribeck *= f;
+        p.motors.viscous *= f;
+        p.masses.link1 *= m;
+        p.masses.link2 *= m;
+        p.masses.tip *= m;
+        let s = run_files(role.clone(), p);
+        let hold = step(&s, 2).hold_error_m.unwrap();
+        assert!(hold <= 1e-3, "{case}: hold error {hold} m");
+        for id in 2..=4 {
+            let min = step(&s, id).grasp_force_min_n.unwrap();
+            assert!(min >= 4.5, "{case}: step {id} grip minimum {min} N");
+        }
+    }
+}
