@@ -280,6 +280,7 @@ struct GainSection {
     omega_ref: f64,
     grasp_force: f64,
     grasp_ramp_s: f64,
+    grasp_tare: bool,
     resume_ramp_s: f64,
 }
 
@@ -293,6 +294,7 @@ impl Default for GainSection {
             omega_ref: 200.0,
             grasp_force: 9.0,
             grasp_ramp_s: 0.2,
+            grasp_tare: false,
             resume_ramp_s: 0.5,
         }
     }
@@ -321,6 +323,7 @@ struct FunctionSection {
     omega_ref: Option<f64>,
     force: Option<f64>,
     ramp_s: Option<f64>,
+    tare: Option<bool>,
     reference: Option<f64>,
 }
 
@@ -408,6 +411,10 @@ pub struct GraspCommand {
     pub force: f64,
     /// Ramp duration from 0 \[s\].
     pub ramp_s: f64,
+    /// Regulate the RFOB's reading above what it read when the law took over (before contact), not the reading
+    /// itself: what the RFOB gets wrong about a pose it holds (its model of gravity and friction) then does not
+    /// count as grip (docs/control.md §2).
+    pub tare: bool,
 }
 
 impl GraspCommand {
@@ -856,6 +863,12 @@ fn build_step(
             LawName::GR => &["kv", "kf", "force", "ramp_s"],
             LawName::VC => &["kv", "omega_ref"],
         };
+        if f.tare.is_some() && f.law != LawName::GR {
+            return Err(fn_err(format!(
+                "`tare` does not apply to law {:?} (only GR takes it)",
+                f.law
+            )));
+        }
         let given = [
             ("kp", f.kp),
             ("kv", f.kv),
@@ -910,6 +923,7 @@ fn build_step(
                 Some(GraspCommand {
                     force: f.force.unwrap_or(g.grasp_force),
                     ramp_s: f.ramp_s.unwrap_or(g.grasp_ramp_s),
+                    tare: f.tare.unwrap_or(g.grasp_tare),
                 }),
             ),
             LawName::VC => (

@@ -21,16 +21,18 @@ use fbc_contract::{Law, MotorState, Plan};
 use fbc_kernel::linalg::mat_vec;
 use nalgebra::DMatrix;
 
-/// Sets every GR row's force reference to its command at time `t`, its ramp having started at `since`.
+/// Sets every GR row's force reference to its command at time `t`, its ramp having started at `since`, above its
+/// tare.
 fn set_grasp_commands(
     step: &crate::role::Step,
     since: &[Option<f64>],
+    tare: &[f64],
     t: f64,
     refs: &mut References,
 ) {
     for (i, f) in step.functions.iter().enumerate() {
         if let (Some(g), Some(t0)) = (f.grasp, since[i]) {
-            refs.f_ref[i] = g.at(t - t0);
+            refs.f_ref[i] = g.at(t - t0) + tare[i];
         }
     }
 }
@@ -84,6 +86,9 @@ pub struct SoftLoop<const M: usize> {
     /// Per function row: since when its GR law has been in force (None for other laws). A GR function that stays
     /// GR across a step switch keeps its time, so its force command does not restart its ramp.
     grasp_since: Vec<Option<f64>>,
+    /// Per GR row with `tare`: the RFOB's reading when the law took over, which its command is added to (0
+    /// otherwise). Kept across a step switch with the ramp's time.
+    grasp_tare: Vec<f64>,
     /// Per VC function, the return of its speed reference after a safe stop: (start time, speed it starts from).
     speed_ramp: Vec<Option<(f64, f64)>>,
     /// The drives were in their safe stop at the last refresh.
@@ -137,6 +142,7 @@ impl<const M: usize> SoftLoop<M> {
                 f_ref: vec![0.0; M],
             },
             grasp_since: vec![None; M],
+            grasp_tare: vec![0.0; M],
             speed_ramp: vec![None; M],
             stopped: false,
             spare: None,
@@ -221,6 +227,7 @@ impl<const M: usize> SoftLoop<M> {
         mat_vec(&s.plan.force_map.cols, &tel.tau_reac, &mut f_new);
         let mut refs = s.references.clone();
         let mut since = vec![None; M];
+        let mut tare = vec![0.0; M];
         for (i, f) in st.functions.iter().enumerate() {
             let displaced = tel.row_limit[i] != 0;
             if let Some(g) = f.grasp {
@@ -230,10 +237,15 @@ impl<const M: usize> SoftLoop<M> {
                     // GR: b = K_v v_ref − K_f f_cmd
                     let b = tel.u_f[i] + f.kv * v_new[i] - f.kf * f_new[i];
                     let cmd = (f.kv * refs.v_ref[i] - b) / f.kf;
-                    if cmd.is_finite() {
-                        (cmd / g.force).clamp(0.0, 1.0)
-                    } else {
+                    if !cmd.is_finite() {
                         1.0
+                    } else if g.tare {
+                        // the command and its tare cannot be told apart: the ramp is taken as done, and the rest
+                        // of the command as the tare, exact once the ramp has run (docs/faults.md)
+                        tare[i] = cmd - g.force;
+                        1.0
+                    } else {
+                        (cmd / g.force).clamp(0.0, 1.0)
                     }
                 };
                 since[i] = Some(t - frac * g.ramp_s);
@@ -266,11 +278,12 @@ impl<const M: usize> SoftLoop<M> {
                 refs.f_ref[i] = f_ref;
             }
         }
-        set_grasp_commands(st, &since, t, &mut refs);
+        set_grasp_commands(st, &since, &tare, t, &mut refs);
         let mut plan = Plan::<M>::boxed_zeroed();
         let products = s.build_into(step, state, &refs, &subs, &mut plan)?;
         s.references = refs;
         s.grasp_since = since;
+        s.grasp_tare = tare;
         s.substitutions = subs;
         s.plan = plan;
         s.products = Some(products);
@@ -338,20 +351,24 @@ impl<const M: usize> SoftLoop<M> {
         mat_vec(&plan.force_map.cols, tau_reac, &mut f_f);
         refs = References::latch(&s, &x_f, &f_f);
         let old = self.builder.role().step(self.step).ok();
-        let since: Vec<Option<f64>> = s
-            .functions
-            .iter()
-            .map(|f| {
-                f.grasp?;
-                let kept = old.and_then(|o| {
+        let mut since: Vec<Option<f64>> = vec![None; s.functions.len()];
+        let mut tare = vec![0.0; M];
+        for (i, f) in s.functions.iter().enumerate() {
+            let Some(g) = f.grasp else { continue };
+            let kept = old
+                .and_then(|o| {
                     o.functions
                         .iter()
-                        .position(|g| g.name == f.name && g.grasp.is_some())
-                });
-                Some(kept.and_then(|k| self.grasp_since[k]).unwrap_or(t))
-            })
-            .collect();
-        set_grasp_commands(&s, &since, t, &mut refs);
+                        .position(|h| h.name == f.name && h.grasp.is_some())
+                })
+                .filter(|&k| self.grasp_since[k].is_some());
+            (since[i], tare[i]) = match kept {
+                Some(k) => (self.grasp_since[k], self.grasp_tare[k]),
+                // a fresh grasp: its tare is what the RFOB reads now, before the tips press
+                None => (Some(t), if g.tare { f_f[i] } else { 0.0 }),
+            };
+        }
+        set_grasp_commands(&s, &since, &tare, t, &mut refs);
         // A VC speed reference still on its way back after a safe stop goes on from where it is, toward the new
         // step's speed, rather than jumping to it; ramps are kept by function name, since rows may differ.
         let mut speed_ramp = vec![None; M];
@@ -374,6 +391,7 @@ impl<const M: usize> SoftLoop<M> {
         self.references = refs;
         self.excitation_base = None;
         self.grasp_since = since;
+        self.grasp_tare = tare;
         self.speed_ramp = speed_ramp;
         self.plan = plan;
         self.products = Some(products);
@@ -414,7 +432,13 @@ impl<const M: usize> SoftLoop<M> {
             .role()
             .step(self.step)
             .map_err(PlanBuildError::UnknownStep)?;
-        set_grasp_commands(s, &self.grasp_since, t, &mut self.references);
+        set_grasp_commands(
+            s,
+            &self.grasp_since,
+            &self.grasp_tare,
+            t,
+            &mut self.references,
+        );
         set_speed_commands(
             s,
             &mut self.speed_ramp,

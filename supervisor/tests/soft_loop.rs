@@ -1,4 +1,4 @@
-//! The soft loop: bumpless step switching, the GR ramp across steps, the SC force latch, refused plans.
+//! The soft loop: bumpless step switching, the GR ramp across steps, the GR tare, the SC force latch, refused plans.
 
 use fbc_contract::MotorState;
 use fbc_kernel::linalg::mat_vec;
@@ -172,4 +172,55 @@ fn a_speed_reference_returning_after_a_safe_stop_goes_on_across_a_step_switch() 
             "back at the step's speed"
         );
     }
+}
+
+/// `grasp_tare` (docs/control.md §2): a fresh GR law regulates the RFOB's reading above what it read when it took
+/// over, ramp and all; a GR function that stays GR across a step switch keeps its tare, as it keeps its ramp; and
+/// without the key the command is the plain ramp.
+#[test]
+fn a_tared_grasp_adds_the_reading_it_took_over_at_and_keeps_it_across_steps() {
+    let text = supervisor::role::PAPER_ROLE_TOML.replace(
+        "grasp_ramp_s = 0.2 ",
+        "grasp_tare = true\ngrasp_ramp_s = 0.2 ",
+    );
+    let role = Role::from_toml(&text, "tared").unwrap();
+    let state = nominal_state();
+    let mut tau_reac = [0.0; M];
+    for (j, t) in tau_reac.iter_mut().enumerate() {
+        *t = 1e-3 * (j as f64 - 5.0);
+    }
+    let mut s =
+        SoftLoop::<M>::start(PlanBuilder::new(role, 1e-4).unwrap(), 1, &state, 0.0).unwrap();
+    s.switch_step(2, &state, &tau_reac, 1.0).unwrap();
+    let mut f_f = [0.0; M];
+    mat_vec(&s.plan().force_map.cols, &tau_reac, &mut f_f);
+    let tare = f_f[0];
+    assert!(tare.abs() > 1e-3, "the test's reading moves d1: {tare}");
+    assert!(
+        (s.plan().functions.f_ref[0] - tare).abs() < 1e-12,
+        "the ramp starts from the tare"
+    );
+    s.refresh(&state, &[0.0; M], 1.1).unwrap();
+    assert!((s.plan().functions.f_ref[0] - (4.5 + tare)).abs() < 1e-12);
+    // Step 3 keeps d1 under GR: the tare and the ramp go on, whatever the RFOB reads at the switch
+    s.switch_step(3, &state, &[0.0; M], 1.15).unwrap();
+    assert!((s.plan().functions.f_ref[0] - (6.75 + tare)).abs() < 1e-12);
+    s.refresh(&state, &[0.0; M], 2.0).unwrap();
+    assert!((s.plan().functions.f_ref[0] - (9.0 + tare)).abs() < 1e-12);
+
+    // the paper's role has no tare: the same switch gives the plain ramp
+    let mut plain = soft(1);
+    plain.switch_step(2, &state, &tau_reac, 1.0).unwrap();
+    assert_eq!(plain.plan().functions.f_ref[0], 0.0);
+}
+
+#[test]
+fn tare_is_refused_on_a_law_other_than_gr() {
+    let text = supervisor::role::PAPER_ROLE_TOML.replacen(
+        r#"law = "SC", priority = 1 }"#,
+        r#"law = "SC", priority = 1, tare = true }"#,
+        1,
+    );
+    let e = Role::from_toml(&text, "x.toml").unwrap_err().to_string();
+    assert!(e.contains("`tare` does not apply to law SC"), "{e}");
 }

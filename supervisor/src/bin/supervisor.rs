@@ -627,10 +627,15 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
                     let g = f.grasp.unwrap_or(supervisor::role::GraspCommand {
                         force: 0.0,
                         ramp_s: 0.0,
+                        tare: false,
                     });
                     format!(
-                        "kv {}  kf {}  force {} N (ramp {} s)",
-                        f.kv, f.kf, g.force, g.ramp_s
+                        "kv {}  kf {}  force {} N (ramp {} s){}",
+                        f.kv,
+                        f.kf,
+                        g.force,
+                        g.ramp_s,
+                        if g.tare { ", tared" } else { "" }
                     )
                 }
                 Law::VelocityControl => format!("kv {}  ω_ref {} rad/s", f.kv, f.v_ref),
