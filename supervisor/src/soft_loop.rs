@@ -241,7 +241,7 @@ impl<const M: usize> SoftLoop<M> {
                         1.0
                     } else if g.tare {
                         // the command and its tare cannot be told apart: the ramp is taken as done, and the rest
-                        // of the command as the tare, exact once the ramp has run (docs/faults.md)
+                        // of the command as the tare, exact once the ramp has run (docs/control.md §2)
                         tare[i] = cmd - g.force;
                         1.0
                     } else {

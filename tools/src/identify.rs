@@ -155,10 +155,7 @@ pub fn record_realtime(
 ) -> Result<(PathBuf, RunOutput, RealtimeCounts), String> {
     let (with_step, ex) = Excitation::for_role(role, excitation).map_err(|e| e.to_string())?;
     let scenario = scenario(&ex);
-    let mode = match settings.clock {
-        crate::realtime::LaunchClock::Realtime => "realtime",
-        crate::realtime::LaunchClock::Lockstep { .. } => "lockstep",
-    };
+    let mode = settings.clock.name();
     let path = dir.join(RECORDING);
     let mut writer = Writer::create(
         &path,

@@ -56,10 +56,10 @@ impl LaunchClock {
 /// machine of one CPU (nothing is pinned there).
 ///
 /// hal-sim is the machine's stand-in, and sharing rt-core's CPU puts the two in one clock domain. A hypervisor that
-/// takes that CPU (a shared VM's steal time: 100–200 ms several times a minute on the 2-vCPU VMs of 2026-12-23)
-/// stops the simulated world with its controller, and hal-sim reports a simulator stall, not a missed command. On
-/// two CPUs, a steal of either stopped one of the pair and not the other, which hal-sim had to call a dead
-/// controller: the main job safe-stopped in 3 of 3 runs that way, and completed in 5 of 5 sharing the CPU
+/// takes that CPU stops the simulated world with its controller, and hal-sim reports a simulator stall, not a missed
+/// command. On the 2-vCPU VMs of 2026-12-23 the host took a vCPU for 100–400 ms at a time whenever both were busy
+/// (docs/faults.md); with the pair on a CPU each both were, a steal of either looked to hal-sim like a dead
+/// controller, and the main job safe-stopped in 4 of 4 runs. Sharing the CPU, it completed in 5 of 5
 /// (docs/timing.md). The cost is a context switch in rt-core's response (about 6 µs instead of 1.5 µs at 10 kHz);
 /// `--cpus H,R` puts them apart to measure rt-core's own timing.
 pub fn default_cpus() -> Option<(usize, usize)> {

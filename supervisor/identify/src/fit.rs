@@ -68,8 +68,8 @@ impl Default for FitSettings {
             trace_every: 50,
             blocks: 32,
             smoothing: 3,
-            // 5× the simulated plant's Stribeck speed: the excitation's sum motors turn at 100 rad/s and more, so
-            // only a motion that went wrong comes this slow
+            // 5× the simulated plant's Stribeck speed; the default excitation passes below it as its motors spin up
+            // and at a few moments later (about 7 % of its cycles, docs/calibration.md)
             min_speed: 10.0,
         }
     }

@@ -12,6 +12,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 use supervisor::daemon::{self, DaemonEvent, DaemonSettings};
+use supervisor::excitation::ExcitationSettings;
 use supervisor::plan::PlanBuilder;
 use supervisor::role::{Role, paper_pattern_toml};
 
@@ -40,18 +41,33 @@ struct ExciteArgs {
     #[arg(long)]
     excite: bool,
     /// The excitation's length [s], its settling and ramps included.
-    #[arg(long, default_value_t = 12.0, value_name = "S", requires = "excite")]
+    #[arg(
+        long,
+        default_value_t = ExcitationSettings::default().duration_s,
+        value_name = "S",
+        requires = "excite",
+    )]
     excite_duration: f64,
     /// Amplitude of each tip's d and z motion [m].
-    #[arg(long, default_value_t = 0.015, value_name = "M", requires = "excite")]
+    #[arg(
+        long,
+        default_value_t = ExcitationSettings::default().tip_amplitude_m,
+        value_name = "M",
+        requires = "excite",
+    )]
     excite_tip_amplitude: f64,
     /// Amplitude of each tip's azimuth motion [rad].
-    #[arg(long, default_value_t = 0.1, value_name = "RAD", requires = "excite")]
+    #[arg(
+        long,
+        default_value_t = ExcitationSettings::default().azimuth_amplitude_rad,
+        value_name = "RAD",
+        requires = "excite",
+    )]
     excite_azimuth_amplitude: f64,
     /// Amplitude of each sum motor's speed, as a fraction of its velocity-control reference.
     #[arg(
         long,
-        default_value_t = 0.4,
+        default_value_t = ExcitationSettings::default().speed_fraction,
         value_name = "FRACTION",
         requires = "excite"
     )]
@@ -201,7 +217,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 None => Role::paper(),
             };
             let (role, excitation, step) = if excite.excite {
-                let settings = supervisor::excitation::ExcitationSettings {
+                let settings = ExcitationSettings {
                     duration_s: excite.excite_duration,
                     tip_amplitude_m: excite.excite_tip_amplitude,
                     azimuth_amplitude_rad: excite.excite_azimuth_amplitude,

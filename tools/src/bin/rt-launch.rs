@@ -19,6 +19,7 @@ use hal_sim::params::PlantParams;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use supervisor::excitation::ExcitationSettings;
 use supervisor::role::Role;
 
 #[derive(Clone, Copy, ValueEnum, Debug, PartialEq, Eq)]
@@ -165,16 +166,24 @@ struct IdentifyArgs {
     #[arg(long, value_name = "FILE")]
     plant: Option<PathBuf>,
     /// Length of the excitation [s], the settling and the window's ramps included.
-    #[arg(long, default_value_t = 12.0, value_name = "S")]
+    #[arg(long, default_value_t = ExcitationSettings::default().duration_s, value_name = "S")]
     duration: f64,
     /// Amplitude of each tip's d and z motion [m] (reduced, if need be, to stay inside the role's limits).
-    #[arg(long, default_value_t = 0.015, value_name = "M")]
+    #[arg(long, default_value_t = ExcitationSettings::default().tip_amplitude_m, value_name = "M")]
     tip_amplitude: f64,
     /// Amplitude of each tip's azimuth motion [rad] (reduced likewise).
-    #[arg(long, default_value_t = 0.1, value_name = "RAD")]
+    #[arg(
+        long,
+        default_value_t = ExcitationSettings::default().azimuth_amplitude_rad,
+        value_name = "RAD",
+    )]
     azimuth_amplitude: f64,
     /// Amplitude of each sum motor's speed, as a fraction of its velocity-control reference.
-    #[arg(long, default_value_t = 0.4, value_name = "FRACTION")]
+    #[arg(
+        long,
+        default_value_t = ExcitationSettings::default().speed_fraction,
+        value_name = "FRACTION",
+    )]
     speed_fraction: f64,
     /// Control rate [Hz].
     #[arg(long, default_value_t = 10_000.0, value_name = "HZ")]
@@ -252,7 +261,7 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
             return Err(format!("{name} {v}: must be 0 to {hi}"));
         }
     }
-    let excitation = supervisor::excitation::ExcitationSettings {
+    let excitation = ExcitationSettings {
         duration_s: a.duration,
         tip_amplitude_m: a.tip_amplitude,
         azimuth_amplitude_rad: a.azimuth_amplitude,
