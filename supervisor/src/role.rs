@@ -15,8 +15,10 @@ use serde::Deserialize;
 use std::collections::HashSet;
 use std::path::Path;
 
-/// The default role: the paper's Tables I and II.
+/// The paper's role: its Tables I and II as written.
 pub const PAPER_ROLE_TOML: &str = include_str!("../../roles/paper.toml");
+/// The role the binaries run without `--role` (docs/calibration.md, "Before calibrating").
+pub const DEFAULT_ROLE_TOML: &str = include_str!("../../roles/uncalibrated.toml");
 
 /// Why a role cannot be used. The message is one line and names the place.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -375,6 +377,14 @@ pub struct ObserverModel {
     pub rfob_inertia_scale: f64,
 }
 
+impl ObserverModel {
+    /// The time the observers take to converge from rest: five time constants of the slower one, when what
+    /// is left of a step in its input is e⁻⁵ < 1 %.
+    pub fn settle_s(&self) -> f64 {
+        5.0 / self.dob_cutoff.min(self.rfob_cutoff)
+    }
+}
+
 /// A function of one step, with its gains resolved against the role's defaults.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Function {
@@ -476,6 +486,13 @@ impl Role {
         // The shipped file is checked by the tests; failing here is a build defect, not a user error.
         Role::from_toml(PAPER_ROLE_TOML, "roles/paper.toml (compiled in)")
             .expect("the shipped paper role is valid")
+    }
+
+    /// The role the binaries run without `--role`, compiled in: the paper's functions and steps with the margins
+    /// a machine not yet calibrated needs (roles/uncalibrated.toml; docs/calibration.md, "Before calibrating").
+    pub fn default_role() -> Role {
+        Role::from_toml(DEFAULT_ROLE_TOML, "roles/uncalibrated.toml (compiled in)")
+            .expect("the shipped default role is valid")
     }
 
     /// Reads and validates a role file.

@@ -93,6 +93,10 @@ pub struct SoftLoop<const M: usize> {
     speed_ramp: Vec<Option<(f64, f64)>>,
     /// The drives were in their safe stop at the last refresh.
     stopped: bool,
+    /// When the start step's force latches are taken again: SC's F₀ and a tared GR's tare, latched at the start
+    /// from observers that had read nothing yet, are re-taken once they have converged (docs/control.md §2,
+    /// "The start"). None once taken, after a step switch, and after a takeover.
+    start_latch: Option<f64>,
     /// Where the next refresh builds, so that a build that fails leaves the plan in force as it was.
     spare: Option<Box<Plan<M>>>,
     next_version: u64,
@@ -145,6 +149,7 @@ impl<const M: usize> SoftLoop<M> {
             grasp_tare: vec![0.0; M],
             speed_ramp: vec![None; M],
             stopped: false,
+            start_latch: None,
             spare: None,
             next_version: first_version.max(1),
             plan: Plan::<M>::boxed_zeroed(),
@@ -168,6 +173,7 @@ impl<const M: usize> SoftLoop<M> {
         };
         s.refused = vec![false; s.builder.role().limits.len()];
         s.switch_step(step, state, &[0.0; M], t)?;
+        s.start_latch = Some(t + s.builder.role().observer.settle_s());
         Ok(s)
     }
 
@@ -288,6 +294,8 @@ impl<const M: usize> SoftLoop<M> {
         s.plan = plan;
         s.products = Some(products);
         s.unverified.clear();
+        // the running plan's latches were taken by the supervisor that died, from converged observers
+        s.start_latch = None;
         Ok(s)
     }
 
@@ -389,6 +397,7 @@ impl<const M: usize> SoftLoop<M> {
         let products = self.build_into(step, state, &refs, &[], &mut plan)?;
         self.step = step;
         self.references = refs;
+        self.start_latch = None;
         self.excitation_base = None;
         self.grasp_since = since;
         self.grasp_tare = tare;
@@ -427,6 +436,7 @@ impl<const M: usize> SoftLoop<M> {
         t: f64,
     ) -> Result<RefreshOutcome, PlanBuildError> {
         self.follow_drives(state, tau_reac, t);
+        self.latch_converged(tau_reac, t);
         let s = self
             .builder
             .role()
@@ -485,6 +495,39 @@ impl<const M: usize> SoftLoop<M> {
                 self.spare = Some(spare);
                 self.stats.plans_refused += 1;
                 Err(e)
+            }
+        }
+    }
+
+    /// At the start, once the observers have converged: every SC function's F₀, and every tared GR function's
+    /// tare, becomes the RFOB's reading in its coordinate (the task rows' force map), as a step switch would have
+    /// latched it. Before, the start's latch had only the observers' zero: what the model gets wrong about the
+    /// pose held (a link 25 % heavier than modelled reads 2–4 N in the grasping mode) then drove Step 1's spring
+    /// 40 mm off its position.
+    fn latch_converged(&mut self, tau_reac: &[f64; M], t: f64) {
+        if self.start_latch.is_none_or(|t_l| t < t_l) || self.stopped {
+            return;
+        }
+        self.start_latch = None;
+        let (Ok(step), Some(products)) =
+            (self.builder.role().step(self.step), self.products.as_ref())
+        else {
+            return;
+        };
+        for (i, f) in step.functions.iter().enumerate() {
+            let reading = || -> f64 {
+                products
+                    .task_force_map
+                    .row(i)
+                    .iter()
+                    .zip(tau_reac)
+                    .map(|(a, b)| a * b)
+                    .sum()
+            };
+            if f.law == Law::SpringCoupling {
+                self.references.f_ref[i] = reading();
+            } else if f.grasp.is_some_and(|g| g.tare) {
+                self.grasp_tare[i] = reading();
             }
         }
     }

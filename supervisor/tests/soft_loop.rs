@@ -224,3 +224,69 @@ fn tare_is_refused_on_a_law_other_than_gr() {
     let e = Role::from_toml(&text, "x.toml").unwrap_err().to_string();
     assert!(e.contains("`tare` does not apply to law SC"), "{e}");
 }
+
+/// At the start the observers have read nothing yet, and a latch taken then holds zero: SC's F₀ and a tared GR's
+/// tare are taken again once they have converged (docs/control.md §2, "The start"), once. A step switch before
+/// then latches as every switch does, and the start's latch is not taken after it.
+#[test]
+fn the_start_takes_its_force_latches_again_once_the_observers_have_converged() {
+    let text = supervisor::role::PAPER_ROLE_TOML.replace(
+        "grasp_ramp_s = 0.2 ",
+        "grasp_tare = true\ngrasp_ramp_s = 0.2 ",
+    );
+    let role = Role::from_toml(&text, "tared").unwrap();
+    let settle = role.observer.settle_s();
+    assert!(
+        (settle - 5.0 / 15.0).abs() < 1e-12,
+        "five time constants of g_f = 15: {settle}"
+    );
+    let state = nominal_state();
+    let mut tau_reac = [0.0; M];
+    for (j, t) in tau_reac.iter_mut().enumerate() {
+        *t = 1e-3 * (j as f64 - 5.0);
+    }
+    let reading = |s: &SoftLoop<M>| {
+        let mut f_f = [0.0; M];
+        mat_vec(&s.plan().force_map.cols, &tau_reac, &mut f_f);
+        f_f[0]
+    };
+    let start = |step| {
+        SoftLoop::<M>::start(
+            PlanBuilder::new(role.clone(), 1e-4).unwrap(),
+            step,
+            &state,
+            0.0,
+        )
+        .unwrap()
+    };
+
+    // Step 1: d1 under SC
+    let mut s = start(1);
+    s.refresh(&state, &tau_reac, 0.5 * settle).unwrap();
+    assert_eq!(
+        s.plan().functions.f_ref[0],
+        0.0,
+        "not before the observers converged"
+    );
+    s.refresh(&state, &tau_reac, settle).unwrap();
+    let f0 = reading(&s);
+    assert!(f0.abs() > 1e-3, "the test's reading moves d1: {f0}");
+    assert!((s.plan().functions.f_ref[0] - f0).abs() < 1e-12);
+    s.refresh(&state, &[0.0; M], 2.0 * settle).unwrap();
+    assert!(
+        (s.plan().functions.f_ref[0] - f0).abs() < 1e-12,
+        "taken once: a later reading does not move F₀"
+    );
+
+    // Step 2 from the start: the tared grasp takes its tare then, under its ramp (done by then)
+    let mut g = start(2);
+    g.refresh(&state, &tau_reac, settle).unwrap();
+    let tare = reading(&g);
+    assert!((g.plan().functions.f_ref[0] - (9.0 + tare)).abs() < 1e-12);
+
+    // a switch before the observers converged latches what they read then, and the start's latch is dropped
+    let mut w = start(1);
+    w.switch_step(2, &state, &[0.0; M], 0.1).unwrap();
+    w.refresh(&state, &tau_reac, settle).unwrap();
+    assert_eq!(w.plan().functions.f_ref[0], 9.0);
+}

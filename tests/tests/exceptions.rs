@@ -59,7 +59,7 @@ fn closing_the_grasp_without_an_object_stops_the_elbows_at_their_limit() {
     let out = limits_run();
     assert_eq!(out.plans.rank_min, 18, "rank 18 in every plan");
     assert_eq!(out.plans.refusals, 0);
-    let mut engaged: Vec<(u64, String)> = ["elbow-A", "elbow-B", "elbow-C"]
+    let mut engaged: Vec<(u64, usize, String)> = ["elbow-A", "elbow-B", "elbow-C"]
         .iter()
         .map(|l| {
             let e = events(out, l);
@@ -69,11 +69,17 @@ fn closing_the_grasp_without_an_object_stops_the_elbows_at_their_limit() {
             assert_eq!(e[0].rank_after, 18);
             assert!(e[0].update_error.unwrap() < 1e-9, "{:?}", e[0].update_error);
             assert!(e[0].t > 1.2 && e[0].t < 3.0, "during the push: {}", e[0].t);
-            (e[0].tick, e[0].displaced.clone().unwrap())
+            // the order they engaged in: by tick, and within a tick the order the soft loop took them
+            let order = out
+                .exceptions
+                .iter()
+                .position(|x| std::ptr::eq(x, e[0]))
+                .unwrap();
+            (e[0].tick, order, e[0].displaced.clone().unwrap())
         })
         .collect();
     engaged.sort();
-    let displaced: Vec<&str> = engaged.iter().map(|(_, d)| d.as_str()).collect();
+    let displaced: Vec<&str> = engaged.iter().map(|(_, _, d)| d.as_str()).collect();
     assert_eq!(displaced, ["d3", "d2", "d1"], "{engaged:?}");
     for l in ["elbow-A", "elbow-B", "elbow-C"] {
         let q = values(out, l, 1.0, 3.3);

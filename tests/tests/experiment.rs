@@ -434,31 +434,34 @@ fn targets_hold_with_lighter_motors_when_the_rfob_inertia_is_conservative() {
     assert_targets(&run_files(role, plant), "motors −30 %, J_f = 0.7 J_n");
 }
 
-/// docs/calibration.md, "Not yet": roles/uncalibrated.toml, the candidate for a default on a machine not yet
-/// calibrated, meets every target on the model's own plant and keeps the object (grip at least 4.5 N in Steps 2–4,
-/// hold error at most 1 mm) on plants across the calibration's ranges, among them those where the paper's values
-/// lose it (J ×0.8 and ×0.9, the corners). The plants asserted kept it with 0.9 N or more to spare; it still loses
-/// the object at J ×1.35, friction ×1.4, masses ×1.25, which is why it is not the default, and that plant is not
-/// asserted here.
+/// docs/calibration.md, "Before calibrating": the default role (roles/uncalibrated.toml, compiled in) meets every
+/// target on the model's own plant and keeps the object (grip at least 4.5 N in Steps 2–4, hold error at most
+/// 1 mm) at the eight corners of the calibration's ranges (J ×0.8 to ×1.35, friction ×0.6 to ×1.4, masses ×0.8 to
+/// ×1.25), where the paper's values lose it. A sweep of 24 plants over the faces and edges as well found the
+/// corners the worst (docs/calibration.md: 4.95 N at the least).
 #[test]
-fn the_uncalibrated_role_keeps_the_object_across_the_ranges() {
+fn the_default_role_keeps_the_object_across_the_ranges() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../roles/uncalibrated.toml");
-    let role = Role::load(std::path::Path::new(path)).unwrap();
+    let role = Role::default_role();
+    assert_eq!(
+        Role::load(std::path::Path::new(path)).unwrap().steps,
+        role.steps,
+        "the compiled-in default is the shipped file"
+    );
     assert_eq!(role.observer.rfob_inertia_scale, 0.75);
     assert_targets(
         &run_files(role.clone(), PlantParams::paper()),
-        "uncalibrated role, the model's plant",
+        "default role, the model's plant",
     );
-    for (case, j, f, m) in [
-        ("J ×0.8", 0.8, 1.0, 1.0),
-        ("J ×0.9", 0.9, 1.0, 1.0),
-        ("J ×1.35", 1.35, 1.0, 1.0),
-        ("masses ×0.8", 1.0, 1.0, 0.8),
-        ("masses ×1.25", 1.0, 1.0, 1.25),
-        ("J ×1.35, masses ×0.8", 1.35, 1.0, 0.8),
-        ("J ×0.8, friction ×0.6, masses ×0.8", 0.8, 0.6, 0.8),
-        ("J ×1.35, friction ×0.6, masses ×0.8", 1.35, 0.6, 0.8),
-    ] {
+    let mut corners = Vec::new();
+    for j in [0.8, 1.35] {
+        for f in [0.6, 1.4] {
+            for m in [0.8, 1.25] {
+                corners.push((format!("J ×{j}, friction ×{f}, masses ×{m}"), j, f, m));
+            }
+        }
+    }
+    for (case, j, f, m) in corners {
         let mut p = PlantParams::paper();
         p.motors.inertia *= j;
         p.motors.coulomb *= f;

@@ -129,15 +129,25 @@ fn lockstep_computes_exactly_what_the_in_process_runner_computes() {
     }
 }
 
-/// The shipped limits scenario: the supervisor daemon substitutes and releases the same limits for the same
-/// functions, at the same ticks, with the same coefficients and conditions, as the in-process run, and rt-core
-/// runs the substituted plans (their limit masks are in the recording, which is identical).
+/// The shipped limits scenario with the paper's role, which it drives through every limit (docs/results.md): the
+/// supervisor daemon substitutes and releases the same limits for the same functions, at the same ticks, with the
+/// same coefficients and conditions, as the in-process run, and rt-core runs the substituted plans (their limit
+/// masks are in the recording, which is identical).
 #[test]
 fn lockstep_substitutes_and_releases_exactly_as_in_process() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/limits.toml");
-    let scenario = scenario.to_str().unwrap();
-    let (ls, _dir) = lockstep_equals_in_process("limits", &["--scenario", scenario]);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let scenario = root.join("scenarios/limits.toml");
+    let role = root.join("roles/paper.toml");
+    let (ls, _dir) = lockstep_equals_in_process(
+        "limits",
+        &[
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--role",
+            role.to_str().unwrap(),
+        ],
+    );
     let events = ls["exceptions"].as_array().unwrap();
     assert_eq!(events.len(), 10, "{events:?}");
     for e in events {

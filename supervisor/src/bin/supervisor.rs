@@ -81,7 +81,7 @@ enum Command {
     /// Waits for hal-sim's first motor state. If an rt-core is already running (a previous supervisor died), the
     /// daemon takes over its step and continues the plan numbering above the version it runs.
     Run {
-        /// Role file (TOML). Default: the paper's role, compiled in.
+        /// Role file (TOML). Default: roles/uncalibrated.toml, compiled in.
         #[arg(long, value_name = "FILE")]
         role: Option<PathBuf>,
         /// Step to start in.
@@ -121,9 +121,9 @@ enum Command {
     Shutdown,
     /// Check a role and print its function table with the rank and condition of each step.
     ///
-    /// Without --role, the paper's role (Tables I and II, compiled in) is shown.
+    /// Without --role, the default role (roles/uncalibrated.toml, compiled in) is shown.
     Role {
-        /// Role file (TOML). Default: the compiled-in paper role.
+        /// Role file (TOML). Default: roles/uncalibrated.toml, compiled in.
         #[arg(long, value_name = "FILE", conflicts_with = "paper_arms")]
         role: Option<PathBuf>,
         /// Show the paper's role generalised to this many arms (6 motors each) instead.
@@ -214,7 +214,7 @@ fn run(cli: Cli) -> Result<(), String> {
         } => {
             let role = match role {
                 Some(path) => Role::load(&path).map_err(|e| e.to_string())?,
-                None => Role::paper(),
+                None => Role::default_role(),
             };
             let (role, excitation, step) = if excite.excite {
                 let settings = ExcitationSettings {
@@ -310,7 +310,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     &format!("paper role for {n} arms"),
                 )
                 .map_err(|e| e.to_string())?,
-                (None, None) => Role::paper(),
+                (None, None) => Role::default_role(),
             };
             let steps: Vec<_> = match step {
                 Some(id) => vec![role.step(id)?],

@@ -46,7 +46,8 @@ enum Wait {
     Event,
 }
 
-/// Runs fbc's experiment: the default role, plant and scenario reproduce the paper's Figs. 9 and 10.
+/// Runs fbc's experiment: the default plant and scenario are the paper's, and the default role is the paper's
+/// functions with the margins of an uncalibrated machine (roles/paper.toml is the paper's exact Tables I and II).
 ///
 /// The run ends with the paper's claims as a table (target, value, ✓/✗), also in summary.json. Exit status: 0 when
 /// the run completed (with --check: and every claim holds), 1 with --check when a claim fails, 2 for bad
@@ -104,7 +105,8 @@ struct Cli {
     /// Realtime: folder with the hal-sim, supervisor and rt-core binaries (default: beside rt-launch).
     #[arg(long, value_name = "DIR")]
     bin_dir: Option<PathBuf>,
-    /// Role file (TOML). Default: the paper's role (roles/paper.toml), compiled in.
+    /// Role file (TOML). Default: roles/uncalibrated.toml, compiled in (the paper's role with margins for a
+    /// machine not yet calibrated; roles/paper.toml is the paper's own values).
     #[arg(long, value_name = "FILE")]
     role: Option<PathBuf>,
     /// Plant file (TOML). Default: the paper's plant (plants/paper.toml), compiled in.
@@ -159,7 +161,7 @@ struct IdentifyArgs {
     /// Lockstep: run at R× real time. Default: as fast as the processes go.
     #[arg(long, value_name = "R")]
     pace: Option<f64>,
-    /// Role file (TOML) to calibrate. Default: the paper's role, compiled in.
+    /// Role file (TOML) to calibrate. Default: roles/uncalibrated.toml, compiled in.
     #[arg(long, value_name = "FILE")]
     role: Option<PathBuf>,
     /// Plant file (TOML): the simulated machine. Default: the paper's plant, compiled in.
@@ -234,7 +236,10 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
                 .map_err(|e| format!("{}: cannot read: {e}", p.display()))?;
             (Role::load(p).map_err(|e| e.to_string())?, text)
         }
-        None => (Role::paper(), supervisor::role::PAPER_ROLE_TOML.to_string()),
+        None => (
+            Role::default_role(),
+            supervisor::role::DEFAULT_ROLE_TOML.to_string(),
+        ),
     };
     let plant = match &a.plant {
         Some(p) => PlantParams::load(p).map_err(|e| e.to_string())?,
@@ -385,7 +390,7 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
     let origin = a
         .role
         .as_ref()
-        .map_or("roles/paper.toml (compiled in)".to_string(), |p| {
+        .map_or("roles/uncalibrated.toml (compiled in)".to_string(), |p| {
             p.display().to_string()
         });
     let cal = supervisor::calibration::calibrate(
@@ -425,7 +430,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     }
     let role = match &cli.role {
         Some(p) => Role::load(p).map_err(|e| e.to_string())?,
-        None => Role::paper(),
+        None => Role::default_role(),
     };
     let plant = match &cli.plant {
         Some(p) => PlantParams::load(p).map_err(|e| e.to_string())?,

@@ -51,7 +51,7 @@ impl Launched {
             ..RealtimeSettings::default()
         };
         let system_stop: &'static AtomicBool = Box::leak(Box::new(AtomicBool::new(false)));
-        let role = supervisor::role::Role::paper();
+        let role = supervisor::role::Role::default_role();
         let runner = std::thread::spawn(move || {
             crate::realtime::run(
                 &role,
