@@ -9,13 +9,15 @@
 //! - **function coordinates** x_f = fT_a x_a (eq. 1), defined by the role.
 //!
 //! Matrices here are `nalgebra` types: this crate runs in the supervisor and the plant, at plan rate, never in the
-//! kernel's cycle. [`config`] is the `[robot]` section that role and plant files share.
+//! kernel's cycle. [`config`] is the `[robot]` section that role and plant files share. [`urdf`] is a serial chain
+//! from a URDF file, for a robot that is not the paper's arm.
 
 mod arm;
 pub mod config;
 mod dynamics;
 mod robot;
 mod transforms;
+pub mod urdf;
 
 pub use arm::{Arm, TipCoordinates};
 pub use dynamics::{ArmDynamics, LinkMasses};
