@@ -290,3 +290,58 @@ fn the_start_takes_its_force_latches_again_once_the_observers_have_converged() {
     w.refresh(&state, &tau_reac, settle).unwrap();
     assert_eq!(w.plan().functions.f_ref[0], 9.0);
 }
+
+/// A supervisor that takes over a tared grasp (its own supervisor died) continues it: the command it solves from
+/// rt-core's telemetry is the dead one's, ramp and tare together (docs/control.md §2), and the start's latch is not
+/// taken again over the running plan.
+#[test]
+fn a_takeover_of_a_tared_grasp_continues_its_command() {
+    use fbc_contract::{Telemetry, TorqueCommand};
+    use fbc_kernel::{ObserverState, cycle};
+    let text = supervisor::role::PAPER_ROLE_TOML.replace(
+        "grasp_ramp_s = 0.2 ",
+        "grasp_tare = true\ngrasp_ramp_s = 0.2 ",
+    );
+    let role = Role::from_toml(&text, "tared").unwrap();
+    let settle = role.observer.settle_s();
+    let builder = PlanBuilder::new(role, 1e-4).unwrap();
+    let mut state = nominal_state();
+    let mut tau_reac = [0.0; M];
+    for (j, t) in tau_reac.iter_mut().enumerate() {
+        *t = 1e-3 * (j as f64 - 5.0);
+    }
+    let mut s = SoftLoop::<M>::start(builder.clone(), 2, &state, 0.0).unwrap();
+    s.refresh(&state, &tau_reac, settle).unwrap();
+    s.refresh(&state, &tau_reac, 1.0).unwrap();
+    let command = s.plan().functions.f_ref[0];
+    assert!(
+        (command - 9.0).abs() > 1e-3,
+        "the tare moves the command: {command}"
+    );
+    // rt-core runs the plan: its telemetry carries u_f and the RFOB's reading of that state
+    let plan = *s.plan();
+    let (mut obs, mut cmd, mut tel) = (
+        ObserverState::<M>::new(),
+        TorqueCommand::<M>::zeroed(),
+        Telemetry::<M>::zeroed(),
+    );
+    for j in 0..M {
+        state.omega[j] = 0.2 * (j as f64 - 8.0);
+    }
+    for _ in 0..20 {
+        state.tick += 1;
+        cycle(&state, &plan, &mut obs, &mut cmd, &mut tel);
+    }
+    let next =
+        SoftLoop::<M>::take_over(builder, 2, &state, &tel, 1.0, plan.header.version + 1).unwrap();
+    let continued = next.plan().functions.f_ref[0];
+    assert!(
+        (continued - command).abs() < 1e-9 * command.abs(),
+        "the grasp's command {command} went on as {continued}"
+    );
+    // a reading well off the tare's, after the start's latch time: the running grasp keeps its command
+    let mut next = next;
+    next.refresh(&state, &[5e-3; M], 1.0 + 2.0 * settle)
+        .unwrap();
+    assert!((next.plan().functions.f_ref[0] - command).abs() < 1e-9 * command.abs());
+}
