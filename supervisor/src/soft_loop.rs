@@ -502,8 +502,8 @@ impl<const M: usize> SoftLoop<M> {
     /// At the start, once the observers have converged: every SC function's F₀, and every tared GR function's
     /// tare, becomes the RFOB's reading in its coordinate (the task rows' force map), as a step switch would have
     /// latched it. Before, the start's latch had only the observers' zero: what the model gets wrong about the
-    /// pose held (a link 25 % heavier than modelled reads 2–4 N in the grasping mode) then drove Step 1's spring
-    /// 40 mm off its position.
+    /// pose held (links 25 % heavier than modelled read −2.4 to −3.3 N in the grasping mode) then drove Step 1's
+    /// spring 40 mm off its position.
     fn latch_converged(&mut self, tau_reac: &[f64; M], t: f64) {
         if self.start_latch.is_none_or(|t_l| t < t_l) || self.stopped {
             return;
