@@ -87,6 +87,32 @@ impl Wall {
     }
 }
 
+/// One `[[wall]]` entry of a scenario or plant file, as written; unknown keys are refused.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallSection {
+    /// A point of the surface \[m\].
+    pub point: [f64; 3],
+    /// Out of the wall, toward free space (normalised here).
+    pub normal: [f64; 3],
+    /// \[N/m\]
+    pub stiffness: f64,
+    /// \[N·s/m\]
+    #[serde(default)]
+    pub damping: f64,
+}
+
+impl WallSection {
+    pub fn into_wall(self) -> Result<Wall, ChainPlantError> {
+        Wall::new(
+            Vector3::from(self.point),
+            Vector3::from(self.normal),
+            self.stiffness,
+            self.damping,
+        )
+    }
+}
+
 /// One serial chain, direct drive: motor k turns joint k.
 #[derive(Debug, Clone)]
 pub struct ChainPlant {

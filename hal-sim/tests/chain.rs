@@ -3,7 +3,7 @@
 //! bouncing on a damped wall, losing energy and never gaining it; and bad walls and motors refused.
 
 use fbc_model::urdf::SerialChain;
-use hal_sim::chain::{ChainPlant, Wall};
+use hal_sim::chain::{ChainPlant, Wall, WallSection};
 use hal_sim::params::MotorParams;
 use nalgebra::{DVector, Vector3};
 
@@ -172,4 +172,29 @@ fn bad_walls_and_motors_are_refused() {
         e.contains("motor 1 of chain `arm3`: rotor inertia 0 must be positive"),
         "{e}"
     );
+}
+
+#[test]
+fn a_wall_entry_reads_and_refuses_what_is_wrong() {
+    let read = |t: &str| toml::from_str::<WallSection>(t).map_err(|e| e.message().to_string());
+    let w = read("point = [0.3, 0, 0]\nnormal = [-2, 0, 0]\nstiffness = 2000.0\ndamping = 5.0")
+        .unwrap()
+        .into_wall()
+        .unwrap();
+    assert_eq!(w.normal.into_inner(), -Vector3::x());
+    assert!(
+        (w.depth(&Vector3::new(0.31, 0.0, 0.0)) - 0.01).abs() < 1e-15,
+        "inside by 1 cm"
+    );
+    let e =
+        read("point = [0, 0, 0]\nnormal = [0, 0, 1]\nstiffness = 1.0\nfriction = 0.3").unwrap_err();
+    assert!(e.contains("unknown field `friction`"), "{e}");
+    let e = read("point = [0, 0, 0]\nnormal = [0, 0, 1]").unwrap_err();
+    assert!(e.contains("missing field `stiffness`"), "{e}");
+    let e = read("point = [0, 0, 0]\nnormal = [0, 0, 0]\nstiffness = 1.0")
+        .unwrap()
+        .into_wall()
+        .unwrap_err()
+        .to_string();
+    assert_eq!(e, "wall: the normal is zero");
 }

@@ -103,3 +103,158 @@ pub fn toml_error(text: &str, e: &toml::de::Error) -> (usize, usize, String) {
         e.message().replace('\n', " ").trim().to_string(),
     )
 }
+
+/// How a URDF robot's motors drive its joints (docs/robots.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DriveKind {
+    /// One motor per joint: θ_k = q_k.
+    #[default]
+    Direct,
+    /// Two motors per joint through a differential (docs/control.md §3): q_k = (θ_2k − θ_2k+1)/(2N).
+    Twin,
+}
+
+/// A URDF robot's drive, validated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Drive {
+    Direct,
+    Twin { gear_ratio: f64 },
+}
+
+/// One `[[robot]]` entry of a role or plant file: a robot from URDF, placed in the world. Unknown keys are refused.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfRobotSection {
+    /// What coordinates call it: `x(M)`, `q(M,2)`.
+    pub name: String,
+    /// The URDF file, relative to the file that names it.
+    pub urdf: String,
+    /// The root link's origin in the world \[m\].
+    #[serde(default)]
+    pub base: [f64; 3],
+    /// The root link's turn about the world's z \[rad\].
+    #[serde(default)]
+    pub yaw: f64,
+    /// The link whose origin is the robot's tip.
+    pub tip: String,
+    #[serde(default)]
+    pub drive: DriveKind,
+    /// N of a twin drive; not taken with a direct one.
+    pub gear_ratio: Option<f64>,
+}
+
+/// A URDF robot: its chain, placed, and its drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UrdfRobot {
+    pub name: String,
+    pub chain: crate::urdf::SerialChain,
+    pub drive: Drive,
+}
+
+impl UrdfRobot {
+    /// The motors it takes: one per joint, two with a twin drive.
+    pub fn motors(&self) -> usize {
+        match self.drive {
+            Drive::Direct => self.chain.dof(),
+            Drive::Twin { .. } => 2 * self.chain.dof(),
+        }
+    }
+}
+
+/// Why a `[[robot]]` entry cannot be used. One line, naming the file and the robot.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum UrdfRobotError {
+    #[error("{origin}: robot `{robot}`: {reason}")]
+    Entry {
+        origin: String,
+        robot: String,
+        reason: String,
+    },
+    /// The URDF itself; its message names the URDF file.
+    #[error("{origin}: robot `{robot}`: {source}")]
+    Urdf {
+        origin: String,
+        robot: String,
+        source: Box<crate::urdf::UrdfError>,
+    },
+}
+
+impl UrdfRobotSection {
+    /// Loads the URDF (relative to `dir`, the directory of `origin`, the file that names it), takes the chain to
+    /// the tip and places it.
+    pub fn load(&self, dir: &std::path::Path, origin: &str) -> Result<UrdfRobot, UrdfRobotError> {
+        let bad = |reason: String| UrdfRobotError::Entry {
+            origin: origin.to_string(),
+            robot: self.name.clone(),
+            reason,
+        };
+        let mut chars = self.name.chars();
+        let named = chars.next().is_some_and(|c| c.is_ascii_alphabetic())
+            && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !named {
+            return Err(bad(
+                "a name is a letter, then letters, digits or _ (coordinates call it: x(NAME))"
+                    .into(),
+            ));
+        }
+        if !self.base.iter().chain([&self.yaw]).all(|v| v.is_finite()) {
+            return Err(bad(format!(
+                "base = {:?}, yaw = {}: must be finite",
+                self.base, self.yaw
+            )));
+        }
+        let drive = match (self.drive, self.gear_ratio) {
+            (DriveKind::Direct, None) => Drive::Direct,
+            (DriveKind::Direct, Some(n)) => {
+                return Err(bad(format!(
+                    "gear_ratio = {n} is for drive = \"twin\"; a direct drive has none"
+                )));
+            }
+            (DriveKind::Twin, Some(n)) if n.is_finite() && n > 0.0 => Drive::Twin { gear_ratio: n },
+            (DriveKind::Twin, Some(n)) => {
+                return Err(bad(format!("gear_ratio = {n}: must be a positive number")));
+            }
+            (DriveKind::Twin, None) => {
+                return Err(bad("drive = \"twin\" needs its gear_ratio".into()));
+            }
+        };
+        let mut chain =
+            crate::urdf::SerialChain::load(&dir.join(&self.urdf), &self.tip).map_err(|source| {
+                UrdfRobotError::Urdf {
+                    origin: origin.to_string(),
+                    robot: self.name.clone(),
+                    source: Box::new(source),
+                }
+            })?;
+        chain.base = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(self.base[0], self.base[1], self.base[2]),
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw),
+        );
+        Ok(UrdfRobot {
+            name: self.name.clone(),
+            chain,
+            drive,
+        })
+    }
+}
+
+/// Loads every `[[robot]]` entry of `origin` (whose directory is `dir`), in order; two with one name are refused.
+pub fn load_urdf_robots(
+    sections: &[UrdfRobotSection],
+    dir: &std::path::Path,
+    origin: &str,
+) -> Result<Vec<UrdfRobot>, UrdfRobotError> {
+    let mut robots: Vec<UrdfRobot> = Vec::with_capacity(sections.len());
+    for s in sections {
+        if robots.iter().any(|r| r.name == s.name) {
+            return Err(UrdfRobotError::Entry {
+                origin: origin.to_string(),
+                robot: s.name.clone(),
+                reason: "a second robot with this name".into(),
+            });
+        }
+        robots.push(s.load(dir, origin)?);
+    }
+    Ok(robots)
+}
