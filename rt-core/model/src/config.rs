@@ -2,6 +2,7 @@
 //! `[robot]` section — geometry, nominal pose and link masses — and the position of a TOML error, so that both
 //! report `file:line:column: message` the same way. Never used by the cycle.
 
+use crate::urdf::{Drive, UrdfRobot};
 use crate::{LinkMasses, Robot, RobotError};
 use serde::Deserialize;
 
@@ -115,13 +116,6 @@ pub enum DriveKind {
     Twin,
 }
 
-/// A URDF robot's drive, validated.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Drive {
-    Direct,
-    Twin { gear_ratio: f64 },
-}
-
 /// One `[[robot]]` entry of a role or plant file: a robot from URDF, placed in the world. Unknown keys are refused.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -142,24 +136,6 @@ pub struct UrdfRobotSection {
     pub drive: DriveKind,
     /// N of a twin drive; not taken with a direct one.
     pub gear_ratio: Option<f64>,
-}
-
-/// A URDF robot: its chain, placed, and its drive.
-#[derive(Debug, Clone, PartialEq)]
-pub struct UrdfRobot {
-    pub name: String,
-    pub chain: crate::urdf::SerialChain,
-    pub drive: Drive,
-}
-
-impl UrdfRobot {
-    /// The motors it takes: one per joint, two with a twin drive.
-    pub fn motors(&self) -> usize {
-        match self.drive {
-            Drive::Direct => self.chain.dof(),
-            Drive::Twin { .. } => 2 * self.chain.dof(),
-        }
-    }
 }
 
 /// Why a `[[robot]]` entry cannot be used. One line, naming the file and the robot.
@@ -227,6 +203,16 @@ impl UrdfRobotSection {
                     source: Box::new(source),
                 }
             })?;
+        if chain.dof() != 3 {
+            return Err(bad(format!(
+                "{} has {} movable joints from `{}` to `{}`; a URDF robot's coordinates are its tip's x, y and z, \
+                 which take 3",
+                self.urdf,
+                chain.dof(),
+                chain.root,
+                chain.tip
+            )));
+        }
         chain.base = nalgebra::Isometry3::from_parts(
             nalgebra::Translation3::new(self.base[0], self.base[1], self.base[2]),
             nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw),

@@ -617,6 +617,104 @@ impl SerialChain {
     }
 }
 
+/// A URDF robot's drive, validated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Drive {
+    Direct,
+    Twin { gear_ratio: f64 },
+}
+
+/// A URDF robot: its chain, placed, and its drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct UrdfRobot {
+    pub name: String,
+    pub chain: SerialChain,
+    pub drive: Drive,
+}
+
+impl UrdfRobot {
+    /// The motors it takes: one per joint, two with a twin drive.
+    pub fn motors(&self) -> usize {
+        match self.drive {
+            Drive::Direct => self.chain.dof(),
+            Drive::Twin { .. } => 2 * self.chain.dof(),
+        }
+    }
+
+    /// The joint angles at this robot's motor angles `theta` (its slice of x_r): θ_k with a direct drive,
+    /// (θ_2k − θ_2k+1)/(2N) with a twin one (eq. 26).
+    pub fn joint_angles(&self, theta: &[f64]) -> DVector<f64> {
+        assert_eq!(theta.len(), self.motors(), "one angle per motor");
+        match self.drive {
+            Drive::Direct => DVector::from_column_slice(theta),
+            Drive::Twin { gear_ratio } => DVector::from_fn(self.chain.dof(), |k, _| {
+                (theta[2 * k] - theta[2 * k + 1]) / (2.0 * gear_ratio)
+            }),
+        }
+    }
+
+    /// Motor angles that give the joint angles `q`, every twin pair's sum at 0.
+    pub fn motor_angles(&self, q: &[f64]) -> Vec<f64> {
+        match self.drive {
+            Drive::Direct => q.to_vec(),
+            Drive::Twin { gear_ratio } => q
+                .iter()
+                .flat_map(|&qk| [qk * gear_ratio, -qk * gear_ratio])
+                .collect(),
+        }
+    }
+
+    /// The robot's arm coordinates x_a (docs/robots.md), as many as its motors: with a twin drive the pairs'
+    /// sums s_k = θ_2k + θ_2k+1 (eqs. 23–26), then the tip's x, y, z in the world; with a direct drive the tip's
+    /// x, y, z. Three joints, so that the tip's three coordinates and the joints are as many.
+    pub fn arm_coordinates(&self, theta: &[f64]) -> Vec<f64> {
+        let tip = self.chain.tip_position(&self.joint_angles(theta));
+        let mut x = Vec::with_capacity(self.motors());
+        if let Drive::Twin { .. } = self.drive {
+            x.extend((0..self.chain.dof()).map(|k| theta[2 * k] + theta[2 * k + 1]));
+        }
+        x.extend(tip.iter());
+        x
+    }
+
+    /// aT_r = ∂x_a/∂θ, motors × motors: the tip Jacobian J(q) (direct), or the sums' rows above J(q) · ∂q/∂θ
+    /// (twin; ∂q_k/∂θ_2k = −∂q_k/∂θ_2k+1 = 1/(2N)).
+    pub fn arm_jacobian(&self, theta: &[f64]) -> DMatrix<f64> {
+        let jac = self.chain.tip_jacobian(&self.joint_angles(theta));
+        let n = self.chain.dof();
+        match self.drive {
+            Drive::Direct => DMatrix::from_fn(3, n, |i, j| jac[(i, j)]),
+            Drive::Twin { gear_ratio } => {
+                let mut t = DMatrix::zeros(2 * n, 2 * n);
+                for k in 0..n {
+                    t[(k, 2 * k)] = 1.0;
+                    t[(k, 2 * k + 1)] = 1.0;
+                    for i in 0..3 {
+                        t[(n + i, 2 * k)] = jac[(i, k)] / (2.0 * gear_ratio);
+                        t[(n + i, 2 * k + 1)] = -jac[(i, k)] / (2.0 * gear_ratio);
+                    }
+                }
+                t
+            }
+        }
+    }
+
+    /// The torque each motor needs to hold the robot against `gravity` at `theta` (the RFOB's modelled gravity,
+    /// docs/control.md §1): g(q) with a direct drive; ±g_k(q)/(2N) on the pair of a twin one.
+    pub fn motor_gravity(&self, theta: &[f64], gravity: &Vector3<f64>) -> Vec<f64> {
+        let g = self
+            .chain
+            .gravity_torques(&self.joint_angles(theta), gravity);
+        match self.drive {
+            Drive::Direct => g.as_slice().to_vec(),
+            Drive::Twin { gear_ratio } => g
+                .iter()
+                .flat_map(|&gk| [gk / (2.0 * gear_ratio), -gk / (2.0 * gear_ratio)])
+                .collect(),
+        }
+    }
+}
+
 /// A link's inertial must be a body: a mass at least 0 and an inertia tensor that is positive semidefinite and
 /// obeys the triangle inequalities of its principal moments.
 fn check_inertial(

@@ -1,7 +1,8 @@
 //! `[[robot]]` entries (docs/robots.md): a URDF robot placed in the world, its drive and its motors; and every
 //! bad entry refused in one line naming the file and the robot.
 
-use fbc_model::config::{Drive, UrdfRobotSection, load_urdf_robots};
+use fbc_model::config::{UrdfRobotSection, load_urdf_robots};
+use fbc_model::urdf::{Drive, UrdfRobot};
 use nalgebra::{DVector, Vector3};
 use serde::Deserialize;
 use std::path::Path;
@@ -16,7 +17,7 @@ fn root() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
 }
 
-fn load(text: &str) -> Result<Vec<fbc_model::config::UrdfRobot>, String> {
+fn load(text: &str) -> Result<Vec<UrdfRobot>, String> {
     let f: File = toml::from_str(text).map_err(|e| e.message().to_string())?;
     load_urdf_robots(&f.robot, root(), "roles/x.toml").map_err(|e| e.to_string())
 }
@@ -104,6 +105,103 @@ fn bad_entries_are_refused_in_one_line() {
         load("[[robot]]\nname = \"M\"\nurdf = \"robots/arm3.urdf\"\ntip = \"hand\"").unwrap_err();
     assert!(
         e.contains("robots/arm3.urdf: there is no link `hand`"),
+        "{e}"
+    );
+}
+
+fn pair() -> Vec<UrdfRobot> {
+    load(
+        r#"
+        [[robot]]
+        name = "M"
+        urdf = "robots/arm3.urdf"
+        base = [0.0, 0.1, 0.0]
+        yaw = 0.3
+        tip = "stylus"
+
+        [[robot]]
+        name = "S"
+        urdf = "robots/arm3.urdf"
+        tip = "stylus"
+        drive = "twin"
+        gear_ratio = 20.0
+        "#,
+    )
+    .unwrap()
+}
+
+/// aT_r is ∂x_a/∂θ, for either drive; the motors' gravity is ∂(potential energy)/∂θ (virtual work: a torque
+/// that holds the robot does so through whichever drive); joint and motor angles convert both ways.
+#[test]
+fn the_arm_block_is_the_derivative_of_the_arm_coordinates() {
+    let g = Vector3::new(0.0, 0.0, -9.81);
+    for r in pair() {
+        let n = r.motors();
+        let q = [0.2, 0.5, 1.1];
+        let mut theta = r.motor_angles(&q);
+        assert!((r.joint_angles(&theta) - DVector::from_column_slice(&q)).norm() < 1e-15);
+        // the sums off zero too (they do not move the tip)
+        if n == 6 {
+            theta[0] += 3.0;
+            theta[1] += 3.0;
+        }
+        let x = r.arm_coordinates(&theta);
+        assert_eq!(x.len(), n, "{}: as many arm coordinates as motors", r.name);
+        let t = r.arm_jacobian(&theta);
+        assert_eq!(t.shape(), (n, n));
+        let gm = r.motor_gravity(&theta, &g);
+        let pe = |th: &[f64]| r.chain.potential_energy(&r.joint_angles(th), &g);
+        let h = 1e-6;
+        for j in 0..n {
+            let (mut a, mut b) = (theta.clone(), theta.clone());
+            a[j] += h;
+            b[j] -= h;
+            let (xa, xb) = (r.arm_coordinates(&a), r.arm_coordinates(&b));
+            for i in 0..n {
+                let fd = (xa[i] - xb[i]) / (2.0 * h);
+                assert!(
+                    (fd - t[(i, j)]).abs() < 1e-8,
+                    "{}: aT_r[{i},{j}] {} against {fd}",
+                    r.name,
+                    t[(i, j)]
+                );
+            }
+            let fd = (pe(&a) - pe(&b)) / (2.0 * h);
+            assert!(
+                (fd - gm[j]).abs() < 1e-8,
+                "{}: motor {j} gravity {} against {fd}",
+                r.name,
+                gm[j]
+            );
+        }
+        assert!(
+            t.clone().try_inverse().is_some(),
+            "{}: regular at this pose",
+            r.name
+        );
+    }
+}
+
+#[test]
+fn a_chain_without_three_joints_is_refused() {
+    let dir = std::env::temp_dir().join(format!("fbc-urdf-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let two = std::fs::read_to_string(root().join("robots/arm3.urdf"))
+        .unwrap()
+        .replace(
+            "type=\"revolute\">\n    <parent link=\"base\"",
+            "type=\"fixed\">\n    <parent link=\"base\"",
+        );
+    std::fs::write(dir.join("arm2.urdf"), two).unwrap();
+    let f: File =
+        toml::from_str("[[robot]]\nname = \"M\"\nurdf = \"arm2.urdf\"\ntip = \"stylus\"").unwrap();
+    let e = load_urdf_robots(&f.robot, &dir, "roles/x.toml")
+        .unwrap_err()
+        .to_string();
+    std::fs::remove_dir_all(&dir).ok();
+    assert!(
+        e.contains("robot `M`: arm2.urdf has 2 movable joints from `base` to `stylus`")
+            && e.contains("take 3"),
         "{e}"
     );
 }
