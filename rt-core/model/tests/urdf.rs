@@ -252,65 +252,70 @@ fn bad_urdf_is_refused_in_one_line_naming_the_file() {
     assert!(refused("not xml at all", "a").contains("not a URDF robot"));
     let m = refused(ARM3, "hand");
     assert!(m.contains("no link `hand`") && m.contains("stylus"), "{m}");
-    let m = refused(
-        &ARM3.replace(
+    // arm3 with one thing broken: (what is replaced, by what, the tip asked for, what the message says)
+    for (from, to, tip, want) in [
+        (
             "type=\"revolute\">\n    <parent link=\"upper_arm\"",
             "type=\"floating\">\n    <parent link=\"upper_arm\"",
+            "stylus",
+            "joint `elbow` is floating",
         ),
-        "stylus",
-    );
-    assert!(m.contains("joint `elbow` is floating"), "{m}");
-    let m = refused(
-        &ARM3.replace("<mass value=\"0.15\"/>", "<mass value=\"-0.15\"/>"),
-        "stylus",
-    );
-    assert!(
-        m.contains("link `upper_arm`: mass -0.15 is negative"),
-        "{m}"
-    );
-    let m = refused(
-        &ARM3.replace("<mass value=\"0.15\"/>", "<mass value=\"NaN\"/>"),
-        "stylus",
-    );
-    assert!(
-        m.contains("link `upper_arm`: mass is NaN, not a finite number"),
-        "{m}"
-    );
-    let m = refused(
-        &ARM3.replace(
+        (
+            "<mass value=\"0.15\"/>",
+            "<mass value=\"-0.15\"/>",
+            "stylus",
+            "link `upper_arm`: mass -0.15 is negative",
+        ),
+        (
+            "<mass value=\"0.15\"/>",
+            "<mass value=\"NaN\"/>",
+            "stylus",
+            "link `upper_arm`: mass is NaN, not a finite number",
+        ),
+        (
             "iyy=\"5.1e-4\" iyz=\"0\" izz=\"5.1e-4\"",
             "iyy=\"5.1e-4\" iyz=\"0\" izz=\"5.1e-3\"",
+            "stylus",
+            "triangle inequality",
         ),
-        "stylus",
-    );
-    assert!(m.contains("triangle inequality"), "{m}");
-    let m = refused(
-        &ARM3.replace(
+        (
             "<axis xyz=\"0 1 0\"/>\n    <limit lower=\"0.2\"",
             "<axis xyz=\"0 0 0\"/>\n    <limit lower=\"0.2\"",
+            "stylus",
+            "joint `elbow`: its axis is zero",
         ),
-        "stylus",
-    );
-    assert!(m.contains("joint `elbow`: its axis is zero"), "{m}");
-    // the chain's tip above the elbow: the elbow moves a link off the chain
-    let m = refused(ARM3, "upper_arm");
-    assert!(
-        m.contains("joint `elbow` moves link `forearm`") && m.contains("serial chains"),
-        "{m}"
-    );
-    let m = refused(
-        &ARM3.replace("<child link=\"stylus\"/>", "<child link=\"upper_arm\"/>"),
-        "stylus",
-    );
-    assert!(m.contains("child of two joints"), "{m}");
-    let m = refused(
-        &ARM3.replace("<parent link=\"forearm\"/>", "<parent link=\"wrist\"/>"),
-        "stylus",
-    );
-    assert!(
-        m.contains("joint `stylus_mount` names link `wrist`, which does not exist"),
-        "{m}"
-    );
+        // the chain's tip above the elbow: the elbow moves a link off the chain
+        (
+            "",
+            "",
+            "upper_arm",
+            "joint `elbow` moves link `forearm`, which is not on the chain",
+        ),
+        (
+            "<child link=\"stylus\"/>",
+            "<child link=\"upper_arm\"/>",
+            "stylus",
+            "child of two joints",
+        ),
+        (
+            "<parent link=\"forearm\"/>",
+            "<parent link=\"wrist\"/>",
+            "stylus",
+            "joint `stylus_mount` names link `wrist`, which does not exist",
+        ),
+    ] {
+        let text = if from.is_empty() {
+            ARM3.to_string()
+        } else {
+            ARM3.replace(from, to)
+        };
+        assert!(
+            from.is_empty() || text != ARM3,
+            "the test's edit applies: {from}"
+        );
+        let m = refused(&text, tip);
+        assert!(m.contains(want), "{m}");
+    }
     let m = refused(
         r#"<robot name="x"><link name="a"/><link name="b"/><joint name="j" type="revolute"><parent link="a"/>
            <child link="b"/><axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>"#,
