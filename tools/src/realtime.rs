@@ -67,6 +67,15 @@ pub fn default_cpus() -> Option<(usize, usize)> {
     (n >= 2).then_some((n - 1, n - 1))
 }
 
+/// rt-core's SCHED_FIFO priority where `--priority` does not say (rt-launch, rt-jitter and the suite alike).
+pub const DEFAULT_PRIORITY: i32 = 80;
+
+/// (hal-sim's, rt-core's) FIFO priorities for rt-core at `rt_core`: hal-sim's clock 5 above, so that the machine's
+/// stand-in keeps its time when the two share a CPU.
+pub fn priorities(rt_core: i32) -> (i32, i32) {
+    (rt_core + 5, rt_core)
+}
+
 /// How the processes are started.
 #[derive(Debug, Clone)]
 pub struct RealtimeSettings {

@@ -151,7 +151,7 @@ struct SystemArgs {
     #[arg(long, default_value = "hybrid", value_parser = ["spin", "hybrid", "event"])]
     wait: String,
     /// SCHED_FIFO priority of rt-core; hal-sim's clock and the baseline timer run 5 above it.
-    #[arg(long, value_name = "P", default_value_t = 80)]
+    #[arg(long, value_name = "P", default_value_t = fbc_tools::realtime::DEFAULT_PRIORITY)]
     priority: i32,
     /// CPUs of hal-sim and rt-core (and of the baseline's timer/ping and pong); H = R shares one. Default: both on
     /// the last CPU, as rt-launch places them.
@@ -243,7 +243,8 @@ fn system_settings(sys: &SystemArgs, default_stop: StopAfter) -> Result<SystemSe
     Ok(SystemSettings {
         rate_hz: sys.rate.rate_hz,
         wait: sys.wait.clone(),
-        priorities: (!sys.normal_scheduling).then_some((sys.priority + 5, sys.priority)),
+        priorities: (!sys.normal_scheduling)
+            .then_some(fbc_tools::realtime::priorities(sys.priority)),
         cpus,
         stop_after,
         bin_dir: sys.bin_dir.clone(),

@@ -86,7 +86,7 @@ struct Cli {
     wait: Wait,
     /// Realtime: SCHED_FIFO priority of rt-core; hal-sim's clock runs 5 above it. Where FIFO is not permitted the
     /// processes run degraded and their logs say so.
-    #[arg(long, default_value_t = 80, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=94))]
+    #[arg(long, default_value_t = realtime::DEFAULT_PRIORITY, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=94))]
     priority: i32,
     /// Realtime: pin hal-sim to CPU H and rt-core to CPU R (H = R shares one). Default: both on the last CPU, so a
     /// host that takes it stops the simulated world with its controller (docs/timing.md).
@@ -318,7 +318,7 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
                     ClockArg::Realtime => LaunchClock::Realtime,
                     ClockArg::Lockstep => LaunchClock::Lockstep { pace: a.pace },
                 },
-                priorities: Some((85, 80)),
+                priorities: Some(realtime::priorities(realtime::DEFAULT_PRIORITY)),
                 cpus: realtime::default_cpus(),
                 log_dir: dir.join("logs"),
                 ..RealtimeSettings::default()
@@ -540,7 +540,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                     ClockArg::Realtime => LaunchClock::Realtime,
                     ClockArg::Lockstep => LaunchClock::Lockstep { pace: cli.pace },
                 },
-                priorities: (!cli.normal_scheduling).then_some((cli.priority + 5, cli.priority)),
+                priorities: (!cli.normal_scheduling).then_some(realtime::priorities(cli.priority)),
                 cpus: match &cli.cpus {
                     _ if cli.normal_scheduling => None,
                     Some(c) => Some((c[0], c[1])),

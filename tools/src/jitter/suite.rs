@@ -36,7 +36,9 @@ pub fn run(
         let s = SystemSettings {
             rate_hz,
             wait: wait.to_string(),
-            priorities: Some((85, 80)),
+            priorities: Some(crate::realtime::priorities(
+                crate::realtime::DEFAULT_PRIORITY,
+            )),
             cpus: crate::realtime::default_cpus(),
             // a measurement is not cut short by a safe stop
             stop_after: StopAfter::Seconds(60.0),
