@@ -345,7 +345,8 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
                         stopped_at = Some(t_s);
                         eprintln!(
                             "rt-launch identify: SAFE STOP at t = {t_s:.3} s: hal-sim had no fresh command for \
-                             20 ms; the samples from then on are left out of the fit"
+                             {}; the samples from then on are left out of the fit",
+                            stop_after_text(&rt.stop_after, rt.rate_hz)
                         );
                     }
                 },
