@@ -60,6 +60,11 @@ fn set_speed_commands(
     }
 }
 
+/// Row `i` of `m` times `v`: one function's share of a task matrix (its speed, its force).
+fn row_times<const M: usize>(m: &DMatrix<f64>, i: usize, v: &[f64; M]) -> f64 {
+    m.row(i).iter().zip(v).map(|(a, b)| a * b).sum()
+}
+
 /// How many exception events a soft loop keeps (the newest; see `SoftLoop::trim_events`).
 pub const EVENT_HISTORY: usize = 4096;
 
@@ -515,19 +520,10 @@ impl<const M: usize> SoftLoop<M> {
             return;
         };
         for (i, f) in step.functions.iter().enumerate() {
-            let reading = || -> f64 {
-                products
-                    .task_force_map
-                    .row(i)
-                    .iter()
-                    .zip(tau_reac)
-                    .map(|(a, b)| a * b)
-                    .sum()
-            };
             if f.law == Law::SpringCoupling {
-                self.references.f_ref[i] = reading();
+                self.references.f_ref[i] = row_times(&products.task_force_map, i, tau_reac);
             } else if f.grasp.is_some_and(|g| g.tare) {
-                self.grasp_tare[i] = reading();
+                self.grasp_tare[i] = row_times(&products.task_force_map, i, tau_reac);
             }
         }
     }
@@ -547,18 +543,17 @@ impl<const M: usize> SoftLoop<M> {
             };
             let x = self.builder.function_coordinates(step, &state.theta[..]);
             for (i, f) in step.functions.iter().enumerate() {
-                let row = |m: &DMatrix<f64>, v: &[f64; M]| -> f64 {
-                    m.row(i).iter().zip(v).map(|(a, b)| a * b).sum()
-                };
                 match f.law {
                     Law::VelocityControl => {
-                        self.references.v_ref[i] = row(&products.task_jacobian, &state.omega);
+                        self.references.v_ref[i] =
+                            row_times(&products.task_jacobian, i, &state.omega);
                         self.speed_ramp[i] = None;
                     }
                     Law::RigidCoupling | Law::SpringCoupling if f.reference.is_none() => {
                         self.references.x_ref[i] = x[i];
                         if f.law == Law::SpringCoupling {
-                            self.references.f_ref[i] = row(&products.task_force_map, tau_reac);
+                            self.references.f_ref[i] =
+                                row_times(&products.task_force_map, i, tau_reac);
                         }
                     }
                     _ => {}

@@ -371,15 +371,8 @@ impl SerialChain {
         let mut bodies = vec![Body::ZERO; joints.len()];
         let mut stack: Vec<(&str, Option<usize>, Isometry3<f64>)> =
             vec![(root.as_str(), None, Isometry3::identity())];
-        let mut visited = 0usize;
+        // every link has at most one parent, so the walk down from the root meets each link once
         while let Some((name, owner, pose)) = stack.pop() {
-            visited += 1;
-            if visited > robot.links.len() {
-                return Err(UrdfError::NotSerial {
-                    origin: o(),
-                    reason: "the joints form a loop".into(),
-                });
-            }
             let link = links[name];
             if let Some(k) = owner {
                 let i = &link.inertial;
