@@ -80,11 +80,12 @@ impl Loop {
 pub fn state_with_elbow(q3: f64) -> MotorState<M> {
     let role = Role::paper();
     let mut s = MotorState::<M>::zeroed();
-    s.theta.copy_from_slice(&role.robot.nominal_motor_angles());
+    s.theta
+        .copy_from_slice(&role.machine.nominal_motor_angles());
     // q = (θ1 − θ2)/(2N): arm A's joint 3, and joint 2 at −q3/2, which keeps the tip at the base height (the
     // symmetric pose z = h0 of docs/control.md §5 case (a)) so that no other limit is involved
     for (k, q) in [(1, -0.5 * q3), (2, q3)] {
-        let half = role.robot.gear_ratio * q;
+        let half = role.machine.arms().unwrap().gear_ratio * q;
         s.theta[2 * k] = half;
         s.theta[2 * k + 1] = -half;
     }

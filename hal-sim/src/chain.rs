@@ -88,7 +88,7 @@ impl Wall {
 }
 
 /// One `[[wall]]` entry of a scenario or plant file, as written; unknown keys are refused.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WallSection {
     /// A point of the surface \[m\].
@@ -100,10 +100,12 @@ pub struct WallSection {
     /// \[N·s/m\]
     #[serde(default)]
     pub damping: f64,
+    /// The one robot whose tip meets it (by name); every robot's when absent.
+    pub robot: Option<String>,
 }
 
 impl WallSection {
-    pub fn into_wall(self) -> Result<Wall, ChainPlantError> {
+    pub fn into_wall(&self) -> Result<Wall, ChainPlantError> {
         Wall::new(
             Vector3::from(self.point),
             Vector3::from(self.normal),

@@ -22,14 +22,13 @@
 
 use crate::operator::{Profile, Push, force_on, unit_direction};
 use crate::params::PlantParams;
-use crate::plant::Plant;
+use crate::world::World;
 use fbc_contract::{
     CLOCK_LOCKSTEP, CLOCK_REALTIME, DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP,
     HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
     HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus,
     MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply, TorqueCommand,
 };
-use fbc_model::ArmName;
 use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use fbc_timing::lockstep::Patience;
@@ -205,7 +204,13 @@ struct Control<const M: usize> {
 
 impl<const M: usize> Control<M> {
     /// Carries out one request; `now` is the simulated time of the current tick.
-    fn handle(&mut self, req: &HalRequest, now: f64, arms: usize) -> Result<String, String> {
+    fn handle(
+        &mut self,
+        req: &HalRequest,
+        now: f64,
+        machine: &fbc_model::Machine,
+    ) -> Result<String, String> {
+        let arms = machine.robots();
         let at = |r: &HalRequest| {
             if r.scheduled == 1 {
                 if r.at_s.is_finite() && r.at_s >= 0.0 {
@@ -221,11 +226,18 @@ impl<const M: usize> Control<M> {
             HAL_OP_PUSH => {
                 let arm = req.arm as usize;
                 if arm >= arms {
-                    return Err(format!(
-                        "arm {}: the robot has {arms} arms (A to {})",
-                        ArmName(arm),
-                        ArmName(arms - 1)
-                    ));
+                    return Err(match machine.arms() {
+                        Some(_) => format!(
+                            "arm {}: the robot has {arms} arms ({})",
+                            fbc_model::ArmName(arm),
+                            machine.robot_names()
+                        ),
+                        None => format!(
+                            "robot {arm}: the machine has {arms} (0 to {}: {})",
+                            arms - 1,
+                            machine.robot_names()
+                        ),
+                    });
                 }
                 let Some(direction) = unit_direction(req.direction) else {
                     return Err("push direction: must be a finite, non-zero vector".into());
@@ -259,8 +271,9 @@ impl<const M: usize> Control<M> {
                 };
                 self.pushes.push(push);
                 Ok(format!(
-                    "push on arm {}: {} N for {} s from t = {start:.4} s",
-                    ArmName(arm),
+                    "push on {}{}: {} N for {} s from t = {start:.4} s",
+                    if machine.arms().is_some() { "arm " } else { "" },
+                    machine.robot_name(arm),
                     req.peak,
                     req.duration_s
                 ))
@@ -412,8 +425,7 @@ impl<const M: usize> Ports<M> {
 
 /// The simulated machine: the plant, what acts on it, and the drives' contract.
 struct Machine<const M: usize> {
-    plant: Plant<M>,
-    robot: fbc_model::Robot,
+    plant: World<M>,
     ctl: Control<M>,
     tau: [f64; M],
     ts: f64,
@@ -447,9 +459,9 @@ impl<const M: usize> Machine<M> {
     fn step(&mut self, tick: u64) {
         let t = tick as f64 * self.ts;
         self.insert_due(tick);
-        for arm in 0..self.robot.arms {
-            self.plant
-                .set_operator_force(arm, force_on(&self.robot, &self.ctl.pushes, arm, t));
+        for arm in 0..self.plant.machine().robots() {
+            let f = force_on(self.plant.machine(), &self.ctl.pushes, arm, t);
+            self.plant.set_operator_force(arm, f);
         }
         self.ctl.pushes.retain(|p| !p.is_over(t));
         self.plant.step(&self.tau);
@@ -483,7 +495,10 @@ impl<const M: usize> Machine<M> {
             f.apply(&mut measured);
         }
         let stamp = ports.publish_state(measured);
-        let truth = self.plant.truth();
+        let object_present = self
+            .plant
+            .arms()
+            .is_some_and(|p| p.truth().object_position.is_some());
         let monitor = &self.ctl.monitor;
         let st = &mut self.ctl.status;
         st.tick = state.tick;
@@ -500,13 +515,13 @@ impl<const M: usize> Machine<M> {
         st.stop_after_ns = monitor.contract().stop_after_ns();
         st.clock = self.clock;
         (st.stalls, st.stalled_ns) = stalls;
-        st.object_present = truth.object_position.is_some() as u64;
+        st.object_present = object_present as u64;
         st.time_s = now_s;
         st.theta = *state.theta;
         st.omega = *state.omega;
         st.tau_applied = self.tau;
         st.normal = [0.0; M];
-        for (o, n) in st.normal.iter_mut().zip(&truth.normal_force) {
+        for (o, n) in st.normal.iter_mut().zip(self.plant.normal_forces()) {
             *o = *n;
         }
         if let Ok(s) = ports.status.loan_uninit() {
@@ -522,8 +537,9 @@ impl<const M: usize> Machine<M> {
         while let Ok(Some(active)) = ports.server.receive() {
             let request = *active;
             let was_safe = self.ctl.monitor.mode() == Drives::SafeStop;
-            let arms = self.robot.arms;
-            let result = self.ctl.handle(&request, self.ctl.status.time_s, arms);
+            let result = self
+                .ctl
+                .handle(&request, self.ctl.status.time_s, self.plant.machine());
             let (ok, text) = match result {
                 Ok(t) => (true, t),
                 Err(t) => (false, t),
@@ -576,11 +592,10 @@ pub fn run<const M: usize>(
             settings.damping
         )));
     }
-    if params.robot.arms * 6 != M {
+    if params.machine.motors() != M {
         return Err(HardwareError::Settings(format!(
-            "the plant has {} arms ({} motors); this hal-sim is built for {M} motors",
-            params.robot.arms,
-            params.robot.arms * 6
+            "the plant has {} motors; this hal-sim is built for {M}",
+            params.machine.motors()
         )));
     }
     if let Clock::Lockstep { pace, .. } = settings.clock {
@@ -627,9 +642,9 @@ pub fn run<const M: usize>(
         recorder,
     };
 
-    let robot = params.robot.clone();
     let tau_max = params.motors.tau_max;
-    let plant = Plant::<M>::new(params, ts, settings.sum_speed);
+    let plant = World::<M>::new(params, ts, settings.sum_speed)
+        .map_err(|e| HardwareError::Settings(e.to_string()))?;
     let grant = platform::apply_realtime(&settings.realtime);
     let shortfalls = grant.shortfalls();
     if !shortfalls.is_empty() && !settings.allow_degraded {
@@ -646,7 +661,6 @@ pub fn run<const M: usize>(
     };
     let mut machine = Machine {
         plant,
-        robot,
         ctl: Control::<M> {
             pushes: Vec::new(),
             inserts: Timeline::new(),

@@ -7,6 +7,7 @@
 //! - [`operator`]: the operator's pushes on the tips, shared by the scenario runner and hal-sim.
 //! - [`hardware`]: the plant as hardware — the hal-sim process's absolute-time clock, deadline accounting, safe
 //!   stop and control service over iceoryx2.
+//! - [`world`]: the plant of a plant file, either kind, as the runners drive it.
 //! - [`params`]: the plant file (TOML, defaults compiled in, unknown keys refused).
 //! - [`rotor`]: bare rotors, J ω̇ = τ − τ_dis per motor, exact under a zero-order hold — the nominal plant of
 //!   docs/control.md §6.2 on which the DOB must decouple the functions to machine precision.
@@ -17,3 +18,4 @@ pub mod operator;
 pub mod params;
 pub mod plant;
 pub mod rotor;
+pub mod world;

@@ -1,8 +1,9 @@
-//! The operator: pushes on the arm tips, each a force of a given direction and time course. The scenario runner
-//! (in-process) and hal-sim's control service (real-time) evaluate the same pushes here, so both modes apply the
-//! same force at the same simulated time.
+//! The operator: pushes on the arm tips, each a force of a given direction and time course, and hands that hold a
+//! robot's tip on a spring and move it along a path. The scenario runner (in-process) and hal-sim's control
+//! service (real-time) evaluate the same pushes and hands here, so both modes apply the same force at the same
+//! simulated time.
 
-use fbc_model::Robot;
+use fbc_model::Machine;
 use nalgebra::Vector3;
 use serde::Deserialize;
 
@@ -20,13 +21,13 @@ pub enum Profile {
 /// An operator push on one arm's tip.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Push {
-    /// Index of the arm.
+    /// Index of the arm (robot).
     pub arm: usize,
     pub start: f64,
     pub duration: f64,
     /// Peak force \[N\].
     pub peak: f64,
-    /// Unit direction in the arm's (r, θ, z) frame.
+    /// Unit direction: in a paper arm's (r, θ, z) frame; in the world's (x, y, z) for a URDF robot.
     pub direction: [f64; 3],
     pub profile: Profile,
 }
@@ -67,18 +68,23 @@ pub fn unit_direction(direction: [f64; 3]) -> Option<[f64; 3]> {
 
 /// The Cartesian force of `pushes` on arm `arm`'s tip at time `t` (the sum of its active pushes).
 pub fn force_on<'a>(
-    robot: &Robot,
+    machine: &Machine,
     pushes: impl IntoIterator<Item = &'a Push>,
     arm: usize,
     t: f64,
 ) -> Vector3<f64> {
-    let psi = robot.arm(arm).azimuth;
-    let (s, c) = psi.sin_cos();
-    let (er, et, ez) = (
-        Vector3::new(c, s, 0.0),
-        Vector3::new(-s, c, 0.0),
-        Vector3::z(),
-    );
+    let (er, et, ez) = match machine.arms() {
+        Some(robot) => {
+            let psi = robot.arm(arm).azimuth;
+            let (s, c) = psi.sin_cos();
+            (
+                Vector3::new(c, s, 0.0),
+                Vector3::new(-s, c, 0.0),
+                Vector3::z(),
+            )
+        }
+        None => (Vector3::x(), Vector3::y(), Vector3::z()),
+    };
     pushes
         .into_iter()
         .filter(|p| p.arm == arm)
@@ -86,6 +92,50 @@ pub fn force_on<'a>(
             let [r, th, z] = p.direction;
             acc + p.magnitude(t) * (r * er + th * et + z * ez)
         })
+}
+
+/// A hand on one robot's tip: a spring–damper from the tip to a point that moves along a path, as an operator's
+/// hand holds a haptic device's stylus and moves it. The force is k (p(t) − x) − c ẋ, x and ẋ the tip's position
+/// and velocity; p(t) is the tip's start position plus the path's offset at t.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hand {
+    /// Index of the robot.
+    pub robot: usize,
+    /// \[N/m\]
+    pub stiffness: f64,
+    /// \[N·s/m\]
+    pub damping: f64,
+    /// (t, offset from the tip's start \[m\]), t above 0 and increasing. The path starts at offset 0 at t = 0, moves
+    /// between consecutive points as ½(1 − cos πu), at rest at each, and stays at the last.
+    pub path: Vec<(f64, [f64; 3])>,
+}
+
+impl Hand {
+    /// The path's offset at `t`.
+    pub fn offset(&self, t: f64) -> Vector3<f64> {
+        let mut previous = (0.0, [0.0; 3]);
+        for &(tk, pk) in &self.path {
+            if t < tk {
+                let (t0, p0) = previous;
+                let u = ((t - t0) / (tk - t0)).clamp(0.0, 1.0);
+                let s = 0.5 * (1.0 - (std::f64::consts::PI * u).cos());
+                return Vector3::from(p0) + (Vector3::from(pk) - Vector3::from(p0)) * s;
+            }
+            previous = (tk, pk);
+        }
+        Vector3::from(previous.1)
+    }
+
+    /// The hand's force on the tip at `t`, the tip at `x` moving at `v`, having started at `x0`.
+    pub fn force(
+        &self,
+        t: f64,
+        x0: &Vector3<f64>,
+        x: &Vector3<f64>,
+        v: &Vector3<f64>,
+    ) -> Vector3<f64> {
+        (x0 + self.offset(t) - x) * self.stiffness - v * self.damping
+    }
 }
 
 #[cfg(test)]

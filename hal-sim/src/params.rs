@@ -1,8 +1,9 @@
 //! Plant parameters from TOML. The defaults are docs/control.md §3–4's values and are compiled in; a plant file changes any
 //! of them, so the plant can differ from the controller's nominal model. Unknown keys are refused.
 
-use fbc_model::config::{RobotSection, RobotSectionError, toml_error};
-use fbc_model::{LinkMasses, Robot};
+use crate::chain::{Wall, WallSection};
+use fbc_model::config::{MachineError, toml_error};
+use fbc_model::{LinkMasses, Machine};
 use serde::Deserialize;
 
 /// The default plant file.
@@ -27,10 +28,13 @@ pub enum PlantError {
         value: f64,
         expected: &'static str,
     },
-    #[error("{origin}: {source}")]
-    Robot {
+    #[error("{0}")]
+    Machine(#[from] MachineError),
+    #[error("{origin}: {what}: {reason}")]
+    Entry {
         origin: String,
-        source: RobotSectionError,
+        what: String,
+        reason: String,
     },
 }
 
@@ -169,8 +173,11 @@ impl Default for IntegratorSection {
 #[derive(Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 struct PlantFile {
+    /// `[robot]` (the paper's arms) or `[[robot]]` entries (robots from URDF): [`fbc_model::config::load_machine`].
+    robot: Option<toml::Value>,
+    /// Walls the URDF robots' tips may meet (docs/robots.md).
     #[serde(default)]
-    robot: RobotSection,
+    wall: Vec<WallSection>,
     #[serde(default)]
     motors: MotorParams,
     #[serde(default)]
@@ -184,7 +191,11 @@ struct PlantFile {
 /// A validated plant description.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlantParams {
-    pub robot: Robot,
+    /// The paper's arms or robots from URDF (direct drives).
+    pub machine: Machine,
+    /// Walls in the world, for the URDF robots' tips, each with the robot it is for (`None`: every robot).
+    pub walls: Vec<Wall>,
+    pub wall_robots: Vec<Option<usize>>,
     pub masses: LinkMasses,
     pub motors: MotorParams,
     pub object: ObjectParams,
@@ -222,13 +233,50 @@ impl PlantParams {
                 message,
             }
         })?;
-        let (robot, masses) = file
-            .robot
-            .into_parts()
-            .map_err(|source| PlantError::Robot {
+        let dir = std::path::Path::new(origin)
+            .parent()
+            .unwrap_or(std::path::Path::new("."));
+        let (machine, masses) = fbc_model::config::load_machine(file.robot, dir, origin)?;
+        if let Some(r) = machine
+            .urdf()
+            .into_iter()
+            .flatten()
+            .find(|r| r.drive != fbc_model::urdf::Drive::Direct)
+        {
+            return Err(PlantError::Entry {
                 origin: o(),
-                source,
-            })?;
+                what: format!("robot `{}`", r.name),
+                reason: "hal-sim simulates URDF robots with direct drives; a twin drive is for role files".into(),
+            });
+        }
+        if machine.arms().is_some() && !file.wall.is_empty() {
+            return Err(PlantError::Entry {
+                origin: o(),
+                what: "[[wall]]".into(),
+                reason:
+                    "walls are for robots from URDF ([[robot]]); the paper's arms meet the object"
+                        .into(),
+            });
+        }
+        let mut walls = Vec::with_capacity(file.wall.len());
+        let mut wall_robots = Vec::with_capacity(file.wall.len());
+        for (k, w) in file.wall.iter().enumerate() {
+            let bad = |reason: String| PlantError::Entry {
+                origin: o(),
+                what: format!("[[wall]] number {}", k + 1),
+                reason,
+            };
+            walls.push(w.into_wall().map_err(|e| bad(e.to_string()))?);
+            wall_robots.push(match &w.robot {
+                None => None,
+                Some(name) => Some(machine.robot_index(name).ok_or_else(|| {
+                    bad(format!(
+                        "robot = \"{name}\": no such robot (this plant's are {})",
+                        machine.robot_names()
+                    ))
+                })?),
+            });
+        }
         let (m, ob) = (&file.motors, &file.object);
         let positive: [(&'static str, f64); 9] = [
             ("motors.inertia", m.inertia),
@@ -300,7 +348,9 @@ impl PlantParams {
             });
         }
         Ok(PlantParams {
-            robot,
+            machine,
+            walls,
+            wall_robots,
             masses,
             motors: file.motors,
             object: file.object,

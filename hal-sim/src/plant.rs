@@ -7,7 +7,7 @@
 //!   (J_m/2 · I + M_q/(4N²)) d̈ = τ_d − (f_1 − f_2)/2 + (1/2N)(J_cᵀ F_tip − C_q q̇ − g_q)
 //! with τ_s,d = (τ_1 ± τ_2)/2 and f_i the friction of motor i, which couples s and d through ω_i = (ṡ ± ḋ)/2.
 
-use crate::params::PlantParams;
+use crate::params::{PlantParams, SensorParams};
 use fbc_contract::MotorState;
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
@@ -84,6 +84,8 @@ fn rotation(x: &[f64], i: usize) -> UnitQuaternion<f64> {
 /// The plant of M motors.
 pub struct Plant<const M: usize> {
     params: PlantParams,
+    /// The paper's arms of `params.machine`.
+    robot: fbc_model::Robot,
     dt: f64,
     x: Vec<f64>,
     object_present: bool,
@@ -102,14 +104,34 @@ pub struct Plant<const M: usize> {
 
 /// The speed sensors' noise: a SplitMix64 stream turned Gaussian by Box–Muller, seeded from the plant file, so a
 /// noisy run repeats exactly and needs no dependency.
+/// The drives' reading of the true angles and speeds in `s` (docs/files.md, "Plant files"): each angle rounded to
+/// its encoder's count, each speed with white Gaussian noise.
+pub(crate) fn sense<const M: usize>(
+    sensors: &SensorParams,
+    noise: &mut Noise,
+    s: &mut MotorState<M>,
+) {
+    if sensors.encoder_counts > 0 {
+        let per_count = std::f64::consts::TAU / sensors.encoder_counts as f64;
+        for th in s.theta.iter_mut() {
+            *th = (*th / per_count).round() * per_count;
+        }
+    }
+    if sensors.speed_noise > 0.0 {
+        for w in s.omega.iter_mut() {
+            *w += sensors.speed_noise * noise.gaussian();
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
-struct Noise {
+pub(crate) struct Noise {
     state: u64,
     spare: Option<f64>,
 }
 
 impl Noise {
-    fn new(seed: u64) -> Self {
+    pub(crate) fn new(seed: u64) -> Self {
         Noise {
             state: seed,
             spare: None,
@@ -141,23 +163,31 @@ impl Noise {
 impl<const M: usize> Plant<M> {
     /// The plant at its nominal pose, every motor turning at `sum_speed / 2` (so each sum motor turns at
     /// `sum_speed`), control period `dt`.
+    /// The plant of `params`, whose machine is the paper's arms with M motors ([`crate::world::World::new`]
+    /// checks both before it calls this).
     pub fn new(params: PlantParams, dt: f64, sum_speed: f64) -> Plant<M> {
+        let robot = params
+            .machine
+            .arms()
+            .cloned()
+            .expect("a plant of the paper's arms (World::new checks)");
         assert_eq!(
-            params.robot.motors(),
+            robot.motors(),
             M,
             "the plant's robot has {} motors",
-            params.robot.motors()
+            robot.motors()
         );
         let layout = Layout { m: M };
         let mut x = vec![0.0; layout.len()];
-        x[layout.theta()].copy_from_slice(&params.robot.nominal_motor_angles());
+        x[layout.theta()].copy_from_slice(&robot.nominal_motor_angles());
         x[layout.omega()].fill(sum_speed / 2.0);
         x[layout.quat()] = 1.0;
-        let arms = params.robot.arms;
+        let arms = robot.arms;
         let n = layout.len();
         let params_seed = params.sensors.seed;
         let mut plant = Plant {
             params,
+            robot,
             dt,
             x,
             object_present: false,
@@ -188,18 +218,7 @@ impl<const M: usize> Plant<M> {
         s.stamp_ns = (self.time * 1e9).round() as u64;
         s.theta.copy_from_slice(&self.x[l.theta()]);
         s.omega.copy_from_slice(&self.x[l.omega()]);
-        let sensors = self.params.sensors;
-        if sensors.encoder_counts > 0 {
-            let per_count = std::f64::consts::TAU / sensors.encoder_counts as f64;
-            for th in s.theta.iter_mut() {
-                *th = (*th / per_count).round() * per_count;
-            }
-        }
-        if sensors.speed_noise > 0.0 {
-            for w in s.omega.iter_mut() {
-                *w += sensors.speed_noise * self.noise.gaussian();
-            }
-        }
+        sense(&self.params.sensors, &mut self.noise, s);
     }
 
     pub fn params(&self) -> &PlantParams {
@@ -233,7 +252,7 @@ impl<const M: usize> Plant<M> {
     /// that carries its weight and lets go smoothly over `release_s`.
     pub fn insert_object(&mut self, release_s: f64) {
         let l = Layout { m: M };
-        let centre = Vector3::new(0.0, 0.0, self.params.robot.base_height);
+        let centre = Vector3::new(0.0, 0.0, self.robot.base_height);
         self.x[l.pos()..l.pos() + 3].copy_from_slice(centre.as_slice());
         self.x[l.vel()..l.vel() + 3].fill(0.0);
         self.x[l.quat()..l.quat() + 4].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
@@ -295,7 +314,7 @@ impl<const M: usize> Plant<M> {
 
     /// Joint angles and speeds of arm `i` from a state vector.
     fn joints(&self, x: &[f64], i: usize) -> ([f64; 3], [f64; 3]) {
-        let g = 2.0 * self.params.robot.gear_ratio;
+        let g = 2.0 * self.robot.gear_ratio;
         let (th, w) = (&x[6 * i..6 * i + 6], &x[M + 6 * i..M + 6 * i + 6]);
         (
             [
@@ -369,13 +388,13 @@ impl<const M: usize> Plant<M> {
         let l = Layout { m: M };
         let p = &self.params;
         let jm = p.motors.inertia;
-        let g_ratio = 1.0 / (2.0 * p.robot.gear_ratio);
+        let g_ratio = 1.0 / (2.0 * self.robot.gear_ratio);
         dx[l.theta()].copy_from_slice(&x[l.omega()]);
         let mut object_force = Vector3::zeros();
         let mut object_torque = Vector3::zeros();
         let c = v3(x, l.pos());
-        for i in 0..p.robot.arms {
-            let arm = p.robot.arm(i);
+        for i in 0..self.robot.arms {
+            let arm = self.robot.arm(i);
             let (q, qd) = self.joints(x, i);
             let jc = arm.tip_jacobian_cartesian(q);
             let tip = arm.tip_cartesian(q);
@@ -453,9 +472,9 @@ impl<const M: usize> Plant<M> {
         self.x[l.quat()..l.quat() + 4].copy_from_slice(&[q.w, q.i, q.j, q.k]);
         let ob = self.params.object;
         let c = v3(&self.x, l.pos());
-        for i in 0..self.params.robot.arms {
+        for i in 0..self.robot.arms {
             let (qa, qd) = self.joints(&self.x, i);
-            let arm = self.params.robot.arm(i);
+            let arm = self.robot.arm(i);
             let tip = arm.tip_cartesian(qa);
             let tip_v = arm.tip_velocity_cartesian(qa, qd);
             match self.contact(&self.x, i, tip, tip_v) {
@@ -480,9 +499,9 @@ impl<const M: usize> Plant<M> {
 
     fn update_contacts(&mut self) {
         let l = Layout { m: M };
-        for i in 0..self.params.robot.arms {
+        for i in 0..self.robot.arms {
             let (q, qd) = self.joints(&self.x, i);
-            let arm = self.params.robot.arm(i);
+            let arm = self.robot.arm(i);
             let c = self.contact(
                 &self.x,
                 i,

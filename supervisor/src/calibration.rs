@@ -8,9 +8,9 @@ use fbc_identify::{NominalModel, recording};
 use std::path::{Path, PathBuf};
 
 /// The role's nominal model as the fit needs it, for a recording made at `sample_period_s`.
-pub fn nominal_model(role: &Role, sample_period_s: f64) -> NominalModel {
-    NominalModel {
-        robot: role.robot.clone(),
+pub fn nominal_model(role: &Role, sample_period_s: f64) -> Result<NominalModel, String> {
+    Ok(NominalModel {
+        robot: role.paper_arms("calibration")?.clone(),
         masses: role.masses,
         inertia: role.motors.inertia.clone(),
         coulomb: role.motors.coulomb.clone(),
@@ -18,7 +18,7 @@ pub fn nominal_model(role: &Role, sample_period_s: f64) -> NominalModel {
         friction_epsilon: role.motors.friction_epsilon,
         dob_cutoff: role.observer.dob_cutoff,
         sample_period_s,
-    }
+    })
 }
 
 /// The files a calibration writes into its folder.
@@ -68,7 +68,7 @@ pub fn calibrate(
     .map_err(|e| e.to_string())?;
     let (text, origin) = role_text.unwrap_or((&header.role_toml, &header.role_origin));
     let base = Role::from_toml(text, origin).map_err(|e| e.to_string())?;
-    if base.robot != recorded.robot {
+    if base.machine != recorded.machine {
         return Err(format!(
             "{origin}: its [robot] geometry differs from the one the recording was made with ({}): a calibration \
              only carries over to the same machine",
@@ -83,7 +83,7 @@ pub fn calibrate(
             recorded.motors()
         ));
     }
-    let nominal = nominal_model(&recorded, header.sample_period_s);
+    let nominal = nominal_model(&recorded, header.sample_period_s)?;
     let ident = fbc_identify::identify(&nominal, &samples, settings).map_err(|e| e.to_string())?;
     let scale = fbc_identify::role_file::stable_rfob_scale(&ident);
     let provenance = format!(
@@ -95,9 +95,14 @@ pub fn calibrate(
         header.mode,
         ident.duration_s
     );
-    let calibrated =
-        fbc_identify::role_file::calibrated_role(text, &ident, scale, &provenance, base.robot.arms)
-            .map_err(|e| e.to_string())?;
+    let calibrated = fbc_identify::role_file::calibrated_role(
+        text,
+        &ident,
+        scale,
+        &provenance,
+        base.machine.robots(),
+    )
+    .map_err(|e| e.to_string())?;
     let role_path = out_dir.join("role.toml");
     let role = Role::from_toml(&calibrated, &role_path.display().to_string()).map_err(|e| {
         format!(
@@ -133,7 +138,7 @@ pub fn calibrate(
         ident.directions_identified,
         ident.directions
     );
-    fbc_identify::figure::write(&figure_path, &ident, base.robot.arms, &subtitle)?;
+    fbc_identify::figure::write(&figure_path, &ident, base.machine.robots(), &subtitle)?;
     Ok(Calibration {
         role_path,
         report_path,

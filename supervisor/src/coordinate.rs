@@ -1,12 +1,14 @@
 //! Function coordinates as role files write them: linear combinations of arm coordinates, such as
-//! `d(A) + d(B) + d(C)`, `z(A) - z(B)`, `0.5*th(A) - th(C)` or `s(B,2)`. Each becomes one row of the function
-//! matrix fT_a over x_a (eq. 1).
+//! `d(A) + d(B) + d(C)`, `z(A) - z(B)`, `0.5*th(A) - th(C)` or `s(B,2)` on the paper's arms, and `x(M) - x(S)` or
+//! `q(M,1)` on robots from URDF (docs/robots.md). Each becomes one row of the function matrix fT_a over x_a
+//! (eq. 1).
 //!
 //! Grammar: `expr := ['+'|'-'] term (('+'|'-') term)*`, `term := [number ['*']] atom`,
-//! `atom := ('d'|'th'|'z') '(' ARM ')' | 's' '(' ARM ',' JOINT ')'`, ARM an arm name (A, B, …, AA, …),
-//! JOINT 1, 2 or 3.
+//! `atom := ('d'|'th'|'x'|'y'|'z') '(' ROBOT ')' | ('s'|'q') '(' ROBOT ',' JOINT ')'`, ROBOT an arm name (A, B, …,
+//! AA, …) or a URDF robot's name, JOINT 1, 2 or 3. Which variables a robot has depends on its kind
+//! ([`fbc_model::Machine::coordinate_index`]).
 
-use fbc_model::{ArmAxis, ArmName, arm_coordinate_index};
+use fbc_model::{Axis, Machine};
 
 /// Why a coordinate expression cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -21,7 +23,7 @@ struct Parser<'a> {
     text: &'a str,
     bytes: &'a [u8],
     pos: usize,
-    arms: usize,
+    machine: &'a Machine,
 }
 
 impl Parser<'_> {
@@ -79,13 +81,19 @@ impl Parser<'_> {
         }
     }
 
-    fn arm(&mut self) -> Result<usize, CoordinateError> {
-        let name = self.take_while(|b| b.is_ascii_alphanumeric()).to_string();
-        match ArmName::parse(&name) {
-            Some(i) if i < self.arms => Ok(i),
-            _ => self.fail(format!(
-                "no arm \"{name}\" (this robot's arms are A to {})",
-                ArmName(self.arms.saturating_sub(1))
+    fn robot(&mut self) -> Result<usize, CoordinateError> {
+        let name = self
+            .take_while(|b| b.is_ascii_alphanumeric() || b == b'_')
+            .to_string();
+        match (self.machine.robot_index(&name), self.machine.arms()) {
+            (Some(i), _) => Ok(i),
+            (None, Some(_)) => self.fail(format!(
+                "no arm \"{name}\" (this robot's arms are {})",
+                self.machine.robot_names()
+            )),
+            (None, None) => self.fail(format!(
+                "no robot \"{name}\" (this machine's robots are {})",
+                self.machine.robot_names()
             )),
         }
     }
@@ -93,44 +101,67 @@ impl Parser<'_> {
     fn atom(&mut self) -> Result<usize, CoordinateError> {
         let at = self.pos;
         let var = self.take_while(|b| b.is_ascii_lowercase()).to_string();
+        let paper = self.machine.arms().is_some();
         let axis = match var.as_str() {
-            "d" => ArmAxis::D,
-            "th" => ArmAxis::Theta,
-            "z" => ArmAxis::Z,
-            "s" => ArmAxis::Sum(0),
+            "d" if paper => Axis::D,
+            "th" if paper => Axis::Theta,
+            "x" if !paper => Axis::X,
+            "y" if !paper => Axis::Y,
+            "z" => Axis::Z,
+            "s" => Axis::Sum(0),
+            "q" if !paper => Axis::Joint(0),
             _ => {
                 self.pos = at;
                 return self.fail(format!(
-                    "unknown variable \"{var}\": use d(X), th(X), z(X) or s(X,k)"
+                    "unknown variable \"{var}\": use {}",
+                    self.machine.coordinate_names()
                 ));
             }
         };
         self.expect(b'(')?;
-        let arm = self.arm()?;
-        let axis = if let ArmAxis::Sum(_) = axis {
-            self.expect(b',')?;
-            let j = self.take_while(|b| b.is_ascii_digit()).to_string();
-            match j.as_str() {
-                "1" | "2" | "3" => ArmAxis::Sum(j.parse::<usize>().unwrap_or(1) - 1),
-                _ => return self.fail(format!("joint \"{j}\" of s(X,k) must be 1, 2 or 3")),
+        let robot = self.robot()?;
+        let axis = match axis {
+            Axis::Sum(_) | Axis::Joint(_) => {
+                self.expect(b',')?;
+                let j = self.take_while(|b| b.is_ascii_digit()).to_string();
+                let k = match j.as_str() {
+                    "1" | "2" | "3" => j.parse::<usize>().unwrap_or(1) - 1,
+                    _ => {
+                        return self.fail(format!("joint \"{j}\" of {var}(X,k) must be 1, 2 or 3"));
+                    }
+                };
+                if let Axis::Sum(_) = axis {
+                    Axis::Sum(k)
+                } else {
+                    Axis::Joint(k)
+                }
             }
-        } else {
-            axis
+            other => other,
         };
         self.expect(b')')?;
-        Ok(arm_coordinate_index(arm, axis))
+        match self.machine.coordinate_index(robot, axis) {
+            Some(i) => Ok(i),
+            None => {
+                self.pos = at;
+                self.fail(format!(
+                    "robot \"{}\" has no such coordinate: its are {}",
+                    self.machine.robot_name(robot),
+                    self.machine.coordinate_names()
+                ))
+            }
+        }
     }
 }
 
-/// Parses `text` into a row over x_a (length 6·`arms`).
-pub fn parse_coordinate(text: &str, arms: usize) -> Result<Vec<f64>, CoordinateError> {
+/// Parses `text` into a row over the machine's x_a.
+pub fn parse_coordinate(text: &str, machine: &Machine) -> Result<Vec<f64>, CoordinateError> {
     let mut p = Parser {
         text,
         bytes: text.as_bytes(),
         pos: 0,
-        arms,
+        machine,
     };
-    let mut row = vec![0.0; 6 * arms];
+    let mut row = vec![0.0; machine.coordinates()];
     let mut first = true;
     loop {
         let sign = match p.peek() {
@@ -170,20 +201,24 @@ pub fn parse_coordinate(text: &str, arms: usize) -> Result<Vec<f64>, CoordinateE
 #[cfg(test)]
 mod tests {
     use super::*;
-    use fbc_model::{ArmAxis::*, arm_coordinate_index as idx};
+    use fbc_model::{ArmAxis::*, Robot, arm_coordinate_index as idx};
+
+    fn arms(n: usize) -> Machine {
+        Machine::Arms(Robot::paper(n))
+    }
 
     #[test]
     fn parses_paper_modes() {
-        let r = parse_coordinate("d(A) + d(B) + d(C)", 3).unwrap();
+        let r = parse_coordinate("d(A) + d(B) + d(C)", &arms(3)).unwrap();
         assert_eq!((r[idx(0, D)], r[idx(1, D)], r[idx(2, D)]), (1.0, 1.0, 1.0));
         assert_eq!(r.iter().filter(|&&c| c != 0.0).count(), 3);
-        let r = parse_coordinate("z(A)-z(B)", 3).unwrap();
+        let r = parse_coordinate("z(A)-z(B)", &arms(3)).unwrap();
         assert_eq!((r[idx(0, Z)], r[idx(1, Z)]), (1.0, -1.0));
-        let r = parse_coordinate(" -0.5*th(C) + 2 th(A) ", 3).unwrap();
+        let r = parse_coordinate(" -0.5*th(C) + 2 th(A) ", &arms(3)).unwrap();
         assert_eq!((r[idx(2, Theta)], r[idx(0, Theta)]), (-0.5, 2.0));
-        let r = parse_coordinate("s(B,3)", 3).unwrap();
+        let r = parse_coordinate("s(B,3)", &arms(3)).unwrap();
         assert_eq!(r[idx(1, Sum(2))], 1.0);
-        let r = parse_coordinate("d(AB)", 30).unwrap();
+        let r = parse_coordinate("d(AB)", &arms(30)).unwrap();
         assert_eq!(r[idx(27, D)], 1.0);
     }
 
@@ -199,7 +234,7 @@ mod tests {
             ("d(A) - d(A)", "cancel"),
             ("1e999*d(A)", "not a number"),
         ] {
-            let e = parse_coordinate(text, 3).unwrap_err();
+            let e = parse_coordinate(text, &arms(3)).unwrap_err();
             assert!(e.to_string().contains(needle), "{text:?}: {e}");
         }
     }

@@ -154,7 +154,10 @@ impl Excitation {
         let rows: Vec<Vec<f64>> = (0..step.function_matrix.nrows())
             .map(|i| step.function_matrix.row(i).iter().copied().collect())
             .collect();
-        let arms = role.robot.arms;
+        let arms = role
+            .paper_arms("the identification's excitation")
+            .map_err(ExcitationError::Settings)?
+            .arms;
         let mut waves = Vec::new();
         // frequencies cycle through nine values, so that many arms do not reach fast sines
         let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
@@ -290,7 +293,9 @@ impl Excitation {
         &self,
         role: &Role,
     ) -> Result<Option<(String, f64, f64, &'static str)>, ExcitationError> {
-        let robot = &role.robot;
+        let robot = role
+            .paper_arms("the identification's excitation")
+            .map_err(ExcitationError::Settings)?;
         let m = robot.motors();
         let arms = robot.arms;
         let theta0 = robot.nominal_motor_angles();
@@ -360,7 +365,7 @@ impl Excitation {
                 }
             }
             for l in &role.limits {
-                let w = l.watched(robot, &theta, &omega);
+                let w = l.watched(&role.machine, &theta, &omega);
                 let inside = match l.bound {
                     crate::limit::Bound::Upper(x) => x - w,
                     crate::limit::Bound::Lower(x) => w - x,

@@ -7,36 +7,52 @@
 //! - `d(X)`, `th(X)`, `z(X)`: a tip coordinate: t_PL is that row of aT_r = aT_v vT_r at θ (eq. 13).
 //! - `omega(X,n)`: the speed of real motor n ∈ 1…6 of arm X (motors 2k+1 and 2k+2 drive joint k): t_PL = e_k
 //!   (eq. 11).
+//!
+//! On a robot from URDF (docs/robots.md) the same: `q(R,k)` is its joint k, `x(R)`, `y(R)`, `z(R)` its tip in the
+//! world, each with its row of aT_r as t_PL, and `omega(R,n)` its motor n.
 
-use fbc_model::{ArmAxis, ArmName, Robot, arm_coordinate_index, arm_to_motor_transform};
+use fbc_model::{Axis, Machine};
 
 /// What a limit bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LimitVariable {
     /// Joint angle q_k of an arm \[rad\] (eq. 12).
     Joint { arm: usize, joint: usize },
-    /// A tip coordinate of an arm: d \[m\], θ \[rad\] or z \[m\] (eq. 13).
-    Tip { arm: usize, axis: ArmAxis },
+    /// A tip coordinate of an arm: d \[m\], θ \[rad\] or z \[m\] (eq. 13); x, y, z \[m\] of a URDF robot.
+    Tip { arm: usize, axis: Axis },
     /// Speed of one real motor [rad/s] (eq. 11).
     MotorSpeed { motor: usize },
 }
 
 impl LimitVariable {
-    /// Parses `q(X,k)`, `d(X)`, `th(X)`, `z(X)` or `omega(X,n)` for a robot of `arms` arms.
-    pub fn parse(text: &str, arms: usize) -> Result<LimitVariable, String> {
+    /// Parses `q(X,k)`, a tip coordinate (`d(X)`, `th(X)`, `z(X)` on the paper's arms, `x(R)`, `y(R)`, `z(R)` on a
+    /// URDF robot) or `omega(X,n)` for `machine`.
+    pub fn parse(text: &str, machine: &Machine) -> Result<LimitVariable, String> {
+        let paper = machine.arms().is_some();
+        let usage = if paper {
+            "q(X,k), d(X), th(X), z(X) or omega(X,n)"
+        } else {
+            "q(R,k), x(R), y(R), z(R) or omega(R,n)"
+        };
         let s: String = text.chars().filter(|c| !c.is_whitespace()).collect();
         let (name, args) = s
             .strip_suffix(')')
             .and_then(|r| r.split_once('('))
-            .ok_or_else(|| format!("\"{text}\": write q(X,k), d(X), th(X), z(X) or omega(X,n)"))?;
+            .ok_or_else(|| format!("\"{text}\": write {usage}"))?;
         let mut parts = args.split(',');
         let arm_name = parts.next().unwrap_or("");
-        let arm = match ArmName::parse(arm_name) {
-            Some(i) if i < arms => i,
-            _ => {
+        let arm = match machine.robot_index(arm_name) {
+            Some(i) => i,
+            None if paper => {
                 return Err(format!(
-                    "\"{text}\": no arm \"{arm_name}\" (this robot's arms are A to {})",
-                    ArmName(arms.saturating_sub(1))
+                    "\"{text}\": no arm \"{arm_name}\" (this robot's arms are {})",
+                    machine.robot_names()
+                ));
+            }
+            None => {
+                return Err(format!(
+                    "\"{text}\": no robot \"{arm_name}\" (this machine's robots are {})",
+                    machine.robot_names()
                 ));
             }
         };
@@ -63,19 +79,22 @@ impl LimitVariable {
                 Ok(LimitVariable::Tip { arm, axis })
             }
         };
+        let (m0, motors) = machine.motor_block(arm);
         match name {
             "q" => Ok(LimitVariable::Joint {
                 arm,
                 joint: numbered(1..=3, "joint")?,
             }),
             "omega" => Ok(LimitVariable::MotorSpeed {
-                motor: 6 * arm + numbered(1..=6, "motor")?,
+                motor: m0 + numbered(1..=motors, "motor")?,
             }),
-            "d" => tip(ArmAxis::D),
-            "th" => tip(ArmAxis::Theta),
-            "z" => tip(ArmAxis::Z),
+            "d" if paper => tip(Axis::D),
+            "th" if paper => tip(Axis::Theta),
+            "x" if !paper => tip(Axis::X),
+            "y" if !paper => tip(Axis::Y),
+            "z" => tip(Axis::Z),
             _ => Err(format!(
-                "\"{text}\": unknown variable \"{name}\": use q(X,k), d(X), th(X), z(X) or omega(X,n)"
+                "\"{text}\": unknown variable \"{name}\": use {usage}"
             )),
         }
     }
@@ -90,8 +109,7 @@ impl LimitVariable {
         match self {
             LimitVariable::Joint { .. }
             | LimitVariable::Tip {
-                axis: ArmAxis::Theta,
-                ..
+                axis: Axis::Theta, ..
             } => "rad",
             LimitVariable::Tip { .. } => "m",
             LimitVariable::MotorSpeed { .. } => "rad/s",
@@ -99,27 +117,22 @@ impl LimitVariable {
     }
 
     /// The variable's value at motor angles `theta` and speeds `omega`, with exact kinematics.
-    pub fn value(&self, robot: &Robot, theta: &[f64], omega: &[f64]) -> f64 {
+    pub fn value(&self, machine: &Machine, theta: &[f64], omega: &[f64]) -> f64 {
         match *self {
-            LimitVariable::Joint { arm, joint } => robot.joint_angles(theta, arm)[joint],
-            LimitVariable::Tip { arm, axis } => {
-                let tip = robot.arm(arm).tip(robot.joint_angles(theta, arm));
-                match axis {
-                    ArmAxis::D => tip.d,
-                    ArmAxis::Theta => tip.theta,
-                    _ => tip.z,
-                }
-            }
+            LimitVariable::Joint { arm, joint } => machine.joint_angle(arm, joint, theta),
+            LimitVariable::Tip { arm, axis } => machine
+                .coordinate_value(arm, axis, theta)
+                .unwrap_or(f64::NAN),
             LimitVariable::MotorSpeed { motor } => omega[motor],
         }
     }
 
     /// The position coordinate whose row is t_PL, at `theta`: for a speed limit, the motor's angle (its law has no
     /// position term, but the kernel evaluates x_f0 + t_PL (θ − θ0) on every row).
-    pub fn position(&self, robot: &Robot, theta: &[f64]) -> f64 {
+    pub fn position(&self, machine: &Machine, theta: &[f64]) -> f64 {
         match *self {
             LimitVariable::MotorSpeed { motor } => theta[motor],
-            _ => self.value(robot, theta, theta),
+            _ => self.value(machine, theta, theta),
         }
     }
 
@@ -127,37 +140,40 @@ impl LimitVariable {
     /// decelerates at `motor_acceleration` a_m against the motion.
     pub fn rate_and_capacity(
         &self,
-        robot: &Robot,
+        machine: &Machine,
         theta: &[f64],
         omega: &[f64],
         motor_acceleration: f64,
     ) -> (f64, f64) {
-        let row = self.mode(robot, theta);
+        let row = self.mode(machine, theta);
         let rate = row.iter().zip(omega).map(|(a, b)| a * b).sum();
         let capacity = motor_acceleration * row.iter().map(|a| a.abs()).sum::<f64>();
         (rate, capacity)
     }
 
     /// The function mode t_PL over the M real motors at `theta` (eqs. 11–13).
-    pub fn mode(&self, robot: &Robot, theta: &[f64]) -> Vec<f64> {
-        let mut row = vec![0.0; robot.motors()];
-        match *self {
-            LimitVariable::Joint { arm, joint } => {
+    pub fn mode(&self, machine: &Machine, theta: &[f64]) -> Vec<f64> {
+        match (*self, machine.arms()) {
+            (LimitVariable::Joint { arm, joint }, Some(robot)) => {
+                let mut row = vec![0.0; robot.motors()];
                 let g = 1.0 / (2.0 * robot.gear_ratio);
                 row[6 * arm + 2 * joint] = g;
                 row[6 * arm + 2 * joint + 1] = -g;
+                row
             }
-            LimitVariable::Tip { arm, axis } => {
-                // aT_r is block-diagonal: only this arm's six motors move its tip
-                let block = &arm_to_motor_transform(robot, theta)[arm];
-                let r = arm_coordinate_index(0, axis);
-                for c in 0..6 {
-                    row[6 * arm + c] = block[(r, c)];
-                }
+            (LimitVariable::Joint { arm, joint }, None) => machine
+                .coordinate_row(arm, Axis::Joint(joint), theta)
+                .unwrap_or_else(|| vec![0.0; machine.motors()]),
+            // aT_r is block-diagonal: only this arm's motors move its tip
+            (LimitVariable::Tip { arm, axis }, _) => machine
+                .coordinate_row(arm, axis, theta)
+                .unwrap_or_else(|| vec![0.0; machine.motors()]),
+            (LimitVariable::MotorSpeed { motor }, _) => {
+                let mut row = vec![0.0; machine.motors()];
+                row[motor] = 1.0;
+                row
             }
-            LimitVariable::MotorSpeed { motor } => row[motor] = 1.0,
         }
-        row
     }
 }
 
@@ -215,14 +231,14 @@ impl Limit {
     /// position limit, where its variable would stop if braked from now on at a = `braking` · Σ_k |t_PL,k|, the
     /// motors' share of the deceleration along its mode ([`Limit::stopping_point`]); for a speed limit, or with
     /// `braking` = 0, the value itself.
-    pub fn watched(&self, robot: &Robot, theta: &[f64], omega: &[f64]) -> f64 {
-        let value = self.variable.value(robot, theta, omega);
+    pub fn watched(&self, machine: &Machine, theta: &[f64], omega: &[f64]) -> f64 {
+        let value = self.variable.value(machine, theta, omega);
         if self.variable.is_speed() || self.braking <= 0.0 {
             return value;
         }
         let (rate, capacity) = self
             .variable
-            .rate_and_capacity(robot, theta, omega, self.braking);
+            .rate_and_capacity(machine, theta, omega, self.braking);
         self.stopping_point(value, rate, capacity)
     }
 
@@ -263,26 +279,31 @@ impl Limit {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fbc_model::Robot;
+
+    fn arms3() -> Machine {
+        Machine::Arms(Robot::paper(3))
+    }
 
     #[test]
     fn parses_and_refuses() {
         assert_eq!(
-            LimitVariable::parse("q(B, 3)", 3),
+            LimitVariable::parse("q(B, 3)", &arms3()),
             Ok(LimitVariable::Joint { arm: 1, joint: 2 })
         );
         assert_eq!(
-            LimitVariable::parse("omega(A,1)", 3),
+            LimitVariable::parse("omega(A,1)", &arms3()),
             Ok(LimitVariable::MotorSpeed { motor: 0 })
         );
         assert_eq!(
-            LimitVariable::parse("omega(C,6)", 3),
+            LimitVariable::parse("omega(C,6)", &arms3()),
             Ok(LimitVariable::MotorSpeed { motor: 17 })
         );
         assert_eq!(
-            LimitVariable::parse("z(A)", 3),
+            LimitVariable::parse("z(A)", &arms3()),
             Ok(LimitVariable::Tip {
                 arm: 0,
-                axis: ArmAxis::Z
+                axis: Axis::Z
             })
         );
         for (text, needle) in [
@@ -293,7 +314,7 @@ mod tests {
             ("x(A)", "unknown variable"),
             ("q A 3", "write q(X,k)"),
         ] {
-            let e = LimitVariable::parse(text, 3).unwrap_err();
+            let e = LimitVariable::parse(text, &arms3()).unwrap_err();
             assert!(e.contains(needle), "{text}: {e}");
         }
     }
@@ -325,10 +346,11 @@ mod tests {
         assert_eq!(lower.stopping_point(0.1, 1.0, 10.0), 0.1);
 
         // the elbow's two motors at a_m = 2500 rad/s² each give q3 2 · 2500 / (2 · 50) = 50 rad/s²
-        let robot = Robot::paper(3);
-        let mut theta = robot.nominal_motor_angles();
+        let paper = Robot::paper(3);
+        let robot = Machine::Arms(paper.clone());
+        let mut theta = paper.nominal_motor_angles();
         let mut omega = vec![0.0; 18];
-        let q3 = robot.joint_angles(&theta, 0)[2];
+        let q3 = paper.joint_angles(&theta, 0)[2];
         assert_eq!(l.watched(&robot, &theta, &omega), q3);
         omega[4] = 500.0;
         omega[5] = -500.0; // q3 rises at 1000 / 100 = 10 rad/s
@@ -346,18 +368,19 @@ mod tests {
 
     #[test]
     fn tip_mode_is_the_derivative_of_the_value() {
-        let robot = Robot::paper(3);
-        let mut theta = robot.nominal_motor_angles();
+        let paper = Robot::paper(3);
+        let robot = Machine::Arms(paper.clone());
+        let mut theta = paper.nominal_motor_angles();
         theta[2] += 3.0;
         theta[4] -= 5.0;
         for v in [
             LimitVariable::Tip {
                 arm: 0,
-                axis: ArmAxis::D,
+                axis: Axis::D,
             },
             LimitVariable::Tip {
                 arm: 0,
-                axis: ArmAxis::Z,
+                axis: Axis::Z,
             },
             LimitVariable::Joint { arm: 0, joint: 2 },
         ] {

@@ -10,8 +10,7 @@ use crate::limit::Limit;
 use crate::linalg::svd;
 use crate::role::{ForceMap, Role, Step};
 use fbc_contract::{ABI_VERSION, Law, Plan};
-use fbc_model::{arm_to_motor_transform, cooperative_jacobian, times_block_diagonal};
-use nalgebra::{DMatrix, DVector, Matrix6};
+use nalgebra::{DMatrix, DVector};
 
 /// Why no plan was built. Nothing is published; the running plan stays in force.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -180,14 +179,14 @@ impl PlanBuilder {
 
     /// Exact function coordinates x_f = fT_a x_a(θ) of `step` (no linearisation).
     pub fn function_coordinates(&self, step: &Step, theta: &[f64]) -> Vec<f64> {
-        let xa = DVector::from_vec(self.role.robot.arm_coordinates(theta));
+        let xa = DVector::from_vec(self.role.machine.arm_coordinates(theta));
         (&step.function_matrix * xa).as_slice().to_vec()
     }
 
     /// A plan of `step` at the robot's nominal pose with every reference latched there and no force yet:
     /// what a system at rest runs after activating `step`.
     pub fn build_nominal<const M: usize>(&self, step: u32) -> Result<Box<Plan<M>>, PlanBuildError> {
-        let theta0 = self.role.robot.nominal_motor_angles();
+        let theta0 = self.role.machine.nominal_motor_angles();
         let s = self.role.step(step).map_err(PlanBuildError::UnknownStep)?;
         let refs = References::latch(
             s,
@@ -274,8 +273,8 @@ impl PlanBuilder {
                 )));
             }
         }
-        let robot = &role.robot;
-        let task_t = cooperative_jacobian(&step.function_matrix, robot, req.theta0);
+        let robot = &role.machine;
+        let task_t = robot.cooperative_jacobian(&step.function_matrix, req.theta0);
         let mut t = task_t.clone();
         for sub in req.substitutions {
             let row = role.limits[sub.limit].variable.mode(robot, req.theta0);
@@ -301,16 +300,12 @@ impl PlanBuilder {
         }
 
         // f̂_ext,a = −aT_r^{-T} τ̂_reac per arm, then eq. (4) (or its dual) to function forces.
-        let blocks = arm_to_motor_transform(robot, req.theta0);
-        let mut inv_t_blocks: Vec<Matrix6<f64>> = Vec::with_capacity(blocks.len());
-        for (arm, b) in blocks.iter().enumerate() {
-            let inv = b.try_inverse().ok_or(PlanBuildError::SingularArm { arm })?;
-            inv_t_blocks.push(-inv.transpose());
-        }
         let to_functions = self.dual[step_index.unwrap_or(0)]
             .as_ref()
             .unwrap_or(&step.function_matrix);
-        let task_force_map = times_block_diagonal(to_functions, &inv_t_blocks);
+        let task_force_map = robot
+            .reaction_force_map(to_functions, req.theta0)
+            .map_err(|arm| PlanBuildError::SingularArm { arm })?;
         let mut force_map = task_force_map.clone();
         let mut x_f0 = self.function_coordinates(step, req.theta0);
         for sub in req.substitutions {
@@ -364,16 +359,9 @@ impl PlanBuilder {
         mp.tau_max = [mo.tau_max; M];
         mp.coulomb.copy_from_slice(&mo.coulomb);
         mp.viscous.copy_from_slice(&mo.viscous);
-        // Gravity at θ0 as the motors feel it: q = (θ1 − θ2)/(2N), so joint torque g_q loads the pair ±g_q/(2N).
-        for arm in 0..robot.arms {
-            let q = robot.joint_angles(req.theta0, arm);
-            let g = robot.arm(arm).dynamics(&role.masses, q, [0.0; 3]).gravity;
-            for k in 0..3 {
-                let per_motor = g[k] / (2.0 * robot.gear_ratio);
-                mp.known_bias[6 * arm + 2 * k] = per_motor;
-                mp.known_bias[6 * arm + 2 * k + 1] = -per_motor;
-            }
-        }
+        // Gravity at θ0 as the motors feel it (docs/control.md §1).
+        mp.known_bias
+            .copy_from_slice(&robot.motor_gravity(req.theta0, &role.masses));
         // seal() derives 1/T_s, the low-pass coefficients, J_n/T_s and the laws' constant terms.
         plan.seal();
         Ok((

@@ -8,8 +8,8 @@ use crate::exceptions::{Policy, Rule};
 use crate::limit::{Bound, Limit, LimitVariable};
 use crate::linalg::{Svd, svd};
 use fbc_contract::Law;
-use fbc_model::config::{RobotSection, RobotSectionError, toml_error};
-use fbc_model::{LinkMasses, Robot, cooperative_jacobian};
+use fbc_model::config::{MachineError, toml_error};
+use fbc_model::{LinkMasses, Machine};
 use nalgebra::DMatrix;
 use serde::Deserialize;
 use std::collections::HashSet;
@@ -32,11 +32,8 @@ pub enum RoleError {
         column: usize,
         message: String,
     },
-    #[error("{origin}: {source}")]
-    Robot {
-        origin: String,
-        source: RobotSectionError,
-    },
+    #[error("{0}")]
+    Machine(#[from] MachineError),
     #[error("{origin}: {field} = {value}: {expected}")]
     Parameter {
         origin: String,
@@ -97,8 +94,8 @@ pub enum RoleError {
 #[serde(deny_unknown_fields)]
 struct RoleFile {
     name: Option<String>,
-    #[serde(default)]
-    robot: RobotSection,
+    /// `[robot]` (the paper's arms) or `[[robot]]` entries (robots from URDF): [`fbc_model::config::load_machine`].
+    robot: Option<toml::Value>,
     #[serde(default)]
     motors: MotorSection,
     #[serde(default)]
@@ -465,7 +462,8 @@ pub struct Role {
     pub name: String,
     /// Where it came from, for messages.
     pub origin: String,
-    pub robot: Robot,
+    /// The paper's arms or robots from URDF.
+    pub machine: Machine,
     /// The nominal link masses, for the gravity the RFOB removes (τ_known, docs/control.md §1).
     pub masses: LinkMasses,
     pub motors: MotorModel,
@@ -521,14 +519,8 @@ impl Role {
 
     fn from_file(file: RoleFile, origin: &str) -> Result<Role, RoleError> {
         let o = || origin.to_string();
-        let (robot, masses) =
-            file.robot
-                .clone()
-                .into_parts()
-                .map_err(|source| RoleError::Robot {
-                    origin: o(),
-                    source,
-                })?;
+        let dir = Path::new(origin).parent().unwrap_or(Path::new("."));
+        let (machine, masses) = fbc_model::config::load_machine(file.robot, dir, origin)?;
 
         let positive = |field: &str, value: f64| -> Result<(), RoleError> {
             if value.is_finite() && value > 0.0 {
@@ -555,7 +547,7 @@ impl Role {
             }
         };
         let m = &file.motors;
-        let motors = robot.motors();
+        let motors = machine.motors();
         let inertia = m.inertia.resolve(
             "motors.inertia",
             motors,
@@ -615,7 +607,7 @@ impl Role {
                     step: s.step,
                 });
             }
-            steps.push(build_step(s, &robot, g, origin)?);
+            steps.push(build_step(s, &machine, g, origin)?);
         }
         steps.sort_by_key(|s| s.id);
         let ex = &file.exceptions;
@@ -642,11 +634,11 @@ impl Role {
             fraction: ex.braking,
             motor_acceleration: m.tau_max / heaviest,
         };
-        let limits = build_limits(&file.limit, &robot, g, braking, origin)?;
+        let limits = build_limits(&file.limit, &machine, g, braking, origin)?;
         Ok(Role {
             name: file.name.unwrap_or_else(|| "unnamed".to_string()),
             origin: o(),
-            robot,
+            machine,
             masses,
             motors: MotorModel {
                 inertia,
@@ -677,9 +669,21 @@ impl Role {
         self.limits.iter().enumerate().find(|(_, l)| l.name == name)
     }
 
+    /// The paper's arms, or why `what` needs them: calibration, the excitation and the paper's metrics are for
+    /// that machine (docs/calibration.md); a role of robots from URDF says so and changes nothing.
+    pub fn paper_arms(&self, what: &str) -> Result<&fbc_model::Robot, String> {
+        self.machine.arms().ok_or_else(|| {
+            format!(
+                "{}: {what} is for the paper's arms ([robot]); this role declares robots from URDF ([[robot]]: {})",
+                self.origin,
+                self.machine.robot_names()
+            )
+        })
+    }
+
     /// Number of motors M.
     pub fn motors(&self) -> usize {
-        self.robot.motors()
+        self.machine.motors()
     }
 
     /// The step with this id, or an error that lists the ones there are.
@@ -705,7 +709,7 @@ struct Braking {
 
 fn build_limits(
     sections: &[LimitSection],
-    robot: &Robot,
+    machine: &Machine,
     g: &GainSection,
     braking: Braking,
     origin: &str,
@@ -736,7 +740,7 @@ fn build_limits(
         if !names.insert(l.name.as_str()) {
             return Err(err("name used twice".into()));
         }
-        let variable = LimitVariable::parse(&l.variable, robot.arms).map_err(err)?;
+        let variable = LimitVariable::parse(&l.variable, machine).map_err(err)?;
         let finite = |key: &str, v: f64| {
             if v.is_finite() {
                 Ok(v)
@@ -824,11 +828,11 @@ fn build_limits(
 
 fn build_step(
     s: &StepSection,
-    robot: &Robot,
+    machine: &Machine,
     g: &GainSection,
     origin: &str,
 ) -> Result<Step, RoleError> {
-    let m = robot.motors();
+    let m = machine.motors();
     let step_err = |problem: String| RoleError::Step {
         origin: origin.to_string(),
         step: s.step,
@@ -873,7 +877,7 @@ fn build_step(
             )));
         }
         let coordinate =
-            parse_coordinate(&f.coordinate, robot.arms).map_err(|e| fn_err(e.to_string()))?;
+            parse_coordinate(&f.coordinate, machine).map_err(|e| fn_err(e.to_string()))?;
         let allowed: &[&str] = match f.law {
             LawName::RC => &["kp", "kv", "reference"],
             LawName::SC => &["ks", "compensation", "kv", "kf", "reference"],
@@ -975,11 +979,19 @@ fn build_step(
             reference: f.reference,
         });
     }
-    let function_matrix = DMatrix::from_fn(m, m, |i, j| functions[i].coordinate[j]);
+    let function_matrix =
+        DMatrix::from_fn(m, machine.coordinates(), |i, j| functions[i].coordinate[j]);
+    let t = machine.cooperative_jacobian(&function_matrix, &machine.nominal_motor_angles());
 
-    // Dependence is a property of fT_a alone (aT_v vT_r is invertible away from singular poses): a left null
-    // vector c of fT_a, cᵀ fT_a = 0, names the functions that combine to nothing.
-    let fa: Svd = svd(&function_matrix);
+    // On the paper's arms dependence is a property of fT_a alone (aT_v vT_r is invertible away from singular
+    // poses): a left null vector c of fT_a, cᵀ fT_a = 0, names the functions that combine to nothing. A URDF robot
+    // has more coordinates than motors (x and q), so its functions may be independent over x_a and still
+    // dependent through aT_r: there the test is on fT_r at the start pose.
+    let fa: Svd = if machine.arms().is_some() {
+        svd(&function_matrix)
+    } else {
+        svd(&t)
+    };
     let tol = 1e-9 * fa.sigma_max();
     let rank = fa.rank(tol);
     if rank < m {
@@ -1005,7 +1017,6 @@ fn build_step(
             functions,
         });
     }
-    let t = cooperative_jacobian(&function_matrix, robot, &robot.nominal_motor_angles());
     let ts = svd(&t);
     let nominal = NominalCertificate {
         rank: ts.rank(f64::EPSILON * m as f64 * ts.sigma_max()),

@@ -220,7 +220,7 @@ impl<const M: usize> SoftLoop<M> {
                 crate::limit::Bound::Magnitude(_) => {
                     let v = limit
                         .variable
-                        .value(&role.robot, &state.theta[..], &state.omega[..]);
+                        .value(&role.machine, &state.theta[..], &state.omega[..]);
                     if v < 0.0 { -1.0 } else { 1.0 }
                 }
             };
@@ -614,7 +614,7 @@ impl<const M: usize> SoftLoop<M> {
         // Most periods nothing is near a bound: find that out before copying the plan (2 MB at 288 motors).
         let role = self.builder.role();
         let watched =
-            |l: usize| role.limits[l].watched(&role.robot, &state.theta[..], &state.omega[..]);
+            |l: usize| role.limits[l].watched(&role.machine, &state.theta[..], &state.omega[..]);
         let may_release = self
             .substitutions
             .iter()
@@ -642,7 +642,7 @@ impl<const M: usize> SoftLoop<M> {
                 continue;
             }
             let role = self.builder.role();
-            let watched = role.limits[l].watched(&role.robot, &state.theta[..], &state.omega[..]);
+            let watched = role.limits[l].watched(&role.machine, &state.theta[..], &state.omega[..]);
             let Some(side) = role.limits[l].crossed(watched) else {
                 self.refused[l] = false;
                 continue;
@@ -682,8 +682,8 @@ impl<const M: usize> SoftLoop<M> {
         let limit = &role.limits[sub.limit];
         let value = limit
             .variable
-            .value(&role.robot, &state.theta[..], &state.omega[..]);
-        let watched = limit.watched(&role.robot, &state.theta[..], &state.omega[..]);
+            .value(&role.machine, &state.theta[..], &state.omega[..]);
+        let watched = limit.watched(&role.machine, &state.theta[..], &state.omega[..]);
         if !limit.inside_for_release(watched, sub.side) {
             return false;
         }
@@ -800,7 +800,7 @@ impl<const M: usize> SoftLoop<M> {
             return false;
         };
         let limit = &role.limits[l];
-        let robot = &role.robot;
+        let robot = &role.machine;
         let value = limit
             .variable
             .value(robot, &state.theta[..], &state.omega[..]);

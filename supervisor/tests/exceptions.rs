@@ -23,10 +23,10 @@ fn case(step: u32, theta: &[f64], limit: &str) -> Case {
 
 fn case_of(role: Role, step: u32, theta: &[f64], limit: &str) -> Case {
     let s = role.step(step).unwrap();
-    let t = fbc_model::cooperative_jacobian(&s.function_matrix, &role.robot, theta);
+    let t = role.machine.cooperative_jacobian(&s.function_matrix, theta);
     let inverse = t.clone().try_inverse().unwrap();
     let (_, l) = role.limit(limit).unwrap();
-    let t_pl = l.variable.mode(&role.robot, theta);
+    let t_pl = l.variable.mode(&role.machine, theta);
     let mut candidates: Vec<usize> = (0..M).collect();
     candidates.sort_by_key(|&j| std::cmp::Reverse(s.functions[j].priority));
     Case {
@@ -66,7 +66,7 @@ fn policy(rule: Rule) -> Policy {
 }
 
 fn nominal() -> Vec<f64> {
-    Role::paper().robot.nominal_motor_angles()
+    Role::paper().machine.nominal_motor_angles()
 }
 
 /// Case (a), the paper's flagship: the elbow limit of arm A at the symmetric pose. The dot test skips VC and θ
@@ -140,7 +140,7 @@ fn paper_rule_makes_the_elbow_limit_singular_at_the_symmetric_pose() {
 fn tip_height_limit_case_b() {
     let role = Role::paper();
     let mut theta = nominal();
-    let half = role.robot.gear_ratio * 0.05;
+    let half = role.machine.arms().unwrap().gear_ratio * 0.05;
     theta[0] = half;
     theta[1] = -half;
     let c = case(1, &theta, "tip-A-height");

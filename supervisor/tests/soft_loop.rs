@@ -11,7 +11,7 @@ const M: usize = 18;
 fn nominal_state() -> MotorState<M> {
     let mut s = MotorState::<M>::zeroed();
     s.theta
-        .copy_from_slice(&Role::paper().robot.nominal_motor_angles());
+        .copy_from_slice(&Role::paper().machine.nominal_motor_angles());
     s
 }
 

@@ -453,7 +453,7 @@ fn a_refused_crossing_is_tried_again_and_engages_once_the_pose_allows() {
     s.refresh(&crossed, &[0.0; M], 0.01).unwrap();
     assert_eq!(s.events().last().unwrap().kind, EventKind::Refused);
     let mut lowered = crossed;
-    let half = Role::paper().robot.gear_ratio * -0.05;
+    let half = Role::paper().machine.arms().unwrap().gear_ratio * -0.05;
     lowered.theta[2] += half;
     lowered.theta[3] -= half;
     lowered.tick += 10;

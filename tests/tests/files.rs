@@ -7,7 +7,7 @@ use supervisor::role::Role;
 #[test]
 fn shipped_files_load() {
     PlantParams::paper();
-    let s = Scenario::paper();
+    let mut s = Scenario::paper();
     s.check_against(&Role::paper()).unwrap();
     assert_eq!(
         s.step_windows().iter().map(|w| w.0).collect::<Vec<_>>(),
@@ -79,7 +79,7 @@ fn bad_scenarios_refused_naming_the_problem() {
             "push[0].direction",
         ),
         (
-            DEFAULT_SCENARIO_TOML.replacen("arm = \"A\"", "arm = \"a\"", 1),
+            DEFAULT_SCENARIO_TOML.replacen("arm = \"A\"", "arm = \"1a\"", 1),
             "push[0].arm",
         ),
         (
@@ -102,8 +102,13 @@ fn bad_scenarios_refused_naming_the_problem() {
             DEFAULT_SCENARIO_TOML.replacen("arm = \"A\"", "arm = \"D\"", 1),
             "the robot has 3 arms",
         ),
+        (
+            // a lower-case name could be a URDF robot's; the paper's arms are A, B, C
+            DEFAULT_SCENARIO_TOML.replacen("arm = \"A\"", "arm = \"a\"", 1),
+            "the robot has 3 arms",
+        ),
     ] {
-        let s = Scenario::from_toml(&text, "s.toml").unwrap();
+        let mut s = Scenario::from_toml(&text, "s.toml").unwrap();
         let e = s.check_against(&role).expect_err(needle).to_string();
         assert!(e.contains(needle), "{needle}: {e}");
     }

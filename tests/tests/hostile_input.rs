@@ -140,8 +140,8 @@ proptest! {
             Err(e) => one_line(&e)?,
             Ok(role) => {
                 let mut state = MotorState::<M>::zeroed();
-                if role.robot.motors() == M {
-                    state.theta.copy_from_slice(&role.robot.nominal_motor_angles());
+                if role.machine.motors() == M {
+                    state.theta.copy_from_slice(&role.machine.nominal_motor_angles());
                 }
                 let first = role.steps.first().map_or(1, |s| s.id);
                 match PlanBuilder::new(role, 1e-4) {
@@ -166,7 +166,7 @@ proptest! {
     fn damaged_scenarios_are_refused_in_one_line(edits in prop::collection::vec(edit(), 1..4)) {
         match Scenario::from_toml(&damage(DEFAULT_SCENARIO_TOML, &edits), "s.toml") {
             Err(e) => one_line(&e)?,
-            Ok(s) => {
+            Ok(mut s) => {
                 if let Err(e) = s.check_against(&Role::paper()) {
                     one_line(&e)?;
                 }

@@ -47,7 +47,7 @@ fn unit(i: usize) -> [f64; M] {
 fn ideal_dob_decouples_every_function_to_machine_precision() {
     let builder = paper_builder();
     let role = builder.role();
-    let theta0 = role.robot.nominal_motor_angles();
+    let theta0 = role.machine.nominal_motor_angles();
     let step = role.step(1).unwrap();
     let xf0 = builder.function_coordinates(step, &theta0);
     let jn = role.motors.inertia[0];
@@ -108,7 +108,7 @@ fn inertia_30_percent_off(nominal: f64) -> [f64; M] {
 fn without_dob_mismatched_inertia_couples_the_functions() {
     let builder = paper_builder().with_dob(false);
     let role = builder.role();
-    let theta0 = role.robot.nominal_motor_angles();
+    let theta0 = role.machine.nominal_motor_angles();
     let inertia = inertia_30_percent_off(role.motors.inertia[0]);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, unit(1));
@@ -131,7 +131,7 @@ fn without_dob_mismatched_inertia_couples_the_functions() {
 fn dob_restores_nominal_response_under_inertia_error() {
     let builder = paper_builder();
     let role = builder.role();
-    let theta0 = role.robot.nominal_motor_angles();
+    let theta0 = role.machine.nominal_motor_angles();
     let inertia = inertia_30_percent_off(role.motors.inertia[0]);
     let mut plan = nominal_plan(&builder, 1);
     open_loop(&mut plan, unit(6)); // the up-down mode z1
@@ -165,7 +165,10 @@ fn dob_step_response_matches_analytic_curve() {
     let motor = 5;
     let mut disturbance = [0.0; M];
     disturbance[motor] = d0;
-    let mut lp = Loop::new(Rotors::at_rest([jn; M], &role.robot.nominal_motor_angles()));
+    let mut lp = Loop::new(Rotors::at_rest(
+        [jn; M],
+        &role.machine.nominal_motor_angles(),
+    ));
     let mut t63 = None;
     let mut worst_continuous: f64 = 0.0;
     for k in 1..=10_000i32 {
@@ -225,7 +228,10 @@ fn rfob_step_response_matches_analytic_curve() {
     let motor = 7;
     let mut load = [0.0; M];
     load[motor] = tau_e;
-    let mut lp = Loop::new(Rotors::at_rest([jn; M], &role.robot.nominal_motor_angles()));
+    let mut lp = Loop::new(Rotors::at_rest(
+        [jn; M],
+        &role.machine.nominal_motor_angles(),
+    ));
     let mut t63 = None;
     let mut worst: f64 = 0.0;
     for k in 1..=5000 {
@@ -249,7 +255,7 @@ fn rfob_recovers_tip_force_through_the_force_map() {
     use fbc_model::arm_to_motor_transform;
     let builder = paper_builder();
     let role = builder.role();
-    let theta0 = role.robot.nominal_motor_angles();
+    let theta0 = role.machine.nominal_motor_angles();
     let mut plan = nominal_plan(&builder, 2); // RC on every tip mode except GR on d1
     plan.functions.kf = [0.0; M]; // hold position only
     plan.functions.kp[0] = 600.0;
@@ -265,7 +271,7 @@ fn rfob_recovers_tip_force_through_the_force_map() {
     f_a[4] = 0.02;
     f_a[5] = -0.5;
     // Virtual work: the motor load is −aT_rᵀ f_ext, the disturbance that opposes the torque.
-    let blocks = arm_to_motor_transform(&role.robot, &theta0);
+    let blocks = arm_to_motor_transform(role.machine.arms().unwrap(), &theta0);
     let mut load = [0.0; M];
     for (arm, b) in blocks.iter().enumerate() {
         let fa = f_a.rows(6 * arm, 6).clone_owned();
@@ -305,7 +311,7 @@ fn non_finite_state_gives_safe_output() {
     let role = builder.role();
     let mut rotors = Rotors::<M>::at_rest(
         [role.motors.inertia[0]; M],
-        &role.robot.nominal_motor_angles(),
+        &role.machine.nominal_motor_angles(),
     );
     rotors.omega = [60.0; M]; // sums at 120 rad/s, below the VC reference: the laws act
     let (mut obs, mut cmd, mut tel) = (

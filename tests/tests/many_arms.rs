@@ -16,7 +16,7 @@ fn twelve_arms_decouple_like_three() {
     let role = Role::from_toml(&paper_pattern_toml(12), "12 arms").unwrap();
     assert_eq!(role.motors(), M);
     let builder = PlanBuilder::new(role, TS).unwrap();
-    let theta0 = builder.role().robot.nominal_motor_angles();
+    let theta0 = builder.role().machine.nominal_motor_angles();
     let jn = builder.role().motors.inertia[0];
     for i in [0, 5, 13, 30, 50, 71] {
         let mut plan = builder.build_nominal::<M>(3).unwrap();

@@ -43,7 +43,7 @@ fn kernel_cycle_and_plan_validation_do_not_allocate() {
     let role = builder.role();
     let mut rotors = Rotors::<M>::at_rest(
         [role.motors.inertia[0]; M],
-        &role.robot.nominal_motor_angles(),
+        &role.machine.nominal_motor_angles(),
     );
     let (mut obs, mut cmd, mut tel) = (
         ObserverState::<M>::new(),

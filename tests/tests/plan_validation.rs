@@ -193,7 +193,7 @@ fn plan_building_refuses_singular_pose_and_bad_input() {
     let role = b.role();
     let step = role.step(1).unwrap();
     // every arm stretched: q3 = 0 makes J_q singular, so fT_r loses rank
-    let mut theta = role.robot.nominal_motor_angles();
+    let mut theta = role.machine.nominal_motor_angles();
     for arm in 0..3 {
         theta[6 * arm + 4] = 0.0;
         theta[6 * arm + 5] = 0.0;
@@ -217,7 +217,7 @@ fn plan_building_refuses_singular_pose_and_bad_input() {
         "{:?}",
         b.build(&req, &mut p)
     );
-    let good = role.robot.nominal_motor_angles();
+    let good = role.machine.nominal_motor_angles();
     let req = PlanRequest {
         step: 9,
         theta0: &good,

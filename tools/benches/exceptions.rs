@@ -13,7 +13,6 @@
 
 use divan::{Bencher, black_box};
 use fbc_contract::MotorState;
-use fbc_model::cooperative_jacobian;
 use fbc_tools::fixtures::paper_builder;
 use nalgebra::DMatrix;
 use supervisor::exceptions::{Policy, substitute};
@@ -39,10 +38,12 @@ fn case(m: usize) -> Case {
     let builder = paper_builder(m / 6, TS).unwrap();
     let role = builder.role();
     let step = role.step(1).unwrap();
-    let theta = role.robot.nominal_motor_angles();
-    let t = cooperative_jacobian(&step.function_matrix, &role.robot, &theta);
+    let theta = role.machine.nominal_motor_angles();
+    let t = role
+        .machine
+        .cooperative_jacobian(&step.function_matrix, &theta);
     let inverse = svd(&t).pseudoinverse();
-    let t_pl = LimitVariable::Joint { arm: 0, joint: 2 }.mode(&role.robot, &theta);
+    let t_pl = LimitVariable::Joint { arm: 0, joint: 2 }.mode(&role.machine, &theta);
     let mut candidates: Vec<usize> = (0..m).collect();
     candidates.sort_by_key(|&j| std::cmp::Reverse(step.functions[j].priority));
     Case {
@@ -86,11 +87,11 @@ fn soft_loop_engagement(bencher: Bencher) {
     let mut start = MotorState::<M>::zeroed();
     start
         .theta
-        .copy_from_slice(&role.robot.nominal_motor_angles());
+        .copy_from_slice(&role.machine.nominal_motor_angles());
     // arm A's elbow past its bound with its tip at the base height (only that limit crosses)
     let mut crossed = start;
     for (k, q) in [(1usize, 0.295), (2, -0.59)] {
-        let half = role.robot.gear_ratio * q;
+        let half = role.machine.arms().unwrap().gear_ratio * q;
         crossed.theta[2 * k] = half;
         crossed.theta[2 * k + 1] = -half;
     }

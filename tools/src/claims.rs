@@ -262,6 +262,7 @@ mod tests {
             safe_stop_s: None,
             void_steps: Vec::new(),
             claims: Vec::new(),
+            bilateral: None,
         }
     }
 

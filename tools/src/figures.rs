@@ -97,15 +97,28 @@ fn with_subtitle<'a>(
     Ok(rest)
 }
 
+/// What a panel marks besides its curves: the step boundaries, the void part after a safe stop, and stretches to
+/// shade (a contact).
+#[derive(Clone, Copy)]
+struct Marks<'a> {
+    boundaries: &'a [(f64, u32)],
+    void_from: Option<f64>,
+    shaded: &'a [(f64, f64)],
+}
+
 fn panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,
     y_label: &str,
     t_end: f64,
     curves: &[Curve],
-    boundaries: &[(f64, u32)],
-    void_from: Option<f64>,
+    marks: &Marks,
 ) -> Result<(), String> {
+    let Marks {
+        boundaries,
+        void_from,
+        shaded,
+    } = *marks;
     let (lo, hi) = range(curves);
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 20))
@@ -135,6 +148,14 @@ fn panel(
                 format!("Step {step}"),
                 (t + 0.05 * t_end / 13.0, hi),
                 ("sans-serif", 14),
+            )))
+            .map_err(err)?;
+    }
+    for &(a, b) in shaded {
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(a, lo), (b, hi)],
+                RGBColor(255, 127, 14).mix(0.15).filled(),
             )))
             .map_err(err)?;
     }
@@ -237,8 +258,11 @@ pub fn write_figures(
                 "change of mode position [mm]",
                 t_end,
                 &position,
-                &spec.boundaries,
-                spec.void_from,
+                &Marks {
+                    boundaries: &spec.boundaries,
+                    void_from: spec.void_from,
+                    shaded: &[],
+                },
             )?;
             let force: Vec<Curve> = modes
                 .iter()
@@ -253,8 +277,11 @@ pub fn write_figures(
                 "mode force [N]",
                 t_end,
                 &force,
-                &spec.boundaries,
-                spec.void_from,
+                &Marks {
+                    boundaries: &spec.boundaries,
+                    void_from: spec.void_from,
+                    shaded: &[],
+                },
             )?;
             root.present().map_err(err)?;
         }
@@ -287,13 +314,150 @@ pub fn write_figures(
             "force [N]",
             t_end,
             &curves,
-            &spec.boundaries,
-            spec.void_from,
+            &Marks {
+                boundaries: &spec.boundaries,
+                void_from: spec.void_from,
+                shaded: &[],
+            },
         )?;
         root.present().map_err(err)?;
     }
     written.push(path);
     Ok(written)
+}
+
+/// Writes `fig_bilateral.png` into `dir` for a run of two URDF robots, master then slave ([`crate::bilateral`]):
+/// their tips' positions along x, along y and z, and the operator's force on the master with the negated wall force
+/// on the slave along the wall's normal, the contact shaded. The slave's positions are taken from its start, so
+/// that perfect tracking draws one curve on the other.
+pub fn write_bilateral_figure(
+    dir: &Path,
+    records: &[Record],
+    names: [&str; 2],
+    boundaries: &[(f64, u32)],
+    subtitle: &str,
+    void_from: Option<f64>,
+) -> Result<PathBuf, String> {
+    let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    let path = dir.join("fig_bilateral.png");
+    let t_end = records.last().map_or(1.0, |r| r.t).max(1e-3);
+    let at = |v: &[[f64; 3]], i: usize| v.get(i).copied().unwrap_or([0.0; 3]);
+    let start = |i: usize| {
+        records
+            .first()
+            .map_or([0.0; 3], |r| at(&r.tips.position, i))
+    };
+    let (m0, s0) = (start(0), start(1));
+    let norm = |f: [f64; 3]| (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+    // the wall's normal: the direction of the first contact force on the slave (a wall only pushes along it)
+    let normal = records
+        .iter()
+        .map(|r| at(&r.tips.contact, 1))
+        .find(|f| norm(*f) > crate::bilateral::CONTACT_N)
+        .map_or([1.0, 0.0, 0.0], |f| f.map(|x| x / norm(f)));
+    let along = |f: [f64; 3]| f[0] * normal[0] + f[1] * normal[1] + f[2] * normal[2];
+    let mut shaded = Vec::new();
+    let mut from: Option<f64> = None;
+    for r in records {
+        let touching = norm(at(&r.tips.contact, 1)) > crate::bilateral::CONTACT_N;
+        match (touching, from) {
+            (true, None) => from = Some(r.t),
+            (false, Some(a)) => {
+                shaded.push((a, r.t));
+                from = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(a) = from {
+        shaded.push((a, t_end));
+    }
+    let tip = |i: usize, k: usize, origin: [f64; 3]| {
+        records
+            .iter()
+            .map(|r| (r.t, (at(&r.tips.position, i)[k] - origin[k]) * 1e3))
+            .collect::<Vec<_>>()
+    };
+    {
+        let root = BitMapBackend::new(&path, (1400, 1426)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let body = with_subtitle(&root, subtitle)?;
+        let (top, rest) = body.split_vertically(466);
+        let (middle, bottom) = rest.split_vertically(466);
+        let (m, s) = (names[0], names[1]);
+        let marks = Marks {
+            boundaries,
+            void_from,
+            shaded: &shaded,
+        };
+        panel(
+            &top,
+            "Tip positions along x (contact shaded)",
+            "change of position [mm]",
+            t_end,
+            &[
+                Curve {
+                    label: format!("x({m})"),
+                    points: tip(0, 0, m0),
+                },
+                Curve {
+                    label: format!("x({s})"),
+                    points: tip(1, 0, s0),
+                },
+            ],
+            &marks,
+        )?;
+        panel(
+            &middle,
+            "Tip positions along y and z",
+            "change of position [mm]",
+            t_end,
+            &[
+                Curve {
+                    label: format!("y({m})"),
+                    points: tip(0, 1, m0),
+                },
+                Curve {
+                    label: format!("y({s})"),
+                    points: tip(1, 1, s0),
+                },
+                Curve {
+                    label: format!("z({m})"),
+                    points: tip(0, 2, m0),
+                },
+                Curve {
+                    label: format!("z({s})"),
+                    points: tip(1, 2, s0),
+                },
+            ],
+            &marks,
+        )?;
+        panel(
+            &bottom,
+            "Forces along the wall's normal: the operator's on the master, and the wall's on the slave negated",
+            "force [N]",
+            t_end,
+            &[
+                Curve {
+                    label: format!("f_{m} (operator on {m})"),
+                    points: records
+                        .iter()
+                        .map(|r| (r.t, along(at(&r.tips.operator, 0))))
+                        .collect(),
+                },
+                Curve {
+                    label: format!("−f_{s} (wall on {s}, negated)"),
+                    points: records
+                        .iter()
+                        .map(|r| (r.t, -along(at(&r.tips.contact, 1))))
+                        .collect(),
+                },
+            ],
+            &marks,
+        )?;
+        root.present().map_err(err)?;
+    }
+    Ok(path)
 }
 
 /// A limit as the limit figure draws it.

@@ -34,7 +34,10 @@ pub fn scenario(ex: &Excitation) -> Scenario {
         settle: 0.0,
         steps: Vec::new(),
         pushes: Vec::new(),
+        push_robots: Vec::new(),
         inserts: Vec::new(),
+        hands: Vec::new(),
+        hand_robots: Vec::new(),
     }
 }
 

@@ -6,10 +6,9 @@
 use crate::scenario::Scenario;
 use fbc_contract::{MotorState, Telemetry, TorqueCommand};
 use fbc_kernel::{ObserverState, cycle};
-use fbc_model::ARM_COORDINATES;
 use fbc_timing::PlanCadence;
 use hal_sim::params::PlantParams;
-use hal_sim::plant::Plant;
+use hal_sim::world::World;
 use nalgebra::{DVector, Vector3};
 use supervisor::excitation::Excitation;
 use supervisor::plan::{PlanBuildError, PlanBuilder};
@@ -45,8 +44,10 @@ impl Default for RunSettings {
 pub enum RunError {
     #[error("{0}")]
     Settings(String),
-    #[error("the role has {role} arms, the plant {plant}")]
-    ArmCount { role: usize, plant: usize },
+    #[error(
+        "the role's machine ({role}) is not the plant's ({plant}): the robots must be the same kind, as many, with the same names and motors"
+    )]
+    Machine { role: String, plant: String },
     #[error("{0}")]
     Scenario(#[from] crate::scenario::ScenarioError),
     /// A hook ended the run.
@@ -77,10 +78,39 @@ pub struct Record {
     pub omega: Vec<f64>,
     /// The plant's normal contact force per tip.
     pub normal: Vec<f64>,
+    /// Robots from URDF: per robot, its tip, the operator's force on it (pushes and hands) and the walls', in the
+    /// world frame. Empty for the paper's arms.
+    pub tips: Tips,
     /// Each role limit's variable, exact, from the state's angles and speeds.
     pub limits: Vec<f64>,
     /// Bit l set: limit l was substituted in the plan the cycle used.
     pub active_limits: u64,
+}
+
+/// The URDF robots' tips at one instant, per robot, in the world frame: where each is and the forces on it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tips {
+    /// \[m\], from the state's angles (make_record fills it).
+    pub position: Vec<[f64; 3]>,
+    /// The operator's force \[N\] (pushes and hands).
+    pub operator: Vec<[f64; 3]>,
+    /// The walls'.
+    pub contact: Vec<[f64; 3]>,
+}
+
+impl Tips {
+    /// What the world's robots feel now; empty for the paper's arms.
+    pub fn of<const M: usize>(world: &World<M>) -> Tips {
+        let Some(c) = world.chains() else {
+            return Tips::default();
+        };
+        let n = c.robots().len();
+        Tips {
+            position: Vec::new(),
+            operator: (0..n).map(|i| c.operator_force(i).into()).collect(),
+            contact: (0..n).map(|i| c.contact_force(i).into()).collect(),
+        }
+    }
 }
 
 /// What a run produced.
@@ -175,18 +205,17 @@ pub fn run_with<const M: usize>(
             "duration {duration} s: must be finite and > 0"
         )));
     }
-    if role.robot.arms != plant.robot.arms {
-        return Err(RunError::ArmCount {
-            role: role.robot.arms,
-            plant: plant.robot.arms,
-        });
-    }
-    scenario.check_against(&role)?;
-    let robot = role.robot.clone();
+    check_machines(&role.machine, &plant.machine)?;
+    let mut bound = scenario.clone();
+    bound.check_against(&role)?;
+    let scenario = &bound;
+    let machine = role.machine.clone();
     let builder = PlanBuilder::new(role, ts)
         .map_err(|e| RunError::Settings(e.to_string()))?
         .with_dob(settings.dob);
-    let mut plant = Plant::<M>::new(plant, ts, scenario.sum_speed);
+    let mut plant = World::<M>::new(plant, ts, scenario.sum_speed)
+        .map_err(|e| RunError::Settings(e.to_string()))?;
+    plant.set_hands(scenario.hands.clone());
     let mut soft = SoftLoop::<M>::start(builder, scenario.initial_step, &plant.state(), 0.0)
         .map_err(|source| RunError::Plan { t: 0.0, source })?;
     if let Some(ex) = hooks.excitation.take() {
@@ -200,14 +229,14 @@ pub fn run_with<const M: usize>(
     let (mut steps, mut inserts) = scenario.timelines();
     let mut min_speed = f64::INFINITY;
     let mut latency = crate::metrics::LimitLatency::new(soft.builder().role());
-    let arms = robot.arms;
+    let arms = machine.robots();
     for k in 0..ticks {
         let t = k as f64 * ts;
         while let Some(release_s) = inserts.take_due(k, ts) {
             plant.insert_object(release_s);
         }
         for arm in 0..arms {
-            plant.set_operator_force(arm, scenario.operator_force(&robot, arm, t));
+            plant.set_operator_force(arm, scenario.operator_force(&machine, arm, t));
         }
         let state = plant.state();
         let mut switched = false;
@@ -253,9 +282,39 @@ pub fn run_with<const M: usize>(
     })
 }
 
+/// The role's machine must be the plant's in kind, robots (names, order) and motors; geometry and masses may differ
+/// (the plant is the truth, the role the model).
+pub fn check_machines(
+    role: &fbc_model::Machine,
+    plant: &fbc_model::Machine,
+) -> Result<(), RunError> {
+    let describe = |m: &fbc_model::Machine| match m {
+        fbc_model::Machine::Arms(r) => format!("{} paper arms", r.arms),
+        fbc_model::Machine::Urdf(_) => format!(
+            "robots {} from URDF, {} motors",
+            m.robot_names(),
+            m.motors()
+        ),
+    };
+    let same = role.arms().is_some() == plant.arms().is_some()
+        && role.robots() == plant.robots()
+        && role.motors() == plant.motors()
+        && (0..role.robots()).all(|i| {
+            role.robot_name(i) == plant.robot_name(i) && role.motor_block(i) == plant.motor_block(i)
+        });
+    if same {
+        Ok(())
+    } else {
+        Err(RunError::Machine {
+            role: describe(role),
+            plant: describe(plant),
+        })
+    }
+}
+
 fn record<const M: usize>(
     soft: &SoftLoop<M>,
-    plant: &Plant<M>,
+    plant: &World<M>,
     state: &fbc_contract::MotorState<M>,
     tel: &Telemetry<M>,
     cmd: &TorqueCommand<M>,
@@ -269,7 +328,8 @@ fn record<const M: usize>(
         &state.omega,
         tel,
         &cmd.tau,
-        plant.truth().normal_force.clone(),
+        plant.normal_forces().to_vec(),
+        Tips::of(plant),
         scenario,
         t,
     )
@@ -286,6 +346,7 @@ pub fn make_record<const M: usize>(
     tel: &Telemetry<M>,
     tau: &[f64; M],
     normal: Vec<f64>,
+    mut tips: Tips,
     scenario: &Scenario,
     t: f64,
 ) -> Record {
@@ -294,22 +355,23 @@ pub fn make_record<const M: usize>(
         .step(step_id)
         .or_else(|_| role.step(scenario.initial_step))
         .expect("the recorded step exists in the role");
-    let robot = &role.robot;
-    // the operator's force as generalised tip forces (d, θ, z): f_d = F·e_r, f_θ = d F·e_θ, f_z = F_z
-    let mut f_a = DVector::zeros(M);
-    for arm in 0..robot.arms {
+    let robot = &role.machine;
+    // the operator's pushes as generalised forces on x_a (a paper arm's (d, θ, z): f_d = F·e_r, f_θ = d F·e_θ,
+    // f_z = F_z; a URDF robot's x, y, z)
+    let mut f_a = DVector::zeros(robot.coordinates());
+    for arm in 0..robot.robots() {
         let f = scenario.operator_force(robot, arm, t);
         if f == Vector3::zeros() {
             continue;
         }
-        let tip = robot.arm(arm).tip(robot.joint_angles(theta, arm));
-        let (s, c) = tip.theta.sin_cos();
-        let base = ARM_COORDINATES * arm;
-        f_a[base + 3] = f.x * c + f.y * s;
-        f_a[base + 4] = tip.d * (-f.x * s + f.y * c);
-        f_a[base + 5] = f.z;
+        robot.tip_force_on_coordinates(arm, &f, theta, f_a.as_mut_slice());
     }
     let operator_f = (&step.function_matrix * f_a).as_slice().to_vec();
+    if robot.urdf().is_some() {
+        tips.position = (0..robot.robots())
+            .map(|i| robot.tip(i, theta).into())
+            .collect();
+    }
     Record {
         t,
         step: step.id,
@@ -321,6 +383,7 @@ pub fn make_record<const M: usize>(
         tau: tau.to_vec(),
         omega: omega.to_vec(),
         normal,
+        tips,
         limits: role
             .limits
             .iter()

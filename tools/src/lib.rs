@@ -6,6 +6,7 @@
 //!   played into them, the run recorded from their telemetry.
 //! - [`metrics`]: the metrics contract of docs/control.md §8, `summary.json`.
 //! - [`claims`]: the paper's claims as a table of targets, values and verdicts.
+//! - [`bilateral`]: the bilateral system's metrics and claims (robots from URDF).
 //! - [`recording`]: the run's recording (MCAP and CSV).
 //! - [`outputs`]: the folder a run writes to, never an earlier run's.
 //! - [`jitter`]: `rt-jitter`'s measurements — statistics, the machine's baselines, attaching to a running system.
@@ -13,6 +14,7 @@
 //! - [`identify`]: `rt-launch identify` — the excitation run and recorded, then fitted (docs/calibration.md).
 //! - [`fixtures`]: the paper's system at any number of arms in a known state, for benchmarks.
 
+pub mod bilateral;
 pub mod claims;
 pub mod figures;
 pub mod identify;
@@ -49,7 +51,7 @@ pub mod fixtures {
     pub fn running_state<const M: usize>(builder: &PlanBuilder) -> MotorState<M> {
         let mut s = MotorState::<M>::zeroed();
         s.theta
-            .copy_from_slice(&builder.role().robot.nominal_motor_angles());
+            .copy_from_slice(&builder.role().machine.nominal_motor_angles());
         for (j, w) in s.omega.iter_mut().enumerate() {
             *w = 100.0 + if j % 2 == 0 { 0.3 } else { -0.2 } * (j % 5) as f64;
             s.theta[j] += 1e-3 * (j % 7) as f64;

@@ -5,7 +5,7 @@
 use crate::in_process::{Record, RunOutput, RunSettings};
 use crate::scenario::Scenario;
 use fbc_contract::Law;
-use fbc_model::ArmAxis;
+use fbc_model::Axis;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use supervisor::role::{Role, Step};
@@ -67,8 +67,12 @@ pub struct Summary {
     pub safe_stop_s: Option<f64>,
     /// Steps whose figures are void: their window reached into the safe stop.
     pub void_steps: Vec<u32>,
-    /// The paper's claims, each with its target, the value measured and whether it holds ([`crate::claims`]).
+    /// The claims, each with its target, the value measured and whether it holds: the paper's
+    /// ([`crate::claims`]), or the bilateral system's ([`crate::bilateral::claims`]) for robots from URDF.
     pub claims: Vec<crate::claims::Claim>,
+    /// The bilateral system's metrics ([`crate::bilateral`]); absent for the paper's arms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bilateral: Option<crate::bilateral::BilateralSummary>,
 }
 
 /// When the minimum motor speed starts counting: after the first 0.2 s, in which the sum motors spin up and the
@@ -85,13 +89,17 @@ pub fn counts_for_min_speed(t: f64) -> bool {
 fn tip_mode(role: &Role, step: &Step, i: usize) -> Option<bool> {
     let row = &step.functions[i].coordinate;
     let mut angular = false;
-    for arm in 0..role.robot.arms {
-        for k in 0..3 {
-            if row[fbc_model::arm_coordinate_index(arm, ArmAxis::Sum(k))] != 0.0 {
-                return None;
-            }
+    let machine = &role.machine;
+    let used = |robot: usize, axis: Axis| {
+        machine
+            .coordinate_index(robot, axis)
+            .is_some_and(|c| row[c] != 0.0)
+    };
+    for robot in 0..machine.robots() {
+        if (0..3).any(|k| used(robot, Axis::Sum(k))) {
+            return None;
         }
-        angular |= row[fbc_model::arm_coordinate_index(arm, ArmAxis::Theta)] != 0.0;
+        angular |= used(robot, Axis::Theta);
     }
     Some(angular)
 }
@@ -119,9 +127,19 @@ pub fn summarise(
     duration: f64,
     sources: [&str; 3],
 ) -> Summary {
-    let r0 = role.robot.arm(0).tip(role.robot.nominal_joints).d;
+    // the paper's grasp radius; 0 on robots from URDF, which have no grasp of the paper's kind
+    let r0 = role
+        .machine
+        .arms()
+        .map_or(0.0, |r| r.arm(0).tip(r.nominal_joints).d);
     let mut steps = Vec::new();
-    for (id, t0, t1) in scenario.step_windows() {
+    // the paper's step metrics are the paper arms' (tip modes d, θ, z, the grasp); robots from URDF have their own
+    let windows = if role.machine.arms().is_some() {
+        scenario.step_windows()
+    } else {
+        Vec::new()
+    };
+    for (id, t0, t1) in windows {
         let t1 = t1.min(duration);
         if t1 <= t0 {
             continue;
@@ -268,9 +286,36 @@ pub fn summarise(
         safe_stop_s,
         void_steps,
         claims: Vec::new(),
+        bilateral: None,
     };
-    summary.claims = crate::claims::claims(role, &summary, safe_stop_s);
+    if role.machine.arms().is_some() {
+        summary.claims = crate::claims::claims(role, &summary, safe_stop_s);
+    }
     summary
+}
+
+/// Adds the bilateral system's metrics and claims to `summary` for a run of two robots from URDF ([`crate::bilateral`]);
+/// `walls` are the plant's (normal, stiffness). Nothing for the paper's arms.
+pub fn add_bilateral(
+    summary: &mut Summary,
+    role: &Role,
+    scenario: &Scenario,
+    out: &RunOutput,
+    walls: &[(nalgebra::Vector3<f64>, f64)],
+) {
+    let Some(b) =
+        crate::bilateral::summarise(role, scenario, &out.records, summary.duration_s, walls)
+    else {
+        return;
+    };
+    summary.void_steps = b
+        .steps
+        .iter()
+        .filter(|s| summary.safe_stop_s.is_some_and(|t| t < s.t_end))
+        .map(|s| s.step)
+        .collect();
+    summary.claims = crate::bilateral::claims(&b, summary.safe_stop_s);
+    summary.bilateral = Some(b);
 }
 
 /// Measures, per engagement, the time from the first state beyond a limit's bound to the first cycle that runs a
@@ -279,7 +324,7 @@ pub fn summarise(
 /// plan the cycle on that state used.
 #[derive(Debug, Clone)]
 pub struct LimitLatency {
-    robot: fbc_model::Robot,
+    machine: fbc_model::Machine,
     limits: Vec<supervisor::limit::Limit>,
     pending: Vec<Option<u64>>,
     /// The mask of limits in force at the last tick.
@@ -291,7 +336,7 @@ pub struct LimitLatency {
 impl LimitLatency {
     pub fn new(role: &Role) -> LimitLatency {
         LimitLatency {
-            robot: role.robot.clone(),
+            machine: role.machine.clone(),
             limits: role.limits.clone(),
             pending: vec![None; role.limits.len()],
             active: 0,
@@ -310,7 +355,7 @@ impl LimitLatency {
                     self.latencies.push(tick.saturating_sub(k0.unwrap_or(tick)));
                 }
             } else if limit
-                .crossed(limit.watched(&self.robot, theta, omega))
+                .crossed(limit.watched(&self.machine, theta, omega))
                 .is_some()
             {
                 self.pending[l].get_or_insert(tick);

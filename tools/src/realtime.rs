@@ -594,7 +594,9 @@ pub fn run_with(
         fbc_timing::Pace::new(pace, period_ns, 0).map_err(|e| e.to_string())?;
     }
     let lockstep = matches!(settings.clock, LaunchClock::Lockstep { .. });
-    scenario.check_against(role).map_err(|e| e.to_string())?;
+    let mut bound = scenario.clone();
+    bound.check_against(role).map_err(|e| e.to_string())?;
+    let scenario = &bound;
     let [hal_bin, sup_bin, rt_bin] = binaries(settings.bin_dir.as_deref())?;
     std::fs::create_dir_all(&settings.log_dir)
         .map_err(|e| format!("cannot create {}: {e}", settings.log_dir.display()))?;
@@ -826,7 +828,7 @@ pub fn run_with(
                     }
                     latency.observe(h.tick, &h.theta, &h.omega, t.active_limits);
                     if h.tick % record_every == 0 {
-                        let normal = h.normal[..role.robot.arms].to_vec();
+                        let normal = h.normal[..role.machine.robots()].to_vec();
                         records.push(make_record(
                             &builder,
                             t.step as u32,
@@ -835,6 +837,7 @@ pub fn run_with(
                             t,
                             &t.tau,
                             normal,
+                            crate::in_process::Tips::default(),
                             scenario,
                             t_s,
                         ));

@@ -2,12 +2,12 @@
 //! paper's experiment, compiled in. Unknown keys are refused; values are checked against the role and the robot
 //! before a run starts.
 
-use fbc_model::{ArmName, Robot};
+use fbc_model::{ArmName, Machine};
 use fbc_timing::Timeline;
 use nalgebra::Vector3;
 use serde::Deserialize;
 
-pub use hal_sim::operator::{Profile, Push};
+pub use hal_sim::operator::{Hand, Profile, Push};
 
 /// The default scenario.
 pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/paper.toml");
@@ -48,6 +48,20 @@ struct ScenarioFile {
     push: Vec<PushSection>,
     #[serde(default)]
     insert: Vec<Insert>,
+    #[serde(default)]
+    hand: Vec<HandSection>,
+}
+
+/// A hand on a URDF robot's tip (docs/files.md, "Scenario files").
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HandSection {
+    robot: String,
+    stiffness: f64,
+    #[serde(default)]
+    damping: f64,
+    /// [t, dx, dy, dz] per point: the offset from the tip's start \[m\] at t \[s\].
+    path: Vec<[f64; 4]>,
 }
 
 fn one() -> u32 {
@@ -73,6 +87,8 @@ pub struct Insert {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PushSection {
+    /// The arm's or robot's name (`robot` says the same).
+    #[serde(alias = "robot")]
     arm: String,
     start: f64,
     duration: f64,
@@ -95,7 +111,12 @@ pub struct Scenario {
     /// Step changes, in time order.
     pub steps: Vec<StepChange>,
     pub pushes: Vec<Push>,
+    /// The robot each push names, as written; [`Scenario::check_against`] resolves them.
+    pub push_robots: Vec<String>,
     pub inserts: Vec<Insert>,
+    /// Hands on URDF robots' tips, and the robot each names.
+    pub hands: Vec<Hand>,
+    pub hand_robots: Vec<String>,
 }
 
 impl Scenario {
@@ -174,12 +195,17 @@ impl Scenario {
         }
         let mut pushes = Vec::new();
         for (k, p) in f.push.iter().enumerate() {
-            let arm = ArmName::parse(&p.arm).ok_or_else(|| {
-                bad(
+            let mut chars = p.arm.chars();
+            let named = chars.next().is_some_and(|c| c.is_ascii_alphabetic())
+                && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !named {
+                return Err(bad(
                     format!("push[{k}].arm = \"{}\"", p.arm),
-                    "is not an arm name (A, B, C, …)",
-                )
-            })?;
+                    "is not an arm name (A, B, C, …) or a robot's",
+                ));
+            }
+            // an arm's index now; a URDF robot's once the role is known (check_against)
+            let arm = ArmName::parse(&p.arm).unwrap_or(usize::MAX);
             if !in_run(p.start) {
                 return Err(bad(
                     format!("push[{k}].start = {}", p.start),
@@ -213,6 +239,45 @@ impl Scenario {
                 profile: p.profile,
             });
         }
+        let mut hands = Vec::new();
+        for (k, h) in f.hand.iter().enumerate() {
+            for (key, v) in [("stiffness", h.stiffness), ("damping", h.damping)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(bad(
+                        format!("hand[{k}].{key} = {v}"),
+                        "must be finite and >= 0",
+                    ));
+                }
+            }
+            if h.path.is_empty() {
+                return Err(bad(
+                    format!("hand[{k}].path"),
+                    "needs at least one point [t, dx, dy, dz]",
+                ));
+            }
+            let mut last = 0.0;
+            for (j, p) in h.path.iter().enumerate() {
+                if !p.iter().all(|v| v.is_finite()) || p[0] <= last || p[0] > f.duration {
+                    return Err(bad(
+                        format!("hand[{k}].path[{j}] = {p:?}"),
+                        "must be finite, its time after the previous point's (the first after 0) and within the run",
+                    ));
+                }
+                if p[1..].iter().any(|d| d.abs() > 1.0) {
+                    return Err(bad(
+                        format!("hand[{k}].path[{j}] = {p:?}"),
+                        "an offset is at most 1 m along each axis",
+                    ));
+                }
+                last = p[0];
+            }
+            hands.push(Hand {
+                robot: usize::MAX,
+                stiffness: h.stiffness,
+                damping: h.damping,
+                path: h.path.iter().map(|p| (p[0], [p[1], p[2], p[3]])).collect(),
+            });
+        }
         let mut steps = f.step.clone();
         steps.sort_by(|a, b| a.t.total_cmp(&b.t));
         Ok(Scenario {
@@ -223,12 +288,15 @@ impl Scenario {
             settle: f.settle,
             steps,
             pushes,
+            push_robots: f.push.iter().map(|p| p.arm.clone()).collect(),
             inserts: f.insert,
+            hands,
+            hand_robots: f.hand.iter().map(|h| h.robot.clone()).collect(),
         })
     }
 
-    /// Checks the scenario against the role's steps and the robot's arms.
-    pub fn check_against(&self, role: &supervisor::Role) -> Result<(), ScenarioError> {
+    /// Checks the scenario against the role's steps and robots, and resolves the robots its pushes and hands name.
+    pub fn check_against(&mut self, role: &supervisor::Role) -> Result<(), ScenarioError> {
         let bad = |what: String, problem: String| ScenarioError::Value {
             origin: self.origin.clone(),
             what,
@@ -247,20 +315,54 @@ impl Scenario {
                 return Err(bad(what, e));
             }
         }
-        for (k, p) in self.pushes.iter().enumerate() {
-            if p.arm >= role.robot.arms {
-                return Err(bad(
-                    format!("push[{k}].arm = \"{}\"", ArmName(p.arm)),
-                    format!("the robot has {} arms", role.robot.arms),
-                ));
+        let machine = &role.machine;
+        let paper = machine.arms().is_some();
+        let unknown = |name: &str| {
+            if paper {
+                format!(
+                    "the robot has {} arms ({})",
+                    machine.robots(),
+                    machine.robot_names()
+                )
+            } else {
+                format!(
+                    "no robot \"{name}\" (this machine's robots are {})",
+                    machine.robot_names()
+                )
             }
+        };
+        for k in 0..self.pushes.len() {
+            let name = &self.push_robots[k];
+            let Some(i) = machine.robot_index(name) else {
+                return Err(bad(format!("push[{k}].arm = \"{name}\""), unknown(name)));
+            };
+            self.pushes[k].arm = i;
+        }
+        if !self.hands.is_empty() && paper {
+            return Err(bad(
+                "[[hand]]".into(),
+                "hands hold a URDF robot's tip ([[robot]] in the role); push the paper's arms with [[push]]".into(),
+            ));
+        }
+        for k in 0..self.hands.len() {
+            let name = &self.hand_robots[k];
+            let Some(i) = machine.robot_index(name) else {
+                return Err(bad(format!("hand[{k}].robot = \"{name}\""), unknown(name)));
+            };
+            self.hands[k].robot = i;
+        }
+        if !self.inserts.is_empty() && !paper {
+            return Err(bad(
+                "[[insert]]".into(),
+                "the object is the paper's, for its arms; this role's robots are from URDF".into(),
+            ));
         }
         Ok(())
     }
 
     /// The operator's Cartesian force on arm `arm`'s tip at time `t` (the sum of its active pushes).
-    pub fn operator_force(&self, robot: &Robot, arm: usize, t: f64) -> Vector3<f64> {
-        hal_sim::operator::force_on(robot, &self.pushes, arm, t)
+    pub fn operator_force(&self, machine: &Machine, arm: usize, t: f64) -> Vector3<f64> {
+        hal_sim::operator::force_on(machine, &self.pushes, arm, t)
     }
 
     /// The scenario's step changes (the step each switches to) and object insertions (each one's release time) as

@@ -136,6 +136,8 @@ pub struct UrdfRobotSection {
     pub drive: DriveKind,
     /// N of a twin drive; not taken with a direct one.
     pub gear_ratio: Option<f64>,
+    /// The joint angles at the start, root first \[rad\] (default 0 for every joint).
+    pub q0: Option<Vec<f64>>,
 }
 
 /// Why a `[[robot]]` entry cannot be used. One line, naming the file and the robot.
@@ -213,6 +215,20 @@ impl UrdfRobotSection {
                 chain.tip
             )));
         }
+        let start = match &self.q0 {
+            None => vec![0.0; chain.dof()],
+            Some(q) if q.len() != chain.dof() => {
+                return Err(bad(format!(
+                    "q0 has {} angles and the chain {} joints",
+                    q.len(),
+                    chain.dof()
+                )));
+            }
+            Some(q) if !q.iter().all(|v| v.is_finite()) => {
+                return Err(bad(format!("q0 = {q:?}: must be finite")));
+            }
+            Some(q) => q.clone(),
+        };
         chain.base = nalgebra::Isometry3::from_parts(
             nalgebra::Translation3::new(self.base[0], self.base[1], self.base[2]),
             nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw),
@@ -221,6 +237,7 @@ impl UrdfRobotSection {
             name: self.name.clone(),
             chain,
             drive,
+            start,
         })
     }
 }
@@ -243,4 +260,75 @@ pub fn load_urdf_robots(
         robots.push(s.load(dir, origin)?);
     }
     Ok(robots)
+}
+
+/// Why the `robot` entries of a role or plant file cannot be used. One line, naming the file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MachineError {
+    #[error("{origin}: {source}")]
+    Robot {
+        origin: String,
+        source: RobotSectionError,
+    },
+    #[error("{origin}: {message}")]
+    Entry { origin: String, message: String },
+    #[error("{0}")]
+    Urdf(#[from] UrdfRobotError),
+}
+
+/// The machine of a role or plant file from its `robot` key, kept as TOML: absent or a table (`[robot]`) is the
+/// paper's arms; an array of tables (`[[robot]]`) is robots from URDF, their files relative to `dir`. The link
+/// masses are the paper arms' (a URDF robot's come from its URDF; the paper's defaults stand in for them).
+pub fn load_machine(
+    robot: Option<toml::Value>,
+    dir: &std::path::Path,
+    origin: &str,
+) -> Result<(crate::Machine, LinkMasses), MachineError> {
+    let entry = |message: String| MachineError::Entry {
+        origin: origin.to_string(),
+        message,
+    };
+    let tidy = |e: toml::de::Error| e.message().replace('\n', " ").trim().to_string();
+    match robot {
+        None => {
+            let (robot, masses) =
+                RobotSection::default()
+                    .into_parts()
+                    .map_err(|source| MachineError::Robot {
+                        origin: origin.to_string(),
+                        source,
+                    })?;
+            Ok((crate::Machine::Arms(robot), masses))
+        }
+        Some(toml::Value::Table(t)) => {
+            let section: RobotSection = toml::Value::Table(t)
+                .try_into()
+                .map_err(|e| entry(format!("[robot]: {}", tidy(e))))?;
+            let (robot, masses) = section.into_parts().map_err(|source| MachineError::Robot {
+                origin: origin.to_string(),
+                source,
+            })?;
+            Ok((crate::Machine::Arms(robot), masses))
+        }
+        Some(toml::Value::Array(entries)) => {
+            let mut sections = Vec::with_capacity(entries.len());
+            for (k, e) in entries.into_iter().enumerate() {
+                let s: UrdfRobotSection = e
+                    .try_into()
+                    .map_err(|e| entry(format!("[[robot]] number {}: {}", k + 1, tidy(e))))?;
+                sections.push(s);
+            }
+            if sections.is_empty() {
+                return Err(entry(
+                    "`robot` is an empty list: declare at least one [[robot]]".into(),
+                ));
+            }
+            let robots = load_urdf_robots(&sections, dir, origin)?;
+            Ok((crate::Machine::Urdf(robots), LinkMasses::paper()))
+        }
+        Some(other) => Err(entry(format!(
+            "`robot` is a {}: write a [robot] table (the paper's arms) or [[robot]] entries (robots from URDF)",
+            other.type_str()
+        ))),
+    }
 }

@@ -15,12 +15,14 @@
 mod arm;
 pub mod config;
 mod dynamics;
+pub mod machine;
 mod robot;
 mod transforms;
 pub mod urdf;
 
 pub use arm::{Arm, TipCoordinates};
 pub use dynamics::{ArmDynamics, LinkMasses};
+pub use machine::{Axis, Machine};
 pub use robot::{ArmName, Robot, RobotError};
 pub use transforms::{
     ARM_COORDINATES, ArmAxis, arm_coordinate_index, arm_to_motor_transform, arm_transform,

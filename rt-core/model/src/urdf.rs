@@ -623,6 +623,8 @@ pub struct UrdfRobot {
     pub name: String,
     pub chain: SerialChain,
     pub drive: Drive,
+    /// Joint angles at the start \[rad\] (the entry's `q0`).
+    pub start: Vec<f64>,
 }
 
 impl UrdfRobot {

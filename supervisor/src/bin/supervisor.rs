@@ -572,10 +572,13 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
     let m = &role.motors;
     let _ = writeln!(
         out,
-        "role \"{}\" from {}: {} arms, {} motors, {} steps",
+        "role \"{}\" from {}: {}, {} motors, {} steps",
         role.name,
         role.origin,
-        role.robot.arms,
+        match &role.machine {
+            fbc_model::Machine::Arms(r) => format!("{} arms", r.arms),
+            fbc_model::Machine::Urdf(_) => format!("robots {}", role.machine.robot_names()),
+        },
         role.motors(),
         role.steps.len()
     );

@@ -437,10 +437,15 @@ fn launch(cli: Cli) -> Result<Ending, String> {
         Some(p) => PlantParams::load(p).map_err(|e| e.to_string())?,
         None => PlantParams::paper(),
     };
-    let scenario = match &cli.scenario {
+    let mut scenario = match &cli.scenario {
         Some(p) => Scenario::load(p).map_err(|e| e.to_string())?,
         None => Scenario::paper(),
     };
+    let walls: Vec<(nalgebra::Vector3<f64>, f64)> = plant
+        .walls
+        .iter()
+        .map(|w| (w.normal.into_inner(), w.stiffness))
+        .collect();
     let stop_after =
         StopAfter::from_options(cli.stop_after, cli.max_misses).map_err(|e| e.to_string())?;
     let lockstep = cli.clock == ClockArg::Lockstep;
@@ -589,6 +594,14 @@ fn launch(cli: Cli) -> Result<Ending, String> {
             )?
         }
         Mode::InProcess => match role.motors() {
+            6 => run::<6>(
+                role.clone(),
+                plant,
+                &scenario,
+                &settings,
+                duration,
+                progress,
+            ),
             18 => run::<18>(
                 role.clone(),
                 plant,
@@ -615,7 +628,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
             ),
             n => {
                 return Err(format!(
-                    "{n} motors: this build runs 18, 72 or 288 (3, 12 or 48 arms)"
+                    "{n} motors: this build runs 6 (two 3-joint robots from URDF), 18, 72 or 288 (3, 12 or 48 of the paper's arms)"
                 ));
             }
         }
@@ -624,7 +637,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     if terminal && started.elapsed().as_secs_f64() >= 1.0 {
         eprintln!();
     }
-    let summary = summarise(
+    let mut summary = summarise(
         &role,
         &scenario,
         &settings,
@@ -632,14 +645,21 @@ fn launch(cli: Cli) -> Result<Ending, String> {
         duration,
         [&sources[0], &sources[1], &sources[2]],
     );
+    fbc_tools::metrics::add_bilateral(&mut summary, &role, &scenario, &out, &walls);
     let names: Vec<String> = role
         .step(scenario.initial_step)
         .map(|s| s.functions.iter().map(|f| f.name.clone()).collect())
         .unwrap_or_default();
     let csv = out_dir.join("telemetry.csv");
     let limit_names: Vec<String> = role.limits.iter().map(|l| l.name.clone()).collect();
-    fbc_tools::recording::write_csv(&csv, &names, &limit_names, role.robot.arms, &out.records)
-        .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
+    fbc_tools::recording::write_csv(
+        &csv,
+        &names,
+        &limit_names,
+        role.machine.robots(),
+        &out.records,
+    )
+    .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
     let mcap = out_dir.join("telemetry.mcap");
     fbc_tools::recording::write_mcap(&mcap, &names, &limit_names, &out.records, &out.exceptions)?;
     let subtitle = subtitle(&cli, &summary, mode_name);
@@ -817,7 +837,29 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
             f(s.grasp_force_rfob_mean_n, 1.0, " N"),
         );
     }
-    println!("minimum motor speed {:.1} rad/s", out.min_motor_speed);
+    if role.machine.arms().is_some() {
+        println!("minimum motor speed {:.1} rad/s", out.min_motor_speed);
+    }
+    if let Some(b) = &summary.bilateral {
+        let f =
+            |v: Option<f64>, unit: &str| v.map_or("—".to_string(), |x| format!("{x:.3}{unit}"));
+        for s in &b.steps {
+            println!(
+                "step {} ({}): position error free {} RMS (max {}), in contact {} RMS; action–reaction {} RMS = {} \
+                 of the {} peak; felt stiffness {} (wall {})",
+                s.step,
+                s.kind,
+                f(s.free_error_rms_mm, " mm"),
+                f(s.free_error_max_mm, " mm"),
+                f(s.contact_error_rms_mm, " mm"),
+                f(s.action_reaction_rms_n, " N"),
+                f(s.action_reaction_percent, " %"),
+                f(s.peak_contact_force_n, " N"),
+                f(s.felt_stiffness_n_per_m, " N/m"),
+                f(b.wall_stiffness_n_per_m, " N/m"),
+            );
+        }
+    }
     if !role.limits.is_empty() {
         let st = &out.plans;
         let mut line = format!(
@@ -937,7 +979,12 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
     let passed = summary.claims.iter().filter(|c| c.pass).count();
     let void = summary.claims.iter().filter(|c| c.void).count();
     println!(
-        "the paper's claims: {passed} of {} hold{}",
+        "{}: {passed} of {} hold{}",
+        if summary.bilateral.is_some() {
+            "the bilateral system's claims"
+        } else {
+            "the paper's claims"
+        },
         summary.claims.len(),
         if void > 0 {
             format!(", {void} void (the drives were in their safe stop)")
@@ -961,19 +1008,21 @@ fn write_figures_for(
     subtitle: &str,
 ) -> Result<Vec<PathBuf>, String> {
     use fbc_contract::Law;
-    use fbc_model::{ArmAxis, arm_coordinate_index};
+    use fbc_model::Axis;
     let step = role.step(scenario.initial_step)?;
-    let only = |axis: ArmAxis, row: &[f64]| {
+    let machine = &role.machine;
+    let only = |axis: Axis, row: &[f64]| {
         row.iter().any(|&c| c != 0.0)
             && row.iter().enumerate().all(|(j, &c)| {
-                c == 0.0 || (0..role.robot.arms).any(|a| arm_coordinate_index(a, axis) == j)
+                c == 0.0
+                    || (0..machine.robots()).any(|a| machine.coordinate_index(a, axis) == Some(j))
             })
     };
     let d_modes: Vec<usize> = (0..names.len())
-        .filter(|&i| only(ArmAxis::D, &step.functions[i].coordinate))
+        .filter(|&i| only(Axis::D, &step.functions[i].coordinate))
         .collect();
     let z_modes: Vec<usize> = (0..names.len())
-        .filter(|&i| only(ArmAxis::Z, &step.functions[i].coordinate))
+        .filter(|&i| only(Axis::Z, &step.functions[i].coordinate))
         .collect();
     let grasp = role
         .steps
@@ -996,7 +1045,19 @@ fn write_figures_for(
         subtitle: subtitle.to_string(),
         void_from: summary.safe_stop_s,
     };
-    let mut written = fbc_tools::figures::write_figures(dir, &out.records, &spec)?;
+    let mut written = if machine.urdf().is_some() && machine.robots() == 2 {
+        let (m, s) = (machine.robot_name(0), machine.robot_name(1));
+        vec![fbc_tools::figures::write_bilateral_figure(
+            dir,
+            &out.records,
+            [&m, &s],
+            &spec.boundaries,
+            subtitle,
+            summary.safe_stop_s,
+        )?]
+    } else {
+        fbc_tools::figures::write_figures(dir, &out.records, &spec)?
+    };
     let limits: Vec<LimitPlot> = role
         .limits
         .iter()
@@ -1005,7 +1066,7 @@ fn write_figures_for(
             let (unit, scale) = match l.variable {
                 LimitVariable::Joint { .. } => ("joint angle [rad]", 1.0),
                 LimitVariable::Tip {
-                    axis: ArmAxis::Theta,
+                    axis: fbc_model::Axis::Theta,
                     ..
                 } => ("azimuth [rad]", 1.0),
                 LimitVariable::Tip { .. } => ("tip position [mm]", 1e3),
