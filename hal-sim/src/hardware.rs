@@ -20,14 +20,14 @@
 //! command the brakes are on (realtime): the plant stays at tick 0, whose state is republished every period, so a
 //! system whose processes start in any order begins from the same instant.
 
-use crate::operator::{Profile, Push, force_on, unit_direction};
+use crate::operator::{Hand, Profile, Push, force_on, unit_direction};
 use crate::params::PlantParams;
 use crate::world::World;
 use fbc_contract::{
     CLOCK_LOCKSTEP, CLOCK_REALTIME, DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP,
-    HAL_OP_CLEAR_PUSHES, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME, HAL_OP_SENSOR_FAULT,
-    HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus,
-    MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply, TorqueCommand,
+    HAL_OP_CLEAR_PUSHES, HAL_OP_HAND, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME,
+    HAL_OP_SENSOR_FAULT, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING,
+    HalRequest, HalStatus, MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply, TorqueCommand,
 };
 use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
@@ -193,6 +193,8 @@ pub const STALL_REPORTED_NS: u64 = 1_000_000;
 
 struct Control<const M: usize> {
     pushes: Vec<Push>,
+    /// Hands on URDF robots' tips, as their points came.
+    hands: Vec<Hand>,
     /// Insertions, each with its release time.
     inserts: Timeline<f64>,
     sensor_faults: Vec<SensorFault>,
@@ -282,6 +284,49 @@ impl<const M: usize> Control<M> {
                 let n = self.pushes.len();
                 self.pushes.clear();
                 Ok(format!("{n} pushes cleared"))
+            }
+            HAL_OP_HAND => {
+                let robot = req.arm as usize;
+                if machine.urdf().is_none() || robot >= arms {
+                    return Err(format!(
+                        "hand on robot {robot}: hands hold a URDF robot's tip; this machine's robots are {}",
+                        machine.robot_names()
+                    ));
+                }
+                let finite = req.position.iter().all(|v| v.is_finite() && v.abs() <= 1.0);
+                let spring = [req.stiffness, req.damping]
+                    .iter()
+                    .all(|v| v.is_finite() && *v >= 0.0);
+                if !(finite && spring && req.at_s.is_finite() && req.at_s > 0.0) {
+                    return Err(format!(
+                        "hand point at t = {} s, offset {:?} m, {} N/m, {} N·s/m: the time must be finite and > 0, \
+                         the offset at most 1 m along each axis, the spring and damping finite and ≥ 0",
+                        req.at_s, req.position, req.stiffness, req.damping
+                    ));
+                }
+                let point = (req.at_s, req.position);
+                match self.hands.last_mut() {
+                    Some(h)
+                        if h.robot == robot
+                            && h.stiffness == req.stiffness
+                            && h.damping == req.damping
+                            && h.path.last().is_some_and(|p| p.0 < req.at_s) =>
+                    {
+                        h.path.push(point)
+                    }
+                    _ => self.hands.push(Hand {
+                        robot,
+                        stiffness: req.stiffness,
+                        damping: req.damping,
+                        path: vec![point],
+                    }),
+                }
+                Ok(format!(
+                    "hand on {}: at t = {:.4} s at {:?} m from the tip's start",
+                    machine.robot_name(robot),
+                    req.at_s,
+                    req.position
+                ))
             }
             HAL_OP_INSERT => {
                 if !(req.release_s.is_finite() && (0.0..=60.0).contains(&req.release_s)) {
@@ -524,6 +569,15 @@ impl<const M: usize> Machine<M> {
         for (o, n) in st.normal.iter_mut().zip(self.plant.normal_forces()) {
             *o = *n;
         }
+        st.tip_operator = [0.0; M];
+        st.tip_contact = [0.0; M];
+        if let Some(c) = self.plant.chains() {
+            for i in 0..c.robots().len().min(M / 3) {
+                let (f, w) = (c.operator_force(i), c.contact_force(i));
+                st.tip_operator[3 * i..3 * i + 3].copy_from_slice(f.as_slice());
+                st.tip_contact[3 * i..3 * i + 3].copy_from_slice(w.as_slice());
+            }
+        }
         if let Ok(s) = ports.status.loan_uninit() {
             let _ = s.write_payload(*st).send();
         }
@@ -544,6 +598,9 @@ impl<const M: usize> Machine<M> {
                 Ok(t) => (true, t),
                 Err(t) => (false, t),
             };
+            if ok && request.op == HAL_OP_HAND {
+                self.plant.set_hands(self.ctl.hands.clone());
+            }
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(TextReply::new(ok, &text)).send();
             }
@@ -663,6 +720,7 @@ pub fn run<const M: usize>(
         plant,
         ctl: Control::<M> {
             pushes: Vec::new(),
+            hands: Vec::new(),
             inserts: Timeline::new(),
             sensor_faults: Vec::new(),
             monitor: DeadlineMonitor::new(contract),

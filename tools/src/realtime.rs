@@ -18,9 +18,9 @@
 use crate::in_process::{Record, RunOutput, make_record};
 use crate::scenario::{Profile, Scenario};
 use fbc_contract::{
-    CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HAL_OP_INSERT, HAL_OP_PUSH,
-    HAL_OP_SHUTDOWN, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus, RecorderMark,
-    Telemetry,
+    CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HAL_OP_HAND, HAL_OP_INSERT,
+    HAL_OP_PUSH, HAL_OP_SHUTDOWN, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus,
+    RecorderMark, Telemetry,
 };
 use fbc_process::ipc::{self, Instance, MOTORS};
 use fbc_timing::StopAfter;
@@ -430,11 +430,27 @@ fn percentile(sorted: &[u64], q: f64) -> f64 {
 }
 
 /// The command lines of hal-sim, rt-core and the supervisor for a run of `settings`.
+/// The URDF robots' tip forces as hal-sim reported them (none for the paper's arms); make_record adds where the
+/// tips are.
+fn tips_of<const M: usize>(role: &Role, h: &HalStatus<M>) -> crate::in_process::Tips {
+    if role.machine.urdf().is_none() {
+        return crate::in_process::Tips::default();
+    }
+    let n = role.machine.robots().min(M / 3);
+    let three = |v: &[f64; M], i: usize| [v[3 * i], v[3 * i + 1], v[3 * i + 2]];
+    crate::in_process::Tips {
+        position: Vec::new(),
+        operator: (0..n).map(|i| three(&h.tip_operator, i)).collect(),
+        contact: (0..n).map(|i| three(&h.tip_contact, i)).collect(),
+    }
+}
+
 fn child_args(
     name: &str,
     sources: &Sources,
     scenario: &Scenario,
     settings: &RealtimeSettings,
+    motors: usize,
 ) -> [Vec<String>; 3] {
     let rate = settings.rate_hz.to_string();
     let inst = ["--instance".to_string(), name.to_string()];
@@ -464,6 +480,8 @@ fn child_args(
             "--allow-degraded",
             "--stats-every",
             "1",
+            "--motors",
+            &motors.to_string(),
         ]
         .map(String::from),
     );
@@ -543,20 +561,26 @@ pub fn run(
     progress: impl FnMut(f64),
     notice: impl FnMut(Notice),
 ) -> Result<RunOutput, String> {
-    run_with(
-        role, sources, scenario, settings, duration, stop, progress, notice, None,
-    )
+    match role.motors() {
+        6 => run_with::<6>(
+            role, sources, scenario, settings, duration, stop, progress, notice, None,
+        ),
+        MOTORS => run_with::<MOTORS>(
+            role, sources, scenario, settings, duration, stop, progress, notice, None,
+        ),
+        n => Err(ipc::unsupported_motors(n)),
+    }
 }
 
 /// A look at every tick of a run: hal-sim's status of tick k (the measured state, and whether the torque it
 /// applied over the period before was the answer to tick k − 1) with rt-core's telemetry of the same tick. An error
 /// ends the run.
-pub type CycleHook<'a> =
-    &'a mut dyn FnMut(&HalStatus<MOTORS>, &Telemetry<MOTORS>) -> Result<(), String>;
+pub type CycleHook<'a, const M: usize> =
+    &'a mut dyn FnMut(&HalStatus<M>, &Telemetry<M>) -> Result<(), String>;
 
 /// [`run`], calling `on_cycle` for every tick of the scenario that both hal-sim and rt-core reported, in order.
 #[allow(clippy::too_many_arguments)]
-pub fn run_with(
+pub fn run_with<const M: usize>(
     role: &Role,
     sources: &Sources,
     scenario: &Scenario,
@@ -565,14 +589,11 @@ pub fn run_with(
     stop: &AtomicBool,
     mut progress: impl FnMut(f64),
     mut notice: impl FnMut(Notice),
-    mut on_cycle: Option<CycleHook<'_>>,
+    mut on_cycle: Option<CycleHook<'_, M>>,
 ) -> Result<RunOutput, String> {
     let started = Instant::now();
-    if role.motors() != MOTORS {
-        return Err(format!(
-            "the real-time processes are built for {MOTORS} motors; this role has {} (use --mode in-process)",
-            role.motors()
-        ));
+    if role.motors() != M || !ipc::MOTOR_COUNTS.contains(&M) {
+        return Err(ipc::unsupported_motors(role.motors()));
     }
     if !(duration.is_finite() && duration > 0.0) {
         return Err(format!("duration {duration} s: must be finite and > 0"));
@@ -612,19 +633,19 @@ pub fn run_with(
         instance: instance.clone(),
         procs: Vec::new(),
     };
-    let [hal_args, rt_args, sup_args] = child_args(&name, sources, scenario, settings);
+    let [hal_args, rt_args, sup_args] = child_args(&name, sources, scenario, settings, M);
 
     // The launcher's own ports exist before the children, so no record is lost at the start.
     let node = instance.node("rt-launch").map_err(|e| e.to_string())?;
     let tel_sub = instance
-        .telemetry::<MOTORS>(&node)
+        .telemetry::<M>(&node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .buffer_size(ipc::RECORD_BUFFER)
         .create()
         .map_err(|e| instance.port_error("telemetry subscriber", e).to_string())?;
     let hal_sub = instance
-        .hal_status::<MOTORS>(&node)
+        .hal_status::<M>(&node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .buffer_size(ipc::RECORD_BUFFER)
@@ -687,6 +708,25 @@ pub fn run_with(
         })
         .map_err(|e| with_dead(&mut sys, e))?;
     }
+    let hands = if settings.interactive {
+        &[][..]
+    } else {
+        &scenario.hands[..]
+    };
+    for h in hands {
+        for &(t, position) in &h.path {
+            request_hal(HalRequest {
+                arm: h.robot as u64,
+                scheduled: 1,
+                at_s: t,
+                position,
+                stiffness: h.stiffness,
+                damping: h.damping,
+                ..HalRequest::new(HAL_OP_HAND)
+            })
+            .map_err(|e| with_dead(&mut sys, e))?;
+        }
+    }
     for i in inserts {
         request_hal(HalRequest {
             scheduled: 1,
@@ -723,8 +763,8 @@ pub fn run_with(
     let keep = !settings.interactive;
     let mut records: Vec<Record> =
         Vec::with_capacity((ticks_total / settings.record_every.max(1)) as usize + 1);
-    let mut pending: VecDeque<HalStatus<MOTORS>> = VecDeque::new();
-    let mut tels: VecDeque<Telemetry<MOTORS>> = VecDeque::new();
+    let mut pending: VecDeque<HalStatus<M>> = VecDeque::new();
+    let mut tels: VecDeque<Telemetry<M>> = VecDeque::new();
     let steal = fbc_process::procinfo::StealWatch::start();
     let mut report = RealtimeReport {
         instance: name.clone(),
@@ -745,7 +785,7 @@ pub fn run_with(
     let mut min_speed = f64::INFINITY;
     let mut bursts = MissBursts::default();
     let mut latency = crate::metrics::LimitLatency::new(role);
-    let mut last_hal: Option<HalStatus<MOTORS>> = None;
+    let mut last_hal: Option<HalStatus<M>> = None;
     let mut last_mode = HAL_WAITING;
     let mut last_tel_tick = 0u64;
     // every tick before this one is paired (lockstep: all of them; real time: those that came)
@@ -837,7 +877,7 @@ pub fn run_with(
                             t,
                             &t.tau,
                             normal,
-                            crate::in_process::Tips::default(),
+                            tips_of(role, h),
                             scenario,
                             t_s,
                         ));

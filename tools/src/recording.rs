@@ -5,13 +5,14 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 /// Writes `records` as CSV: time, step, plan version, then per function its position, RFOB force and the
-/// operator's force in that coordinate, then the normal force at each tip and every motor's speed and torque, then
-/// the mask of limits in force and each limit's variable.
+/// operator's force in that coordinate, then the normal force at each tip (`robots` names them) and every motor's
+/// speed and torque, then the mask of limits in force and each limit's variable; for robots from URDF, last, each
+/// tip's position and the operator's and the walls' force on it in the world.
 pub fn write_csv(
     path: &Path,
     names: &[String],
     limit_names: &[String],
-    arms: usize,
+    robots: &[String],
     records: &[Record],
 ) -> std::io::Result<()> {
     let mut w = BufWriter::new(std::fs::File::create(path)?);
@@ -19,8 +20,8 @@ pub fn write_csv(
     for n in names {
         write!(w, ",x_{n},f_{n},operator_{n},u_{n}")?;
     }
-    for a in 0..arms {
-        write!(w, ",normal_{}_n", fbc_model::ArmName(a))?;
+    for a in robots {
+        write!(w, ",normal_{a}_n")?;
     }
     let motors = records.first().map_or(0, |r| r.omega.len());
     for m in 0..motors {
@@ -29,6 +30,14 @@ pub fn write_csv(
     write!(w, ",active_limits")?;
     for n in limit_names {
         write!(w, ",limit_{n}")?;
+    }
+    let tips = records.first().map_or(0, |r| r.tips.position.len());
+    for (what, unit) in [("tip", "m"), ("operator", "n"), ("contact", "n")] {
+        for a in robots.iter().take(tips) {
+            for axis in ["x", "y", "z"] {
+                write!(w, ",{what}_{a}_{axis}_{unit}")?;
+            }
+        }
     }
     writeln!(w)?;
     for r in records {
@@ -49,6 +58,11 @@ pub fn write_csv(
         write!(w, ",{}", r.active_limits)?;
         for v in &r.limits {
             write!(w, ",{v:.9e}")?;
+        }
+        for v in [&r.tips.position, &r.tips.operator, &r.tips.contact] {
+            for p in v.iter().take(tips) {
+                write!(w, ",{:.9e},{:.9e},{:.9e}", p[0], p[1], p[2])?;
+            }
         }
         writeln!(w)?;
     }

@@ -157,6 +157,29 @@ fn lockstep_substitutes_and_releases_exactly_as_in_process() {
     assert_eq!(ls["exception_latency"]["engagements"], 5, "{ls}");
 }
 
+/// The bilateral system (two arms from URDF, 6 motors, docs/robots.md): the processes built for six motors in
+/// lockstep compute its in-process run exactly, hands and wall included, and its claims hold.
+#[test]
+fn the_bilateral_system_in_lockstep_is_its_in_process_run() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let [role, plant, scenario] = [
+        "roles/bilateral.toml",
+        "plants/bilateral.toml",
+        "scenarios/bilateral.toml",
+    ]
+    .map(|f| root.join(f).display().to_string());
+    let (ls, dir) = lockstep_equals_in_process(
+        "bilateral",
+        &["--role", &role, "--plant", &plant, "--scenario", &scenario],
+    );
+    assert_eq!(ls["rank_min"], 6);
+    let claims = ls["claims"].as_array().unwrap();
+    assert_eq!(claims.len(), 4, "{claims:?}");
+    assert!(claims.iter().all(|c| c["pass"] == true), "{claims:?}");
+    assert!(dir.join("ls").join("fig_bilateral.png").is_file());
+}
+
 /// `--pace 1` holds lockstep to real time: a second of simulated time takes at least a second. (Only the lower
 /// bound: a host can slow a run down, never speed it up.)
 #[test]

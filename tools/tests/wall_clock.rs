@@ -2039,6 +2039,54 @@ mod wall_clock {
         );
     }
 
+    /// The bilateral system (two arms from URDF, 6 motors) on the real processes in real time: the same claims as
+    /// in process (docs/robots.md), the bilateral figure, and the slave's wall in the recording.
+    #[test]
+    fn the_bilateral_system_meets_its_claims_in_real_time() {
+        let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+        let _ = bin_dir();
+        let dir = scratch("bilateral");
+        let out = dir.join("run");
+        let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+        let watch = StealWatch::start();
+        let o = Command::new(env!("CARGO_BIN_EXE_rt-launch"))
+            .args(["--check", "--role"])
+            .arg(format!("{root}/roles/bilateral.toml"))
+            .arg("--plant")
+            .arg(format!("{root}/plants/bilateral.toml"))
+            .arg("--scenario")
+            .arg(format!("{root}/scenarios/bilateral.toml"))
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        let stolen = watch.finish();
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        if o.status.code() == Some(3) && stolen >= 20.0 {
+            skipped(&format!(
+                "the_bilateral_system_…: the drives went to their safe stop and the host took {stolen:.0} ms from \
+                 one vCPU within 250 ms (steal time in /proc/stat), longer than the 20-ms contract"
+            ));
+            eprintln!("{stdout}\n{stderr}");
+            return;
+        }
+        assert!(
+            o.status.success(),
+            "most stolen by the host: {stolen:.0} ms\n{stdout}\n{stderr}"
+        );
+        eprintln!("{stdout}");
+        let s = summary(&out);
+        assert_eq!(s["mode"], "realtime");
+        assert_eq!(s["rank_min"], 6);
+        let claims = s["claims"].as_array().unwrap();
+        assert_eq!(claims.len(), 4, "{claims:?}");
+        assert!(claims.iter().all(|c| c["pass"] == true), "{claims:?}");
+        assert!(out.join("fig_bilateral.png").is_file());
+        let csv = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+        assert!(csv.lines().next().unwrap().contains("contact_S_x_n"));
+    }
+
     /// `rt-launch --interactive` leaves the system running for the CLIs; Ctrl-C (SIGINT to the launcher) stops every
     /// process in order and leaves nothing of the instance in shared memory.
     #[test]

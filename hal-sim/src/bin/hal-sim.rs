@@ -241,48 +241,55 @@ fn run(cli: Cli) -> Result<(), String> {
                 duration,
                 ..HardwareSettings::default()
             };
-            let summary = hardware::run::<MOTORS>(&instance, params, &settings, stop, |event| {
-                match event {
-                    HardwareEvent::Ready {
-                        grant,
-                        contract,
-                        period_ns,
-                    } => log::info!(
-                        "instance {}, {rate_hz} Hz, {} clock, safe stop after {} without a fresh command; brakes \
+            let on_event = |event: HardwareEvent| match event {
+                HardwareEvent::Ready {
+                    grant,
+                    contract,
+                    period_ns,
+                } => log::info!(
+                    "instance {}, {rate_hz} Hz, {} clock, safe stop after {} without a fresh command; brakes \
                          on until the first command; {}",
-                        instance.name(),
-                        settings.clock.name(),
-                        contract.describe(period_ns),
-                        grant.describe()
-                    ),
-                    HardwareEvent::Engaged { tick } => {
-                        log::info!("first command at tick {tick}: running")
-                    }
-                    HardwareEvent::SafeStop {
-                        tick,
-                        without_ns,
-                        misses,
-                    } => log::warn!(
-                        "no fresh command for {:.1} ms ({misses} periods) at tick {tick} (t = {:.4} s): SAFE STOP \
-                         (zero torque, damping); `hal-sim resume` when rt-core is back",
-                        without_ns as f64 / 1e6,
-                        tick as f64 / rate_hz
-                    ),
-                    HardwareEvent::Stalled { tick, ns } => log::info!(
-                        "hal-sim itself did not run for {:.1} ms at tick {tick} (the host took its CPU): the \
-                         simulated world stood still; not a deadline miss",
-                        ns as f64 / 1e6
-                    ),
-                    HardwareEvent::Waiting { tick, peer } => log::warn!(
-                        "lockstep: {peer} has not answered state {tick} for a second; is it running?"
-                    ),
-                    HardwareEvent::Resumed { tick } => log::info!("resumed at tick {tick}"),
-                    HardwareEvent::Request { ok: true, text } => log::info!("{text}"),
-                    HardwareEvent::Request { ok: false, text } => {
-                        log::warn!("request refused: {text}")
-                    }
+                    instance.name(),
+                    settings.clock.name(),
+                    contract.describe(period_ns),
+                    grant.describe()
+                ),
+                HardwareEvent::Engaged { tick } => {
+                    log::info!("first command at tick {tick}: running")
                 }
-            });
+                HardwareEvent::SafeStop {
+                    tick,
+                    without_ns,
+                    misses,
+                } => log::warn!(
+                    "no fresh command for {:.1} ms ({misses} periods) at tick {tick} (t = {:.4} s): SAFE STOP \
+                         (zero torque, damping); `hal-sim resume` when rt-core is back",
+                    without_ns as f64 / 1e6,
+                    tick as f64 / rate_hz
+                ),
+                HardwareEvent::Stalled { tick, ns } => log::info!(
+                    "hal-sim itself did not run for {:.1} ms at tick {tick} (the host took its CPU): the \
+                         simulated world stood still; not a deadline miss",
+                    ns as f64 / 1e6
+                ),
+                HardwareEvent::Waiting { tick, peer } => log::warn!(
+                    "lockstep: {peer} has not answered state {tick} for a second; is it running?"
+                ),
+                HardwareEvent::Resumed { tick } => log::info!("resumed at tick {tick}"),
+                HardwareEvent::Request { ok: true, text } => log::info!("{text}"),
+                HardwareEvent::Request { ok: false, text } => {
+                    log::warn!("request refused: {text}")
+                }
+            };
+            let motors = params.machine.motors();
+            let summary = match motors {
+                6 => hardware::run::<6>(&instance, params, &settings, stop, on_event),
+                MOTORS => hardware::run::<MOTORS>(&instance, params, &settings, stop, on_event),
+                n => {
+                    instance.leave();
+                    return Err(ipc::unsupported_motors(n));
+                }
+            };
             instance.leave();
             let summary = summary.map_err(|e| e.to_string())?;
             log::info!(

@@ -367,6 +367,11 @@ pub struct HalStatus<const M: usize> {
     pub tau_applied: [f64; M],
     /// The plant's normal contact force per tip (entries past the arm count are zero) \[N\].
     pub normal: [f64; M],
+    /// Robots from URDF: the operator's force on robot i's tip, x, y, z at entries 3i..3i+3, in the world \[N\]
+    /// (zero for the paper's arms).
+    pub tip_operator: [f64; M],
+    /// Robots from URDF: the walls' force on robot i's tip, as `tip_operator` \[N\].
+    pub tip_contact: [f64; M],
 }
 
 impl<const M: usize> HalStatus<M> {
@@ -392,6 +397,8 @@ impl<const M: usize> HalStatus<M> {
             omega: [0.0; M],
             tau_applied: [0.0; M],
             normal: [0.0; M],
+            tip_operator: [0.0; M],
+            tip_contact: [0.0; M],
         }
     }
 }
@@ -412,6 +419,10 @@ pub const HAL_OP_STATUS: u64 = 6;
 /// motor's measurement (`motor`; `signal` 0 for the angle, 1 for the speed), as a failing encoder would; the plant
 /// itself, and the ground truth in `hal/status`, are unaffected.
 pub const HAL_OP_SENSOR_FAULT: u64 = 7;
+/// [`HalRequest::op`]: one point of a hand's path on a URDF robot's tip (robot `arm`): at `at_s` the hand is at
+/// `position` (an offset from the tip's start \[m\]), on a spring of `stiffness` \[N/m\] and `damping` \[N·s/m\].
+/// Points of one hand come in time order; a point for another stiffness or damping starts another hand.
+pub const HAL_OP_HAND: u64 = 8;
 /// [`HalRequest::signal`]: the motor angle θ.
 pub const SIGNAL_ANGLE: u64 = 0;
 /// [`HalRequest::signal`]: the motor speed ω.
@@ -445,6 +456,11 @@ pub struct HalRequest {
     pub signal: u64,
     /// The value a sensor fault publishes (NaN and ±∞ included).
     pub value: f64,
+    /// A hand's point: its offset from the tip's start \[m\].
+    pub position: [f64; 3],
+    /// A hand's spring \[N/m\] and damping \[N·s/m\].
+    pub stiffness: f64,
+    pub damping: f64,
 }
 
 impl HalRequest {
@@ -463,6 +479,9 @@ impl HalRequest {
             motor: 0,
             signal: 0,
             value: 0.0,
+            position: [0.0; 3],
+            stiffness: 0.0,
+            damping: 0.0,
         }
     }
 }

@@ -27,9 +27,22 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 use std::path::PathBuf;
 
-/// The motor count of the process binaries: the paper's three arms. The libraries are generic in `M`; the binaries
-/// are built for this one.
+/// The motor count of the process binaries by default: the paper's three arms. The libraries are generic in `M`;
+/// the binaries are built for each of [`MOTOR_COUNTS`] and run the one their role or plant file has.
 pub const MOTORS: usize = 18;
+
+/// The motor counts the process binaries are built for: two 3-joint robots from URDF (the bilateral system,
+/// docs/robots.md) and the paper's three arms.
+pub const MOTOR_COUNTS: [usize; 2] = [6, 18];
+
+/// Why a machine of `motors` motors cannot run on the processes.
+pub fn unsupported_motors(motors: usize) -> String {
+    format!(
+        "{motors} motors: the real-time processes are built for {} (two 3-joint robots from URDF, or the paper's \
+         three arms); use --mode in-process",
+        MOTOR_COUNTS.map(|m| m.to_string()).join(" or ")
+    )
+}
 
 /// Default instance name of the CLIs.
 pub const DEFAULT_INSTANCE: &str = "fbc";

@@ -2,7 +2,7 @@
 //! supervisor's current plan, publishes the torque command and a telemetry record.
 
 use clap::{Parser, ValueEnum};
-use fbc_process::ipc::{DEFAULT_INSTANCE, Instance, MOTORS};
+use fbc_process::ipc::{self, DEFAULT_INSTANCE, Instance, MOTORS};
 use fbc_process::platform::{self, RealtimeRequest};
 use rt_core::hard_loop::{
     self, EventReader, EventRings, HardLoopSettings, LoopEvent, LoopShared, WaitStrategy,
@@ -83,6 +83,10 @@ struct Cli {
     /// Stop after this many cycles.
     #[arg(long, value_name = "N")]
     cycles: Option<u64>,
+    /// The machine's motor count, which the plans, states and commands carry: 18 for the paper's three arms, 6
+    /// for two 3-joint robots from URDF (rt-launch passes its role's).
+    #[arg(long, default_value_t = MOTORS, value_name = "N")]
+    motors: usize,
 }
 
 fn main() -> ExitCode {
@@ -128,20 +132,29 @@ fn run(cli: Cli) -> Result<(), String> {
     let mut rings = EventRings::default();
     let (events, reader) = rings.split();
     let done = AtomicBool::new(false);
+    if !ipc::MOTOR_COUNTS.contains(&cli.motors) {
+        return Err(ipc::unsupported_motors(cli.motors));
+    }
     log::info!(
-        "instance {}, {MOTORS} motors, wait {}, waiting for the supervisor's first plan",
+        "instance {}, {} motors, wait {}, waiting for the supervisor's first plan",
         instance.name(),
+        cli.motors,
         settings.wait.name()
     );
     let result = std::thread::scope(|scope| {
         let (shared, done) = (&shared, &done);
         scope.spawn(move || report(shared, reader, done, stop, cli.stats_every));
-        let r = hard_loop::run::<MOTORS>(&instance, &settings, shared, events, stop, |grant| {
+        let on_grant = |grant: &fbc_process::platform::RealtimeGrant| {
             log::info!("running: {}", grant.describe());
             for s in grant.shortfalls() {
                 log::warn!("degraded: {s}");
             }
-        });
+        };
+        let r = if cli.motors == 6 {
+            hard_loop::run::<6>(&instance, &settings, shared, events, stop, on_grant)
+        } else {
+            hard_loop::run::<MOTORS>(&instance, &settings, shared, events, stop, on_grant)
+        };
         done.store(true, Ordering::Relaxed);
         r
     });

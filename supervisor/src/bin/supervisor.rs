@@ -248,34 +248,37 @@ fn run(cli: Cli) -> Result<(), String> {
                 lockstep: clock == ClockArg::Lockstep,
                 excitation,
             };
-            let result = daemon::run::<MOTORS>(&instance, builder, &settings, stop, |event| {
-                match event {
-                    DaemonEvent::WaitingForState => log::info!(
-                        "instance {}: waiting for hal-sim's motor state",
-                        instance.name()
-                    ),
-                    DaemonEvent::Started {
-                        step,
-                        first_version,
-                        took_over: true,
-                    } => log::info!(
-                        "took over a running rt-core in step {step}; plans continue from v{first_version}"
-                    ),
-                    DaemonEvent::Started { step, .. } => {
-                        log::info!("step {step}: publishing plans")
-                    }
-                    DaemonEvent::Switched { step, t } => {
-                        log::info!("step {step} from t = {t:.4} s")
-                    }
-                    DaemonEvent::Refused(e) => log::warn!("refused: {e}"),
-                    DaemonEvent::RefreshRefused(e) => {
-                        log::warn!("plan refresh refused, the plan in force stays: {e}")
-                    }
-                    DaemonEvent::Waiting { tick, peer } => log::warn!(
-                        "lockstep: {peer} has kept the supervisor waiting at tick {tick} for a second; is it running?"
-                    ),
+            let on_event = |event: DaemonEvent| match event {
+                DaemonEvent::WaitingForState => log::info!(
+                    "instance {}: waiting for hal-sim's motor state",
+                    instance.name()
+                ),
+                DaemonEvent::Started {
+                    step,
+                    first_version,
+                    took_over: true,
+                } => log::info!(
+                    "took over a running rt-core in step {step}; plans continue from v{first_version}"
+                ),
+                DaemonEvent::Started { step, .. } => {
+                    log::info!("step {step}: publishing plans")
                 }
-            });
+                DaemonEvent::Switched { step, t } => {
+                    log::info!("step {step} from t = {t:.4} s")
+                }
+                DaemonEvent::Refused(e) => log::warn!("refused: {e}"),
+                DaemonEvent::RefreshRefused(e) => {
+                    log::warn!("plan refresh refused, the plan in force stays: {e}")
+                }
+                DaemonEvent::Waiting { tick, peer } => log::warn!(
+                    "lockstep: {peer} has kept the supervisor waiting at tick {tick} for a second; is it running?"
+                ),
+            };
+            let result = match builder.role().motors() {
+                6 => daemon::run::<6>(&instance, builder, &settings, stop, on_event),
+                MOTORS => daemon::run::<MOTORS>(&instance, builder, &settings, stop, on_event),
+                n => Err(daemon::DaemonError::Settings(ipc::unsupported_motors(n))),
+            };
             instance.leave();
             result.map_err(|e| e.to_string())?;
             log::info!("stopped");

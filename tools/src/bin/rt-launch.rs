@@ -656,7 +656,9 @@ fn launch(cli: Cli) -> Result<Ending, String> {
         &csv,
         &names,
         &limit_names,
-        role.machine.robots(),
+        &(0..role.machine.robots())
+            .map(|i| role.machine.robot_name(i))
+            .collect::<Vec<_>>(),
         &out.records,
     )
     .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
