@@ -179,6 +179,11 @@ impl ChainPlant {
         &self.chain
     }
 
+    /// Puts another wall in the tip's way (a scenario's).
+    pub fn add_wall(&mut self, wall: Wall) {
+        self.walls.push(wall);
+    }
+
     /// Joint angles \[rad\] (the motors' angles: direct drive).
     pub fn q(&self) -> &DVector<f64> {
         &self.q

@@ -26,8 +26,9 @@ use crate::world::World;
 use fbc_contract::{
     CLOCK_LOCKSTEP, CLOCK_REALTIME, DRIVES_BRAKED, DRIVES_ON, DRIVES_SAFE_STOP,
     HAL_OP_CLEAR_PUSHES, HAL_OP_HAND, HAL_OP_INSERT, HAL_OP_PUSH, HAL_OP_RESUME,
-    HAL_OP_SENSOR_FAULT, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING,
-    HalRequest, HalStatus, MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply, TorqueCommand,
+    HAL_OP_SENSOR_FAULT, HAL_OP_SHUTDOWN, HAL_OP_STATUS, HAL_OP_WALL, HAL_RUNNING, HAL_SAFE_STOP,
+    HAL_WAITING, HalRequest, HalStatus, MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply,
+    TorqueCommand,
 };
 use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
@@ -193,6 +194,8 @@ pub const STALL_REPORTED_NS: u64 = 1_000_000;
 
 struct Control<const M: usize> {
     pushes: Vec<Push>,
+    /// Walls asked for since the last step, for the world to take.
+    new_walls: Vec<(crate::chain::Wall, Option<usize>)>,
     /// Hands on URDF robots' tips, as their points came.
     hands: Vec<Hand>,
     /// Insertions, each with its release time.
@@ -284,6 +287,31 @@ impl<const M: usize> Control<M> {
                 let n = self.pushes.len();
                 self.pushes.clear();
                 Ok(format!("{n} pushes cleared"))
+            }
+            HAL_OP_WALL => {
+                let robot = (req.arm != u64::MAX).then_some(req.arm as usize);
+                if machine.urdf().is_none() || robot.is_some_and(|r| r >= arms) {
+                    return Err(format!(
+                        "wall for robot {}: walls are for URDF robots' tips; this machine's robots are {}",
+                        req.arm,
+                        machine.robot_names()
+                    ));
+                }
+                let wall = crate::chain::Wall::new(
+                    req.position.into(),
+                    req.direction.into(),
+                    req.stiffness,
+                    req.damping,
+                )
+                .map_err(|e| e.to_string())?;
+                self.new_walls.push((wall, robot));
+                Ok(format!(
+                    "wall through {:?} m, normal {:?}, {} N/m, for {}",
+                    req.position,
+                    req.direction,
+                    req.stiffness,
+                    robot.map_or("every robot".to_string(), |r| machine.robot_name(r))
+                ))
             }
             HAL_OP_HAND => {
                 let robot = req.arm as usize;
@@ -601,6 +629,9 @@ impl<const M: usize> Machine<M> {
             if ok && request.op == HAL_OP_HAND {
                 self.plant.set_hands(self.ctl.hands.clone());
             }
+            for (wall, robot) in self.ctl.new_walls.drain(..) {
+                self.plant.add_wall(wall, robot);
+            }
             if let Ok(r) = active.loan_uninit() {
                 let _ = r.write_payload(TextReply::new(ok, &text)).send();
             }
@@ -720,6 +751,7 @@ pub fn run<const M: usize>(
         plant,
         ctl: Control::<M> {
             pushes: Vec::new(),
+            new_walls: Vec::new(),
             hands: Vec::new(),
             inserts: Timeline::new(),
             sensor_faults: Vec::new(),

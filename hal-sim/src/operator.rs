@@ -140,7 +140,34 @@ impl Hand {
 
 #[cfg(test)]
 mod tests {
-    use super::unit_direction;
+    use super::{Hand, unit_direction};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn a_hand_starts_at_the_tip_rests_at_each_point_and_stays_at_the_last() {
+        let h = Hand {
+            robot: 0,
+            stiffness: 300.0,
+            damping: 10.0,
+            path: vec![
+                (0.5, [0.0, 0.0, 0.0]),
+                (1.0, [0.0, 0.02, 0.0]),
+                (2.0, [0.01, 0.0, 0.0]),
+            ],
+        };
+        assert_eq!(h.offset(0.0), Vector3::zeros());
+        assert_eq!(h.offset(0.3), Vector3::zeros());
+        assert!((h.offset(1.0) - Vector3::new(0.0, 0.02, 0.0)).norm() < 1e-15);
+        assert!((h.offset(0.75) - Vector3::new(0.0, 0.01, 0.0)).norm() < 1e-15);
+        assert!((h.offset(5.0) - Vector3::new(0.01, 0.0, 0.0)).norm() < 1e-15);
+        // at rest at a point: the offset's slope is zero there
+        let slope = (h.offset(1.0 + 1e-6) - h.offset(1.0 - 1e-6)).norm() / 2e-6;
+        assert!(slope < 1e-3, "{slope}");
+        // the force: a spring to the point, a damper on the tip's speed
+        let (x0, x) = (Vector3::zeros(), Vector3::new(0.0, 0.01, 0.0));
+        let f = h.force(1.0, &x0, &x, &Vector3::new(0.0, 0.1, 0.0));
+        assert!((f - Vector3::new(0.0, 300.0 * 0.01 - 10.0 * 0.1, 0.0)).norm() < 1e-12);
+    }
 
     #[test]
     fn normalising_twice_gives_the_bits_of_normalising_once() {

@@ -168,6 +168,18 @@ impl<const M: usize> World<M> {
         }
     }
 
+    /// Puts a wall in the world for robot `robot`'s tip, or every robot's (`None`); ignored on the paper's arms,
+    /// which scenarios refuse walls for.
+    pub fn add_wall(&mut self, wall: crate::chain::Wall, robot: Option<usize>) {
+        if let World::Chains(c) = self {
+            for (i, r) in c.robots.iter_mut().enumerate() {
+                if robot.is_none_or(|j| j == i) {
+                    r.add_wall(wall);
+                }
+            }
+        }
+    }
+
     /// Inserts the paper's object (nothing on robots from URDF, which scenarios refuse it for).
     pub fn insert_object(&mut self, release_s: f64) {
         if let World::Arms(p) = self {

@@ -34,9 +34,12 @@ fn the_bilateral_files_load_and_build_regular_plans() {
     assert_eq!(role.motors(), 6);
     assert_eq!(role.machine.robot_names(), "M, S");
     let plant = PlantParams::load(&file("plants/bilateral.toml")).unwrap();
-    assert_eq!(plant.walls.len(), 1);
+    assert_eq!(plant.machine.robot_names(), "M, S");
     let mut scenario = Scenario::load(&file("scenarios/bilateral.toml")).unwrap();
     scenario.check_against(&role).unwrap();
+    // the slave's wall, for the slave only
+    assert_eq!(scenario.walls.len(), 1);
+    assert_eq!(scenario.walls[0].1, Some(1));
     assert_eq!(
         scenario
             .step_windows()
@@ -111,12 +114,12 @@ fn the_cooperative_jacobian_is_the_derivative_of_the_function_coordinates_and_th
 fn the_bilateral_run_meets_its_targets_and_beats_unilateral_control() {
     let role = role();
     let plant = PlantParams::load(&file("plants/bilateral.toml")).unwrap();
-    let walls: Vec<_> = plant
+    let scenario = Scenario::load(&file("scenarios/bilateral.toml")).unwrap();
+    let walls: Vec<_> = scenario
         .walls
         .iter()
-        .map(|w| (w.normal.into_inner(), w.stiffness))
+        .map(|(w, _)| (w.normal.into_inner(), w.stiffness))
         .collect();
-    let scenario = Scenario::load(&file("scenarios/bilateral.toml")).unwrap();
     let settings = RunSettings::default();
     let out = run::<6>(
         role.clone(),
@@ -276,8 +279,12 @@ fn a_role_of_robots_from_urdf_refuses_bad_entries_in_one_line() {
 
 #[test]
 fn a_plant_of_robots_from_urdf_refuses_bad_entries_in_one_line() {
-    let base = text("plants/bilateral.toml");
+    let wall = "\n[[wall]]\npoint = [0.3344, 0.8, 0.0]\nnormal = [-1.0, 0.0, 0.0]\nrobot = \"S\" \nstiffness = \
+                2000.0\ndamping = 2.0\n";
+    let base = text("plants/bilateral.toml") + wall;
     let at = origin("plants/bilateral.toml");
+    let p = PlantParams::from_toml(&base, &at).unwrap();
+    assert_eq!((p.walls.len(), p.wall_robots[0]), (1, Some(1)));
     for (edit, needle) in [
         (
             base.replacen("robot = \"S\" ", "robot = \"Q\" ", 1),

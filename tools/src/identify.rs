@@ -38,6 +38,8 @@ pub fn scenario(ex: &Excitation) -> Scenario {
         inserts: Vec::new(),
         hands: Vec::new(),
         hand_robots: Vec::new(),
+        walls: Vec::new(),
+        wall_robots: Vec::new(),
     }
 }
 

@@ -216,6 +216,9 @@ pub fn run_with<const M: usize>(
     let mut plant = World::<M>::new(plant, ts, scenario.sum_speed)
         .map_err(|e| RunError::Settings(e.to_string()))?;
     plant.set_hands(scenario.hands.clone());
+    for &(wall, robot) in &scenario.walls {
+        plant.add_wall(wall, robot);
+    }
     let mut soft = SoftLoop::<M>::start(builder, scenario.initial_step, &plant.state(), 0.0)
         .map_err(|source| RunError::Plan { t: 0.0, source })?;
     if let Some(ex) = hooks.excitation.take() {

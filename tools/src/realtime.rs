@@ -19,8 +19,8 @@ use crate::in_process::{Record, RunOutput, make_record};
 use crate::scenario::{Profile, Scenario};
 use fbc_contract::{
     CLI_OP_SHUTDOWN, CLI_OP_STATUS, CLI_OP_STEP, CliRequest, HAL_OP_HAND, HAL_OP_INSERT,
-    HAL_OP_PUSH, HAL_OP_SHUTDOWN, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest, HalStatus,
-    RecorderMark, Telemetry,
+    HAL_OP_PUSH, HAL_OP_SHUTDOWN, HAL_OP_WALL, HAL_RUNNING, HAL_SAFE_STOP, HAL_WAITING, HalRequest,
+    HalStatus, RecorderMark, Telemetry,
 };
 use fbc_process::ipc::{self, Instance, MOTORS};
 use fbc_timing::StopAfter;
@@ -713,6 +713,18 @@ pub fn run_with<const M: usize>(
     } else {
         &scenario.hands[..]
     };
+    // the scenario's walls stand from the start, interactive or not: they are the world's
+    for &(w, robot) in &scenario.walls {
+        request_hal(HalRequest {
+            arm: robot.map_or(u64::MAX, |r| r as u64),
+            position: w.point.into(),
+            direction: w.normal.into_inner().into(),
+            stiffness: w.stiffness,
+            damping: w.damping,
+            ..HalRequest::new(HAL_OP_WALL)
+        })
+        .map_err(|e| with_dead(&mut sys, e))?;
+    }
     for h in hands {
         for &(t, position) in &h.path {
             request_hal(HalRequest {

@@ -50,6 +50,8 @@ struct ScenarioFile {
     insert: Vec<Insert>,
     #[serde(default)]
     hand: Vec<HandSection>,
+    #[serde(default)]
+    wall: Vec<hal_sim::chain::WallSection>,
 }
 
 /// A hand on a URDF robot's tip (docs/files.md, "Scenario files").
@@ -117,6 +119,10 @@ pub struct Scenario {
     /// Hands on URDF robots' tips, and the robot each names.
     pub hands: Vec<Hand>,
     pub hand_robots: Vec<String>,
+    /// Walls in the world for URDF robots' tips, beside the plant's, each for one robot or every one (`None`;
+    /// [`Scenario::check_against`] resolves the names).
+    pub walls: Vec<(hal_sim::chain::Wall, Option<usize>)>,
+    pub wall_robots: Vec<Option<String>>,
 }
 
 impl Scenario {
@@ -278,6 +284,13 @@ impl Scenario {
                 path: h.path.iter().map(|p| (p[0], [p[1], p[2], p[3]])).collect(),
             });
         }
+        let mut walls = Vec::with_capacity(f.wall.len());
+        for (k, w) in f.wall.iter().enumerate() {
+            let wall = w
+                .into_wall()
+                .map_err(|e| bad(format!("wall[{k}]"), &e.to_string()))?;
+            walls.push((wall, None));
+        }
         let mut steps = f.step.clone();
         steps.sort_by(|a, b| a.t.total_cmp(&b.t));
         Ok(Scenario {
@@ -292,6 +305,8 @@ impl Scenario {
             inserts: f.insert,
             hands,
             hand_robots: f.hand.iter().map(|h| h.robot.clone()).collect(),
+            walls,
+            wall_robots: f.wall.iter().map(|w| w.robot.clone()).collect(),
         })
     }
 
@@ -350,6 +365,20 @@ impl Scenario {
                 return Err(bad(format!("hand[{k}].robot = \"{name}\""), unknown(name)));
             };
             self.hands[k].robot = i;
+        }
+        if !self.walls.is_empty() && paper {
+            return Err(bad(
+                "[[wall]]".into(),
+                "walls are for robots from URDF ([[robot]] in the role); the paper's arms meet the object".into(),
+            ));
+        }
+        for k in 0..self.walls.len() {
+            if let Some(name) = &self.wall_robots[k] {
+                let Some(i) = machine.robot_index(name) else {
+                    return Err(bad(format!("wall[{k}].robot = \"{name}\""), unknown(name)));
+                };
+                self.walls[k].1 = Some(i);
+            }
         }
         if !self.inserts.is_empty() && !paper {
             return Err(bad(

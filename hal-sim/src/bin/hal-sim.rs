@@ -109,15 +109,16 @@ enum Command {
         #[arg(long)]
         allow_degraded: bool,
     },
-    /// Push on an arm's tip.
+    /// Push on an arm's tip (or a URDF robot's).
     Push {
-        /// Arm: A, B, C, …
+        /// Arm: A, B, C, …; or a URDF robot's index 0, 1, … in the plant's order.
         #[arg(long, value_name = "ARM")]
         arm: String,
         /// Peak force [N].
         #[arg(long, value_name = "N", allow_negative_numbers = true)]
         force: f64,
-        /// Direction in the arm's (r, θ, z) frame, e.g. 0,1,0 for tangential.
+        /// Direction in the arm's (r, θ, z) frame, e.g. 0,1,0 for tangential; in the world's (x, y, z) for a URDF
+        /// robot.
         #[arg(long, value_name = "R,T,Z", value_delimiter = ',', num_args = 3, allow_negative_numbers = true, default_values_t = [0.0, 1.0, 0.0])]
         direction: Vec<f64>,
         /// Duration [s].
@@ -314,8 +315,16 @@ fn run(cli: Cli) -> Result<(), String> {
             at,
             profile,
         } => {
-            let index = ArmName::parse(&arm)
-                .ok_or_else(|| format!("--arm {arm:?}: an arm name, A, B, C, …"))?;
+            let index = arm
+                .parse::<usize>()
+                .ok()
+                .or_else(|| ArmName::parse(&arm))
+                .ok_or_else(|| {
+                    format!(
+                        "--arm {arm:?}: an arm name, A, B, C, …, or a URDF robot's index 0, 1, … (in the order \
+                         of the plant's [[robot]] entries)"
+                    )
+                })?;
             HalRequest {
                 arm: index as u64,
                 scheduled: at.is_some() as u64,

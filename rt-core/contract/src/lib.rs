@@ -423,6 +423,9 @@ pub const HAL_OP_SENSOR_FAULT: u64 = 7;
 /// `position` (an offset from the tip's start \[m\]), on a spring of `stiffness` \[N/m\] and `damping` \[N·s/m\].
 /// Points of one hand come in time order; a point for another stiffness or damping starts another hand.
 pub const HAL_OP_HAND: u64 = 8;
+/// [`HalRequest::op`]: a wall for the URDF robots' tips: through `position` \[m\], its outward normal `direction`,
+/// `stiffness` \[N/m\] and `damping` \[N·s/m\]; for robot `arm` only, or every robot's when `arm` is `u64::MAX`.
+pub const HAL_OP_WALL: u64 = 9;
 /// [`HalRequest::signal`]: the motor angle θ.
 pub const SIGNAL_ANGLE: u64 = 0;
 /// [`HalRequest::signal`]: the motor speed ω.

@@ -444,6 +444,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     let walls: Vec<(nalgebra::Vector3<f64>, f64)> = plant
         .walls
         .iter()
+        .chain(scenario.walls.iter().map(|(w, _)| w))
         .map(|w| (w.normal.into_inner(), w.stiffness))
         .collect();
     let stop_after =
@@ -775,12 +776,22 @@ fn interactive(
         .unwrap_or_else(realtime::fresh_instance_name);
     let [hal, sup, _] = realtime::binaries(rt.bin_dir.as_deref())?;
     let (hal, sup) = (shown(&hal), shown(&sup));
+    let world = if role.machine.arms().is_some() {
+        format!(
+            "{hal} --instance {name} insert-object\n  {hal} --instance {name} push --arm A --force 5 --duration 1"
+        )
+    } else {
+        format!(
+            "{hal} --instance {name} push --arm 0 --force 5 --direction 1,0,0 --duration 1   # on {}'s tip, \
+             world frame",
+            role.machine.robot_name(0)
+        )
+    };
     eprintln!(
         "rt-launch: instance {name} is running in step {}, with no scenario. Drive it from another terminal:\n  \
          {sup} --instance {name} status\n  \
          {sup} --instance {name} step 2\n  \
-         {hal} --instance {name} insert-object\n  \
-         {hal} --instance {name} push --arm A --force 5 --duration 1\n  \
+         {world}\n  \
          {hal} --instance {name} resume        # after a safe stop\n\
          Ctrl-C stops everything; logs in {}",
         scenario.initial_step,
