@@ -408,3 +408,55 @@ fn a_role_and_a_plant_of_different_machines_do_not_run() {
     assert!(matches!(e, RunError::Machine { .. }), "{e}");
     assert!(e.to_string().contains("robots M, S from URDF"), "{e}");
 }
+
+/// The same exception handling on robots from URDF: the operator's hand pulls the master out toward its stretched
+/// singularity, the elbow limits engage (the slave's elbow follows the master's), each displaces a task function
+/// at rank 6, holds its elbow off the bound, and gives the function back when the hand lets go.
+#[test]
+fn the_elbow_limits_take_a_function_s_place_on_the_urdf_arms_and_give_it_back() {
+    let role = role();
+    let plant = PlantParams::load(&file("plants/bilateral.toml")).unwrap();
+    let scenario = Scenario::from_toml(
+        "duration = 4.0\nsettle = 0.3\n[[hand]]\nrobot = \"M\"\nstiffness = 300.0\ndamping = 10.0\n\
+         path = [[0.5, 0.0, 0.0, 0.0], [1.5, 0.12, 0.0, 0.0], [2.5, 0.12, 0.0, 0.0], [3.5, 0.0, 0.0, 0.0]]\n",
+        "stretch.toml",
+    )
+    .unwrap();
+    let out = run::<6>(
+        role.clone(),
+        plant,
+        &scenario,
+        &RunSettings::default(),
+        scenario.duration,
+        |_| {},
+    )
+    .unwrap();
+    use supervisor::exceptions::EventKind;
+    let substituted: Vec<_> = out
+        .exceptions
+        .iter()
+        .filter(|e| e.kind == EventKind::Substituted)
+        .collect();
+    let released = out
+        .exceptions
+        .iter()
+        .filter(|e| e.kind == EventKind::Released)
+        .count();
+    assert!(!substituted.is_empty(), "{:?}", out.exceptions);
+    assert!(
+        substituted.iter().all(|e| e.rank_after == 6),
+        "{substituted:?}"
+    );
+    assert_eq!(released, substituted.len(), "{:?}", out.exceptions);
+    // the elbows stay bent: at most the hysteresis past the bound, however hard the hand pulls
+    let (elbow_m, elbow_s) = (
+        role.limit("elbow-M").unwrap().0,
+        role.limit("elbow-S").unwrap().0,
+    );
+    let lowest = out
+        .records
+        .iter()
+        .map(|r| r.limits[elbow_m].min(r.limits[elbow_s]))
+        .fold(f64::INFINITY, f64::min);
+    assert!(lowest > 0.25, "an elbow reached {lowest} rad (bound 0.3)");
+}

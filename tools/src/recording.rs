@@ -86,11 +86,13 @@ const EXCEPTION_SCHEMA: &str = r#"{"type":"object","title":"fbc.Exception","prop
 const MOTORS_SCHEMA: &str = r#"{"type":"object","title":"fbc.Motors","properties":{
 "t":{"type":"number"},"omega":{"type":"array","items":{"type":"number"},"description":"motor speeds [rad/s]"},
 "tau":{"type":"array","items":{"type":"number"},"description":"motor torques [N·m]"},
-"normal":{"type":"array","items":{"type":"number"},"description":"normal contact force per tip [N]"}}}"#;
+"normal":{"type":"array","items":{"type":"number"},"description":"normal contact force per tip [N]"},
+"tips":{"type":"object","description":"robots from URDF only: per robot its tip's position [m], the operator's and the walls' force on it [N], world frame"}}}"#;
 
 /// Writes `records` as MCAP with JSON messages on `/fbc/functions` (per function: position, RFOB force, operator
 /// force, acceleration, keyed by name; the limits in force and each limit's variable) and `/fbc/motors` (speeds,
-/// torques, contact forces), and every substitution, refusal and release on `/fbc/exceptions`.
+/// torques, contact forces; for robots from URDF the tips and the forces on them), and every substitution, refusal
+/// and release on `/fbc/exceptions`.
 pub fn write_mcap(
     path: &Path,
     names: &[String],
@@ -151,7 +153,12 @@ pub fn write_mcap(
             "active_limits": r.active_limits,
             "limits": Value::Object(limit_names.iter().zip(&r.limits).map(|(n, &x)| (n.clone(), json!(x))).collect()),
         });
-        let motors = json!({ "t": r.t, "omega": r.omega, "tau": r.tau, "normal": r.normal });
+        let mut motors = json!({ "t": r.t, "omega": r.omega, "tau": r.tau, "normal": r.normal });
+        if !r.tips.position.is_empty() {
+            motors["tips"] = json!({
+                "position": r.tips.position, "operator": r.tips.operator, "contact": r.tips.contact,
+            });
+        }
         for (channel, msg) in [(fc, functions), (mc, motors)] {
             let header = mcap::records::MessageHeader {
                 channel_id: channel,

@@ -439,6 +439,15 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     };
     let mut scenario = match &cli.scenario {
         Some(p) => Scenario::load(p).map_err(|e| e.to_string())?,
+        // nothing of a scenario is played interactively but its first step; the paper's is for the paper's arms
+        None if cli.interactive && role.machine.arms().is_none() => Scenario::from_toml(
+            &format!(
+                "duration = 86400.0\ninitial_step = {}\n",
+                role.steps.first().map_or(1, |s| s.id)
+            ),
+            "(interactive: no scenario)",
+        )
+        .map_err(|e| e.to_string())?,
         None => Scenario::paper(),
     };
     let walls: Vec<(nalgebra::Vector3<f64>, f64)> = plant
@@ -782,7 +791,7 @@ fn interactive(
         )
     } else {
         format!(
-            "{hal} --instance {name} push --arm 0 --force 5 --direction 1,0,0 --duration 1   # on {}'s tip, \
+            "{hal} --instance {name} push --arm 0 --force 5 --direction 1 0 0 --duration 1   # on {}'s tip, \
              world frame",
             role.machine.robot_name(0)
         )
