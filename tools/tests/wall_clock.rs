@@ -1645,6 +1645,7 @@ mod wall_clock {
         // 100 misses (10 ms) rather than the default 20: a host stall on the shared VM must not stop the drives
         // before the kill does
         let max_misses = 100u64;
+        let watch = StealWatch::start();
         let mut trio = Trio::start("rtkill", &["--max-misses", "100"]);
         let node = trio.instance.node("observer").unwrap();
         let hal_sub = trio.hal_status_sub(&node);
@@ -1660,10 +1661,20 @@ mod wall_clock {
         drain_hal();
         latest_telemetry(&tel);
         let before = trio.status();
-        assert_eq!(
-            before["hal_sim"]["safe_stops"], 0,
-            "no safe stop before the kill"
-        );
+        // what the host took up to now: a safe stop before the kill is the host's if it took longer than the contract
+        let stolen = watch.finish();
+        if before["hal_sim"]["safe_stops"] != 0 {
+            if stolen >= 10.0 {
+                skipped(&format!(
+                    "a_killed_rt_core_…: the drives stopped before the kill while the host took {stolen:.0} ms from \
+                     one vCPU within 250 ms (steal time in /proc/stat), longer than the test's 10-ms contract"
+                ));
+                return;
+            }
+            panic!(
+                "a safe stop before the kill, the host having taken at most {stolen:.0} ms: {before}"
+            );
+        }
 
         let rt = &mut trio.procs[2].0;
         let _ = rt.kill();
