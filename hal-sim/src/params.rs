@@ -194,8 +194,7 @@ pub struct PlantParams {
     /// The paper's arms or robots from URDF (direct drives).
     pub machine: Machine,
     /// Walls in the world, for the URDF robots' tips, each with the robot it is for (`None`: every robot).
-    pub walls: Vec<Wall>,
-    pub wall_robots: Vec<Option<usize>>,
+    pub walls: Vec<(Wall, Option<usize>)>,
     pub masses: LinkMasses,
     pub motors: MotorParams,
     pub object: ObjectParams,
@@ -259,15 +258,14 @@ impl PlantParams {
             });
         }
         let mut walls = Vec::with_capacity(file.wall.len());
-        let mut wall_robots = Vec::with_capacity(file.wall.len());
         for (k, w) in file.wall.iter().enumerate() {
             let bad = |reason: String| PlantError::Entry {
                 origin: o(),
                 what: format!("[[wall]] number {}", k + 1),
                 reason,
             };
-            walls.push(w.into_wall().map_err(|e| bad(e.to_string()))?);
-            wall_robots.push(match &w.robot {
+            let wall = w.into_wall().map_err(|e| bad(e.to_string()))?;
+            let robot = match &w.robot {
                 None => None,
                 Some(name) => Some(machine.robot_index(name).ok_or_else(|| {
                     bad(format!(
@@ -275,7 +273,8 @@ impl PlantParams {
                         machine.robot_names()
                     ))
                 })?),
-            });
+            };
+            walls.push((wall, robot));
         }
         let (m, ob) = (&file.motors, &file.object);
         let positive: [(&'static str, f64); 9] = [
@@ -350,7 +349,6 @@ impl PlantParams {
         Ok(PlantParams {
             machine,
             walls,
-            wall_robots,
             masses,
             motors: file.motors,
             object: file.object,

@@ -62,19 +62,12 @@ impl<const M: usize> World<M> {
         let mut plants = Vec::with_capacity(robots.len());
         let mut offsets = Vec::with_capacity(robots.len());
         let mut next = 0;
-        for (i, r) in robots.iter().enumerate() {
-            let walls = params
-                .walls
-                .iter()
-                .zip(&params.wall_robots)
-                .filter(|(_, only)| only.is_none_or(|j| j == i))
-                .map(|(w, _)| *w)
-                .collect();
+        for r in robots {
             let p = ChainPlant::new(
                 r.chain.clone(),
                 vec![params.motors; r.chain.dof()],
                 fbc_model::machine::URDF_GRAVITY,
-                walls,
+                Vec::new(),
                 &r.start,
                 params.substeps,
             )
@@ -99,7 +92,13 @@ impl<const M: usize> World<M> {
             operator: vec![Vector3::zeros(); n],
         };
         world.measure();
-        Ok(World::Chains(Box::new(world)))
+        let walls = world.params.walls.clone();
+        let mut world = World::Chains(Box::new(world));
+        // the plant's walls go where a scenario's do
+        for (wall, robot) in walls {
+            world.add_wall(wall, robot);
+        }
+        Ok(world)
     }
 
     pub fn machine(&self) -> &Machine {
@@ -213,10 +212,6 @@ impl<const M: usize> Chains<M> {
 
     /// The operator's force on robot `i`'s tip now, which the coming step applies (pushes and hands) \[N\].
     pub fn operator_force(&self, i: usize) -> Vector3<f64> {
-        self.operator_total(i)
-    }
-
-    fn operator_total(&self, i: usize) -> Vector3<f64> {
         let t = self.tick as f64 * self.dt;
         let r = &self.robots[i];
         let x = r.tip_position();
@@ -232,7 +227,7 @@ impl<const M: usize> Chains<M> {
     fn step(&mut self, tau: &[f64; M]) {
         let tmax = self.params.motors.tau_max;
         for i in 0..self.robots.len() {
-            let f = self.operator_total(i);
+            let f = self.operator_force(i);
             let (m0, n) = (self.offsets[i], self.robots[i].chain().dof());
             let t: Vec<f64> = tau[m0..m0 + n]
                 .iter()

@@ -284,7 +284,7 @@ fn a_plant_of_robots_from_urdf_refuses_bad_entries_in_one_line() {
     let base = text("plants/bilateral.toml") + wall;
     let at = origin("plants/bilateral.toml");
     let p = PlantParams::from_toml(&base, &at).unwrap();
-    assert_eq!((p.walls.len(), p.wall_robots[0]), (1, Some(1)));
+    assert_eq!((p.walls.len(), p.walls[0].1), (1, Some(1)));
     for (edit, needle) in [
         (
             base.replacen("robot = \"S\" ", "robot = \"Q\" ", 1),

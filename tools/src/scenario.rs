@@ -346,12 +346,13 @@ impl Scenario {
                 )
             }
         };
-        for k in 0..self.pushes.len() {
-            let name = &self.push_robots[k];
-            let Some(i) = machine.robot_index(name) else {
-                return Err(bad(format!("push[{k}].arm = \"{name}\""), unknown(name)));
-            };
-            self.pushes[k].arm = i;
+        let index = |what: String, name: &str| {
+            machine
+                .robot_index(name)
+                .ok_or_else(|| bad(format!("{what} = \"{name}\""), unknown(name)))
+        };
+        for (k, name) in self.push_robots.iter().enumerate() {
+            self.pushes[k].arm = index(format!("push[{k}].arm"), name)?;
         }
         if !self.hands.is_empty() && paper {
             return Err(bad(
@@ -359,12 +360,8 @@ impl Scenario {
                 "hands hold a URDF robot's tip ([[robot]] in the role); push the paper's arms with [[push]]".into(),
             ));
         }
-        for k in 0..self.hands.len() {
-            let name = &self.hand_robots[k];
-            let Some(i) = machine.robot_index(name) else {
-                return Err(bad(format!("hand[{k}].robot = \"{name}\""), unknown(name)));
-            };
-            self.hands[k].robot = i;
+        for (k, name) in self.hand_robots.iter().enumerate() {
+            self.hands[k].robot = index(format!("hand[{k}].robot"), name)?;
         }
         if !self.walls.is_empty() && paper {
             return Err(bad(
@@ -372,12 +369,9 @@ impl Scenario {
                 "walls are for robots from URDF ([[robot]] in the role); the paper's arms meet the object".into(),
             ));
         }
-        for k in 0..self.walls.len() {
-            if let Some(name) = &self.wall_robots[k] {
-                let Some(i) = machine.robot_index(name) else {
-                    return Err(bad(format!("wall[{k}].robot = \"{name}\""), unknown(name)));
-                };
-                self.walls[k].1 = Some(i);
+        for (k, name) in self.wall_robots.iter().enumerate() {
+            if let Some(name) = name {
+                self.walls[k].1 = Some(index(format!("wall[{k}].robot"), name)?);
             }
         }
         if !self.inserts.is_empty() && !paper {

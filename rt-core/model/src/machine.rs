@@ -195,9 +195,7 @@ impl Machine {
                 let mut x = Vec::with_capacity(self.coordinates());
                 let mut m0 = 0;
                 for r in rs {
-                    let th = &theta[m0..m0 + r.motors()];
-                    x.extend(r.arm_coordinates(th));
-                    x.extend(r.joint_angles(th).iter());
+                    x.extend(urdf_robot_coordinates(r, &theta[m0..m0 + r.motors()]));
                     m0 += r.motors();
                 }
                 x
@@ -332,28 +330,11 @@ impl Machine {
                     _ => tip.z,
                 })
             }
-            Machine::Urdf(_) => {
+            Machine::Urdf(rs) => {
                 let index = self.coordinate_index(robot, axis)?;
                 let (c0, _) = self.coordinate_block(robot);
-                Some(self.robot_coordinates(robot, theta)[index - c0])
-            }
-        }
-    }
-
-    /// Robot `i`'s own coordinates (its slice of x_a) at `theta` (all the machine's motor angles).
-    pub fn robot_coordinates(&self, i: usize, theta: &[f64]) -> Vec<f64> {
-        match self {
-            Machine::Arms(_) => {
-                let xa = self.arm_coordinates(theta);
-                xa[6 * i..6 * i + 6].to_vec()
-            }
-            Machine::Urdf(rs) => {
-                let (m0, m) = self.motor_block(i);
-                let th = &theta[m0..m0 + m];
-                let r = &rs[i];
-                let mut x = r.arm_coordinates(th);
-                x.extend(r.joint_angles(th).iter());
-                x
+                let (m0, m) = self.motor_block(robot);
+                Some(urdf_robot_coordinates(&rs[robot], &theta[m0..m0 + m])[index - c0])
             }
         }
     }
@@ -439,6 +420,13 @@ impl Machine {
             }
         }
     }
+}
+
+/// A URDF robot's block of x_a at its own motor angles `theta`: its tip coordinates, then its joints.
+fn urdf_robot_coordinates(r: &UrdfRobot, theta: &[f64]) -> Vec<f64> {
+    let mut x = r.arm_coordinates(theta);
+    x.extend(r.joint_angles(theta).iter());
+    x
 }
 
 fn urdf_coordinates(r: &UrdfRobot) -> usize {

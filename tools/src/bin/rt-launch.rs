@@ -453,8 +453,8 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     let walls: Vec<(nalgebra::Vector3<f64>, f64)> = plant
         .walls
         .iter()
-        .chain(scenario.walls.iter().map(|(w, _)| w))
-        .map(|w| (w.normal.into_inner(), w.stiffness))
+        .chain(&scenario.walls)
+        .map(|(w, _)| (w.normal.into_inner(), w.stiffness))
         .collect();
     let stop_after =
         StopAfter::from_options(cli.stop_after, cli.max_misses).map_err(|e| e.to_string())?;
