@@ -216,6 +216,9 @@ impl<const M: usize> Daemon<M> {
                 "functions": p.certificate.functions,
                 "condition": p.certificate.condition,
                 "sigma_min": p.certificate.sigma_min,
+                "certificate": if p.header.certificate == fbc_contract::CERTIFICATE_BOUND { "bound" } else { "exact" },
+                "form": if p.header.form == fbc_contract::PLAN_FACTORED { "factored" } else { "dense" },
+                "build_us": s.build_times_us().last(),
                 "linearised_tick": p.header.linearised_tick,
             })
         });
@@ -231,6 +234,7 @@ impl<const M: usize> Daemon<M> {
                 "substitutions": st.substitutions,
                 "refusals": st.refusals,
                 "releases": st.releases,
+                "plan_build_us": crate::soft_loop::Quantiles::of(s.build_times_us()),
             })
         });
         let exceptions = self.soft.as_ref().map(|s| {

@@ -19,6 +19,7 @@ pub mod coordinate;
 pub mod daemon;
 pub mod exceptions;
 pub mod excitation;
+pub mod layers;
 pub mod limit;
 pub mod linalg;
 pub mod plan;

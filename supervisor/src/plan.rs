@@ -6,11 +6,15 @@
 //! F̂_ext,a = −aT_r^{-T} τ̂_reac, docs/control.md §1). A plan whose T is rank-deficient is refused: condition (9) must hold
 //! for every plan that reaches the hard loop.
 
+use crate::layers::{Correction, Row, SparseLu, row_dot, sparse_rows};
 use crate::limit::Limit;
 use crate::linalg::svd;
 use crate::role::{ForceMap, Role, Step};
-use fbc_contract::{ABI_VERSION, Law, Plan};
-use nalgebra::{DMatrix, DVector};
+use fbc_contract::{
+    ABI_VERSION, ARM_BLOCK, CERTIFICATE_BOUND, CERTIFICATE_EXACT, Law, MAX_CORRECTIONS, PLAN_DENSE,
+    PLAN_FACTORED, Plan, Sparse,
+};
+use nalgebra::{DMatrix, DVector, Matrix6};
 
 /// Why no plan was built. Nothing is published; the running plan stays in force.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -103,16 +107,141 @@ pub struct Substitution {
     pub side: f64,
 }
 
-/// What a full build computed besides the plan, kept by the soft loop for O(M²) substitutions until the next
-/// build: the task functions' own rows at θ0, and the inverse of the plan's T.
+/// Which form the builder gives its plans (docs/plans.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FormChoice {
+    /// The factored form where the step's structure allows it and the machine has more than
+    /// [`FACTORED_ABOVE_MOTORS`] motors, the dense form otherwise.
+    Auto,
+    /// Always dense.
+    Dense,
+    /// Factored wherever the structure allows it, whatever the size.
+    Factored,
+}
+
+/// Up to this many motors [`FormChoice::Auto`] builds dense plans: at 18 the dense cycle is the faster
+/// (docs/plans.md, "Which form"), and the paper's experiment keeps the bits it always had.
+pub const FACTORED_ABOVE_MOTORS: usize = 18;
+
+/// Why a step has no factored form; `supervisor role` reports it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Factorable {
+    Yes,
+    No(String),
+}
+
+/// A step's constant layer, fT_a (eq. 7's top), factored once: its rows, the force map's rows, its sparse LU and
+/// its singular values.
+#[derive(Debug, Clone)]
+pub struct StepLayers {
+    pub functions: Vec<Row>,
+    pub forces: Vec<Row>,
+    pub lu: SparseLu,
+    pub sigma_max: f64,
+    pub sigma_min: f64,
+}
+
+impl StepLayers {
+    /// The layers of a step of `role`, or why it has none: the paper's arms (6×6 blocks of aT_r), a square
+    /// regular fT_a, factors and force rows within the plan's room.
+    pub fn new(
+        role: &Role,
+        step: &Step,
+        to_functions: &DMatrix<f64>,
+    ) -> Result<StepLayers, String> {
+        let m = role.motors();
+        if role.machine.arms().is_none() {
+            return Err("robots from URDF have more coordinates than motors".into());
+        }
+        let a = &step.function_matrix;
+        if a.nrows() != m || a.ncols() != m {
+            return Err(format!("fT_a is {}×{}, not square", a.nrows(), a.ncols()));
+        }
+        let lu = SparseLu::factor(a).ok_or("fT_a is singular")?;
+        let functions = sparse_rows(a);
+        let forces = sparse_rows(to_functions);
+        let room = Sparse::<1>::CAPACITY * m;
+        let (l, u) = lu.entries();
+        for (what, n) in [
+            ("fT_a", functions.iter().map(Vec::len).sum::<usize>()),
+            ("the force rows", forces.iter().map(Vec::len).sum()),
+            ("L", l),
+            ("U", u),
+        ] {
+            if n > room {
+                return Err(format!(
+                    "{what} has {n} entries, more than the plan's room of {room}"
+                ));
+            }
+        }
+        let dec = svd(a);
+        Ok(StepLayers {
+            functions,
+            forces,
+            lu,
+            sigma_max: dec.sigma_max(),
+            sigma_min: dec.sigma_min(),
+        })
+    }
+}
+
+/// What a full build computed besides the plan, kept by the soft loop until the next build. For a dense plan,
+/// the task functions' own rows at θ0 and the inverse of the plan's T (for O(M²) substitutions); for a factored
+/// plan, its layers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BuildProducts {
+    /// [`PLAN_DENSE`] or [`PLAN_FACTORED`].
+    pub form: u32,
     /// fT_r of the step's task functions at θ0, before any substitution (eq. 7).
     pub task_jacobian: DMatrix<f64>,
     /// The task functions' force map at θ0 (eq. 4).
     pub task_force_map: DMatrix<f64>,
-    /// T⁻¹ (= T⁺) of the plan as built, substitutions included.
+    /// T⁻¹ (= T⁺) of the plan as built, substitutions included (empty for a factored plan).
     pub inverse: DMatrix<f64>,
+    /// A factored plan's task rows of fT_a and of the force map over the arm coordinates (empty for a dense one).
+    pub task_rows: Vec<Row>,
+    pub task_force_rows: Vec<Row>,
+}
+
+impl BuildProducts {
+    /// Every task function's speed at ω through `plan` (the plan these products came with), its own row even
+    /// where a limit holds it.
+    pub fn task_speeds<const M: usize>(&self, plan: &Plan<M>, omega: &[f64; M]) -> Vec<f64> {
+        if self.form == PLAN_FACTORED {
+            let y = fbc_contract::blocks_times(&plan.layers.arm_jacobian, omega);
+            return self.task_rows.iter().map(|r| row_dot(r, &y)).collect();
+        }
+        dense_rows_times(&self.task_jacobian, omega)
+    }
+
+    /// Every task function's force at τ̂_reac through `plan`, as [`BuildProducts::task_speeds`].
+    pub fn task_forces<const M: usize>(&self, plan: &Plan<M>, tau_reac: &[f64; M]) -> Vec<f64> {
+        if self.form == PLAN_FACTORED {
+            let y = fbc_contract::blocks_times(&plan.layers.arm_force, tau_reac);
+            return self
+                .task_force_rows
+                .iter()
+                .map(|r| row_dot(r, &y))
+                .collect();
+        }
+        dense_rows_times(&self.task_force_map, tau_reac)
+    }
+}
+
+/// Each row of `m` times `v`, summed in the row's order.
+fn dense_rows_times(m: &DMatrix<f64>, v: &[f64]) -> Vec<f64> {
+    (0..m.nrows())
+        .map(|i| m.row(i).iter().zip(v).map(|(a, b)| a * b).sum())
+        .collect()
+}
+
+/// Why a factored build gave way to a dense one.
+enum NotFactored {
+    /// A limit's mode spans more than one arm, or there are more substitutions than the plan corrects.
+    Structure,
+    /// The bound from the layers does not certify rank M; the dense build's SVD decides.
+    Certificate,
+    Error(PlanBuildError),
 }
 
 /// What to build.
@@ -139,6 +268,9 @@ pub struct PlanBuilder {
     dob_enabled: bool,
     /// fT_a^{-T} per step, for the dual force map (constant per step, so computed once).
     dual: Vec<Option<DMatrix<f64>>>,
+    /// Per step, its factored layer, or why it has none.
+    layers: Vec<Result<StepLayers, String>>,
+    form: FormChoice,
 }
 
 impl PlanBuilder {
@@ -155,12 +287,48 @@ impl PlanBuilder {
                     .then(|| svd(&s.function_matrix).pseudoinverse().transpose())
             })
             .collect();
+        let layers = role
+            .steps
+            .iter()
+            .zip(&dual)
+            .map(|(s, d): (&Step, &Option<DMatrix<f64>>)| {
+                StepLayers::new(&role, s, d.as_ref().unwrap_or(&s.function_matrix))
+            })
+            .collect();
         Ok(PlanBuilder {
             role,
             sample_period_s,
             dob_enabled: true,
             dual,
+            layers,
+            form: FormChoice::Auto,
         })
+    }
+
+    /// Which form the plans take ([`FormChoice::Auto`] by default).
+    pub fn with_form(mut self, form: FormChoice) -> Self {
+        self.form = form;
+        self
+    }
+
+    /// Whether step `step`'s plans are factored (before substitutions, which may need the dense form), and why
+    /// not.
+    pub fn step_form(&self, step: u32) -> Result<u32, String> {
+        let i = self
+            .role
+            .steps
+            .iter()
+            .position(|s| s.id == step)
+            .ok_or_else(|| self.role.step(step).unwrap_err())?;
+        let m = self.role.motors();
+        match (&self.layers[i], self.form) {
+            (_, FormChoice::Dense) => Err("dense form asked for".into()),
+            (Err(why), _) => Err(why.clone()),
+            (Ok(_), FormChoice::Auto) if m <= FACTORED_ABOVE_MOTORS => Err(format!(
+                "{m} motors: the dense form is the faster up to {FACTORED_ABOVE_MOTORS}"
+            )),
+            (Ok(_), _) => Ok(PLAN_FACTORED),
+        }
     }
 
     /// Feeds the disturbance estimate back (the default) or not (the ablation of the paper's claim).
@@ -273,6 +441,27 @@ impl PlanBuilder {
                 )));
             }
         }
+        if self.step_form(step.id).is_ok()
+            && let Some(Ok(layers)) = step_index.map(|i| &self.layers[i])
+        {
+            match self.build_factored(req, step, layers, plan) {
+                Ok(report) => {
+                    return Ok((
+                        report,
+                        BuildProducts {
+                            form: PLAN_FACTORED,
+                            task_jacobian: DMatrix::zeros(0, 0),
+                            task_force_map: DMatrix::zeros(0, 0),
+                            inverse: DMatrix::zeros(0, 0),
+                            task_rows: layers.functions.clone(),
+                            task_force_rows: layers.forces.clone(),
+                        },
+                    ));
+                }
+                Err(NotFactored::Error(e)) => return Err(e),
+                Err(NotFactored::Structure | NotFactored::Certificate) => {}
+            }
+        }
         let robot = &role.machine;
         let task_t = robot.cooperative_jacobian(&step.function_matrix, req.theta0);
         let mut t = task_t.clone();
@@ -314,6 +503,159 @@ impl PlanBuilder {
             x_f0[sub.row] = role.limits[sub.limit].variable.position(robot, req.theta0);
         }
 
+        self.fill_common(req, step, &report, &x_f0, plan);
+        plan.header.form = PLAN_DENSE;
+        plan.header.certificate = CERTIFICATE_EXACT;
+        plan.jacobian.fill_with(|i, j| t[(i, j)]);
+        let inverse = dec.pseudoinverse();
+        let mo = &role.motors;
+        plan.gain.fill_with(|i, j| mo.inertia[i] * inverse[(i, j)]);
+        plan.force_map.fill_with(|i, j| force_map[(i, j)]);
+        // seal() derives 1/T_s, the low-pass coefficients, J_n/T_s and the laws' constant terms.
+        plan.seal();
+        Ok((
+            report,
+            BuildProducts {
+                form: PLAN_DENSE,
+                task_jacobian: task_t,
+                task_force_map,
+                inverse,
+                task_rows: Vec::new(),
+                task_force_rows: Vec::new(),
+            },
+        ))
+    }
+
+    /// Function-mode substitution on a factored plan in force (docs/plans.md, "Substitutions"): limit `limit` on
+    /// `side` takes the first of `candidates` (lowest priority first) that the rank-safe test admits,
+    /// |c_j| ≥ ε ‖t_PL‖ ‖b_j‖ with c = T⁻ᵀ t_PL and b_j = T⁻¹ e_j computed through the layers (T⁻ᵀ t_PL =
+    /// A′⁻ᵀ ĉ, ĉ = B⁻ᵀ t_PL on one arm), and whose rebuilt plan's condition bound is within the policy's cap or no
+    /// worse than the plan in force's. The plan is rebuilt into `out` at the plan in force's θ0, with `in_force`
+    /// and the new substitution. Returns the row and the report.
+    #[allow(clippy::too_many_arguments)]
+    pub fn substitute_factored<const M: usize>(
+        &self,
+        plan: &Plan<M>,
+        refs: &References,
+        limit: usize,
+        side: f64,
+        candidates: &[usize],
+        policy: &crate::exceptions::Policy,
+        in_force: &[Substitution],
+        out: &mut Plan<M>,
+    ) -> Result<(usize, PlanReport), PlanBuildError> {
+        let role = &self.role;
+        let refuse = |why: &str| PlanBuildError::Substitution(why.to_string());
+        if plan.header.form != PLAN_FACTORED || limit >= role.limits.len() {
+            return Err(refuse("not a factored plan, or no such limit"));
+        }
+        let index = role
+            .steps
+            .iter()
+            .position(|s| s.id == plan.header.step)
+            .ok_or_else(|| refuse("the plan's step is not the role's"))?;
+        let Ok(layers) = &self.layers[index] else {
+            return Err(refuse("the plan's step has no factored layer"));
+        };
+        let l = &plan.layers;
+        let inertia = &plan.motors.inertia;
+        // B⁻¹ from the plan's M_n B⁻¹: (B⁻¹)_(r, c) = arm_gain[c].0[r] / J_n,r (arm's motor r, coordinate c)
+        let inv = |r: usize, c: usize| l.arm_gain[c].0[r % ARM_BLOCK] / inertia[r];
+        let t_pl = role.limits[limit]
+            .variable
+            .mode(&role.machine, &plan.theta0);
+        let t_norm = t_pl.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let mut c_hat = vec![0.0; M];
+        for (r, &t) in t_pl.iter().enumerate() {
+            if t != 0.0 {
+                let a = r / ARM_BLOCK;
+                let coords = ARM_BLOCK * a..ARM_BLOCK * (a + 1);
+                for (k, c) in coords.clone().zip(&mut c_hat[coords]) {
+                    *c += inv(r, k) * t;
+                }
+            }
+        }
+        // c = A′⁻ᵀ ĉ = A⁻ᵀ ĉ − Rᵀ (Wᵀ ĉ)
+        let mut c = layers.lu.solve_transposed(&c_hat);
+        let k = l.correction_count();
+        for q in 0..k {
+            let w_c: f64 = (0..M).map(|i| l.correction_cols[q][i] * c_hat[i]).sum();
+            for (ci, &r) in c.iter_mut().zip(l.correction_rows[q].iter()) {
+                *ci -= r * w_c;
+            }
+        }
+        let in_force_condition = plan.certificate.condition;
+        let mut subs: Vec<Substitution> = in_force.to_vec();
+        subs.push(Substitution {
+            row: 0,
+            limit,
+            side,
+        });
+        for &j in candidates {
+            if in_force.iter().any(|s| s.row == j) {
+                continue;
+            }
+            // b_j = B⁻¹ A′⁻¹ e_j
+            let mut e = vec![0.0; M];
+            e[j] = 1.0;
+            let mut z = layers.lu.solve(&e);
+            for q in 0..k {
+                let r = l.correction_rows[q][j];
+                for (zi, &w) in z.iter_mut().zip(l.correction_cols[q].iter()) {
+                    *zi -= w * r;
+                }
+            }
+            let mut b_sq = 0.0;
+            for r in 0..M {
+                let a = r / ARM_BLOCK;
+                let v: f64 = (ARM_BLOCK * a..ARM_BLOCK * (a + 1))
+                    .map(|q| inv(r, q) * z[q])
+                    .sum();
+                b_sq += v * v;
+            }
+            let threshold = policy.tolerance * t_norm * b_sq.sqrt();
+            if !crate::exceptions::at_least(c[j].abs(), threshold) {
+                continue;
+            }
+            if let Some(s) = subs.last_mut() {
+                s.row = j;
+            }
+            let req = PlanRequest {
+                step: plan.header.step,
+                theta0: &plan.theta0,
+                references: refs,
+                version: plan.header.version + 1,
+                linearised_tick: plan.header.linearised_tick,
+                built_ns: plan.header.built_ns,
+                substitutions: &subs,
+            };
+            let step = &role.steps[index];
+            match self.build_factored(&req, step, layers, out) {
+                Ok(report) => {
+                    if crate::exceptions::admits(policy, report.condition, || in_force_condition) {
+                        return Ok((j, report));
+                    }
+                }
+                Err(NotFactored::Error(e)) => return Err(e),
+                Err(_) => {}
+            }
+        }
+        Err(refuse(
+            "no task row can be displaced with a certified, well-conditioned plan",
+        ))
+    }
+
+    /// Everything both forms share: the header, the certificate's figures, the observers, θ0 and x_f0, the function
+    /// table and the motors.
+    fn fill_common<const M: usize>(
+        &self,
+        req: &PlanRequest,
+        step: &Step,
+        report: &PlanReport,
+        x_f0: &[f64],
+        plan: &mut Plan<M>,
+    ) {
+        let role = &self.role;
         let mo = &role.motors;
         let ts = self.sample_period_s;
         plan.header.abi_version = ABI_VERSION;
@@ -327,8 +669,8 @@ impl PlanBuilder {
             .fold(0, |mask, s| mask | 1u64 << s.limit);
         plan.header.linearised_tick = req.linearised_tick;
         plan.header.built_ns = req.built_ns;
-        plan.certificate.rank = rank as u32;
-        plan.certificate.functions = m as u32;
+        plan.certificate.rank = report.rank as u32;
+        plan.certificate.functions = M as u32;
         plan.certificate.sigma_max = report.sigma_max;
         plan.certificate.sigma_min = report.sigma_min;
         plan.certificate.condition = report.condition;
@@ -339,11 +681,7 @@ impl PlanBuilder {
         o.dob_gain = if self.dob_enabled { 1.0 } else { 0.0 };
         o.friction_inv_epsilon = 1.0 / mo.friction_epsilon;
         plan.theta0.copy_from_slice(req.theta0);
-        plan.x_f0.copy_from_slice(&x_f0);
-        plan.jacobian.fill_with(|i, j| t[(i, j)]);
-        let inverse = dec.pseudoinverse();
-        plan.gain.fill_with(|i, j| mo.inertia[i] * inverse[(i, j)]);
-        plan.force_map.fill_with(|i, j| force_map[(i, j)]);
+        plan.x_f0.copy_from_slice(x_f0);
         let ft = &mut plan.functions;
         for (i, f) in step.functions.iter().enumerate() {
             write_task_row(f, req.references, i, ft);
@@ -361,17 +699,165 @@ impl PlanBuilder {
         mp.viscous.copy_from_slice(&mo.viscous);
         // Gravity at θ0 as the motors feel it (docs/control.md §1).
         mp.known_bias
-            .copy_from_slice(&robot.motor_gravity(req.theta0, &role.masses));
-        // seal() derives 1/T_s, the low-pass coefficients, J_n/T_s and the laws' constant terms.
+            .copy_from_slice(&role.machine.motor_gravity(req.theta0, &role.masses));
+    }
+
+    /// The factored plan (docs/plans.md): B's blocks at θ0 and their inverses, A′ with the substituted rows
+    /// ĉ = t_PL B⁻¹ (each on one arm), the Woodbury correction, and a certificate bound from the layers:
+    /// σ_max(T) ≤ σ_max(A′) max σ_max(B_a), σ_min(T) ≥ σ_min(A′) min σ_min(B_a), with σ(A) exact from the step's SVD
+    /// and, after substitutions, σ_max(A′) ≤ σ_max(A) + ‖V‖_F and 1/σ_min(A′) ≤ 1/σ_min(A) + ‖W‖_F ‖R‖_F.
+    fn build_factored<const M: usize>(
+        &self,
+        req: &PlanRequest,
+        step: &Step,
+        layers: &StepLayers,
+        plan: &mut Plan<M>,
+    ) -> Result<PlanReport, NotFactored> {
+        let role = &self.role;
+        let Some(robot) = role.machine.arms() else {
+            return Err(NotFactored::Structure);
+        };
+        if req.substitutions.len() > MAX_CORRECTIONS {
+            return Err(NotFactored::Structure);
+        }
+        let blocks = fbc_model::arm_to_motor_transform(robot, req.theta0);
+        let mut inverses: Vec<Matrix6<f64>> = Vec::with_capacity(blocks.len());
+        let (mut b_max, mut b_min) = (0.0f64, f64::INFINITY);
+        for (arm, b) in blocks.iter().enumerate() {
+            let inv = b
+                .try_inverse()
+                .ok_or(NotFactored::Error(PlanBuildError::SingularArm { arm }))?;
+            inverses.push(inv);
+            let sv = b.singular_values();
+            b_max = b_max.max(sv.max());
+            b_min = b_min.min(sv.min());
+        }
+        // the substituted rows over the arm coordinates: ĉ = B_a^{-T} t_PL,a on the one arm a the mode moves
+        let mut rows: Vec<usize> = Vec::with_capacity(req.substitutions.len());
+        let mut new_rows: Vec<Row> = Vec::with_capacity(req.substitutions.len());
+        for sub in req.substitutions {
+            let t_pl = role.limits[sub.limit]
+                .variable
+                .mode(&role.machine, req.theta0);
+            let mut arms = t_pl
+                .iter()
+                .enumerate()
+                .filter(|(_, v)| **v != 0.0)
+                .map(|(j, _)| j / ARM_BLOCK);
+            let Some(arm) = arms.next() else {
+                return Err(NotFactored::Structure);
+            };
+            if arms.any(|a| a != arm) {
+                return Err(NotFactored::Structure);
+            }
+            let part = nalgebra::Vector6::from_fn(|k, _| t_pl[ARM_BLOCK * arm + k]);
+            let c = inverses[arm].transpose() * part;
+            new_rows.push(
+                (0..ARM_BLOCK)
+                    .filter(|&k| c[k] != 0.0)
+                    .map(|k| (ARM_BLOCK * arm + k, c[k]))
+                    .collect(),
+            );
+            rows.push(sub.row);
+        }
+        let correction = if rows.is_empty() {
+            None
+        } else {
+            Some(
+                Correction::new(&layers.lu, &layers.functions, &rows, &new_rows).ok_or(
+                    NotFactored::Error(PlanBuildError::RankDeficient {
+                        step: step.id,
+                        rank: M - 1,
+                        motors: M,
+                        condition: f64::INFINITY,
+                    }),
+                )?,
+            )
+        };
+        let (a_max, a_inv) = match &correction {
+            None => (layers.sigma_max, 1.0 / layers.sigma_min),
+            Some(c) => (
+                layers.sigma_max + c.change_norm,
+                1.0 / layers.sigma_min + c.inverse_change_norm,
+            ),
+        };
+        let sigma_max = a_max * b_max;
+        let sigma_min = b_min / a_inv;
+        // NaN fails this too
+        if !crate::exceptions::at_least(sigma_min, f64::EPSILON * M as f64 * sigma_max)
+            || sigma_min == 0.0
+        {
+            return Err(NotFactored::Certificate);
+        }
+        let report = PlanReport {
+            rank: M,
+            condition: sigma_max / sigma_min,
+            sigma_min,
+            sigma_max,
+        };
+        let mut functions = layers.functions.clone();
+        let mut forces = layers.forces.clone();
+        for (&r, new) in rows.iter().zip(&new_rows) {
+            functions[r] = new.clone();
+            forces[r].clear();
+        }
+        // x_f0 = fT_a x_a(θ0), a limit's row its variable's position
+        let xa = role.machine.arm_coordinates(req.theta0);
+        let mut x_f0: Vec<f64> = layers.functions.iter().map(|r| row_dot(r, &xa)).collect();
+        for sub in req.substitutions {
+            x_f0[sub.row] = role.limits[sub.limit]
+                .variable
+                .position(&role.machine, req.theta0);
+        }
+        // every check is done: write
+        let l = &mut plan.layers;
+        let (Some(_), Some(_), Some(_), Some(_)) = (
+            l.functions.fill(|i| functions[i].iter().copied()),
+            l.forces.fill(|i| forces[i].iter().copied()),
+            l.lower.fill(|i| layers.lu.lower[i].iter().copied()),
+            l.upper.fill(|i| layers.lu.upper[i].iter().copied()),
+        ) else {
+            return Err(NotFactored::Structure);
+        };
+        let inertia = &role.motors.inertia;
+        for (a, (b, inv)) in blocks.iter().zip(&inverses).enumerate() {
+            for c in 0..ARM_BLOCK {
+                let j = ARM_BLOCK * a + c;
+                let mut jac = [0.0; 8];
+                let mut gain = [0.0; 8];
+                let mut force = [0.0; 8];
+                for r in 0..ARM_BLOCK {
+                    jac[r] = b[(r, c)];
+                    gain[r] = inertia[ARM_BLOCK * a + r] * inv[(r, c)];
+                    force[r] = -inv[(c, r)];
+                }
+                l.arm_jacobian[j].0 = jac;
+                l.arm_gain[j].0 = gain;
+                l.arm_force[j].0 = force;
+            }
+        }
+        for k in 0..M {
+            l.inv_pivot[k] = 1.0 / layers.lu.pivot[k];
+            l.row_order[k] = layers.lu.row_order[k] as u32;
+            l.col_order[k] = layers.lu.col_order[k] as u32;
+        }
+        l.corrections = rows.len() as u64;
+        l.reserved = [0; 3];
+        for k in 0..MAX_CORRECTIONS {
+            let (r, w) = match &correction {
+                Some(c) if k < rows.len() => (&c.rows[k][..], &c.cols[k][..]),
+                _ => (&[][..], &[][..]),
+            };
+            for i in 0..M {
+                l.correction_rows[k][i] = r.get(i).copied().unwrap_or(0.0);
+                l.correction_cols[k][i] = w.get(i).copied().unwrap_or(0.0);
+            }
+        }
+        self.fill_common(req, step, &report, &x_f0, plan);
+        plan.header.form = PLAN_FACTORED;
+        plan.header.certificate = CERTIFICATE_BOUND;
         plan.seal();
-        Ok((
-            report,
-            BuildProducts {
-                task_jacobian: task_t,
-                task_force_map,
-                inverse,
-            },
-        ))
+        Ok(report)
     }
 }
 

@@ -18,7 +18,6 @@ use crate::plan::{
     write_limit_row, write_task_row,
 };
 use fbc_contract::{Law, MotorState, Plan};
-use fbc_kernel::linalg::mat_vec;
 use nalgebra::DMatrix;
 
 /// Sets every GR row's force reference to its command at time `t`, its ramp having started at `since`, above its
@@ -60,9 +59,14 @@ fn set_speed_commands(
     }
 }
 
-/// Row `i` of `m` times `v`: one function's share of a task matrix (its speed, its force).
-fn row_times<const M: usize>(m: &DMatrix<f64>, i: usize, v: &[f64; M]) -> f64 {
-    m.row(i).iter().zip(v).map(|(a, b)| a * b).sum()
+/// The soft loop's substitutions and releases update a dense plan in force (O(M²) Sherman–Morrison): a role with
+/// limits runs dense plans (docs/plans.md, "Which form").
+fn dense_for_limits(builder: PlanBuilder) -> PlanBuilder {
+    if builder.role().limits.is_empty() {
+        builder
+    } else {
+        builder.with_form(crate::plan::FormChoice::Dense)
+    }
 }
 
 /// How many exception events a soft loop keeps (the newest; see `SoftLoop::trim_events`).
@@ -120,6 +124,38 @@ pub struct SoftLoop<const M: usize> {
     /// The identification's excitation, and the references its step latched (taken at its first refresh).
     excitation: Option<Excitation>,
     excitation_base: Option<References>,
+    /// How long each plan took to build, newest last \[µs\] (at most [`BUILD_HISTORY`]).
+    build_us: Vec<f64>,
+}
+
+/// How many plan build times a soft loop keeps (the newest).
+pub const BUILD_HISTORY: usize = 1 << 16;
+
+/// p50, p99 and max of a sample \[µs\], as `summary.json` and `supervisor status` report them.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Quantiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub count: usize,
+}
+
+impl Quantiles {
+    /// The quantiles of `v` (nearest rank); `None` for no samples.
+    pub fn of(v: &[f64]) -> Option<Quantiles> {
+        if v.is_empty() {
+            return None;
+        }
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        let at = |q: f64| s[((s.len() - 1) as f64 * q).round() as usize];
+        Some(Quantiles {
+            p50: at(0.5),
+            p99: at(0.99),
+            max: s[s.len() - 1],
+            count: s.len(),
+        })
+    }
 }
 
 impl<const M: usize> SoftLoop<M> {
@@ -143,7 +179,7 @@ impl<const M: usize> SoftLoop<M> {
         first_version: u64,
     ) -> Result<Self, PlanBuildError> {
         let mut s = SoftLoop {
-            builder,
+            builder: dense_for_limits(builder),
             step,
             references: References {
                 x_ref: vec![0.0; M],
@@ -175,6 +211,7 @@ impl<const M: usize> SoftLoop<M> {
             unverified: Vec::new(),
             excitation: None,
             excitation_base: None,
+            build_us: Vec::new(),
         };
         s.refused = vec![false; s.builder.role().limits.len()];
         s.switch_step(step, state, &[0.0; M], t)?;
@@ -232,10 +269,8 @@ impl<const M: usize> SoftLoop<M> {
         }
         // x, ẋ and f of the task rows in the new plan's terms (start_at_version built it at this state)
         let x_new = s.builder.function_coordinates(st, &state.theta[..]);
-        let mut v_new = [0.0; M];
-        let mut f_new = [0.0; M];
-        mat_vec(&s.plan.jacobian.cols, &state.omega, &mut v_new);
-        mat_vec(&s.plan.force_map.cols, &tel.tau_reac, &mut f_new);
+        let v_new = fbc_kernel::plan_speeds(&s.plan, &state.omega);
+        let f_new = fbc_kernel::plan_forces(&s.plan, &tel.tau_reac);
         let mut refs = s.references.clone();
         let mut since = vec![None; M];
         let mut tare = vec![0.0; M];
@@ -360,8 +395,7 @@ impl<const M: usize> SoftLoop<M> {
         let mut refs = References::latch(&s, &x_f, &[0.0; M]);
         let mut plan = Plan::<M>::boxed_zeroed();
         self.build_into(step, state, &refs, &[], &mut plan)?;
-        let mut f_f = [0.0; M];
-        mat_vec(&plan.force_map.cols, tau_reac, &mut f_f);
+        let f_f = fbc_kernel::plan_forces(&plan, tau_reac);
         refs = References::latch(&s, &x_f, &f_f);
         let old = self.builder.role().step(self.step).ok();
         let mut since: Vec<Option<f64>> = vec![None; s.functions.len()];
@@ -519,11 +553,12 @@ impl<const M: usize> SoftLoop<M> {
         else {
             return;
         };
+        let forces = products.task_forces(&self.plan, tau_reac);
         for (i, f) in step.functions.iter().enumerate() {
             if f.law == Law::SpringCoupling {
-                self.references.f_ref[i] = row_times(&products.task_force_map, i, tau_reac);
+                self.references.f_ref[i] = forces[i];
             } else if f.grasp.is_some_and(|g| g.tare) {
-                self.grasp_tare[i] = row_times(&products.task_force_map, i, tau_reac);
+                self.grasp_tare[i] = forces[i];
             }
         }
     }
@@ -542,18 +577,18 @@ impl<const M: usize> SoftLoop<M> {
                 return;
             };
             let x = self.builder.function_coordinates(step, &state.theta[..]);
+            let speeds = products.task_speeds(&self.plan, &state.omega);
+            let forces = products.task_forces(&self.plan, tau_reac);
             for (i, f) in step.functions.iter().enumerate() {
                 match f.law {
                     Law::VelocityControl => {
-                        self.references.v_ref[i] =
-                            row_times(&products.task_jacobian, i, &state.omega);
+                        self.references.v_ref[i] = speeds[i];
                         self.speed_ramp[i] = None;
                     }
                     Law::RigidCoupling | Law::SpringCoupling if f.reference.is_none() => {
                         self.references.x_ref[i] = x[i];
                         if f.law == Law::SpringCoupling {
-                            self.references.f_ref[i] =
-                                row_times(&products.task_force_map, i, tau_reac);
+                            self.references.f_ref[i] = forces[i];
                         }
                     }
                     _ => {}
@@ -631,6 +666,7 @@ impl<const M: usize> SoftLoop<M> {
             }
             return Ok(false);
         }
+        let started = std::time::Instant::now();
         let mut work = self.plan.clone();
         let mut changed = false;
         // releases first: a freed row is a candidate for a limit crossed in the same period
@@ -653,6 +689,7 @@ impl<const M: usize> SoftLoop<M> {
         }
         if changed {
             self.publish_update(work)?;
+            self.record_build(started);
         }
         Ok(changed)
     }
@@ -911,6 +948,18 @@ impl<const M: usize> SoftLoop<M> {
     /// Seals the updated plan — K = M_n T′⁻¹ from the inverse the updates produced, a new version, a certificate
     /// of rank M (|c_j| passed its test, so det T′ ≠ 0) with ‖·‖_F bounds on the singular values — validates it and
     /// puts it in force.
+    fn record_build(&mut self, started: std::time::Instant) {
+        if self.build_us.len() >= BUILD_HISTORY {
+            self.build_us.drain(..BUILD_HISTORY / 4);
+        }
+        self.build_us.push(started.elapsed().as_secs_f64() * 1e6);
+    }
+
+    /// How long the plans took to build (full builds and substitution updates), newest last \[µs\].
+    pub fn build_times_us(&self) -> &[f64] {
+        &self.build_us
+    }
+
     fn publish_update(&mut self, mut work: Box<Plan<M>>) -> Result<(), PlanBuildError> {
         let Some(products) = self.products.as_ref() else {
             return Ok(());
@@ -968,7 +1017,10 @@ impl<const M: usize> SoftLoop<M> {
             built_ns: 0,
             substitutions,
         };
-        let (report, products) = self.builder.build_with_products(&req, plan)?;
+        let started = std::time::Instant::now();
+        let built = self.builder.build_with_products(&req, plan);
+        self.record_build(started);
+        let (report, products) = built?;
         // The soft loop publishes only what rt-core would accept: a defect in plan building stops here.
         plan.validate().map_err(PlanBuildError::Invalid)?;
         self.next_version += 1;

@@ -181,21 +181,104 @@ fn valid_plan() -> Box<Plan<M>> {
     p
 }
 
-/// Offsets of the plan's bytes that hold values: all but the matrix columns' padding and the padding at the end
-/// (`the_plan_has_no_other_padding_…` below checks that there is no other).
-fn value_bytes() -> Vec<usize> {
+/// The same plan in the factored form, with two substitutions, so that its corrections are in use.
+fn valid_factored_plan() -> Box<Plan<M>> {
+    use supervisor::plan::{FormChoice, PlanRequest, References, Substitution};
+    let builder = fbc_tests::paper_builder().with_form(FormChoice::Factored);
+    let b = &builder;
+    let theta = b.role().machine.nominal_motor_angles();
+    let step = b.role().step(2).unwrap();
+    let refs = References::latch(step, &b.function_coordinates(step, &theta), &[0.0; M]);
+    let mut p = Plan::<M>::boxed_zeroed();
+    // the first pair of limits and rows that keeps T regular at this pose
+    let pairs = (0..5)
+        .flat_map(|a| (0..5).map(move |b| (a, b)))
+        .filter(|(a, b)| a < b);
+    let built = pairs
+        .flat_map(|(a, b)| [(a, b, 16, 9), (a, b, 4, 1), (a, b, 7, 2)])
+        .find(|&(a, b, r, q)| {
+            let subs = [(a, r), (b, q)].map(|(limit, row)| Substitution {
+                row,
+                limit,
+                side: 1.0,
+            });
+            let req = PlanRequest {
+                step: 2,
+                theta0: &theta,
+                references: &refs,
+                version: 1,
+                linearised_tick: 0,
+                built_ns: 0,
+                substitutions: &subs,
+            };
+            builder.build(&req, &mut p).is_ok() && p.header.form == fbc_contract::PLAN_FACTORED
+        });
+    assert!(
+        built.is_some(),
+        "no pair of substitutions is regular at the nominal pose"
+    );
+    assert_eq!(p.header.form, fbc_contract::PLAN_FACTORED);
+    assert_eq!(p.layers.corrections, 2);
+    p.validate().unwrap();
+    p
+}
+
+/// Offsets of the plan's bytes that hold values: all but the matrix columns' padding, the padding at the end
+/// (`the_plan_has_no_other_padding_…` below checks that there is no other), and the other form's fields (a dense
+/// plan's layers, a factored plan's matrices) with the room a factored plan's layers do not use.
+fn value_bytes(p: &Plan<M>) -> Vec<usize> {
     let stride = size_of::<Column<M>>();
-    let padding = |k: usize| {
-        let in_column = [
-            offset_of!(Plan<M>, jacobian),
-            offset_of!(Plan<M>, gain),
-            offset_of!(Plan<M>, force_map),
+    let matrices = [
+        offset_of!(Plan<M>, jacobian),
+        offset_of!(Plan<M>, gain),
+        offset_of!(Plan<M>, force_map),
+    ];
+    let layers = offset_of!(Plan<M>, layers);
+    let layers_end = layers + size_of::<fbc_contract::Layers<M>>();
+    let factored = p.header.form == fbc_contract::PLAN_FACTORED;
+    let l = &p.layers;
+    let k = l.corrections as usize;
+    let mut unused: Vec<std::ops::Range<usize>> = Vec::new();
+    if factored {
+        unused.push(matrices[0]..layers);
+        for base in [
+            offset_of!(fbc_contract::Layers<M>, correction_rows),
+            offset_of!(fbc_contract::Layers<M>, correction_cols),
         ]
-        .into_iter()
-        .any(|m| (m..m + M * stride).contains(&k) && (k - m) % stride >= 8 * M);
-        in_column || k >= fields_size()
+        .map(|o| layers + o)
+        {
+            for c in 0..fbc_contract::MAX_CORRECTIONS {
+                let col = base + c * stride;
+                if c >= k {
+                    unused.push(col..col + stride);
+                } else {
+                    unused.push(col + 8 * M..col + stride);
+                }
+            }
+        }
+        for (o, s) in [
+            (offset_of!(fbc_contract::Layers<M>, functions), &l.functions),
+            (offset_of!(fbc_contract::Layers<M>, forces), &l.forces),
+            (offset_of!(fbc_contract::Layers<M>, lower), &l.lower),
+            (offset_of!(fbc_contract::Layers<M>, upper), &l.upper),
+        ] {
+            let n = s.entries();
+            let cap = fbc_contract::Sparse::<M>::CAPACITY;
+            let index = layers + o + offset_of!(fbc_contract::Sparse<M>, index);
+            let value = layers + o + offset_of!(fbc_contract::Sparse<M>, value);
+            unused.push(index + 4 * n..index + 4 * cap);
+            unused.push(value + 8 * n..value + 8 * cap);
+        }
+    } else {
+        unused.push(layers..layers_end);
+    }
+    let padding = |b: usize| {
+        let in_column = matrices
+            .into_iter()
+            .any(|m| (m..m + M * stride).contains(&b) && (b - m) % stride >= 8 * M);
+        in_column || b >= fields_size() || unused.iter().any(|r| r.contains(&b))
     };
-    (0..size_of::<Plan<M>>()).filter(|&k| !padding(k)).collect()
+    (0..size_of::<Plan<M>>()).filter(|&b| !padding(b)).collect()
 }
 
 /// Flips one bit of a value byte.
@@ -211,12 +294,12 @@ proptest! {
 
     /// One flipped bit anywhere, the checksum included: refused.
     #[test]
-    fn a_plan_with_any_bit_flipped_is_refused(k in 0usize..1 << 20, bit in 0u32..8) {
-        let bytes = value_bytes();
+    fn a_plan_with_any_bit_flipped_is_refused(k in 0usize..1 << 20, bit in 0u32..8, factored: bool) {
+        let mut p = if factored { valid_factored_plan() } else { valid_plan() };
+        let bytes = value_bytes(&p);
         let byte = bytes[k % bytes.len()];
-        let mut p = valid_plan();
         flip(&mut p, byte, bit);
-        prop_assert!(p.validate().is_err(), "bit {bit} of byte {byte} flipped and accepted");
+        prop_assert!(p.validate().is_err(), "bit {bit} of byte {byte} flipped and accepted (factored: {factored})");
     }
 
     /// Any source field non-finite and the plan resealed (a publisher's defect, not a torn copy): refused.
@@ -261,15 +344,17 @@ fn fields_size() -> usize {
     let matrices = 3 * M * M.next_multiple_of(4) * 8;
     let functions = 4 * M * 4 + 8 * M * 8;
     let motors = 8 * M * 8;
-    header + certificate + observer + vectors + matrices + functions + motors
+    let layers = size_of::<fbc_contract::Layers<M>>();
+    header + certificate + observer + vectors + matrices + layers + functions + motors
 }
 
 #[test]
 fn the_plan_has_no_other_padding_for_the_bit_flip_property() {
     // the fields end to end, then what the plan's 32-byte alignment adds at the end
     assert_eq!(size_of::<Plan<M>>(), fields_size().next_multiple_of(32));
+    let layers = size_of::<fbc_contract::Layers<M>>();
     assert_eq!(
-        value_bytes().len(),
-        fields_size() - 3 * M * (M.next_multiple_of(4) - M) * 8
+        value_bytes(&valid_plan()).len(),
+        fields_size() - 3 * M * (M.next_multiple_of(4) - M) * 8 - layers
     );
 }

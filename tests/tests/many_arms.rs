@@ -4,7 +4,6 @@
 use fbc_contract::{Telemetry, TorqueCommand};
 use fbc_kernel::{ObserverState, cycle};
 use hal_sim::rotor::Rotors;
-use nalgebra::{DMatrix, DVector};
 use supervisor::plan::PlanBuilder;
 use supervisor::role::{Role, paper_pattern_toml};
 
@@ -39,14 +38,14 @@ fn twelve_arms_decouple_like_three() {
             cycle(&rotors.state(), &plan, &mut obs, &mut cmd, &mut tel);
             rotors.step(&cmd.tau, &[0.0; M], TS);
         }
-        let t = DMatrix::from_fn(M, M, |r, c| plan.jacobian.get(r, c));
-        let accel = t * DVector::from_column_slice(&rotors.omega) / (10.0 * TS);
-        for k in 0..M {
+        // T ω through the plan, in whichever form it has (72 motors: factored, docs/plans.md)
+        let omega: [f64; M] = std::array::from_fn(|j| rotors.omega[j]);
+        let accel = fbc_kernel::plan_speeds(&plan, &omega).map(|v| v / (10.0 * TS));
+        for (k, a) in accel.iter().enumerate() {
             let expected = if k == i { 1.0 } else { 0.0 };
             assert!(
-                (accel[k] - expected).abs() < 1e-9,
-                "function {i}: mode {k} accelerates at {}",
-                accel[k]
+                (a - expected).abs() < 1e-9,
+                "function {i}: mode {k} accelerates at {a}"
             );
         }
     }

@@ -130,6 +130,13 @@ pub struct RunOutput {
     pub records: Vec<Record>,
     pub ticks: u64,
     pub plans: SoftLoopStats,
+    /// How long the supervisor took per plan \[µs\] (`None` where it did not say).
+    pub plan_build_us: Option<supervisor::soft_loop::Quantiles>,
+    /// The cycle's arithmetic per tick \[µs\]: timed around the kernel's call in process, rt-core's own
+    /// `compute_ns` in real time (`None` in lockstep, whose rt-core does not time it).
+    pub cycle_compute_us: Option<supervisor::soft_loop::Quantiles>,
+    /// The form of the plans (`dense`, `factored`, or both when the steps differ).
+    pub plan_forms: Vec<String>,
     /// Every substitution, refusal and release, oldest first.
     pub exceptions: Vec<supervisor::exceptions::ExceptionEvent>,
     /// Per engagement, ticks from the first state beyond the bound to the first cycle using the limit's plan.
@@ -233,6 +240,8 @@ pub fn run_with<const M: usize>(
     let mut min_speed = f64::INFINITY;
     let mut latency = crate::metrics::LimitLatency::new(soft.builder().role());
     let arms = machine.robots();
+    let mut compute_ns: Vec<u32> = Vec::with_capacity(ticks as usize);
+    let mut forms: Vec<String> = Vec::new();
     for k in 0..ticks {
         let t = k as f64 * ts;
         while let Some(release_s) = inserts.take_due(k, ts) {
@@ -253,7 +262,10 @@ pub fn run_with<const M: usize>(
             // soft loop counts it and the summary reports it.
             let _ = soft.refresh(&state, &tel.tau_reac, t);
         }
+        let started = std::time::Instant::now();
         cycle(&state, soft.plan(), &mut obs, &mut cmd, &mut tel);
+        compute_ns.push(started.elapsed().as_nanos() as u32);
+        note_form(&mut forms, soft.plan());
         if let Some(hook) = hooks.on_cycle.as_mut() {
             hook(&state, &tel).map_err(RunError::Hook)?;
         }
@@ -278,11 +290,31 @@ pub fn run_with<const M: usize>(
         records,
         ticks,
         plans: soft.stats(),
+        plan_build_us: supervisor::soft_loop::Quantiles::of(soft.build_times_us()),
+        cycle_compute_us: supervisor::soft_loop::Quantiles::of(
+            &compute_ns
+                .iter()
+                .map(|&n| n as f64 / 1e3)
+                .collect::<Vec<_>>(),
+        ),
+        plan_forms: forms,
         exceptions: soft.events().to_vec(),
         limit_latency_ticks: latency.latencies,
         min_motor_speed: min_speed,
         wall_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Adds the form of `plan` to `forms` if it is not there yet.
+pub fn note_form<const M: usize>(forms: &mut Vec<String>, plan: &fbc_contract::Plan<M>) {
+    let form = if plan.header.form == fbc_contract::PLAN_FACTORED {
+        "factored"
+    } else {
+        "dense"
+    };
+    if !forms.iter().any(|f| f == form) {
+        forms.push(form.to_string());
+    }
 }
 
 /// The role's machine must be the plant's in kind, robots (names, order) and motors; geometry and masses may differ

@@ -43,6 +43,13 @@ pub struct Summary {
     pub ticks: u64,
     pub plans_built: u64,
     pub plans_refused: u64,
+    /// The plans' form (docs/plans.md): `dense` or `factored`.
+    pub plan_forms: Vec<String>,
+    /// How long the supervisor took per plan \[µs\], p50, p99 and max.
+    pub plan_build_us: Option<supervisor::soft_loop::Quantiles>,
+    /// The cycle's arithmetic per tick \[µs\] (in process timed around the kernel's call, in real time rt-core's
+    /// own), p50, p99 and max; `null` in lockstep.
+    pub cycle_compute_us: Option<supervisor::soft_loop::Quantiles>,
     /// `null` in lockstep, which has no deadlines.
     pub deadline_misses: Option<u64>,
     pub rank_min: u32,
@@ -262,6 +269,9 @@ pub fn summarise(
         ticks: out.ticks,
         plans_built: out.plans.plans_built,
         plans_refused: out.plans.plans_refused,
+        plan_forms: out.plan_forms.clone(),
+        plan_build_us: out.plan_build_us,
+        cycle_compute_us: out.cycle_compute_us,
         deadline_misses: out.deadline_misses,
         rank_min: out.plans.rank_min,
         cond_min: out.plans.condition_min,

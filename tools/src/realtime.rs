@@ -1038,7 +1038,21 @@ pub fn run_with<const M: usize>(
             paired_up_to.min(ticks_total),
         ),
     };
+    let plan_build_us = soft.and_then(|s| serde_json::from_value(s["plan_build_us"].clone()).ok());
+    let cycle_compute_us = (!lockstep).then(|| {
+        supervisor::soft_loop::Quantiles::of(
+            &compute.iter().map(|&n| n as f64 / 1e3).collect::<Vec<_>>(),
+        )
+    });
+    let plan_forms = sup_status
+        .as_ref()
+        .and_then(|s| s["plan"]["form"].as_str())
+        .map(|f| vec![f.to_string()])
+        .unwrap_or_default();
     Ok(RunOutput {
+        plan_build_us,
+        cycle_compute_us: cycle_compute_us.flatten(),
+        plan_forms,
         exceptions,
         limit_latency_ticks: latency.latencies,
         mode: mode.into(),

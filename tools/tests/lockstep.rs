@@ -42,7 +42,16 @@ fn launch_ok(args: &[&str], out: &Path) -> serde_json::Value {
 }
 
 /// The keys of `summary.json` that say how a run ran rather than what it computed.
-const HOW_IT_RAN: [&str; 5] = ["mode", "wall_s", "deadline_misses", "lockstep", "realtime"];
+/// What differs between the two runs by how they ran, not what they computed: the timings included.
+const HOW_IT_RAN: [&str; 7] = [
+    "mode",
+    "wall_s",
+    "deadline_misses",
+    "lockstep",
+    "realtime",
+    "plan_build_us",
+    "cycle_compute_us",
+];
 
 /// Runs `extra` in process and in lockstep at the default rate and checks that both computed the same: the
 /// recording byte for byte, and every metric. Returns the lockstep run's summary and folder.

@@ -20,10 +20,16 @@
 //! the 11 pairs on a quiet host, 4.56–4.62 against 4.66–4.93, and 0.979 of the time (median of the pairs).
 //!
 //! A [`Plan`] is 32-byte aligned, every f64 array in it starts on a 16-byte boundary (two fields exist only for
-//! that: [`PlanHeader::reserved`] and [`FunctionTable::reserved`], both zero), and every matrix column on a 32-byte
+//! that: [`FunctionTable::reserved`] and [`Layers::reserved`], both zero), and every matrix column on a 32-byte
 //! one. With the matrices 8 bytes off, as they were, a bare 18×18 mat-vec took 1.18× as long and the whole cycle
 //! 1.05× (one interleaved run, the same plan placed 8 bytes over): more of the kernel's 32-byte loads crossed a
 //! cache line.
+
+mod layers;
+
+pub use layers::{
+    ARM_BLOCK, BlockColumn, Layers, MAX_CORRECTIONS, SPARSE_PER_ROW, Sparse, blocks_times,
+};
 
 use bytemuck::Zeroable;
 use iceoryx2_bb_derive_macros::ZeroCopySend;
@@ -31,7 +37,18 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use xxhash_rust::xxh3::Xxh3;
 
 /// Version of this contract; a plan from a build with another layout is refused.
-pub const ABI_VERSION: u32 = 10;
+pub const ABI_VERSION: u32 = 11;
+
+/// [`PlanHeader::form`]: the dense form, T, K and F as M×M matrices.
+pub const PLAN_DENSE: u32 = 0;
+/// [`PlanHeader::form`]: the factored form, the paper's layers ([`Layers`], docs/plans.md).
+pub const PLAN_FACTORED: u32 = 1;
+/// [`PlanHeader::certificate`]: the certificate's singular values are T's own (an SVD of T).
+pub const CERTIFICATE_EXACT: u32 = 0;
+/// [`PlanHeader::certificate`]: σ_max is an upper bound, σ_min a lower bound and the condition an upper bound
+/// (from the layers' singular values, or from norms after an update); rank M holds because σ_min's bound is
+/// positive.
+pub const CERTIFICATE_BOUND: u32 = 1;
 
 /// Status bit in [`TorqueCommand::status`] and [`Telemetry::status`]: the cycle saw a non-finite motor state and
 /// commanded zero torque without touching the observers.
@@ -626,8 +643,11 @@ pub struct PlanHeader {
     pub linearised_tick: u64,
     /// CLOCK_MONOTONIC time when the plan was built \[ns\]; 0 in the in-process runner.
     pub built_ns: u64,
-    /// Zero. Makes the header 64 bytes, so that the arrays after it start 16-byte aligned.
-    pub reserved: u64,
+    /// [`PLAN_DENSE`] or [`PLAN_FACTORED`]: which of the plan's two forms the kernel runs. The other form's fields
+    /// are neither hashed, checked nor read.
+    pub form: u32,
+    /// [`CERTIFICATE_EXACT`] or [`CERTIFICATE_BOUND`]: what the certificate's figures are.
+    pub certificate: u32,
 }
 
 /// The rank and conditioning certificate of condition (9), from the singular values of T.
@@ -750,6 +770,8 @@ pub struct Plan<const M: usize> {
     pub gain: ColMajor<M>,
     /// Force map: function forces f_f = F τ̂_reac (eq. 4 with the RFOB's tip forces, docs/control.md §1).
     pub force_map: ColMajor<M>,
+    /// The factored form's T, K and F ([`PLAN_FACTORED`]).
+    pub layers: Layers<M>,
     /// Derived by [`Plan::seal`]: x_f0 − T θ0, so that the cycle evaluates x_f = x_f0 + T(θ − θ0) as this + T θ and
     /// reads θ alone. The rounding of T θ0 grows with |θ0| (the sum motors turn without end): at 1e7 rad, about a
     /// day at 200 rad/s, it is 1e-16 · Σ|T_ij θ0_j|, some 1e-10 m on a tip coordinate.
@@ -796,6 +818,16 @@ pub enum PlanError {
     InconsistentGain { residual: f64 },
     #[error("plan field {field} is reserved and must be zero")]
     Reserved { field: &'static str },
+    #[error("plan form {form} is neither dense (0) nor factored (1)")]
+    UnknownForm { form: u32 },
+    #[error("plan certificate kind {certificate} is neither exact (0) nor a bound (1)")]
+    UnknownCertificate { certificate: u32 },
+    #[error("factored plan's {field}: {problem}")]
+    Layers {
+        field: &'static str,
+        problem: &'static str,
+        index: usize,
+    },
     #[error("plan version {version} is not newer than the running plan's {running}")]
     StaleVersion { version: u64, running: u64 },
 }
@@ -821,6 +853,51 @@ fn hash_u32s(h: &mut Xxh3, v: &[u32]) {
     h.update(bytemuck::cast_slice(v));
 }
 
+/// The layers' entries in use: the blocks, the corrections in use, each sparse matrix's entries, the pivots and
+/// orders. Destructured exhaustively, as [`Plan::compute_checksum`] is.
+fn hash_layers<const M: usize>(h: &mut Xxh3, layers: &Layers<M>) {
+    let Layers {
+        arm_jacobian,
+        arm_gain,
+        arm_force,
+        correction_rows,
+        correction_cols,
+        functions,
+        forces,
+        lower,
+        upper,
+        inv_pivot,
+        row_order,
+        col_order,
+        corrections,
+        reserved,
+    } = layers;
+    for b in [arm_jacobian, arm_gain, arm_force] {
+        for c in b {
+            hash_f64s(h, &c.0);
+        }
+    }
+    h.update(&corrections.to_le_bytes());
+    for r in reserved {
+        h.update(&r.to_le_bytes());
+    }
+    let k = layers.correction_count();
+    for c in correction_rows[..k].iter().chain(&correction_cols[..k]) {
+        hash_f64s(h, &c.0);
+    }
+    for s in [functions, forces, lower, upper] {
+        let n = s.entries();
+        for e in &s.row_end {
+            h.update(&e.to_le_bytes());
+        }
+        hash_u32s(h, &s.index.as_flattened()[..n]);
+        hash_f64s(h, &s.value.as_flattened()[..n]);
+    }
+    hash_f64s(h, inv_pivot);
+    hash_u32s(h, row_order);
+    hash_u32s(h, col_order);
+}
+
 impl<const M: usize> Plan<M> {
     /// A plan of all zeros, on the heap (a `Plan<288>` is about 2 MB: never build one on the stack).
     pub fn boxed_zeroed() -> Box<Self> {
@@ -842,6 +919,7 @@ impl<const M: usize> Plan<M> {
             jacobian,
             gain,
             force_map,
+            layers,
             x_f_intercept,
             functions,
             motors,
@@ -856,7 +934,8 @@ impl<const M: usize> Plan<M> {
             active_limits,
             linearised_tick,
             built_ns,
-            reserved,
+            form,
+            certificate: certificate_kind,
         } = header;
         for w in [
             *abi_version as u64,
@@ -867,7 +946,7 @@ impl<const M: usize> Plan<M> {
             *active_limits,
             *linearised_tick,
             *built_ns,
-            *reserved,
+            *form as u64 | (*certificate_kind as u64) << 32,
         ] {
             h.update(&w.to_le_bytes());
         }
@@ -905,9 +984,13 @@ impl<const M: usize> Plan<M> {
         );
         hash_f64s(&mut h, theta0);
         hash_f64s(&mut h, x_f0);
-        for m in [jacobian, gain, force_map] {
-            for c in &m.cols {
-                hash_f64s(&mut h, &c.0);
+        if *form == PLAN_FACTORED {
+            hash_layers(&mut h, layers);
+        } else {
+            for m in [jacobian, gain, force_map] {
+                for c in &m.cols {
+                    hash_f64s(&mut h, &c.0);
+                }
             }
         }
         hash_f64s(&mut h, x_f_intercept);
@@ -984,6 +1067,27 @@ impl<const M: usize> Plan<M> {
     /// column, the order T is stored in.
     fn intercepts(&self) -> ([f64; M], [f64; M]) {
         let (mut sum, mut scale) = (self.x_f0, self.x_f0.map(f64::abs));
+        if self.header.form == PLAN_FACTORED {
+            // A′ (B θ0), with |A′| (|B| |θ0|) for the scale
+            let l = &self.layers;
+            let y = blocks_times(&l.arm_jacobian, &self.theta0);
+            let mut abs_blocks = l.arm_jacobian;
+            for c in abs_blocks.iter_mut() {
+                c.0 = c.0.map(f64::abs);
+            }
+            let y_abs = blocks_times(&abs_blocks, &self.theta0.map(f64::abs));
+            let mut start = 0;
+            for i in 0..M {
+                let (index, value, end) = l.functions.row_from(i, start);
+                start = end;
+                for (&j, &a) in index.iter().zip(value) {
+                    let j = (j as usize).min(M - 1);
+                    sum[i] -= a * y[j];
+                    scale[i] += (a * y_abs[j]).abs();
+                }
+            }
+            return (sum, scale);
+        }
         for (col, &t0) in self.jacobian.cols.iter().zip(&self.theta0) {
             for ((s, a), &t) in sum.iter_mut().zip(scale.iter_mut()).zip(col.iter()) {
                 let term = t * t0;
@@ -1017,10 +1121,16 @@ impl<const M: usize> Plan<M> {
                 computed,
             });
         }
-        if hd.reserved != 0 {
-            return Err(PlanError::Reserved {
-                field: "header.reserved",
+        if hd.form > PLAN_FACTORED {
+            return Err(PlanError::UnknownForm { form: hd.form });
+        }
+        if hd.certificate > CERTIFICATE_BOUND {
+            return Err(PlanError::UnknownCertificate {
+                certificate: hd.certificate,
             });
+        }
+        if hd.form == PLAN_FACTORED {
+            self.check_layers()?;
         }
         if self.functions.reserved.iter().any(|&r| r != 0) {
             return Err(PlanError::Reserved {
@@ -1088,6 +1198,125 @@ impl<const M: usize> Plan<M> {
         Ok(())
     }
 
+    /// The factored form's structure: M a whole number of arms, the corrections within their room, every sparse
+    /// matrix's rows in order and within its room, every index below M (and below, or above, the diagonal in the
+    /// LU's factors), the orders permutations, the blocks' padding rows zero, and every value in use finite.
+    fn check_layers(&self) -> Result<(), PlanError> {
+        let l = &self.layers;
+        let err = |field: &'static str, problem: &'static str, index: usize| PlanError::Layers {
+            field,
+            problem,
+            index,
+        };
+        if !M.is_multiple_of(ARM_BLOCK) {
+            return Err(err(
+                "layers",
+                "the motors are not a whole number of arms",
+                M,
+            ));
+        }
+        if l.corrections as usize > MAX_CORRECTIONS {
+            return Err(err(
+                "corrections",
+                "more than MAX_CORRECTIONS",
+                l.corrections as usize,
+            ));
+        }
+        if l.reserved.iter().any(|&r| r != 0) {
+            return Err(PlanError::Reserved {
+                field: "layers.reserved",
+            });
+        }
+        for (field, s, side) in [
+            ("functions", &l.functions, 0i8),
+            ("forces", &l.forces, 0),
+            ("lower", &l.lower, -1),
+            ("upper", &l.upper, 1),
+        ] {
+            let mut start = 0u64;
+            for (i, &end) in s.row_end.iter().enumerate() {
+                if end < start || end as usize > Sparse::<M>::CAPACITY {
+                    return Err(err(field, "row ends out of order or past the room", i));
+                }
+                for k in start as usize..end as usize {
+                    let j = s.index.as_flattened()[k] as usize;
+                    let v = s.value.as_flattened()[k];
+                    let placed = match side {
+                        -1 => j < i,
+                        1 => j > i && j < M,
+                        _ => j < M,
+                    };
+                    if !placed {
+                        return Err(err(
+                            field,
+                            "an index out of range or on the wrong side of the diagonal",
+                            k,
+                        ));
+                    }
+                    if !v.is_finite() {
+                        return Err(PlanError::NotFinite {
+                            field,
+                            index: k,
+                            value: v,
+                        });
+                    }
+                }
+                start = end;
+            }
+        }
+        for (field, order) in [("row_order", &l.row_order), ("col_order", &l.col_order)] {
+            let mut seen = [false; M];
+            for (i, &p) in order.iter().enumerate() {
+                let p = p as usize;
+                if p >= M || seen[p] {
+                    return Err(err(field, "not a permutation of the rows", i));
+                }
+                seen[p] = true;
+            }
+        }
+        for (field, blocks) in [
+            ("arm_jacobian", &l.arm_jacobian),
+            ("arm_gain", &l.arm_gain),
+            ("arm_force", &l.arm_force),
+        ] {
+            for (j, c) in blocks.iter().enumerate() {
+                if c.0[ARM_BLOCK..].iter().any(|&v| v != 0.0) {
+                    return Err(err(field, "a block's padding rows are not zero", j));
+                }
+                if let Some(r) = c.0.iter().position(|v| !v.is_finite()) {
+                    return Err(PlanError::NotFinite {
+                        field,
+                        index: 8 * j + r,
+                        value: c.0[r],
+                    });
+                }
+            }
+        }
+        let k = l.correction_count();
+        for (field, cols) in [
+            ("correction_rows", &l.correction_rows[..k]),
+            ("correction_cols", &l.correction_cols[..k]),
+        ] {
+            for (c, col) in cols.iter().enumerate() {
+                if let Some(r) = col.iter().position(|v| !v.is_finite()) {
+                    return Err(PlanError::NotFinite {
+                        field,
+                        index: c * M + r,
+                        value: col[r],
+                    });
+                }
+            }
+        }
+        if let Some(i) = l.inv_pivot.iter().position(|v| !v.is_finite() || *v == 0.0) {
+            return Err(PlanError::NotFinite {
+                field: "inv_pivot",
+                index: i,
+                value: l.inv_pivot[i],
+            });
+        }
+        Ok(())
+    }
+
     fn check_finite(&self) -> Result<(), PlanError> {
         fn finite(field: &'static str, v: &[f64]) -> Result<(), PlanError> {
             match v.iter().position(|x| !x.is_finite()) {
@@ -1118,11 +1347,17 @@ impl<const M: usize> Plan<M> {
         finite("theta0", &self.theta0)?;
         finite("x_f0", &self.x_f0)?;
         finite("x_f_intercept", &self.x_f_intercept)?;
-        for (field, m) in [
+        let dense = [
             ("jacobian", &self.jacobian),
             ("gain", &self.gain),
             ("force_map", &self.force_map),
-        ] {
+        ];
+        let dense = if self.header.form == PLAN_FACTORED {
+            &dense[..0]
+        } else {
+            &dense[..]
+        };
+        for &(field, m) in dense {
             if let Some((index, value)) = m.values().enumerate().find(|(_, v)| !v.is_finite()) {
                 return Err(PlanError::NotFinite {
                     field,
@@ -1303,11 +1538,20 @@ impl<const M: usize> Plan<M> {
                 -0.5 - unit
             };
         }
-        let mut ky = column_product(&self.gain, &y);
+        let factored = self.header.form == PLAN_FACTORED;
+        let mut ky = if factored {
+            self.layers.gain_times(&y)
+        } else {
+            column_product(&self.gain, &y)
+        };
         for (v, &j) in ky.iter_mut().zip(&self.motors.inertia) {
             *v /= j;
         }
-        let tky = column_product(&self.jacobian, &ky);
+        let tky = if factored {
+            self.layers.jacobian_times(&ky)
+        } else {
+            column_product(&self.jacobian, &ky)
+        };
         let mut num = 0.0f64;
         let mut den = 0.0f64;
         for (&a, &b) in tky.iter().zip(&y) {
@@ -1348,6 +1592,9 @@ mod tests {
             offset_of!(Plan<M>, jacobian),
             offset_of!(Plan<M>, gain),
             offset_of!(Plan<M>, force_map),
+            offset_of!(Plan<M>, layers),
+            offset_of!(Plan<M>, layers.correction_rows),
+            offset_of!(Plan<M>, layers.correction_cols),
         ] {
             assert_eq!(m % 32, 0, "M = {M}: matrix at offset {m}");
         }
@@ -1379,6 +1626,7 @@ mod tests {
             + size_of::<ObserverParams>()
             + 3 * size_of::<[f64; M]>()
             + 3 * size_of::<ColMajor<M>>()
+            + size_of::<Layers<M>>()
             + size_of::<FunctionTable<M>>()
             + size_of::<MotorParams<M>>();
         assert_eq!(
@@ -1388,6 +1636,16 @@ mod tests {
         );
         assert_eq!(parts % 16, 0);
         assert_eq!(size_of::<FunctionTable<M>>(), 4 * 4 * M + 8 * 8 * M);
+        // the layers have no padding but the columns'
+        assert_eq!(
+            size_of::<Layers<M>>(),
+            3 * 64 * M
+                + 2 * MAX_CORRECTIONS * size_of::<Column<M>>()
+                + 4 * (8 * M + 4 * SPARSE_PER_ROW * M + 8 * SPARSE_PER_ROW * M)
+                + 8 * M
+                + 2 * 4 * M
+                + 32
+        );
     }
 
     fn record_layout<const M: usize>() {
@@ -1440,15 +1698,10 @@ mod tests {
         let mut p = Plan::<6>::boxed_zeroed();
         p.header.abi_version = ABI_VERSION;
         p.header.motors = 6;
-        p.header.reserved = 1;
+        p.header.form = 7;
         p.seal();
-        assert_eq!(
-            p.validate(),
-            Err(PlanError::Reserved {
-                field: "header.reserved"
-            })
-        );
-        p.header.reserved = 0;
+        assert_eq!(p.validate(), Err(PlanError::UnknownForm { form: 7 }));
+        p.header.form = PLAN_DENSE;
         p.functions.reserved[5] = 1;
         p.seal();
         assert_eq!(

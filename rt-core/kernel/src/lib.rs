@@ -7,14 +7,15 @@
 //! It allocates nothing, calls no solver, and has no panic path: every loop bound is the type's `M`, and every
 //! value the cycle divides by or relies on was checked once by [`Plan::validate`](fbc_contract::Plan::validate).
 
+mod factored;
 mod lanes;
 pub mod linalg;
 
 use lanes::{Lane, Pass};
 
 use fbc_contract::{
-    Column, MotorState, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED, Telemetry,
-    TorqueCommand,
+    Column, MotorState, PLAN_FACTORED, Plan, STATUS_DOB_OFF, STATUS_SAFE_OUTPUT, STATUS_SATURATED,
+    Telemetry, TorqueCommand,
 };
 
 /// The observers' memory: the only state the kernel keeps between cycles.
@@ -193,14 +194,20 @@ pub fn cycle<const M: usize>(
     // the observers, and F after it, the cycle took 1/0.94 of this time (`kernel_ratio`, 15 alternating runs of
     // the two binaries, median of the pairs; bit-identical results). The intermediate vectors go straight into
     // the telemetry record, which the cycle has to fill anyway.
-    linalg::mat_vec_pair(
-        &plan.jacobian,
-        &plan.x_f_intercept,
-        &state.theta,
-        &state.omega,
-        &mut tel.x_f,
-        &mut tel.v_f,
-    );
+    // One plan form per plan: the form is tested once per product, never inside a pass.
+    let factored = plan.header.form == PLAN_FACTORED;
+    if factored {
+        factored::state_pass(plan, &state.theta, &state.omega, &mut tel.x_f, &mut tel.v_f);
+    } else {
+        linalg::mat_vec_pair(
+            &plan.jacobian,
+            &plan.x_f_intercept,
+            &state.theta,
+            &state.omega,
+            &mut tel.x_f,
+            &mut tel.v_f,
+        );
+    }
     let (old, new) = obs.banks();
     lanes::run::<M, _>(&mut Observers {
         state,
@@ -212,8 +219,13 @@ pub fn cycle<const M: usize>(
         dob_alpha,
         rfob_alpha,
     });
-    force_and_laws(plan, tel);
-    let (saturated, non_finite) = gain_and_output(plan, cmd, tel, new);
+    let (saturated, non_finite) = if factored {
+        factored_force_and_laws(plan, tel);
+        factored_gain_and_output(plan, cmd, tel, new)
+    } else {
+        force_and_laws(plan, tel);
+        gain_and_output(plan, cmd, tel, new)
+    };
     if non_finite {
         safe_output(obs, cmd, tel);
         return;
@@ -238,6 +250,12 @@ pub fn function_state_and_laws<const M: usize>(
     tau_reac: &[f64; M],
     tel: &mut Telemetry<M>,
 ) {
+    tel.tau_reac = Column(*tau_reac);
+    if plan.header.form == PLAN_FACTORED {
+        factored::state_into(plan, &state.theta, &state.omega, tel);
+        factored_force_and_laws(plan, tel);
+        return;
+    }
     linalg::mat_vec_pair(
         &plan.jacobian,
         &plan.x_f_intercept,
@@ -246,8 +264,29 @@ pub fn function_state_and_laws<const M: usize>(
         &mut tel.x_f,
         &mut tel.v_f,
     );
-    tel.tau_reac = Column(*tau_reac);
     force_and_laws(plan, tel);
+}
+
+/// The function forces F τ̂_reac (eq. 4) through `plan`, in either form, with the cycle's own products.
+pub fn plan_forces<const M: usize>(plan: &Plan<M>, tau_reac: &[f64; M]) -> [f64; M] {
+    if plan.header.form == PLAN_FACTORED {
+        return factored::forces(plan, tau_reac);
+    }
+    let mut f = [0.0; M];
+    linalg::mat_vec(&plan.force_map.cols, tau_reac, &mut f);
+    f
+}
+
+/// The function velocities T ω (eq. 5) through `plan`, in either form, with the cycle's own products.
+pub fn plan_speeds<const M: usize>(plan: &Plan<M>, omega: &[f64; M]) -> [f64; M] {
+    if plan.header.form == PLAN_FACTORED {
+        let (mut x, mut v) = ([0.0; M], [0.0; M]);
+        factored::state_pass(plan, omega, omega, &mut x, &mut v);
+        return v;
+    }
+    let mut v = [0.0; M];
+    linalg::mat_vec(&plan.jacobian.cols, omega, &mut v);
+    v
 }
 
 /// f_f = F τ̂_reac (eq. 4), then the laws, which add F's two partial sums while they are still in registers.
@@ -281,6 +320,41 @@ fn gain_and_output<const M: usize>(
         plan,
         first: &first,
         second: &second,
+        cmd,
+        tel,
+        new,
+        saturated: false,
+        non_finite: false,
+    };
+    lanes::run::<M, _>(&mut out);
+    (out.saturated, out.non_finite)
+}
+
+/// [`force_and_laws`] in the factored form: f_f = G′ (−B^{-T} τ̂_reac), then the same laws pass.
+#[inline(never)]
+fn factored_force_and_laws<const M: usize>(plan: &Plan<M>, tel: &mut Telemetry<M>) {
+    let f = factored::forces(plan, &tel.tau_reac);
+    lanes::run::<M, _>(&mut Laws {
+        plan,
+        first: &f,
+        second: &[0.0; M],
+        tel,
+    });
+}
+
+/// [`gain_and_output`] in the factored form: K u = M_n B⁻¹ A′⁻¹ u, then the same output pass.
+#[inline(never)]
+fn factored_gain_and_output<const M: usize>(
+    plan: &Plan<M>,
+    cmd: &mut TorqueCommand<M>,
+    tel: &mut Telemetry<M>,
+    new: &mut ObserverBank<M>,
+) -> (bool, bool) {
+    let ku = factored::gain(plan, &tel.u_f);
+    let mut out = Output {
+        plan,
+        first: &ku,
+        second: &[0.0; M],
         cmd,
         tel,
         new,

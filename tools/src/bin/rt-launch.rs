@@ -112,6 +112,11 @@ struct Cli {
     /// Plant file (TOML). Default: the paper's plant (plants/paper.toml), compiled in.
     #[arg(long, value_name = "FILE")]
     plant: Option<PathBuf>,
+    /// The paper's experiment for N arms (2, 3, 12 or 48: 6N motors): the paper's role generalised to N arms
+    /// (as `supervisor role --paper-arms N`), the paper's plant with N arms, and the paper's scenario. In process
+    /// only for now (docs/plans.md).
+    #[arg(long, value_name = "N", conflicts_with_all = ["role", "plant"])]
+    arms: Option<u16>,
     /// Scenario file (TOML). Default: the paper's experiment (scenarios/paper.toml), compiled in.
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
@@ -425,17 +430,46 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
     Ok(Ending::Completed)
 }
 
+/// `--arms N`: the paper's role for N arms and the paper's plant with N arms.
+fn paper_for_arms(n: usize, mode: Mode) -> Result<(Role, PlantParams), String> {
+    if ![2, 3, 12, 48].contains(&n) {
+        return Err(format!(
+            "--arms {n}: the runner is built for 2, 3, 12 and 48 arms (6, 18, 72 and 288 motors)"
+        ));
+    }
+    if mode != Mode::InProcess {
+        return Err(format!(
+            "--arms {n} runs in process for now (--mode in-process): the process binaries are built for 6 and 18 \
+             motors"
+        ));
+    }
+    let role = Role::from_toml(
+        &supervisor::role::paper_pattern_toml(n),
+        &format!("the paper's role for {n} arms"),
+    )
+    .map_err(|e| e.to_string())?;
+    let text = hal_sim::params::DEFAULT_PLANT_TOML.replacen("arms = 3", &format!("arms = {n}"), 1);
+    let plant = PlantParams::from_toml(&text, &format!("plants/paper.toml with {n} arms"))
+        .map_err(|e| e.to_string())?;
+    Ok((role, plant))
+}
+
 fn launch(cli: Cli) -> Result<Ending, String> {
     if let Some(Command::Identify(a)) = &cli.command {
         return identify(a);
     }
-    let role = match &cli.role {
-        Some(p) => Role::load(p).map_err(|e| e.to_string())?,
-        None => Role::default_role(),
-    };
-    let plant = match &cli.plant {
-        Some(p) => PlantParams::load(p).map_err(|e| e.to_string())?,
-        None => PlantParams::paper(),
+    let (role, plant) = match cli.arms {
+        Some(n) => paper_for_arms(n as usize, cli.mode)?,
+        None => (
+            match &cli.role {
+                Some(p) => Role::load(p).map_err(|e| e.to_string())?,
+                None => Role::default_role(),
+            },
+            match &cli.plant {
+                Some(p) => PlantParams::load(p).map_err(|e| e.to_string())?,
+                None => PlantParams::paper(),
+            },
+        ),
     };
     let mut scenario = match &cli.scenario {
         Some(p) => Scenario::load(p).map_err(|e| e.to_string())?,
