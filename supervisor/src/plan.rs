@@ -201,6 +201,8 @@ pub struct BuildProducts {
     /// A factored plan's task rows of fT_a and of the force map over the arm coordinates (empty for a dense one).
     pub task_rows: Vec<Row>,
     pub task_force_rows: Vec<Row>,
+    /// A factored plan's blocks' extreme singular values (σ_max, σ_min), for its substitutions.
+    pub block_sigma: Option<(f64, f64)>,
 }
 
 impl BuildProducts {
@@ -226,6 +228,343 @@ impl BuildProducts {
         }
         dense_rows_times(&self.task_force_map, tau_reac)
     }
+}
+
+/// κ₂(T) of a plan by an SVD of its T, formed from the layers for a factored plan: what decides where the
+/// layers' bound is above a cap.
+pub fn exact_condition<const M: usize>(plan: &Plan<M>) -> f64 {
+    let t = if plan.header.form == PLAN_FACTORED {
+        let mut t = DMatrix::zeros(M, M);
+        for j in 0..M {
+            let mut e = [0.0; M];
+            e[j] = 1.0;
+            let col = plan.layers.jacobian_times(&e);
+            t.column_mut(j).copy_from_slice(&col);
+        }
+        t
+    } else {
+        DMatrix::from_fn(M, M, |i, j| plan.jacobian.get(i, j))
+    };
+    crate::exceptions::condition(&t)
+}
+
+/// A factored plan's blocks B (and B⁻¹ from M_n B⁻¹), with their extreme singular values.
+pub struct PlanBlocks {
+    /// Per arm, B_a and B_a⁻¹.
+    pub blocks: Vec<(Matrix6<f64>, Matrix6<f64>)>,
+    pub sigma_max: f64,
+    pub sigma_min: f64,
+}
+
+impl PlanBlocks {
+    /// The blocks of a factored plan, with their extreme singular values (σ_max, σ_min) known already (the
+    /// build's, [`BuildProducts::block_sigma`]).
+    pub fn with_sigma<const M: usize>(
+        plan: &Plan<M>,
+        (sigma_max, sigma_min): (f64, f64),
+    ) -> PlanBlocks {
+        PlanBlocks {
+            blocks: Self::blocks(plan),
+            sigma_max,
+            sigma_min,
+        }
+    }
+
+    fn blocks<const M: usize>(plan: &Plan<M>) -> Vec<(Matrix6<f64>, Matrix6<f64>)> {
+        let l = &plan.layers;
+        let inertia = &plan.motors.inertia;
+        (0..M / ARM_BLOCK)
+            .map(|a| {
+                let o = ARM_BLOCK * a;
+                (
+                    Matrix6::from_fn(|r, c| l.arm_jacobian[o + c].0[r]),
+                    Matrix6::from_fn(|r, c| l.arm_gain[o + c].0[r] / inertia[o + r]),
+                )
+            })
+            .collect()
+    }
+
+    /// The blocks of a factored plan, their singular values from an SVD each.
+    pub fn of<const M: usize>(plan: &Plan<M>) -> PlanBlocks {
+        let blocks = Self::blocks(plan);
+        let (mut sigma_max, mut sigma_min) = (0.0f64, f64::INFINITY);
+        for (b, _) in &blocks {
+            let sv = b.singular_values();
+            sigma_max = sigma_max.max(sv.max());
+            sigma_min = sigma_min.min(sv.min());
+        }
+        PlanBlocks {
+            blocks,
+            sigma_max,
+            sigma_min,
+        }
+    }
+
+    /// ĉ = B⁻ᵀ t for a row t over the motors that moves one arm's motors only (eq. 13's modes); `None` otherwise.
+    pub fn arm_row(&self, t: &[f64]) -> Option<Row> {
+        let mut arms = t
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v != 0.0)
+            .map(|(j, _)| j / ARM_BLOCK);
+        let arm = arms.next()?;
+        if arms.any(|a| a != arm) {
+            return None;
+        }
+        let o = ARM_BLOCK * arm;
+        let part = nalgebra::Vector6::from_fn(|k, _| t[o + k]);
+        let c = self.blocks[arm].1.transpose() * part;
+        Some(
+            (0..ARM_BLOCK)
+                .filter(|&k| c[k] != 0.0)
+                .map(|k| (o + k, c[k]))
+                .collect(),
+        )
+    }
+
+    fn per_arm(
+        &self,
+        x: &[f64],
+        f: impl Fn(usize, &nalgebra::Vector6<f64>) -> nalgebra::Vector6<f64>,
+    ) -> Vec<f64> {
+        let mut y = vec![0.0; x.len()];
+        for a in 0..self.blocks.len() {
+            let o = ARM_BLOCK * a;
+            let v = f(a, &nalgebra::Vector6::from_fn(|k, _| x[o + k]));
+            y[o..o + ARM_BLOCK].copy_from_slice(v.as_slice());
+        }
+        y
+    }
+
+    /// B⁻¹ x.
+    pub fn solve_b(&self, x: &[f64]) -> Vec<f64> {
+        self.per_arm(x, |a, v| self.blocks[a].1 * v)
+    }
+}
+
+/// T = A′ B of a factored plan as an operator, for the substitution's tests and its condition estimate.
+pub struct Operator<'a> {
+    functions: &'a [Row],
+    lu: &'a SparseLu,
+    correction: Option<&'a Correction>,
+    blocks: &'a PlanBlocks,
+}
+
+/// The rows of a plan's A′ (its `functions` entries), for an [`Operator`] of the plan in force.
+fn plan_rows<const M: usize>(plan: &Plan<M>) -> Vec<Row> {
+    let mut rows: Vec<Row> = vec![Vec::new(); M];
+    let (r, c, v) = plan.layers.functions.used();
+    for ((&i, &j), &a) in r.iter().zip(c).zip(v) {
+        rows[i as usize].push((j as usize, a));
+    }
+    rows
+}
+
+impl<'a> OwnedOperator<'a> {
+    /// The operator of a factored plan (the plan in force), its rows and correction copied out of it.
+    pub fn of<const M: usize>(
+        plan: &Plan<M>,
+        lu: &'a SparseLu,
+        blocks: &'a PlanBlocks,
+    ) -> OwnedOperator<'a> {
+        let l = &plan.layers;
+        let k = l.correction_count();
+        OwnedOperator {
+            functions: plan_rows(plan),
+            lu,
+            correction: (k > 0).then(|| Correction {
+                cols: l.correction_cols[..k]
+                    .iter()
+                    .map(|c| c.0.to_vec())
+                    .collect(),
+                rows: l.correction_rows[..k]
+                    .iter()
+                    .map(|c| c.0.to_vec())
+                    .collect(),
+                change_norm: 0.0,
+                inverse_change_norm: 0.0,
+            }),
+            blocks,
+        }
+    }
+}
+
+/// An [`Operator`] that owns its rows and correction.
+pub struct OwnedOperator<'a> {
+    functions: Vec<Row>,
+    lu: &'a SparseLu,
+    correction: Option<Correction>,
+    blocks: &'a PlanBlocks,
+}
+
+/// What the substitution's tests and the condition estimate ask of T = A′ B.
+pub trait Layered {
+    fn a(&self) -> &[Row];
+    fn lu(&self) -> &SparseLu;
+    fn correction(&self) -> Option<&Correction>;
+    fn blocks(&self) -> &PlanBlocks;
+
+    /// Row r of A′.
+    fn a_row(&self, r: usize) -> Row {
+        self.a()[r].clone()
+    }
+
+    /// A′⁻¹ b.
+    fn solve_a(&self, b: &[f64]) -> Vec<f64> {
+        let mut z = self.lu().solve(b);
+        if let Some(c) = self.correction() {
+            c.apply(&mut z, b);
+        }
+        z
+    }
+
+    /// A′⁻ᵀ b = A⁻ᵀ b − Rᵀ (Wᵀ b).
+    fn solve_a_transposed(&self, b: &[f64]) -> Vec<f64> {
+        let mut z = self.lu().solve_transposed(b);
+        if let Some(c) = self.correction() {
+            for (w, r) in c.cols.iter().zip(&c.rows) {
+                let s: f64 = w.iter().zip(b).map(|(x, y)| x * y).sum();
+                for (zi, &ri) in z.iter_mut().zip(r) {
+                    *zi -= ri * s;
+                }
+            }
+        }
+        z
+    }
+
+    /// T x = A′ (B x).
+    fn times(&self, x: &[f64]) -> Vec<f64> {
+        let y = self
+            .blocks()
+            .per_arm(x, |a, v| self.blocks().blocks[a].0 * v);
+        self.a().iter().map(|r| row_dot(r, &y)).collect()
+    }
+
+    /// Tᵀ y = Bᵀ (A′ᵀ y).
+    fn times_transposed(&self, y: &[f64]) -> Vec<f64> {
+        let mut z = vec![0.0; y.len()];
+        for (r, &yi) in self.a().iter().zip(y) {
+            for &(j, v) in r {
+                z[j] += v * yi;
+            }
+        }
+        self.blocks()
+            .per_arm(&z, |a, v| self.blocks().blocks[a].0.transpose() * v)
+    }
+
+    /// T⁻¹ x = B⁻¹ A′⁻¹ x.
+    fn solve(&self, x: &[f64]) -> Vec<f64> {
+        self.blocks().solve_b(&self.solve_a(x))
+    }
+
+    /// T⁻ᵀ x = A′⁻ᵀ B⁻ᵀ x.
+    fn solve_transposed(&self, x: &[f64]) -> Vec<f64> {
+        let y = self
+            .blocks()
+            .per_arm(x, |a, v| self.blocks().blocks[a].1.transpose() * v);
+        self.solve_a_transposed(&y)
+    }
+}
+
+impl Layered for Operator<'_> {
+    fn a(&self) -> &[Row] {
+        self.functions
+    }
+    fn lu(&self) -> &SparseLu {
+        self.lu
+    }
+    fn correction(&self) -> Option<&Correction> {
+        self.correction
+    }
+    fn blocks(&self) -> &PlanBlocks {
+        self.blocks
+    }
+}
+
+impl Layered for OwnedOperator<'_> {
+    fn a(&self) -> &[Row] {
+        &self.functions
+    }
+    fn lu(&self) -> &SparseLu {
+        self.lu
+    }
+    fn correction(&self) -> Option<&Correction> {
+        self.correction.as_ref()
+    }
+    fn blocks(&self) -> &PlanBlocks {
+        self.blocks
+    }
+}
+
+/// Iterations of [`condition_estimate`]'s power iterations, at most.
+pub const ESTIMATE_ITERATIONS: usize = 30;
+
+/// κ₂(T) estimated by power iteration on TᵀT for σ_max and on T⁻¹T⁻ᵀ for 1/σ_min, each to 1e-3 relative or
+/// [`ESTIMATE_ITERATIONS`]: a lower bound of κ₂ (each iteration's Rayleigh quotient is), close once converged. It
+/// decides a substitution only where the layers' bound is above the policy's cap (the dense form runs an SVD
+/// there, 12 ms at 288 motors).
+pub fn condition_estimate(t: &impl Layered) -> f64 {
+    let n = t.a().len();
+    let start: Vec<f64> = (0..n)
+        .map(|k| 1.0 + 0.1 * ((k as f64) * 0.7).sin())
+        .collect();
+    let power = |apply: &dyn Fn(&[f64]) -> Vec<f64>| -> f64 {
+        let mut x = start.clone();
+        let mut last = 0.0;
+        for _ in 0..ESTIMATE_ITERATIONS {
+            let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm > 0.0 && norm.is_finite()) {
+                return f64::NAN;
+            }
+            x.iter_mut().for_each(|v| *v /= norm);
+            let y = apply(&x);
+            let rayleigh: f64 = x.iter().zip(&y).map(|(a, b)| a * b).sum();
+            x = y;
+            if (rayleigh - last).abs() <= 1e-3 * rayleigh.abs() {
+                return rayleigh;
+            }
+            last = rayleigh;
+        }
+        last
+    };
+    let big = power(&|x| t.times_transposed(&t.times(x)));
+    let inverse = power(&|x| t.solve(&t.solve_transposed(x)));
+    (big * inverse).sqrt()
+}
+
+/// Writes a Woodbury correction into a plan's layers (the room past it zeroed).
+fn write_correction<const M: usize>(l: &mut fbc_contract::Layers<M>, c: &Correction) {
+    l.corrections = c.rows.len() as u64;
+    for k in 0..MAX_CORRECTIONS {
+        let (r, w) = match (c.rows.get(k), c.cols.get(k)) {
+            (Some(r), Some(w)) => (&r[..], &w[..]),
+            _ => (&[][..], &[][..]),
+        };
+        for i in 0..M {
+            l.correction_rows[k][i] = r.get(i).copied().unwrap_or(0.0);
+            l.correction_cols[k][i] = w.get(i).copied().unwrap_or(0.0);
+        }
+    }
+}
+
+/// The entries (row, column, value) of sparse rows, row by row.
+fn entries(rows: &[Row]) -> impl Iterator<Item = (usize, usize, f64)> + '_ {
+    rows.iter()
+        .enumerate()
+        .flat_map(|(i, r)| r.iter().map(move |&(j, v)| (i, j, v)))
+}
+
+/// The entries of sparse rows taken in turns, the k-th entry of every row before any (k + 1)-th: a product down the
+/// list then adds to a row's sum at most once per turn, so that the additions to one row are not a chain through
+/// memory, one after the other. In row order (CSR-like), S x over the paper's fT_a at 72 motors (138 entries) took
+/// 324 ns, 2.3 ns an entry: a sum row's twelve entries waited on each other's stores.
+fn interleaved(rows: &[Row]) -> impl Iterator<Item = (usize, usize, f64)> + '_ {
+    let longest = rows.iter().map(Vec::len).max().unwrap_or(0);
+    (0..longest).flat_map(move |k| {
+        rows.iter()
+            .enumerate()
+            .filter_map(move |(i, r)| r.get(k).map(|&(j, v)| (i, j, v)))
+    })
 }
 
 /// Each row of `m` times `v`, summed in the row's order.
@@ -303,6 +642,12 @@ impl PlanBuilder {
             layers,
             form: FormChoice::Auto,
         })
+    }
+
+    /// Step `step`'s factored layer, if it has one.
+    pub fn step_layers(&self, step: u32) -> Option<&StepLayers> {
+        let i = self.role.steps.iter().position(|s| s.id == step)?;
+        self.layers[i].as_ref().ok()
     }
 
     /// Which form the plans take ([`FormChoice::Auto`] by default).
@@ -445,7 +790,7 @@ impl PlanBuilder {
             && let Some(Ok(layers)) = step_index.map(|i| &self.layers[i])
         {
             match self.build_factored(req, step, layers, plan) {
-                Ok(report) => {
+                Ok((report, block_sigma)) => {
                     return Ok((
                         report,
                         BuildProducts {
@@ -455,6 +800,7 @@ impl PlanBuilder {
                             inverse: DMatrix::zeros(0, 0),
                             task_rows: layers.functions.clone(),
                             task_force_rows: layers.forces.clone(),
+                            block_sigma: Some(block_sigma),
                         },
                     ));
                 }
@@ -522,6 +868,7 @@ impl PlanBuilder {
                 inverse,
                 task_rows: Vec::new(),
                 task_force_rows: Vec::new(),
+                block_sigma: None,
             },
         ))
     }
@@ -529,25 +876,31 @@ impl PlanBuilder {
     /// Function-mode substitution on a factored plan in force (docs/plans.md, "Substitutions"): limit `limit` on
     /// `side` takes the first of `candidates` (lowest priority first) that the rank-safe test admits,
     /// |c_j| ≥ ε ‖t_PL‖ ‖b_j‖ with c = T⁻ᵀ t_PL and b_j = T⁻¹ e_j computed through the layers (T⁻ᵀ t_PL =
-    /// A′⁻ᵀ ĉ, ĉ = B⁻ᵀ t_PL on one arm), and whose rebuilt plan's condition bound is within the policy's cap or no
-    /// worse than the plan in force's. The plan is rebuilt into `out` at the plan in force's θ0, with `in_force`
-    /// and the new substitution. Returns the row and the report.
+    /// A′⁻ᵀ ĉ, ĉ = B⁻ᵀ t_PL on one arm), and whose condition is admitted: the layers' bound within the policy's cap,
+    /// or else an estimate of κ₂(T′) by power iteration ([`condition_estimate`]) within the cap or no worse than
+    /// the plan in force's. The plan in force is copied into `out` and updated there: the row of A′, the
+    /// Woodbury correction with one more row, the force row emptied, the limit's law, the certificate. Its blocks
+    /// and the step's LU are kept: nothing pose-dependent is recomputed. Returns the row, its coefficient c_j
+    /// (det T′ = c_j det T) and the report.
     #[allow(clippy::too_many_arguments)]
     pub fn substitute_factored<const M: usize>(
         &self,
         plan: &Plan<M>,
-        refs: &References,
         limit: usize,
         side: f64,
         candidates: &[usize],
         policy: &crate::exceptions::Policy,
         in_force: &[Substitution],
+        block_sigma: Option<(f64, f64)>,
         out: &mut Plan<M>,
-    ) -> Result<(usize, PlanReport), PlanBuildError> {
+    ) -> Result<(usize, f64, PlanReport), PlanBuildError> {
         let role = &self.role;
         let refuse = |why: &str| PlanBuildError::Substitution(why.to_string());
         if plan.header.form != PLAN_FACTORED || limit >= role.limits.len() {
             return Err(refuse("not a factored plan, or no such limit"));
+        }
+        if in_force.len() >= MAX_CORRECTIONS {
+            return Err(refuse("the plan corrects no more rows"));
         }
         let index = role
             .steps
@@ -557,88 +910,114 @@ impl PlanBuilder {
         let Ok(layers) = &self.layers[index] else {
             return Err(refuse("the plan's step has no factored layer"));
         };
-        let l = &plan.layers;
-        let inertia = &plan.motors.inertia;
-        // B⁻¹ from the plan's M_n B⁻¹: (B⁻¹)_(r, c) = arm_gain[c].0[r] / J_n,r (arm's motor r, coordinate c)
-        let inv = |r: usize, c: usize| l.arm_gain[c].0[r % ARM_BLOCK] / inertia[r];
+        let blocks = match block_sigma {
+            Some(sigma) => PlanBlocks::with_sigma(plan, sigma),
+            None => PlanBlocks::of(plan),
+        };
         let t_pl = role.limits[limit]
             .variable
             .mode(&role.machine, &plan.theta0);
         let t_norm = t_pl.iter().map(|x| x * x).sum::<f64>().sqrt();
-        let mut c_hat = vec![0.0; M];
-        for (r, &t) in t_pl.iter().enumerate() {
-            if t != 0.0 {
-                let a = r / ARM_BLOCK;
-                let coords = ARM_BLOCK * a..ARM_BLOCK * (a + 1);
-                for (k, c) in coords.clone().zip(&mut c_hat[coords]) {
-                    *c += inv(r, k) * t;
-                }
-            }
+        let Some(c_hat) = blocks.arm_row(&t_pl) else {
+            return Err(refuse("the limit's mode moves more than one arm"));
+        };
+        let current = OwnedOperator::of(plan, &layers.lu, &blocks);
+        // c = T⁻ᵀ t_PL = A′⁻ᵀ ĉ
+        let mut dense_c = vec![0.0; M];
+        for &(j, v) in &c_hat {
+            dense_c[j] = v;
         }
-        // c = A′⁻ᵀ ĉ = A⁻ᵀ ĉ − Rᵀ (Wᵀ ĉ)
-        let mut c = layers.lu.solve_transposed(&c_hat);
-        let k = l.correction_count();
-        for q in 0..k {
-            let w_c: f64 = (0..M).map(|i| l.correction_cols[q][i] * c_hat[i]).sum();
-            for (ci, &r) in c.iter_mut().zip(l.correction_rows[q].iter()) {
-                *ci -= r * w_c;
-            }
-        }
-        let in_force_condition = plan.certificate.condition;
-        let mut subs: Vec<Substitution> = in_force.to_vec();
-        subs.push(Substitution {
-            row: 0,
-            limit,
-            side,
-        });
+        let c = current.solve_a_transposed(&dense_c);
+        let mut rows: Vec<usize> = in_force.iter().map(|s| s.row).collect();
+        let mut new_rows: Vec<Row> = rows.iter().map(|&r| current.a_row(r)).collect();
+        rows.push(0);
+        new_rows.push(c_hat.clone());
+        let mut in_force_estimate: Option<f64> = None;
+        // ‖b_j‖ ≥ 1/σ_max(T): a coefficient below ε ‖t_PL‖ / σ_max fails the test whatever b_j is, and most rows
+        // fail it so (a limit on one arm leaves the other arms' rows at c_j = 0): no solve for them
+        let floor = policy.tolerance * t_norm / plan.certificate.sigma_max;
         for &j in candidates {
-            if in_force.iter().any(|s| s.row == j) {
+            if in_force.iter().any(|s| s.row == j)
+                || !crate::exceptions::at_least(c[j].abs(), floor)
+            {
                 continue;
             }
             // b_j = B⁻¹ A′⁻¹ e_j
             let mut e = vec![0.0; M];
             e[j] = 1.0;
-            let mut z = layers.lu.solve(&e);
-            for q in 0..k {
-                let r = l.correction_rows[q][j];
-                for (zi, &w) in z.iter_mut().zip(l.correction_cols[q].iter()) {
-                    *zi -= w * r;
-                }
-            }
-            let mut b_sq = 0.0;
-            for r in 0..M {
-                let a = r / ARM_BLOCK;
-                let v: f64 = (ARM_BLOCK * a..ARM_BLOCK * (a + 1))
-                    .map(|q| inv(r, q) * z[q])
-                    .sum();
-                b_sq += v * v;
-            }
-            let threshold = policy.tolerance * t_norm * b_sq.sqrt();
+            let b = blocks.solve_b(&current.solve_a(&e));
+            let threshold = policy.tolerance * t_norm * b.iter().map(|x| x * x).sum::<f64>().sqrt();
             if !crate::exceptions::at_least(c[j].abs(), threshold) {
                 continue;
             }
-            if let Some(s) = subs.last_mut() {
-                s.row = j;
-            }
-            let req = PlanRequest {
-                step: plan.header.step,
-                theta0: &plan.theta0,
-                references: refs,
-                version: plan.header.version + 1,
-                linearised_tick: plan.header.linearised_tick,
-                built_ns: plan.header.built_ns,
-                substitutions: &subs,
+            *rows.last_mut().unwrap_or(&mut 0) = j;
+            let Some(correction) = Correction::new(&layers.lu, &layers.functions, &rows, &new_rows)
+            else {
+                continue;
             };
-            let step = &role.steps[index];
-            match self.build_factored(&req, step, layers, out) {
-                Ok(report) => {
-                    if crate::exceptions::admits(policy, report.condition, || in_force_condition) {
-                        return Ok((j, report));
-                    }
-                }
-                Err(NotFactored::Error(e)) => return Err(e),
-                Err(_) => {}
+            let a_max = layers.sigma_max + correction.change_norm;
+            let a_inv = 1.0 / layers.sigma_min + correction.inverse_change_norm;
+            let (sigma_max, sigma_min) = (a_max * blocks.sigma_max, blocks.sigma_min / a_inv);
+            if !crate::exceptions::at_least(sigma_min, f64::EPSILON * M as f64 * sigma_max)
+                || sigma_min == 0.0
+            {
+                continue;
             }
+            let bound = sigma_max / sigma_min;
+            let mut functions = layers.functions.clone();
+            for (&r, new) in rows.iter().zip(&new_rows) {
+                functions[r] = new.clone();
+            }
+            let admitted = crate::exceptions::at_least(policy.condition_max, bound) || {
+                let after = Operator {
+                    functions: &functions,
+                    lu: &layers.lu,
+                    correction: Some(&correction),
+                    blocks: &blocks,
+                };
+                let estimate = condition_estimate(&after);
+                crate::exceptions::admits(policy, estimate, || {
+                    *in_force_estimate.get_or_insert_with(|| condition_estimate(&current))
+                })
+            };
+            if !admitted {
+                continue;
+            }
+            // write: the plan in force, then the changes
+            out.assign_active(plan);
+            let l = &mut out.layers;
+            let mut forces = layers.forces.clone();
+            for &r in &rows {
+                forces[r].clear();
+            }
+            let (Some(_), Some(_)) = (
+                l.functions.fill(interleaved(&functions)),
+                l.forces.fill(interleaved(&forces)),
+            ) else {
+                return Err(refuse("the substituted rows do not fit the plan's room"));
+            };
+            write_correction(l, &correction);
+            out.x_f0[j] = role.limits[limit]
+                .variable
+                .position(&role.machine, &plan.theta0);
+            write_limit_row(&role.limits[limit], limit, side, j, &mut out.functions);
+            out.header.substitutions = rows.len() as u32;
+            out.header.active_limits = in_force
+                .iter()
+                .fold(1u64 << limit, |m, s| m | 1u64 << s.limit);
+            let report = PlanReport {
+                rank: M,
+                condition: bound,
+                sigma_min,
+                sigma_max,
+            };
+            let cert = &mut out.certificate;
+            cert.sigma_max = sigma_max;
+            cert.sigma_min = sigma_min;
+            cert.condition = bound;
+            out.header.version = plan.header.version + 1;
+            out.seal();
+            return Ok((j, c[j], report));
         }
         Err(refuse(
             "no task row can be displaced with a certified, well-conditioned plan",
@@ -712,7 +1091,7 @@ impl PlanBuilder {
         step: &Step,
         layers: &StepLayers,
         plan: &mut Plan<M>,
-    ) -> Result<PlanReport, NotFactored> {
+    ) -> Result<(PlanReport, (f64, f64)), NotFactored> {
         let role = &self.role;
         let Some(robot) = role.machine.arms() else {
             return Err(NotFactored::Structure);
@@ -812,10 +1191,14 @@ impl PlanBuilder {
         // every check is done: write
         let l = &mut plan.layers;
         let (Some(_), Some(_), Some(_), Some(_)) = (
-            l.functions.fill(|i| functions[i].iter().copied()),
-            l.forces.fill(|i| forces[i].iter().copied()),
-            l.lower.fill(|i| layers.lu.lower[i].iter().copied()),
-            l.upper.fill(|i| layers.lu.upper[i].iter().copied()),
+            l.functions.fill(interleaved(&functions)),
+            l.forces.fill(interleaved(&forces)),
+            l.lower.fill(entries(&layers.lu.lower)),
+            // U by rows descending, each row divided by its pivot (Layers::solve)
+            l.upper.fill((0..M).rev().flat_map(|k| {
+                let d = layers.lu.pivot[k];
+                layers.lu.upper[k].iter().map(move |&(j, v)| (k, j, v / d))
+            })),
         ) else {
             return Err(NotFactored::Structure);
         };
@@ -841,23 +1224,24 @@ impl PlanBuilder {
             l.row_order[k] = layers.lu.row_order[k] as u32;
             l.col_order[k] = layers.lu.col_order[k] as u32;
         }
-        l.corrections = rows.len() as u64;
         l.reserved = [0; 3];
-        for k in 0..MAX_CORRECTIONS {
-            let (r, w) = match &correction {
-                Some(c) if k < rows.len() => (&c.rows[k][..], &c.cols[k][..]),
-                _ => (&[][..], &[][..]),
-            };
-            for i in 0..M {
-                l.correction_rows[k][i] = r.get(i).copied().unwrap_or(0.0);
-                l.correction_cols[k][i] = w.get(i).copied().unwrap_or(0.0);
-            }
+        match &correction {
+            Some(c) => write_correction(l, c),
+            None => write_correction(
+                l,
+                &Correction {
+                    cols: Vec::new(),
+                    rows: Vec::new(),
+                    change_norm: 0.0,
+                    inverse_change_norm: 0.0,
+                },
+            ),
         }
         self.fill_common(req, step, &report, &x_f0, plan);
         plan.header.form = PLAN_FACTORED;
         plan.header.certificate = CERTIFICATE_BOUND;
         plan.seal();
-        Ok(report)
+        Ok((report, (b_max, b_min)))
     }
 }
 

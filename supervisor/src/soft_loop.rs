@@ -59,16 +59,6 @@ fn set_speed_commands(
     }
 }
 
-/// The soft loop's substitutions and releases update a dense plan in force (O(M²) Sherman–Morrison): a role with
-/// limits runs dense plans (docs/plans.md, "Which form").
-fn dense_for_limits(builder: PlanBuilder) -> PlanBuilder {
-    if builder.role().limits.is_empty() {
-        builder
-    } else {
-        builder.with_form(crate::plan::FormChoice::Dense)
-    }
-}
-
 /// How many exception events a soft loop keeps (the newest; see `SoftLoop::trim_events`).
 pub const EVENT_HISTORY: usize = 4096;
 
@@ -128,7 +118,8 @@ pub struct SoftLoop<const M: usize> {
     build_us: Vec<f64>,
 }
 
-/// How many plan build times a soft loop keeps (the newest).
+/// How many plan build times a soft loop keeps (the newest; 512 KB, allocated at the start): a 13-s run at 1 kHz
+/// keeps them all, a daemon the last 48 to 64 thousand.
 pub const BUILD_HISTORY: usize = 1 << 16;
 
 /// p50, p99 and max of a sample \[µs\], as `summary.json` and `supervisor status` report them.
@@ -179,7 +170,7 @@ impl<const M: usize> SoftLoop<M> {
         first_version: u64,
     ) -> Result<Self, PlanBuildError> {
         let mut s = SoftLoop {
-            builder: dense_for_limits(builder),
+            builder,
             step,
             references: References {
                 x_ref: vec![0.0; M],
@@ -211,7 +202,8 @@ impl<const M: usize> SoftLoop<M> {
             unverified: Vec::new(),
             excitation: None,
             excitation_base: None,
-            build_us: Vec::new(),
+            // the whole history at once: it never grows after the start (tests/tests/supervisor_memory.rs)
+            build_us: Vec::with_capacity(BUILD_HISTORY),
         };
         s.refused = vec![false; s.builder.role().limits.len()];
         s.switch_step(step, state, &[0.0; M], t)?;
@@ -447,7 +439,11 @@ impl<const M: usize> SoftLoop<M> {
         // once, by the same rule, before the plan is published.
         let held = std::mem::take(&mut self.substitutions);
         self.unverified.clear();
-        if !held.is_empty() {
+        if self.plan.header.form == fbc_contract::PLAN_FACTORED {
+            for sub in held {
+                self.engage_factored(state, t, sub.limit, sub.side)?;
+            }
+        } else if !held.is_empty() {
             let mut work = self.plan.clone();
             let mut changed = false;
             for sub in held {
@@ -610,6 +606,11 @@ impl<const M: usize> SoftLoop<M> {
         if self.unverified.is_empty() {
             return;
         }
+        if self.plan.header.form == fbc_contract::PLAN_FACTORED {
+            // a factored plan is rebuilt, not updated: its certificate is the rebuild's
+            self.unverified.clear();
+            return;
+        }
         let Some(products) = self.products.as_ref() else {
             return;
         };
@@ -667,6 +668,13 @@ impl<const M: usize> SoftLoop<M> {
             return Ok(false);
         }
         let started = std::time::Instant::now();
+        if self.plan.header.form == fbc_contract::PLAN_FACTORED {
+            let changed = self.handle_limits_factored(state, tau_reac, t)?;
+            if changed {
+                self.record_build(started);
+            }
+            return Ok(changed);
+        }
         let mut work = self.plan.clone();
         let mut changed = false;
         // releases first: a freed row is a candidate for a limit crossed in the same period
@@ -915,6 +923,242 @@ impl<const M: usize> SoftLoop<M> {
                 false
             }
         }
+    }
+
+    /// [`SoftLoop::handle_limits`] on a factored plan in force: each release and substitution is a rebuild of the
+    /// plan at its θ0 with the substitutions changed (the Woodbury correction, docs/plans.md), published at once.
+    fn handle_limits_factored(
+        &mut self,
+        state: &MotorState<M>,
+        tau_reac: &[f64; M],
+        t: f64,
+    ) -> Result<bool, PlanBuildError> {
+        let mut changed = false;
+        for k in (0..self.substitutions.len()).rev() {
+            changed |= self.release_factored(state, tau_reac, t, k)?;
+        }
+        for l in 0..self.builder.role().limits.len() {
+            if self.substitutions.iter().any(|s| s.limit == l) {
+                continue;
+            }
+            let role = self.builder.role();
+            let watched = role.limits[l].watched(&role.machine, &state.theta[..], &state.omega[..]);
+            let Some(side) = role.limits[l].crossed(watched) else {
+                self.refused[l] = false;
+                continue;
+            };
+            changed |= self.engage_factored(state, t, l, side)?;
+        }
+        Ok(changed)
+    }
+
+    /// Seals `plan` as the next version, validates it and puts it in force; the old plan becomes the spare.
+    fn put_in_force(&mut self, mut plan: Box<Plan<M>>) -> Result<u64, PlanBuildError> {
+        plan.header.version = self.next_version;
+        plan.header.built_ns = self.plan.header.built_ns;
+        plan.seal();
+        plan.validate().map_err(PlanBuildError::Invalid)?;
+        self.next_version += 1;
+        self.stats.plans_built += 1;
+        let old = std::mem::replace(&mut self.plan, plan);
+        self.spare = Some(old);
+        Ok(self.plan.header.version)
+    }
+
+    /// Substitutes limit `l` on `side` into the factored plan in force ([`PlanBuilder::substitute_factored`]), or
+    /// records the refusal. Returns whether a new plan is in force.
+    fn engage_factored(
+        &mut self,
+        state: &MotorState<M>,
+        t: f64,
+        l: usize,
+        side: f64,
+    ) -> Result<bool, PlanBuildError> {
+        let role = self.builder.role();
+        let Ok(step) = role.step(self.step) else {
+            return Ok(false);
+        };
+        let limit = &role.limits[l];
+        let value = limit
+            .variable
+            .value(&role.machine, &state.theta[..], &state.omega[..]);
+        let watched = limit.watched(&role.machine, &state.theta[..], &state.omega[..]);
+        let mut candidates: Vec<usize> = (0..M)
+            .filter(|&j| !self.substitutions.iter().any(|s| s.row == j))
+            .collect();
+        candidates.sort_by_key(|&j| std::cmp::Reverse(step.functions[j].priority));
+        let mut out = self.spare.take().unwrap_or_else(Plan::<M>::boxed_zeroed);
+        let result = self.builder.substitute_factored(
+            &self.plan,
+            l,
+            side,
+            &candidates,
+            &role.policy,
+            &self.substitutions,
+            self.products.as_ref().and_then(|p| p.block_sigma),
+            &mut out,
+        );
+        let mut event = ExceptionEvent {
+            t,
+            tick: state.tick,
+            kind: EventKind::Substituted,
+            limit: limit.name.clone(),
+            variable: limit.variable_text.clone(),
+            value,
+            stopping_point: watched,
+            bound: limit.bound_on(side),
+            displaced: None,
+            rule: role.policy.rule,
+            coefficient: None,
+            rank_after: M,
+            cond_after: None,
+            update_error: None,
+            plan_version: 0,
+            reason: None,
+        };
+        match result {
+            Ok((row, coefficient, report)) => {
+                event.displaced = Some(step.functions[row].name.clone());
+                event.coefficient = Some(coefficient);
+                event.cond_after = Some(report.condition);
+                self.substitutions.push(Substitution {
+                    row,
+                    limit: l,
+                    side,
+                });
+                event.plan_version = self.put_in_force(out)?;
+                self.stats.substitutions += 1;
+                self.trim_events();
+                self.events.push(event);
+                Ok(true)
+            }
+            Err(e) => {
+                self.spare = Some(out);
+                if self.refused[l] {
+                    return Ok(false);
+                }
+                event.kind = EventKind::Refused;
+                event.reason = Some(e.to_string());
+                log::warn!(
+                    "limit \"{}\" ({} = {value:.6}, bound {}) crossed, substitution refused: {e}",
+                    limit.name,
+                    limit.variable_text,
+                    limit.bound_on(side)
+                );
+                self.refused[l] = true;
+                self.stats.refusals += 1;
+                self.trim_events();
+                self.events.push(event);
+                Ok(false)
+            }
+        }
+    }
+
+    /// Releases substitution `k` of the factored plan in force, by the dense form's rules
+    /// ([`SoftLoop::try_release`]): the variable back inside by half the hysteresis, the plan with the task row
+    /// back certified (its bound is the rank test) and no worse conditioned than the policy admits, and the task
+    /// law not driving the variable back toward the bound (side · t_PL · T⁻¹ u ≤ rounding, through the rebuilt
+    /// plan's layers).
+    fn release_factored(
+        &mut self,
+        state: &MotorState<M>,
+        tau_reac: &[f64; M],
+        t: f64,
+        k: usize,
+    ) -> Result<bool, PlanBuildError> {
+        let sub = self.substitutions[k];
+        let role = self.builder.role();
+        let limit = &role.limits[sub.limit];
+        let value = limit
+            .variable
+            .value(&role.machine, &state.theta[..], &state.omega[..]);
+        let watched = limit.watched(&role.machine, &state.theta[..], &state.omega[..]);
+        if !limit.inside_for_release(watched, sub.side) {
+            return Ok(false);
+        }
+        let Ok(step) = role.step(self.step) else {
+            return Ok(false);
+        };
+        let j = sub.row;
+        let f = &step.functions[j];
+        let x_now = self.builder.function_coordinates(step, &state.theta[..])[j];
+        let mut refs = self.references.clone();
+        if f.law == Law::RigidCoupling {
+            refs.x_ref[j] = x_now;
+        }
+        let mut subs = self.substitutions.clone();
+        subs.remove(k);
+        let req = PlanRequest {
+            step: self.step,
+            theta0: &self.plan.theta0,
+            references: &refs,
+            version: self.next_version,
+            linearised_tick: self.plan.header.linearised_tick,
+            built_ns: self.plan.header.built_ns,
+            substitutions: &subs,
+        };
+        let mut out = self.spare.take().unwrap_or_else(Plan::<M>::boxed_zeroed);
+        let built = self.builder.build(&req, &mut out);
+        let admitted = match &built {
+            Ok(report) => {
+                // the cap against the bound; "no worse than in force" between exact figures only
+                out.header.form == fbc_contract::PLAN_FACTORED
+                    && (crate::exceptions::at_least(role.policy.condition_max, report.condition)
+                        || crate::exceptions::admits(
+                            &role.policy,
+                            crate::plan::exact_condition(&out),
+                            || crate::plan::exact_condition(&self.plan),
+                        ))
+            }
+            Err(_) => false,
+        };
+        if !admitted {
+            self.spare = Some(out);
+            return Ok(false);
+        }
+        // u with the task law back (the rebuilt plan's laws at this state), then t_PL · T⁻¹ u
+        let u = Self::laws(&out, state, tau_reac);
+        let mut tu = out.layers.gain_times(&u);
+        for (v, &jn) in tu.iter_mut().zip(&out.motors.inertia) {
+            *v /= jn;
+        }
+        let t_pl = limit.variable.mode(&role.machine, &out.theta0);
+        let terms: Vec<f64> = t_pl.iter().zip(&tu).map(|(a, b)| a * b).collect();
+        let accel: f64 = terms.iter().sum();
+        let rounding = 1e-9 * terms.iter().map(|x| x.abs()).sum::<f64>();
+        if sub.side * accel > rounding {
+            self.spare = Some(out);
+            return Ok(false);
+        }
+        let condition = built.map(|r| r.condition).ok();
+        let displaced = f.name.clone();
+        self.references = refs;
+        self.substitutions = subs;
+        let version = self.put_in_force(out)?;
+        self.stats.releases += 1;
+        let role = self.builder.role();
+        let limit = &role.limits[sub.limit];
+        let event = ExceptionEvent {
+            t,
+            tick: state.tick,
+            kind: EventKind::Released,
+            limit: limit.name.clone(),
+            variable: limit.variable_text.clone(),
+            value,
+            stopping_point: watched,
+            bound: limit.bound_on(sub.side),
+            displaced: Some(displaced),
+            rule: role.policy.rule,
+            coefficient: None,
+            rank_after: M,
+            cond_after: condition,
+            update_error: None,
+            plan_version: version,
+            reason: None,
+        };
+        self.trim_events();
+        self.events.push(event);
+        Ok(true)
     }
 
     fn push_event(&mut self, event: ExceptionEvent) {

@@ -34,6 +34,78 @@ fn limits_run() -> &'static RunOutput {
     })
 }
 
+/// The limits scenario with factored plans (docs/plans.md), forced at 18 motors, where the default is dense: the
+/// soft loop's factored substitutions and releases.
+fn factored_limits_run() -> &'static RunOutput {
+    static RUN: OnceLock<RunOutput> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let scenario = Scenario::from_toml(LIMITS_SCENARIO, "scenarios/limits.toml").unwrap();
+        let settings = RunSettings {
+            form: supervisor::plan::FormChoice::Factored,
+            ..RunSettings::default()
+        };
+        run::<M>(
+            Role::paper(),
+            PlantParams::paper(),
+            &scenario,
+            &settings,
+            scenario.duration,
+            |_| {},
+        )
+        .unwrap()
+    })
+}
+
+/// The factored plans' substitutions do what the dense plans' do in the limits scenario: every elbow engages once
+/// and is released once, displacing the same functions, the elbows stay at their bound, and the speed limit
+/// engages; no plan is refused and every plan is factored.
+#[test]
+fn factored_plans_substitute_and_release_as_dense_plans_do() {
+    let (dense, factored) = (limits_run(), factored_limits_run());
+    assert_eq!(factored.plan_forms, vec!["factored".to_string()]);
+    assert_eq!(dense.plan_forms, vec!["dense".to_string()]);
+    assert_eq!(factored.plans.refusals, 0);
+    assert_eq!(factored.plans.plans_refused, 0);
+    let displaced = |out: &RunOutput, l: &str| -> Vec<(EventKind, Option<String>)> {
+        events(out, l)
+            .into_iter()
+            .map(|e| (e.kind, e.displaced.clone()))
+            .collect()
+    };
+    let mut d: Vec<_> = ["elbow-A", "elbow-B", "elbow-C"]
+        .iter()
+        .flat_map(|l| displaced(dense, l))
+        .collect();
+    let mut f: Vec<_> = ["elbow-A", "elbow-B", "elbow-C"]
+        .iter()
+        .flat_map(|l| displaced(factored, l))
+        .collect();
+    for l in ["elbow-A", "elbow-B", "elbow-C"] {
+        let e = events(factored, l);
+        assert_eq!(e.len(), 2, "{l}: {e:?}");
+        assert_eq!(e[0].kind, EventKind::Substituted);
+        assert_eq!(e[1].kind, EventKind::Released);
+    }
+    d.sort_by(|a, b| format!("{a:?}").cmp(&format!("{b:?}")));
+    f.sort_by(|a, b| format!("{a:?}").cmp(&format!("{b:?}")));
+    assert_eq!(d, f, "the same functions displaced and restored");
+    let l = limit_index("elbow-A");
+    let worst = factored
+        .records
+        .iter()
+        .map(|r| r.limits[l])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let dense_worst = dense
+        .records
+        .iter()
+        .map(|r| r.limits[l])
+        .fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        (worst - dense_worst).abs() < 2e-3,
+        "elbow A peaks at {worst} factored, {dense_worst} dense"
+    );
+}
+
 fn events<'a>(out: &'a RunOutput, limit: &str) -> Vec<&'a ExceptionEvent> {
     out.exceptions.iter().filter(|e| e.limit == limit).collect()
 }

@@ -318,24 +318,40 @@ fn broken_layers_are_refused() {
         p.validate().unwrap_err()
     };
     assert!(matches!(
-        check(&|p| p.layers.functions.index[0][0] = 18),
+        check(&|p| p.layers.functions.col[0][0] = 18),
         PlanError::Layers {
             field: "functions",
             ..
         }
     ));
-    let lower_used = good.layers.lower.row_end.iter().position(|&e| e > 0);
-    if let Some(row) = lower_used {
-        let k = if row == 0 {
-            0
-        } else {
-            good.layers.lower.row_end[row - 1] as usize
-        };
+    if good.layers.lower.entries() > 0 {
+        // an L entry on the diagonal
+        let r = good.layers.lower.row[0][0];
         assert!(matches!(
-            check(&|p| p.layers.lower.index.as_flattened_mut()[k] = row as u32),
+            check(&|p| p.layers.lower.col[0][0] = r),
             PlanError::Layers { field: "lower", .. }
         ));
     }
+    if good.layers.upper.entries() > 1 {
+        // U's rows out of their descending order
+        assert!(matches!(
+            check(&|p| {
+                let u = &mut p.layers.upper;
+                u.row.as_flattened_mut().swap(0, 1);
+                u.col.as_flattened_mut().swap(0, 1);
+                u.row[0][0] = 0;
+                u.col[0][0] = 1;
+            }),
+            PlanError::Layers { field: "upper", .. }
+        ));
+    }
+    assert!(matches!(
+        check(&|p| p.layers.forces.entries = 10_000),
+        PlanError::Layers {
+            field: "forces",
+            ..
+        }
+    ));
     assert!(matches!(
         check(&|p| p.layers.row_order[1] = p.layers.row_order[0]),
         PlanError::Layers {
@@ -375,4 +391,61 @@ fn broken_layers_are_refused() {
     p.seal();
     assert_eq!(p.validate(), Ok(()));
     assert_eq!(p.header.checksum, good.header.checksum);
+}
+
+/// The soft loop's factored substitution (the plan in force updated in place, docs/plans.md) gives the plan a
+/// fresh dense build of the same substitution gives, cycle for cycle; its condition estimate is within 1 % of
+/// an SVD's and not above it.
+#[test]
+fn an_in_place_substitution_is_the_built_plan() {
+    use supervisor::exceptions::Policy;
+    use supervisor::plan::{OwnedOperator, PlanBlocks, condition_estimate, exact_condition};
+    let (d, f) = (
+        builder(3, FormChoice::Dense),
+        builder(3, FormChoice::Factored),
+    );
+    let theta = pose(&d);
+    let step = d.role().step(2).unwrap();
+    let in_force = build::<18>(&f, 2, &theta, &[]).unwrap();
+    let mut candidates: Vec<usize> = (0..18).collect();
+    candidates.sort_by_key(|&j| std::cmp::Reverse(step.functions[j].priority));
+    let mut checked = 0;
+    for limit in 0..d.role().limits.len() {
+        let mut out = Plan::<18>::boxed_zeroed();
+        let Ok((row, _, report)) = f.substitute_factored(
+            &in_force,
+            limit,
+            1.0,
+            &candidates,
+            &Policy::default(),
+            &[],
+            None,
+            &mut out,
+        ) else {
+            continue;
+        };
+        out.validate().unwrap();
+        let subs = [Substitution {
+            row,
+            limit,
+            side: 1.0,
+        }];
+        let dense = build::<18>(&d, 2, &theta, &subs).unwrap();
+        same_cycles(&dense, &out, &theta);
+        let exact = exact_condition(&dense);
+        assert!(
+            report.condition >= exact * (1.0 - 1e-12),
+            "bound {} < {exact}",
+            report.condition
+        );
+        let blocks = PlanBlocks::of(&out);
+        let lu = &f.step_layers(2).unwrap().lu;
+        let estimate = condition_estimate(&OwnedOperator::of(&out, lu, &blocks));
+        assert!(
+            estimate <= exact * (1.0 + 1e-9) && estimate >= 0.99 * exact,
+            "limit {limit}: estimate {estimate:.4e}, SVD {exact:.4e}"
+        );
+        checked += 1;
+    }
+    assert!(checked >= 3, "{checked} limits substituted");
 }

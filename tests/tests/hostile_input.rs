@@ -264,10 +264,14 @@ fn value_bytes(p: &Plan<M>) -> Vec<usize> {
         ] {
             let n = s.entries();
             let cap = fbc_contract::Sparse::<M>::CAPACITY;
-            let index = layers + o + offset_of!(fbc_contract::Sparse<M>, index);
-            let value = layers + o + offset_of!(fbc_contract::Sparse<M>, value);
-            unused.push(index + 4 * n..index + 4 * cap);
-            unused.push(value + 8 * n..value + 8 * cap);
+            for (field, width) in [
+                (offset_of!(fbc_contract::Sparse<M>, row), 4),
+                (offset_of!(fbc_contract::Sparse<M>, col), 4),
+                (offset_of!(fbc_contract::Sparse<M>, value), 8),
+            ] {
+                let at = layers + o + field;
+                unused.push(at + width * n..at + width * cap);
+            }
         }
     } else {
         unused.push(layers..layers_end);

@@ -175,15 +175,15 @@ fn substitution<const M: usize>(bencher: Bencher, form: &str) {
         });
     } else {
         bencher.bench_local(|| {
-            let (row, _) = builder
+            let (row, _, _) = builder
                 .substitute_factored(
                     black_box(&plan),
-                    &refs,
                     0,
                     1.0,
                     &candidates,
                     &policy,
                     &[],
+                    products.block_sigma,
                     &mut work,
                 )
                 .unwrap();

@@ -26,6 +26,8 @@ pub struct RunSettings {
     pub dob: bool,
     /// Record every this many ticks.
     pub record_every: usize,
+    /// The plans' form (docs/plans.md); the supervisor's choice by default.
+    pub form: supervisor::plan::FormChoice,
 }
 
 impl Default for RunSettings {
@@ -35,6 +37,7 @@ impl Default for RunSettings {
             plan_period_s: 1e-3,
             dob: true,
             record_every: 10,
+            form: supervisor::plan::FormChoice::Auto,
         }
     }
 }
@@ -219,7 +222,8 @@ pub fn run_with<const M: usize>(
     let machine = role.machine.clone();
     let builder = PlanBuilder::new(role, ts)
         .map_err(|e| RunError::Settings(e.to_string()))?
-        .with_dob(settings.dob);
+        .with_dob(settings.dob)
+        .with_form(settings.form);
     let mut plant = World::<M>::new(plant, ts, scenario.sum_speed)
         .map_err(|e| RunError::Settings(e.to_string()))?;
     plant.set_hands(scenario.hands.clone());

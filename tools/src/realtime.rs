@@ -568,6 +568,12 @@ pub fn run(
         MOTORS => run_with::<MOTORS>(
             role, sources, scenario, settings, duration, stop, progress, notice, None,
         ),
+        72 => run_with::<72>(
+            role, sources, scenario, settings, duration, stop, progress, notice, None,
+        ),
+        288 => run_with::<288>(
+            role, sources, scenario, settings, duration, stop, progress, notice, None,
+        ),
         n => Err(ipc::unsupported_motors(n)),
     }
 }

@@ -286,6 +286,8 @@ fn run(cli: Cli) -> Result<(), String> {
             let summary = match motors {
                 6 => hardware::run::<6>(&instance, params, &settings, stop, on_event),
                 MOTORS => hardware::run::<MOTORS>(&instance, params, &settings, stop, on_event),
+                72 => hardware::run::<72>(&instance, params, &settings, stop, on_event),
+                288 => hardware::run::<288>(&instance, params, &settings, stop, on_event),
                 n => {
                     instance.leave();
                     return Err(ipc::unsupported_motors(n));

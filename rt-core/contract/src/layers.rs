@@ -34,13 +34,21 @@ pub const MAX_CORRECTIONS: usize = 8;
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Zeroable)]
 pub struct BlockColumn(pub [f64; 8]);
 
-/// A sparse M×M matrix by rows: row i holds the entries `row_end[i − 1]..row_end[i]` (row 0 from 0) of the
-/// flattened `index` and `value`.
+/// A sparse M×M matrix as a list of entries (row, column, value), the first `entries` of the flattened arrays.
+///
+/// A list, not rows with their ends: the paper's factors have mostly empty or one-entry rows (an LU of an
+/// arrowhead has its entries in one row per axis), and the cycle then spent its time on the rows, not the entries.
+/// Products sum the entries in order. The LU's factors are ordered so that the solves can run down the list
+/// ([`Layers::solve`]): L by rows ascending, U by rows descending.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Zeroable)]
 pub struct Sparse<const M: usize> {
-    pub row_end: [u64; M],
-    pub index: [[u32; SPARSE_PER_ROW]; M],
+    /// Entries in use, at most [`Sparse::CAPACITY`].
+    pub entries: u64,
+    /// Zero.
+    pub reserved: u64,
+    pub row: [[u32; SPARSE_PER_ROW]; M],
+    pub col: [[u32; SPARSE_PER_ROW]; M],
     pub value: [[f64; SPARSE_PER_ROW]; M],
 }
 
@@ -48,22 +56,21 @@ impl<const M: usize> Sparse<M> {
     /// Room for entries.
     pub const CAPACITY: usize = SPARSE_PER_ROW * M;
 
-    /// Entries in use.
+    /// Entries in use, clamped to the room, so that a plan that was never validated cannot make a reader go out
+    /// of bounds or panic.
+    #[inline(always)]
     pub fn entries(&self) -> usize {
-        M.checked_sub(1)
-            .map_or(0, |last| (self.row_end[last] as usize).min(Self::CAPACITY))
+        (self.entries as usize).min(Self::CAPACITY)
     }
 
-    /// Row i's column indices and values, starting at entry `start` (the previous row's end). Clamped to the
-    /// capacity, so that a plan that was never validated cannot make this read out of bounds or panic.
+    /// The entries in use: rows, columns, values.
     #[inline(always)]
-    pub fn row_from(&self, i: usize, start: usize) -> (&[u32], &[f64], usize) {
-        let end = (self.row_end[i] as usize).min(Self::CAPACITY);
-        let start = start.min(end);
+    pub fn used(&self) -> (&[u32], &[u32], &[f64]) {
+        let n = self.entries();
         (
-            &self.index.as_flattened()[start..end],
-            &self.value.as_flattened()[start..end],
-            end,
+            &self.row.as_flattened()[..n],
+            &self.col.as_flattened()[..n],
+            &self.value.as_flattened()[..n],
         )
     }
 
@@ -71,47 +78,33 @@ impl<const M: usize> Sparse<M> {
     #[inline(always)]
     pub fn mul_add(&self, b: &[f64; M], x: &[f64; M]) -> [f64; M] {
         let mut y = *b;
-        let mut start = 0;
-        for (i, yi) in y.iter_mut().enumerate() {
-            let (index, value, end) = self.row_from(i, start);
-            start = end;
-            let mut s = *yi;
-            for (&j, &a) in index.iter().zip(value) {
-                s = fma(a, x[(j as usize).min(M - 1)], s);
-            }
-            *yi = s;
+        let (rows, cols, values) = self.used();
+        for ((&i, &j), &a) in rows.iter().zip(cols).zip(values) {
+            let i = (i as usize).min(M - 1);
+            y[i] = fma(a, x[(j as usize).min(M - 1)], y[i]);
         }
         y
     }
 
-    /// Clears the matrix and fills it from `rows(i)`, a row's (column, value) pairs. Returns the entries written,
-    /// or `None` if they do not fit (the matrix is then left cleared).
-    pub fn fill<I: IntoIterator<Item = (usize, f64)>>(
+    /// Clears the matrix and fills it with `entries` (row, column, value), in their order. Returns how many, or
+    /// `None` if they do not fit (the matrix is then left cleared).
+    pub fn fill(
         &mut self,
-        mut rows: impl FnMut(usize) -> I,
+        entries: impl IntoIterator<Item = (usize, usize, f64)>,
     ) -> Option<usize> {
-        let index = self.index.as_flattened_mut();
-        let value = self.value.as_flattened_mut();
+        *self = Sparse::zeroed();
         let mut n = 0;
-        let mut fits = true;
-        for i in 0..M {
-            for (j, v) in rows(i) {
-                if n < index.len() {
-                    index[n] = j as u32;
-                    value[n] = v;
-                }
-                n += 1;
+        for (i, j, v) in entries {
+            if n == Self::CAPACITY {
+                *self = Sparse::zeroed();
+                return None;
             }
-            fits &= n <= index.len();
-            self.row_end[i] = n.min(index.len()) as u64;
+            self.row.as_flattened_mut()[n] = i as u32;
+            self.col.as_flattened_mut()[n] = j as u32;
+            self.value.as_flattened_mut()[n] = v;
+            n += 1;
         }
-        let used = n.min(Self::CAPACITY);
-        index[used..].fill(0);
-        value[used..].fill(0.0);
-        if !fits {
-            *self = Sparse::zeroed();
-            return None;
-        }
+        self.entries = n as u64;
         Some(n)
     }
 }
@@ -135,9 +128,10 @@ pub struct Layers<const M: usize> {
     pub functions: Sparse<M>,
     /// G′: the force map's rows over the arm coordinates (substituted rows empty: a limit has no force term).
     pub forces: Sparse<M>,
-    /// L of the step's LU, P A Q = L U, strictly below the diagonal (unit diagonal), in pivot order.
+    /// L of the step's LU, P A Q = L U, strictly below the diagonal (unit diagonal), in pivot order, by rows
+    /// ascending.
     pub lower: Sparse<M>,
-    /// U strictly above the diagonal, in pivot order.
+    /// U strictly above the diagonal, each row divided by its pivot, in pivot order, by rows descending.
     pub upper: Sparse<M>,
     /// 1 / U_ii.
     pub inv_pivot: [f64; M],
@@ -167,30 +161,25 @@ impl<const M: usize> Layers<M> {
         for (r, row) in ru.iter_mut().zip(&self.correction_rows[..k]) {
             *r = dot(row, u);
         }
+        // L y = P u: L's entries by rows ascending, so each y_j is final before a later row reads it
         let mut y = [0.0; M];
-        let mut start = 0;
-        for i in 0..M {
-            let (index, value, end) = self.lower.row_from(i, start);
-            start = end;
-            let mut s = u[(self.row_order[i] as usize).min(M - 1)];
-            for (&j, &l) in index.iter().zip(value) {
-                s = fma(-l, y[(j as usize).min(M - 1)], s);
-            }
-            y[i] = s;
+        for (yi, &p) in y.iter_mut().zip(&self.row_order) {
+            *yi = u[(p as usize).min(M - 1)];
         }
+        let (rows, cols, values) = self.lower.used();
+        for ((&i, &j), &l) in rows.iter().zip(cols).zip(values) {
+            let i = (i as usize).min(M - 1);
+            y[i] = fma(-l, y[(j as usize).min(M - 1)], y[i]);
+        }
+        // U w = y with U's rows divided by their pivots: w_i = y_i / U_ii − Σ (U_ij / U_ii) w_j, rows descending
         let mut w = [0.0; M];
-        for i in (0..M).rev() {
-            let start = if i == 0 {
-                0
-            } else {
-                self.upper.row_end[i - 1] as usize
-            };
-            let (index, value, _) = self.upper.row_from(i, start);
-            let mut s = y[i];
-            for (&j, &a) in index.iter().zip(value) {
-                s = fma(-a, w[(j as usize).min(M - 1)], s);
-            }
-            w[i] = s * self.inv_pivot[i];
+        for ((wi, &yi), &d) in w.iter_mut().zip(&y).zip(&self.inv_pivot) {
+            *wi = yi * d;
+        }
+        let (rows, cols, values) = self.upper.used();
+        for ((&i, &j), &a) in rows.iter().zip(cols).zip(values) {
+            let i = (i as usize).min(M - 1);
+            w[i] = fma(-a, w[(j as usize).min(M - 1)], w[i]);
         }
         let mut z = [0.0; M];
         for (&q, &wi) in self.col_order.iter().zip(&w) {

@@ -886,12 +886,12 @@ fn hash_layers<const M: usize>(h: &mut Xxh3, layers: &Layers<M>) {
         hash_f64s(h, &c.0);
     }
     for s in [functions, forces, lower, upper] {
-        let n = s.entries();
-        for e in &s.row_end {
-            h.update(&e.to_le_bytes());
-        }
-        hash_u32s(h, &s.index.as_flattened()[..n]);
-        hash_f64s(h, &s.value.as_flattened()[..n]);
+        h.update(&s.entries.to_le_bytes());
+        h.update(&s.reserved.to_le_bytes());
+        let (rows, cols, values) = s.used();
+        hash_u32s(h, rows);
+        hash_u32s(h, cols);
+        hash_f64s(h, values);
     }
     hash_f64s(h, inv_pivot);
     hash_u32s(h, row_order);
@@ -904,6 +904,26 @@ impl<const M: usize> Plan<M> {
         // Zeroable is derived for the plan and every part of it: the all-zero bit pattern is a valid value of each
         // field, checked by the derive, not asserted by hand. zeroed_box allocates the zeroed memory in place.
         bytemuck::zeroed_box()
+    }
+
+    /// Copies `other` into this plan, the other form's fields excepted (a factored plan's dense matrices are 2 MB
+    /// at 288 motors, and carry nothing).
+    pub fn assign_active(&mut self, other: &Plan<M>) {
+        self.header = other.header;
+        self.certificate = other.certificate;
+        self.observer = other.observer;
+        self.theta0 = other.theta0;
+        self.x_f0 = other.x_f0;
+        if other.header.form == PLAN_FACTORED {
+            self.layers = other.layers;
+        } else {
+            self.jacobian = other.jacobian;
+            self.gain = other.gain;
+            self.force_map = other.force_map;
+        }
+        self.x_f_intercept = other.x_f_intercept;
+        self.functions = other.functions;
+        self.motors = other.motors;
     }
 
     /// xxh3-64 over every field except `header.checksum`, in declaration order. Every struct is destructured
@@ -1076,15 +1096,11 @@ impl<const M: usize> Plan<M> {
                 c.0 = c.0.map(f64::abs);
             }
             let y_abs = blocks_times(&abs_blocks, &self.theta0.map(f64::abs));
-            let mut start = 0;
-            for i in 0..M {
-                let (index, value, end) = l.functions.row_from(i, start);
-                start = end;
-                for (&j, &a) in index.iter().zip(value) {
-                    let j = (j as usize).min(M - 1);
-                    sum[i] -= a * y[j];
-                    scale[i] += (a * y_abs[j]).abs();
-                }
+            let (rows, cols, values) = l.functions.used();
+            for ((&i, &j), &a) in rows.iter().zip(cols).zip(values) {
+                let (i, j) = ((i as usize).min(M - 1), (j as usize).min(M - 1));
+                sum[i] -= a * y[j];
+                scale[i] += (a * y_abs[j]).abs();
             }
             return (sum, scale);
         }
@@ -1227,41 +1243,47 @@ impl<const M: usize> Plan<M> {
                 field: "layers.reserved",
             });
         }
+        // 0: any entries; −1: L's, below the diagonal, rows ascending; 1: U's, above it, rows descending
         for (field, s, side) in [
             ("functions", &l.functions, 0i8),
             ("forces", &l.forces, 0),
             ("lower", &l.lower, -1),
             ("upper", &l.upper, 1),
         ] {
-            let mut start = 0u64;
-            for (i, &end) in s.row_end.iter().enumerate() {
-                if end < start || end as usize > Sparse::<M>::CAPACITY {
-                    return Err(err(field, "row ends out of order or past the room", i));
-                }
-                for k in start as usize..end as usize {
-                    let j = s.index.as_flattened()[k] as usize;
-                    let v = s.value.as_flattened()[k];
-                    let placed = match side {
-                        -1 => j < i,
-                        1 => j > i && j < M,
-                        _ => j < M,
+            if s.entries as usize > Sparse::<M>::CAPACITY {
+                return Err(err(field, "more entries than its room", s.entries as usize));
+            }
+            if s.reserved != 0 {
+                return Err(PlanError::Reserved {
+                    field: "layers' sparse reserved",
+                });
+            }
+            let (rows, cols, values) = s.used();
+            let mut previous: Option<usize> = None;
+            for (k, ((&i, &j), &v)) in rows.iter().zip(cols).zip(values).enumerate() {
+                let (i, j) = (i as usize, j as usize);
+                let placed = i < M
+                    && j < M
+                    && match side {
+                        -1 => j < i && previous.is_none_or(|p| p <= i),
+                        1 => j > i && previous.is_none_or(|p| p >= i),
+                        _ => true,
                     };
-                    if !placed {
-                        return Err(err(
-                            field,
-                            "an index out of range or on the wrong side of the diagonal",
-                            k,
-                        ));
-                    }
-                    if !v.is_finite() {
-                        return Err(PlanError::NotFinite {
-                            field,
-                            index: k,
-                            value: v,
-                        });
-                    }
+                if !placed {
+                    return Err(err(
+                        field,
+                        "an entry out of range, on the wrong side of the diagonal, or out of order",
+                        k,
+                    ));
                 }
-                start = end;
+                if !v.is_finite() {
+                    return Err(PlanError::NotFinite {
+                        field,
+                        index: k,
+                        value: v,
+                    });
+                }
+                previous = Some(i);
             }
         }
         for (field, order) in [("row_order", &l.row_order), ("col_order", &l.col_order)] {
@@ -1641,7 +1663,7 @@ mod tests {
             size_of::<Layers<M>>(),
             3 * 64 * M
                 + 2 * MAX_CORRECTIONS * size_of::<Column<M>>()
-                + 4 * (8 * M + 4 * SPARSE_PER_ROW * M + 8 * SPARSE_PER_ROW * M)
+                + 4 * (16 + 2 * 4 * SPARSE_PER_ROW * M + 8 * SPARSE_PER_ROW * M)
                 + 8 * M
                 + 2 * 4 * M
                 + 32

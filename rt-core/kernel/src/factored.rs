@@ -14,23 +14,23 @@ pub(crate) fn state_pass<const M: usize>(
     v_f: &mut [f64; M],
 ) {
     let l = &plan.layers;
-    let (yt, yw) = blocks_pair(&l.arm_jacobian, theta, omega);
-    let (mut a1, mut a2) = (plan.x_f_intercept, [0.0; M]);
-    let mut start = 0;
-    for i in 0..M {
-        let (index, value, end) = l.functions.row_from(i, start);
-        start = end;
-        let (mut s1, mut s2) = (a1[i], 0.0);
-        for (&j, &a) in index.iter().zip(value) {
-            let j = (j as usize).min(M - 1);
-            s1 = crate::linalg::mul_add(a, yt[j], s1);
-            s2 = crate::linalg::mul_add(a, yw[j], s2);
-        }
-        a1[i] = s1;
-        a2[i] = s2;
+    // θ's and ω's products side by side, [θ, ω] per coordinate: each entry of A′ then loads and stores one pair
+    let y = blocks_pair(&l.arm_jacobian, theta, omega);
+    let mut acc = [[0.0; 2]; M];
+    for (a, &b) in acc.iter_mut().zip(&plan.x_f_intercept) {
+        a[0] = b;
     }
-    *x_f = a1;
-    *v_f = a2;
+    let (rows, cols, values) = l.functions.used();
+    for ((&i, &j), &a) in rows.iter().zip(cols).zip(values) {
+        let (i, j) = ((i as usize).min(M - 1), (j as usize).min(M - 1));
+        let (s, p) = (&mut acc[i], y[j]);
+        s[0] = crate::linalg::mul_add(a, p[0], s[0]);
+        s[1] = crate::linalg::mul_add(a, p[1], s[1]);
+    }
+    for ((x, v), a) in x_f.iter_mut().zip(v_f.iter_mut()).zip(&acc) {
+        *x = a[0];
+        *v = a[1];
+    }
 }
 
 /// G′ (−B^{-T} τ̂_reac): the function forces of eq. (4).
@@ -50,14 +50,14 @@ pub(crate) fn gain<const M: usize>(plan: &Plan<M>, u: &[f64; M]) -> [f64; M] {
     fbc_contract::blocks_times(&l.arm_gain, &l.solve(u))
 }
 
-/// B x1 and B x2 in one pass over the blocks.
+/// B x1 and B x2 in one pass over the blocks, as pairs [B x1, B x2] per row.
 #[inline(always)]
 fn blocks_pair<const M: usize>(
     blocks: &[BlockColumn; M],
     x1: &[f64; M],
     x2: &[f64; M],
-) -> ([f64; M], [f64; M]) {
-    let (mut y1, mut y2) = ([0.0; M], [0.0; M]);
+) -> [[f64; 2]; M] {
+    let mut y = [[0.0; 2]; M];
     for (a, ((cols, p), q)) in blocks
         .chunks_exact(ARM_BLOCK)
         .zip(x1.chunks_exact(ARM_BLOCK))
@@ -71,11 +71,11 @@ fn blocks_pair<const M: usize>(
                 *r2 = crate::linalg::mul_add(b, v, *r2);
             }
         }
-        let rows = ARM_BLOCK * a..ARM_BLOCK * (a + 1);
-        y1[rows.clone()].copy_from_slice(&s1[..ARM_BLOCK]);
-        y2[rows].copy_from_slice(&s2[..ARM_BLOCK]);
+        for (k, out) in y[ARM_BLOCK * a..ARM_BLOCK * (a + 1)].iter_mut().enumerate() {
+            *out = [s1[k], s2[k]];
+        }
     }
-    (y1, y2)
+    y
 }
 
 /// Fills the telemetry's x_f, ẋ_f (the state pass) for [`crate::function_state_and_laws`].

@@ -18,6 +18,91 @@ use nalgebra::{
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
+/// A name or reason from the file as one line: control characters (a newline inside a mangled attribute) escaped.
+fn escaped(s: String) -> String {
+    if !s.chars().any(char::is_control) {
+        return s;
+    }
+    s.chars()
+        .flat_map(|c| {
+            let e: Vec<char> = if c.is_control() {
+                c.escape_default().collect()
+            } else {
+                vec![c]
+            };
+            e
+        })
+        .collect()
+}
+
+impl UrdfError {
+    /// The error with every text from the file escaped to one line.
+    fn one_line(self) -> UrdfError {
+        use UrdfError::*;
+        match self {
+            Io { origin, reason } => Io {
+                origin,
+                reason: escaped(reason),
+            },
+            Parse { origin, reason } => Parse {
+                origin,
+                reason: escaped(reason),
+            },
+            NoSuchLink {
+                origin,
+                link,
+                known,
+            } => NoSuchLink {
+                origin,
+                link: escaped(link),
+                known: escaped(known),
+            },
+            JointLink {
+                origin,
+                joint,
+                link,
+                known,
+            } => JointLink {
+                origin,
+                joint: escaped(joint),
+                link: escaped(link),
+                known: escaped(known),
+            },
+            NotSerial { origin, reason } => NotSerial {
+                origin,
+                reason: escaped(reason),
+            },
+            JointType {
+                origin,
+                joint,
+                kind,
+            } => JointType {
+                origin,
+                joint: escaped(joint),
+                kind: escaped(kind),
+            },
+            NotFinite {
+                origin,
+                what,
+                value,
+            } => NotFinite {
+                origin,
+                what: escaped(what),
+                value,
+            },
+            Invalid {
+                origin,
+                what,
+                reason,
+            } => Invalid {
+                origin,
+                what: escaped(what),
+                reason: escaped(reason),
+            },
+        }
+    }
+}
+
 /// Why a URDF cannot be used. The message is one line and names the file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum UrdfError {
@@ -175,6 +260,10 @@ impl SerialChain {
 
     /// Parses URDF text (`origin` names it in messages) and takes the chain from its root to `tip`.
     pub fn from_urdf(text: &str, origin: &str, tip: &str) -> Result<SerialChain, UrdfError> {
+        SerialChain::parse(text, origin, tip).map_err(UrdfError::one_line)
+    }
+
+    fn parse(text: &str, origin: &str, tip: &str) -> Result<SerialChain, UrdfError> {
         let o = || origin.to_string();
         let robot = urdf_rs::read_from_string(text).map_err(|e| UrdfError::Parse {
             origin: o(),

@@ -32,15 +32,15 @@ use std::path::PathBuf;
 pub const MOTORS: usize = 18;
 
 /// The motor counts the process binaries are built for: two 3-joint robots from URDF (the bilateral system,
-/// docs/robots.md) and the paper's three arms.
-pub const MOTOR_COUNTS: [usize; 2] = [6, 18];
+/// docs/robots.md), the paper's three arms, and the paper's role for 12 and 48 arms (docs/plans.md).
+pub const MOTOR_COUNTS: [usize; 4] = [6, 18, 72, 288];
 
 /// Why a machine of `motors` motors cannot run on the processes.
 pub fn unsupported_motors(motors: usize) -> String {
     format!(
         "{motors} motors: the real-time processes are built for {} (two 3-joint robots from URDF, or the paper's \
-         three arms); use --mode in-process",
-        MOTOR_COUNTS.map(|m| m.to_string()).join(" or ")
+         role for 3, 12 or 48 arms); use --mode in-process",
+        MOTOR_COUNTS.map(|m| m.to_string()).join(", ")
     )
 }
 

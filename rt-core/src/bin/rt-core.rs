@@ -150,10 +150,11 @@ fn run(cli: Cli) -> Result<(), String> {
                 log::warn!("degraded: {s}");
             }
         };
-        let r = if cli.motors == 6 {
-            hard_loop::run::<6>(&instance, &settings, shared, events, stop, on_grant)
-        } else {
-            hard_loop::run::<MOTORS>(&instance, &settings, shared, events, stop, on_grant)
+        let r = match cli.motors {
+            6 => hard_loop::run::<6>(&instance, &settings, shared, events, stop, on_grant),
+            72 => hard_loop::run::<72>(&instance, &settings, shared, events, stop, on_grant),
+            288 => hard_loop::run::<288>(&instance, &settings, shared, events, stop, on_grant),
+            _ => hard_loop::run::<MOTORS>(&instance, &settings, shared, events, stop, on_grant),
         };
         done.store(true, Ordering::Relaxed);
         r

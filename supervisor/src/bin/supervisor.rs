@@ -277,6 +277,8 @@ fn run(cli: Cli) -> Result<(), String> {
             let result = match builder.role().motors() {
                 6 => daemon::run::<6>(&instance, builder, &settings, stop, on_event),
                 MOTORS => daemon::run::<MOTORS>(&instance, builder, &settings, stop, on_event),
+                72 => daemon::run::<72>(&instance, builder, &settings, stop, on_event),
+                288 => daemon::run::<288>(&instance, builder, &settings, stop, on_event),
                 n => Err(daemon::DaemonError::Settings(ipc::unsupported_motors(n))),
             };
             instance.leave();
@@ -597,6 +599,8 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
         per_motor(&m.inertia),
         m.tau_max
     );
+    // the form the supervisor's plans take for each step (docs/plans.md); the period only scales the observers
+    let builder = supervisor::PlanBuilder::new(role.clone(), 1e-4).ok();
     for s in steps {
         let _ = writeln!(out);
         let _ = writeln!(
@@ -619,6 +623,15 @@ fn render_role(role: &Role, steps: &[&supervisor::Step]) -> String {
             c.sigma_min,
             c.sigma_max
         );
+        if let Some(b) = &builder {
+            let form = match b.step_form(s.id) {
+                Ok(_) => {
+                    "factored (the paper's layers: aT_r's blocks, fT_a's sparse LU)".to_string()
+                }
+                Err(why) => format!("dense ({why})"),
+            };
+            let _ = writeln!(out, "  plans: {form}");
+        }
         let width = s
             .functions
             .iter()

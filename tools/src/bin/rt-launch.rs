@@ -112,9 +112,9 @@ struct Cli {
     /// Plant file (TOML). Default: the paper's plant (plants/paper.toml), compiled in.
     #[arg(long, value_name = "FILE")]
     plant: Option<PathBuf>,
-    /// The paper's experiment for N arms (2, 3, 12 or 48: 6N motors): the paper's role generalised to N arms
-    /// (as `supervisor role --paper-arms N`), the paper's plant with N arms, and the paper's scenario. In process
-    /// only for now (docs/plans.md).
+    /// The paper's experiment for N arms (3, 12 or 48: 6N motors): the paper's role generalised to N arms
+    /// (as `supervisor role --paper-arms N`), the paper's plant with N arms, and the paper's scenario
+    /// (docs/plans.md). In real time and lockstep the role and plant are written to the run's folder.
     #[arg(long, value_name = "N", conflicts_with_all = ["role", "plant"])]
     arms: Option<u16>,
     /// Scenario file (TOML). Default: the paper's experiment (scenarios/paper.toml), compiled in.
@@ -430,17 +430,16 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
     Ok(Ending::Completed)
 }
 
+/// The paper's plant file with `n` arms.
+fn paper_plant_toml(n: usize) -> String {
+    hal_sim::params::DEFAULT_PLANT_TOML.replacen("arms = 3", &format!("arms = {n}"), 1)
+}
+
 /// `--arms N`: the paper's role for N arms and the paper's plant with N arms.
-fn paper_for_arms(n: usize, mode: Mode) -> Result<(Role, PlantParams), String> {
-    if ![2, 3, 12, 48].contains(&n) {
+fn paper_for_arms(n: usize) -> Result<(Role, PlantParams), String> {
+    if ![3, 12, 48].contains(&n) {
         return Err(format!(
-            "--arms {n}: the runner is built for 2, 3, 12 and 48 arms (6, 18, 72 and 288 motors)"
-        ));
-    }
-    if mode != Mode::InProcess {
-        return Err(format!(
-            "--arms {n} runs in process for now (--mode in-process): the process binaries are built for 6 and 18 \
-             motors"
+            "--arms {n}: fbc is built for 3, 12 and 48 arms (18, 72 and 288 motors)"
         ));
     }
     let role = Role::from_toml(
@@ -448,9 +447,11 @@ fn paper_for_arms(n: usize, mode: Mode) -> Result<(Role, PlantParams), String> {
         &format!("the paper's role for {n} arms"),
     )
     .map_err(|e| e.to_string())?;
-    let text = hal_sim::params::DEFAULT_PLANT_TOML.replacen("arms = 3", &format!("arms = {n}"), 1);
-    let plant = PlantParams::from_toml(&text, &format!("plants/paper.toml with {n} arms"))
-        .map_err(|e| e.to_string())?;
+    let plant = PlantParams::from_toml(
+        &paper_plant_toml(n),
+        &format!("plants/paper.toml with {n} arms"),
+    )
+    .map_err(|e| e.to_string())?;
     Ok((role, plant))
 }
 
@@ -459,7 +460,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
         return identify(a);
     }
     let (role, plant) = match cli.arms {
-        Some(n) => paper_for_arms(n as usize, cli.mode)?,
+        Some(n) => paper_for_arms(n as usize)?,
         None => (
             match &cli.role {
                 Some(p) => Role::load(p).map_err(|e| e.to_string())?,
@@ -602,10 +603,25 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                 interactive: cli.interactive,
                 ..RealtimeSettings::default()
             };
-            let sources = Sources {
+            let mut sources = Sources {
                 role: cli.role.clone(),
                 plant: cli.plant.clone(),
             };
+            if let Some(n) = cli.arms {
+                // the processes read files: the generated role and plant go into the run's folder
+                let (role_file, plant_file) = (out_dir.join("role.toml"), out_dir.join("plant.toml"));
+                for (path, text) in [
+                    (&role_file, supervisor::role::paper_pattern_toml(n as usize)),
+                    (&plant_file, paper_plant_toml(n as usize)),
+                ] {
+                    std::fs::write(path, text)
+                        .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
+                }
+                sources = Sources {
+                    role: Some(role_file),
+                    plant: Some(plant_file),
+                };
+            }
             if cli.interactive {
                 return interactive(&role, &sources, &scenario, rt, stop);
             }
