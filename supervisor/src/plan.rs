@@ -342,35 +342,62 @@ impl PlanBlocks {
     }
 }
 
+/// Sparse rows: a step's own, some of them replaced (the substituted rows), without copying the rest.
+#[derive(Clone)]
+pub struct Rows<'a> {
+    pub base: &'a [Row],
+    pub replaced: Vec<(usize, Row)>,
+}
+
+impl Rows<'_> {
+    /// Row i.
+    pub fn get(&self, i: usize) -> &[(usize, f64)] {
+        self.replaced
+            .iter()
+            .find(|(r, _)| *r == i)
+            .map_or(&self.base[i][..], |(_, row)| &row[..])
+    }
+
+    pub fn len(&self) -> usize {
+        self.base.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.base.is_empty()
+    }
+}
+
 /// T = A′ B of a factored plan as an operator, for the substitution's tests and its condition estimate.
 pub struct Operator<'a> {
-    functions: &'a [Row],
-    lu: &'a SparseLu,
-    correction: Option<&'a Correction>,
-    blocks: &'a PlanBlocks,
+    pub rows: Rows<'a>,
+    pub lu: &'a SparseLu,
+    pub correction: Option<Correction>,
+    pub blocks: &'a PlanBlocks,
 }
 
-/// The rows of a plan's A′ (its `functions` entries), for an [`Operator`] of the plan in force.
-fn plan_rows<const M: usize>(plan: &Plan<M>) -> Vec<Row> {
-    let mut rows: Vec<Row> = vec![Vec::new(); M];
-    let (r, c, v) = plan.layers.functions.used();
-    for ((&i, &j), &a) in r.iter().zip(c).zip(v) {
-        rows[i as usize].push((j as usize, a));
-    }
-    rows
-}
-
-impl<'a> OwnedOperator<'a> {
-    /// The operator of a factored plan (the plan in force), its rows and correction copied out of it.
+impl<'a> Operator<'a> {
+    /// The operator of a factored plan (the plan in force) of a step whose rows are `base`: the substituted rows
+    /// and the correction are read from the plan.
     pub fn of<const M: usize>(
         plan: &Plan<M>,
+        base: &'a [Row],
         lu: &'a SparseLu,
         blocks: &'a PlanBlocks,
-    ) -> OwnedOperator<'a> {
+    ) -> Operator<'a> {
         let l = &plan.layers;
         let k = l.correction_count();
-        OwnedOperator {
-            functions: plan_rows(plan),
+        let mut replaced: Vec<(usize, Row)> = (0..M)
+            .filter(|&i| plan.functions.limit[i] != 0)
+            .map(|i| (i, Vec::new()))
+            .collect();
+        let (r, c, v) = l.functions.used();
+        for ((&i, &j), &a) in r.iter().zip(c).zip(v) {
+            if let Some((_, row)) = replaced.iter_mut().find(|(q, _)| *q == i as usize) {
+                row.push((j as usize, a));
+            }
+        }
+        Operator {
+            rows: Rows { base, replaced },
             lu,
             correction: (k > 0).then(|| Correction {
                 cols: l.correction_cols[..k]
@@ -387,41 +414,20 @@ impl<'a> OwnedOperator<'a> {
             blocks,
         }
     }
-}
-
-/// An [`Operator`] that owns its rows and correction.
-pub struct OwnedOperator<'a> {
-    functions: Vec<Row>,
-    lu: &'a SparseLu,
-    correction: Option<Correction>,
-    blocks: &'a PlanBlocks,
-}
-
-/// What the substitution's tests and the condition estimate ask of T = A′ B.
-pub trait Layered {
-    fn a(&self) -> &[Row];
-    fn lu(&self) -> &SparseLu;
-    fn correction(&self) -> Option<&Correction>;
-    fn blocks(&self) -> &PlanBlocks;
-
-    /// Row r of A′.
-    fn a_row(&self, r: usize) -> Row {
-        self.a()[r].clone()
-    }
 
     /// A′⁻¹ b.
-    fn solve_a(&self, b: &[f64]) -> Vec<f64> {
-        let mut z = self.lu().solve(b);
-        if let Some(c) = self.correction() {
+    pub fn solve_a(&self, b: &[f64]) -> Vec<f64> {
+        let mut z = self.lu.solve(b);
+        if let Some(c) = &self.correction {
             c.apply(&mut z, b);
         }
         z
     }
 
     /// A′⁻ᵀ b = A⁻ᵀ b − Rᵀ (Wᵀ b).
-    fn solve_a_transposed(&self, b: &[f64]) -> Vec<f64> {
-        let mut z = self.lu().solve_transposed(b);
-        if let Some(c) = self.correction() {
+    pub fn solve_a_transposed(&self, b: &[f64]) -> Vec<f64> {
+        let mut z = self.lu.solve_transposed(b);
+        if let Some(c) = &self.correction {
             for (w, r) in c.cols.iter().zip(&c.rows) {
                 let s: f64 = w.iter().zip(b).map(|(x, y)| x * y).sum();
                 for (zi, &ri) in z.iter_mut().zip(r) {
@@ -433,66 +439,36 @@ pub trait Layered {
     }
 
     /// T x = A′ (B x).
-    fn times(&self, x: &[f64]) -> Vec<f64> {
-        let y = self
-            .blocks()
-            .per_arm(x, |a, v| self.blocks().blocks[a].0 * v);
-        self.a().iter().map(|r| row_dot(r, &y)).collect()
+    pub fn times(&self, x: &[f64]) -> Vec<f64> {
+        let y = self.blocks.per_arm(x, |a, v| self.blocks.blocks[a].0 * v);
+        (0..self.rows.len())
+            .map(|i| row_dot(self.rows.get(i), &y))
+            .collect()
     }
 
     /// Tᵀ y = Bᵀ (A′ᵀ y).
-    fn times_transposed(&self, y: &[f64]) -> Vec<f64> {
+    pub fn times_transposed(&self, y: &[f64]) -> Vec<f64> {
         let mut z = vec![0.0; y.len()];
-        for (r, &yi) in self.a().iter().zip(y) {
-            for &(j, v) in r {
+        for (i, &yi) in y.iter().enumerate() {
+            for &(j, v) in self.rows.get(i) {
                 z[j] += v * yi;
             }
         }
-        self.blocks()
-            .per_arm(&z, |a, v| self.blocks().blocks[a].0.transpose() * v)
+        self.blocks
+            .per_arm(&z, |a, v| self.blocks.blocks[a].0.transpose() * v)
     }
 
     /// T⁻¹ x = B⁻¹ A′⁻¹ x.
-    fn solve(&self, x: &[f64]) -> Vec<f64> {
-        self.blocks().solve_b(&self.solve_a(x))
+    pub fn solve(&self, x: &[f64]) -> Vec<f64> {
+        self.blocks.solve_b(&self.solve_a(x))
     }
 
     /// T⁻ᵀ x = A′⁻ᵀ B⁻ᵀ x.
-    fn solve_transposed(&self, x: &[f64]) -> Vec<f64> {
+    pub fn solve_transposed(&self, x: &[f64]) -> Vec<f64> {
         let y = self
-            .blocks()
-            .per_arm(x, |a, v| self.blocks().blocks[a].1.transpose() * v);
+            .blocks
+            .per_arm(x, |a, v| self.blocks.blocks[a].1.transpose() * v);
         self.solve_a_transposed(&y)
-    }
-}
-
-impl Layered for Operator<'_> {
-    fn a(&self) -> &[Row] {
-        self.functions
-    }
-    fn lu(&self) -> &SparseLu {
-        self.lu
-    }
-    fn correction(&self) -> Option<&Correction> {
-        self.correction
-    }
-    fn blocks(&self) -> &PlanBlocks {
-        self.blocks
-    }
-}
-
-impl Layered for OwnedOperator<'_> {
-    fn a(&self) -> &[Row] {
-        &self.functions
-    }
-    fn lu(&self) -> &SparseLu {
-        self.lu
-    }
-    fn correction(&self) -> Option<&Correction> {
-        self.correction.as_ref()
-    }
-    fn blocks(&self) -> &PlanBlocks {
-        self.blocks
     }
 }
 
@@ -503,8 +479,8 @@ pub const ESTIMATE_ITERATIONS: usize = 30;
 /// [`ESTIMATE_ITERATIONS`]: a lower bound of κ₂ (each iteration's Rayleigh quotient is), close once converged. It
 /// decides a substitution only where the layers' bound is above the policy's cap (the dense form runs an SVD
 /// there, 12 ms at 288 motors).
-pub fn condition_estimate(t: &impl Layered) -> f64 {
-    let n = t.a().len();
+pub fn condition_estimate(t: &Operator) -> f64 {
+    let n = t.rows.len();
     let start: Vec<f64> = (0..n)
         .map(|k| 1.0 + 0.1 * ((k as f64) * 0.7).sin())
         .collect();
@@ -532,18 +508,12 @@ pub fn condition_estimate(t: &impl Layered) -> f64 {
     (big * inverse).sqrt()
 }
 
-/// Writes a Woodbury correction into a plan's layers (the room past it zeroed).
+/// Writes a Woodbury correction into a plan's layers (the room past it is neither hashed nor read).
 fn write_correction<const M: usize>(l: &mut fbc_contract::Layers<M>, c: &Correction) {
-    l.corrections = c.rows.len() as u64;
-    for k in 0..MAX_CORRECTIONS {
-        let (r, w) = match (c.rows.get(k), c.cols.get(k)) {
-            (Some(r), Some(w)) => (&r[..], &w[..]),
-            _ => (&[][..], &[][..]),
-        };
-        for i in 0..M {
-            l.correction_rows[k][i] = r.get(i).copied().unwrap_or(0.0);
-            l.correction_cols[k][i] = w.get(i).copied().unwrap_or(0.0);
-        }
+    l.corrections = c.rows.len().min(MAX_CORRECTIONS) as u64;
+    for (k, (r, w)) in c.rows.iter().zip(&c.cols).take(MAX_CORRECTIONS).enumerate() {
+        l.correction_rows[k].copy_from_slice(&r[..M]);
+        l.correction_cols[k].copy_from_slice(&w[..M]);
     }
 }
 
@@ -558,13 +528,26 @@ fn entries(rows: &[Row]) -> impl Iterator<Item = (usize, usize, f64)> + '_ {
 /// list then adds to a row's sum at most once per turn, so that the additions to one row are not a chain through
 /// memory, one after the other. In row order (CSR-like), S x over the paper's fT_a at 72 motors (138 entries) took
 /// 324 ns, 2.3 ns an entry: a sum row's twelve entries waited on each other's stores.
-fn interleaved(rows: &[Row]) -> impl Iterator<Item = (usize, usize, f64)> + '_ {
-    let longest = rows.iter().map(Vec::len).max().unwrap_or(0);
-    (0..longest).flat_map(move |k| {
-        rows.iter()
-            .enumerate()
-            .filter_map(move |(i, r)| r.get(k).map(|&(j, v)| (i, j, v)))
-    })
+fn interleaved(rows: &[Row]) -> Vec<(usize, usize, f64)> {
+    in_turns(&rows.iter().map(|r| &r[..]).collect::<Vec<_>>())
+}
+
+/// [`interleaved`] for rows with some replaced.
+fn interleaved_rows(rows: &Rows) -> Vec<(usize, usize, f64)> {
+    in_turns(&(0..rows.len()).map(|i| rows.get(i)).collect::<Vec<_>>())
+}
+
+/// Each turn visits only the rows with an entry left (after two turns, the paper's sum rows alone).
+fn in_turns(rows: &[&[(usize, f64)]]) -> Vec<(usize, usize, f64)> {
+    let mut out = Vec::with_capacity(rows.iter().map(|r| r.len()).sum());
+    let mut live: Vec<usize> = (0..rows.len()).filter(|&i| !rows[i].is_empty()).collect();
+    let mut k = 0;
+    while !live.is_empty() {
+        out.extend(live.iter().map(|&i| (i, rows[i][k].0, rows[i][k].1)));
+        k += 1;
+        live.retain(|&i| rows[i].len() > k);
+    }
+    out
 }
 
 /// Each row of `m` times `v`, summed in the row's order.
@@ -921,7 +904,7 @@ impl PlanBuilder {
         let Some(c_hat) = blocks.arm_row(&t_pl) else {
             return Err(refuse("the limit's mode moves more than one arm"));
         };
-        let current = OwnedOperator::of(plan, &layers.lu, &blocks);
+        let current = Operator::of(plan, &layers.functions, &layers.lu, &blocks);
         // c = T⁻ᵀ t_PL = A′⁻ᵀ ĉ
         let mut dense_c = vec![0.0; M];
         for &(j, v) in &c_hat {
@@ -929,7 +912,7 @@ impl PlanBuilder {
         }
         let c = current.solve_a_transposed(&dense_c);
         let mut rows: Vec<usize> = in_force.iter().map(|s| s.row).collect();
-        let mut new_rows: Vec<Row> = rows.iter().map(|&r| current.a_row(r)).collect();
+        let mut new_rows: Vec<Row> = rows.iter().map(|&r| current.rows.get(r).to_vec()).collect();
         rows.push(0);
         new_rows.push(c_hat.clone());
         let mut in_force_estimate: Option<f64> = None;
@@ -964,17 +947,16 @@ impl PlanBuilder {
                 continue;
             }
             let bound = sigma_max / sigma_min;
-            let mut functions = layers.functions.clone();
-            for (&r, new) in rows.iter().zip(&new_rows) {
-                functions[r] = new.clone();
-            }
+            let after = Operator {
+                rows: Rows {
+                    base: &layers.functions,
+                    replaced: rows.iter().copied().zip(new_rows.iter().cloned()).collect(),
+                },
+                lu: &layers.lu,
+                correction: Some(correction),
+                blocks: &blocks,
+            };
             let admitted = crate::exceptions::at_least(policy.condition_max, bound) || {
-                let after = Operator {
-                    functions: &functions,
-                    lu: &layers.lu,
-                    correction: Some(&correction),
-                    blocks: &blocks,
-                };
                 let estimate = condition_estimate(&after);
                 crate::exceptions::admits(policy, estimate, || {
                     *in_force_estimate.get_or_insert_with(|| condition_estimate(&current))
@@ -986,17 +968,20 @@ impl PlanBuilder {
             // write: the plan in force, then the changes
             out.assign_active(plan);
             let l = &mut out.layers;
-            let mut forces = layers.forces.clone();
-            for &r in &rows {
-                forces[r].clear();
-            }
+            let forces = Rows {
+                base: &layers.forces,
+                replaced: rows.iter().map(|&r| (r, Vec::new())).collect(),
+            };
             let (Some(_), Some(_)) = (
-                l.functions.fill(interleaved(&functions)),
-                l.forces.fill(interleaved(&forces)),
+                l.functions.fill(interleaved_rows(&after.rows)),
+                l.forces.fill(interleaved_rows(&forces)),
             ) else {
                 return Err(refuse("the substituted rows do not fit the plan's room"));
             };
-            write_correction(l, &correction);
+            let Some(correction) = &after.correction else {
+                continue;
+            };
+            write_correction(l, correction);
             out.x_f0[j] = role.limits[limit]
                 .variable
                 .position(&role.machine, &plan.theta0);
@@ -1222,7 +1207,7 @@ impl PlanBuilder {
         for k in 0..M {
             l.inv_pivot[k] = 1.0 / layers.lu.pivot[k];
             l.row_order[k] = layers.lu.row_order[k] as u32;
-            l.col_order[k] = layers.lu.col_order[k] as u32;
+            l.col_position[layers.lu.col_order[k]] = k as u32;
         }
         l.reserved = [0; 3];
         match &correction {

@@ -399,7 +399,7 @@ fn broken_layers_are_refused() {
 #[test]
 fn an_in_place_substitution_is_the_built_plan() {
     use supervisor::exceptions::Policy;
-    use supervisor::plan::{OwnedOperator, PlanBlocks, condition_estimate, exact_condition};
+    use supervisor::plan::{Operator, PlanBlocks, condition_estimate, exact_condition};
     let (d, f) = (
         builder(3, FormChoice::Dense),
         builder(3, FormChoice::Factored),
@@ -439,8 +439,9 @@ fn an_in_place_substitution_is_the_built_plan() {
             report.condition
         );
         let blocks = PlanBlocks::of(&out);
-        let lu = &f.step_layers(2).unwrap().lu;
-        let estimate = condition_estimate(&OwnedOperator::of(&out, lu, &blocks));
+        let layers = f.step_layers(2).unwrap();
+        let estimate =
+            condition_estimate(&Operator::of(&out, &layers.functions, &layers.lu, &blocks));
         assert!(
             estimate <= exact * (1.0 + 1e-9) && estimate >= 0.99 * exact,
             "limit {limit}: estimate {estimate:.4e}, SVD {exact:.4e}"

@@ -86,17 +86,18 @@ impl<const M: usize> Sparse<M> {
         y
     }
 
-    /// Clears the matrix and fills it with `entries` (row, column, value), in their order. Returns how many, or
-    /// `None` if they do not fit (the matrix is then left cleared).
+    /// Fills the matrix with `entries` (row, column, value), in their order. Returns how many, or `None` if they
+    /// do not fit (the matrix is then left empty). The room past them is left as it was: nothing hashes or reads
+    /// it, and clearing it cost a substitution at 288 motors 37 KB of writes per matrix.
     pub fn fill(
         &mut self,
         entries: impl IntoIterator<Item = (usize, usize, f64)>,
     ) -> Option<usize> {
-        *self = Sparse::zeroed();
+        self.reserved = 0;
         let mut n = 0;
         for (i, j, v) in entries {
             if n == Self::CAPACITY {
-                *self = Sparse::zeroed();
+                self.entries = 0;
                 return None;
             }
             self.row.as_flattened_mut()[n] = i as u32;
@@ -137,8 +138,9 @@ pub struct Layers<const M: usize> {
     pub inv_pivot: [f64; M],
     /// P: pivot i is row `row_order[i]` of A.
     pub row_order: [u32; M],
-    /// Q: pivot i is column (arm coordinate) `col_order[i]` of A.
-    pub col_order: [u32; M],
+    /// Q⁻¹: column (arm coordinate) c of A is pivot `col_position[c]`, so that the solve gathers its result
+    /// (z_c = w at c's pivot) instead of scattering it into a cleared array.
+    pub col_position: [u32; M],
     /// Corrected rows in use, at most [`MAX_CORRECTIONS`].
     pub corrections: u64,
     /// Zero. Makes the layers a multiple of 32 bytes.
@@ -162,29 +164,21 @@ impl<const M: usize> Layers<M> {
             *r = dot(row, u);
         }
         // L y = P u: L's entries by rows ascending, so each y_j is final before a later row reads it
-        let mut y = [0.0; M];
-        for (yi, &p) in y.iter_mut().zip(&self.row_order) {
-            *yi = u[(p as usize).min(M - 1)];
-        }
+        let mut y: [f64; M] = std::array::from_fn(|i| u[(self.row_order[i] as usize).min(M - 1)]);
         let (rows, cols, values) = self.lower.used();
         for ((&i, &j), &l) in rows.iter().zip(cols).zip(values) {
             let i = (i as usize).min(M - 1);
             y[i] = fma(-l, y[(j as usize).min(M - 1)], y[i]);
         }
         // U w = y with U's rows divided by their pivots: w_i = y_i / U_ii − Σ (U_ij / U_ii) w_j, rows descending
-        let mut w = [0.0; M];
-        for ((wi, &yi), &d) in w.iter_mut().zip(&y).zip(&self.inv_pivot) {
-            *wi = yi * d;
-        }
+        let mut w: [f64; M] = std::array::from_fn(|i| y[i] * self.inv_pivot[i]);
         let (rows, cols, values) = self.upper.used();
         for ((&i, &j), &a) in rows.iter().zip(cols).zip(values) {
             let i = (i as usize).min(M - 1);
             w[i] = fma(-a, w[(j as usize).min(M - 1)], w[i]);
         }
-        let mut z = [0.0; M];
-        for (&q, &wi) in self.col_order.iter().zip(&w) {
-            z[(q as usize).min(M - 1)] = wi;
-        }
+        let mut z: [f64; M] =
+            std::array::from_fn(|c| w[(self.col_position[c] as usize).min(M - 1)]);
         for (col, &r) in self.correction_cols[..k].iter().zip(&ru) {
             for (zi, &c) in z.iter_mut().zip(col.iter()) {
                 *zi = fma(-c, r, *zi);

@@ -868,7 +868,7 @@ fn hash_layers<const M: usize>(h: &mut Xxh3, layers: &Layers<M>) {
         upper,
         inv_pivot,
         row_order,
-        col_order,
+        col_position,
         corrections,
         reserved,
     } = layers;
@@ -895,7 +895,7 @@ fn hash_layers<const M: usize>(h: &mut Xxh3, layers: &Layers<M>) {
     }
     hash_f64s(h, inv_pivot);
     hash_u32s(h, row_order);
-    hash_u32s(h, col_order);
+    hash_u32s(h, col_position);
 }
 
 impl<const M: usize> Plan<M> {
@@ -1286,7 +1286,10 @@ impl<const M: usize> Plan<M> {
                 previous = Some(i);
             }
         }
-        for (field, order) in [("row_order", &l.row_order), ("col_order", &l.col_order)] {
+        for (field, order) in [
+            ("row_order", &l.row_order),
+            ("col_position", &l.col_position),
+        ] {
             let mut seen = [false; M];
             for (i, &p) in order.iter().enumerate() {
                 let p = p as usize;
