@@ -59,6 +59,40 @@ fn set_speed_commands(
     }
 }
 
+/// The record of limit `l` engaging on `side` (a substitution until told otherwise), its variable at `value`,
+/// watched at `watched`, for an M-motor plan.
+#[allow(clippy::too_many_arguments)]
+fn substitution_event(
+    role: &crate::role::Role,
+    l: usize,
+    side: f64,
+    value: f64,
+    watched: f64,
+    tick: u64,
+    t: f64,
+    motors: usize,
+) -> ExceptionEvent {
+    let limit = &role.limits[l];
+    ExceptionEvent {
+        t,
+        tick,
+        kind: EventKind::Substituted,
+        limit: limit.name.clone(),
+        variable: limit.variable_text.clone(),
+        value,
+        stopping_point: watched,
+        bound: limit.bound_on(side),
+        displaced: None,
+        rule: role.policy.rule,
+        coefficient: None,
+        rank_after: motors,
+        cond_after: None,
+        update_error: None,
+        plan_version: 0,
+        reason: None,
+    }
+}
+
 /// How many exception events a soft loop keeps (the newest; see `SoftLoop::trim_events`).
 pub const EVENT_HISTORY: usize = 4096;
 
@@ -857,24 +891,7 @@ impl<const M: usize> SoftLoop<M> {
             .collect();
         candidates.sort_by_key(|&j| std::cmp::Reverse(step.functions[j].priority));
         let tm = DMatrix::from_fn(M, M, |i, j| work.jacobian.get(i, j));
-        let mut event = ExceptionEvent {
-            t,
-            tick: state.tick,
-            kind: EventKind::Substituted,
-            limit: limit.name.clone(),
-            variable: limit.variable_text.clone(),
-            value,
-            stopping_point: watched,
-            bound: limit.bound_on(side),
-            displaced: None,
-            rule: role.policy.rule,
-            coefficient: None,
-            rank_after: M,
-            cond_after: None,
-            update_error: None,
-            plan_version: 0,
-            reason: None,
-        };
+        let mut event = substitution_event(role, l, side, value, watched, state.tick, t, M);
         match substitute(&role.policy, &tm, &products.inverse, &t_pl, &candidates) {
             Ok((choice, inverse)) => {
                 let j = choice.row;
@@ -998,24 +1015,7 @@ impl<const M: usize> SoftLoop<M> {
             self.products.as_ref().and_then(|p| p.block_sigma),
             &mut out,
         );
-        let mut event = ExceptionEvent {
-            t,
-            tick: state.tick,
-            kind: EventKind::Substituted,
-            limit: limit.name.clone(),
-            variable: limit.variable_text.clone(),
-            value,
-            stopping_point: watched,
-            bound: limit.bound_on(side),
-            displaced: None,
-            rule: role.policy.rule,
-            coefficient: None,
-            rank_after: M,
-            cond_after: None,
-            update_error: None,
-            plan_version: 0,
-            reason: None,
-        };
+        let mut event = substitution_event(role, l, side, value, watched, state.tick, t, M);
         match result {
             Ok((row, coefficient, report)) => {
                 event.displaced = Some(step.functions[row].name.clone());
