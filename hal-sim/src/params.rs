@@ -76,8 +76,17 @@ impl MotorParams {
     /// f(ω).
     pub fn friction(&self, w: f64) -> f64 {
         let x = w / self.stribeck_speed;
-        (self.coulomb + (self.stribeck - self.coulomb) * (-x * x).exp()) * (w / self.epsilon).tanh()
-            + self.viscous * w
+        // Beyond these arguments the two functions are exactly 0 and ±1 in double precision (e^-746 is below half
+        // the least subnormal; 1 − tanh 22 < 2^-62), and the plant's spinning sum motors are far beyond both: it
+        // skips the two calls that were a third of its step, and gives the same bits.
+        let stribeck = if x * x > 746.0 { 0.0 } else { (-x * x).exp() };
+        let u = w / self.epsilon;
+        let sign = if u.abs() >= 22.0 {
+            1f64.copysign(u)
+        } else {
+            u.tanh()
+        };
+        (self.coulomb + (self.stribeck - self.coulomb) * stribeck) * sign + self.viscous * w
     }
 }
 
@@ -355,5 +364,41 @@ impl PlantParams {
             sensors: file.sensors,
             substeps,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MotorParams;
+
+    /// The friction's shortcuts give the bits of the whole formula, at the thresholds, across them and far beyond
+    /// (the paper's runs repeat byte for byte on them: docs/timing.md, "The simulated plant").
+    #[test]
+    fn friction_shortcuts_give_the_formulas_bits() {
+        let m = MotorParams::default();
+        let whole = |w: f64| {
+            let x = w / m.stribeck_speed;
+            (m.coulomb + (m.stribeck - m.coulomb) * (-x * x).exp()) * (w / m.epsilon).tanh()
+                + m.viscous * w
+        };
+        let mut speeds = vec![
+            0.0,
+            1e-300,
+            0.219,
+            0.22,
+            0.2201,
+            54.6,
+            54.64,
+            54.65,
+            100.0,
+            1e6,
+            f64::MAX,
+        ];
+        speeds.extend((0..20_000).map(|k| k as f64 * 0.005));
+        for w in speeds {
+            for w in [w, -w] {
+                assert_eq!(m.friction(w).to_bits(), whole(w).to_bits(), "ω = {w}");
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@
 
 use crate::params::{PlantParams, SensorParams};
 use fbc_contract::MotorState;
+use fbc_model::{Arm, Facing};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
 /// What the plant knows and a drive would not report: for metrics and figures.
@@ -22,6 +23,16 @@ pub struct Truth {
     pub object_position: Option<Vector3<f64>>,
     /// Object axis direction, if present.
     pub object_axis: Option<Vector3<f64>>,
+}
+
+/// The object's pose and motion in one state vector, which every tip's contact reads: computed once per
+/// evaluation rather than once per arm.
+struct ObjectFrame {
+    centre: Vector3<f64>,
+    rotation: UnitQuaternion<f64>,
+    axis: Vector3<f64>,
+    velocity: Vector3<f64>,
+    angular_velocity: Vector3<f64>,
 }
 
 /// One tip touching the object.
@@ -81,11 +92,75 @@ fn rotation(x: &[f64], i: usize) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(Quaternion::new(x[i], x[i + 1], x[i + 2], x[i + 3]))
 }
 
+/// `a x = b` by LU with partial pivoting, the very operations of nalgebra's `a.lu().solve(b)` in their order (so the
+/// same bits: the paper's runs repeat byte for byte), without its generic machinery, which took a quarter of the
+/// plant's step: the arms' 3×3 systems are solved four times a substep each (docs/timing.md, "The simulated
+/// plant"). `None` where a pivot is zero, as nalgebra's.
+fn solve3(a: &Matrix3<f64>, b: &Vector3<f64>) -> Option<Vector3<f64>> {
+    // rows and right-hand side in locals, swapped together (nalgebra swaps b's rows by the same sequence before
+    // its substitutions, and b takes no part in the factorisation), so that nothing goes through memory
+    let (mut r0, mut r1, mut r2) = (
+        [a[(0, 0)], a[(0, 1)], a[(0, 2)]],
+        [a[(1, 0)], a[(1, 1)], a[(1, 2)]],
+        [a[(2, 0)], a[(2, 1)], a[(2, 2)]],
+    );
+    let (mut x0, mut x1, mut x2) = (b[0], b[1], b[2]);
+    // column 0: the first row of the largest magnitude (nalgebra's icamax, strictly greater to move)
+    if r1[0].abs() > r0[0].abs() {
+        if r2[0].abs() > r1[0].abs() {
+            (r0, r2, x0, x2) = (r2, r0, x2, x0);
+        } else {
+            (r0, r1, x0, x1) = (r1, r0, x1, x0);
+        }
+    } else if r2[0].abs() > r0[0].abs() {
+        (r0, r2, x0, x2) = (r2, r0, x2, x0);
+    }
+    if r0[0] != 0.0 {
+        let inv = 1.0 / r0[0];
+        r1[0] *= inv;
+        r2[0] *= inv;
+        r1[1] += -r0[1] * r1[0];
+        r2[1] += -r0[1] * r2[0];
+        r1[2] += -r0[2] * r1[0];
+        r2[2] += -r0[2] * r2[0];
+    }
+    // column 1
+    if r2[1].abs() > r1[1].abs() {
+        (r1, r2, x1, x2) = (r2, r1, x2, x1);
+    }
+    if r1[1] != 0.0 {
+        r2[1] *= 1.0 / r1[1];
+        r2[2] += -r1[2] * r2[1];
+    }
+    // L y = P b (unit diagonal), then U x = y
+    x1 += -x0 * r1[0];
+    x2 += -x0 * r2[0];
+    x2 += -x1 * r2[1];
+    if r2[2] == 0.0 {
+        return None;
+    }
+    x2 /= r2[2];
+    x0 += -x2 * r0[2];
+    x1 += -x2 * r1[2];
+    if r1[1] == 0.0 {
+        return None;
+    }
+    x1 /= r1[1];
+    x0 += -x1 * r0[1];
+    if r0[0] == 0.0 {
+        return None;
+    }
+    x0 /= r0[0];
+    Some(Vector3::new(x0, x1, x2))
+}
+
 /// The plant of M motors.
 pub struct Plant<const M: usize> {
     params: PlantParams,
     /// The paper's arms of `params.machine`.
     robot: fbc_model::Robot,
+    /// Each arm and its azimuth's sine and cosine, which the kinematics would otherwise compute at every call.
+    arms: Vec<(Arm, Facing)>,
     dt: f64,
     x: Vec<f64>,
     object_present: bool,
@@ -184,10 +259,17 @@ impl<const M: usize> Plant<M> {
         x[layout.quat()] = 1.0;
         let arms = robot.arms;
         let n = layout.len();
+        let each_arm = (0..arms)
+            .map(|i| {
+                let arm = robot.arm(i);
+                (arm, arm.facing())
+            })
+            .collect();
         let params_seed = params.sensors.seed;
         let mut plant = Plant {
             params,
             robot,
+            arms: each_arm,
             dt,
             x,
             object_present: false,
@@ -326,16 +408,33 @@ impl<const M: usize> Plant<M> {
         )
     }
 
-    /// The contact at tip `i` (at position p, velocity v), if the tip touches the object.
-    fn contact(&self, x: &[f64], i: usize, p: Vector3<f64>, v: Vector3<f64>) -> Option<Contact> {
+    /// The object's frame in state `x`, if the object is in.
+    fn object_frame(&self, x: &[f64]) -> Option<ObjectFrame> {
         if !self.object_present {
             return None;
         }
         let l = Layout { m: M };
+        let rotation = rotation(x, l.quat());
+        Some(ObjectFrame {
+            centre: v3(x, l.pos()),
+            axis: rotation * Vector3::z(),
+            rotation,
+            velocity: v3(x, l.vel()),
+            angular_velocity: v3(x, l.angvel()),
+        })
+    }
+
+    /// The contact at tip `i` (at position p, velocity v), if the tip touches the object in `frame`.
+    fn contact(
+        &self,
+        frame: Option<&ObjectFrame>,
+        i: usize,
+        p: Vector3<f64>,
+        v: Vector3<f64>,
+    ) -> Option<Contact> {
+        let f = frame?;
         let ob = &self.params.object;
-        let c = v3(x, l.pos());
-        let rot = rotation(x, l.quat());
-        let axis = rot * Vector3::z();
+        let (c, rot, axis) = (f.centre, f.rotation, f.axis);
         let r = p - c;
         let along = r.dot(&axis);
         if along.abs() > ob.height / 2.0 {
@@ -349,8 +448,8 @@ impl<const M: usize> Plant<M> {
         }
         let n = perp / dist;
         let point = c + along * axis + ob.radius * n;
-        let w = v3(x, l.angvel());
-        let v_rel = v - (v3(x, l.vel()) + w.cross(&(point - c)));
+        let w = f.angular_velocity;
+        let v_rel = v - (f.velocity + w.cross(&(point - c)));
         let normal =
             (ob.contact_stiffness * penetration - ob.contact_damping * v_rel.dot(&n)).max(0.0);
         let v_t = v_rel - v_rel.dot(&n) * n;
@@ -393,19 +492,20 @@ impl<const M: usize> Plant<M> {
         let mut object_force = Vector3::zeros();
         let mut object_torque = Vector3::zeros();
         let c = v3(x, l.pos());
-        for i in 0..self.robot.arms {
-            let arm = self.robot.arm(i);
+        let frame = self.object_frame(x);
+        for (i, (arm, facing)) in self.arms.iter().enumerate() {
             let (q, qd) = self.joints(x, i);
-            let jc = arm.tip_jacobian_cartesian(q);
-            let tip = arm.tip_cartesian(q);
+            let pose = arm.pose(q);
+            let jc = arm.tip_jacobian_cartesian_at(&pose, *facing);
+            let tip = arm.tip_cartesian_at(&pose, *facing);
             let tip_v = jc * Vector3::from(qd);
             let mut f_tip = self.operator[i];
-            if let Some(ct) = self.contact(x, i, tip, tip_v) {
+            if let Some(ct) = self.contact(frame.as_ref(), i, tip, tip_v) {
                 f_tip += ct.force;
                 object_force -= ct.force;
                 object_torque -= (ct.point - c).cross(&ct.force);
             }
-            let dynamics = arm.dynamics(&p.masses, q, qd);
+            let dynamics = arm.dynamics_at(&p.masses, &pose, qd);
             let a = Matrix3::identity() * (jm / 2.0) + dynamics.mass_matrix * (g_ratio * g_ratio);
             let link = jc.transpose() * f_tip - dynamics.velocity_product - dynamics.gravity;
             let mut rhs = Vector3::zeros();
@@ -416,21 +516,19 @@ impl<const M: usize> Plant<M> {
                 rhs[k] = (tau[m1] - tau[m2]) / 2.0 - (f1 - f2) / 2.0 + g_ratio * link[k];
                 sdd[k] = ((tau[m1] + tau[m2]) / 2.0 - (f1 + f2) / 2.0) / (jm / 2.0);
             }
-            let ddd = a.lu().solve(&rhs).unwrap_or_else(Vector3::zeros);
+            let ddd = solve3(&a, &rhs).unwrap_or_else(Vector3::zeros);
             for k in 0..3 {
                 let (m1, m2) = (6 * i + 2 * k, 6 * i + 2 * k + 1);
                 dx[M + m1] = (sdd[k] + ddd[k]) / 2.0;
                 dx[M + m2] = (sdd[k] - ddd[k]) / 2.0;
             }
         }
-        if !self.object_present {
+        let Some(frame) = frame else {
             dx[l.pos()..].fill(0.0);
             return;
-        }
+        };
         let ob = &p.object;
-        let v = v3(x, l.vel());
-        let w = v3(x, l.angvel());
-        let rot = rotation(x, l.quat());
+        let (v, w, rot) = (frame.velocity, frame.angular_velocity, frame.rotation);
         let share = self.hand_share(t);
         object_force += Vector3::new(0.0, 0.0, -ob.mass * p.masses.gravity);
         if let Some(h) = &self.hand {
@@ -472,12 +570,13 @@ impl<const M: usize> Plant<M> {
         self.x[l.quat()..l.quat() + 4].copy_from_slice(&[q.w, q.i, q.j, q.k]);
         let ob = self.params.object;
         let c = v3(&self.x, l.pos());
-        for i in 0..self.robot.arms {
+        let frame = self.object_frame(&self.x);
+        for (i, &(arm, facing)) in self.arms.iter().enumerate() {
             let (qa, qd) = self.joints(&self.x, i);
-            let arm = self.robot.arm(i);
-            let tip = arm.tip_cartesian(qa);
-            let tip_v = arm.tip_velocity_cartesian(qa, qd);
-            match self.contact(&self.x, i, tip, tip_v) {
+            let pose = arm.pose(qa);
+            let tip = arm.tip_cartesian_at(&pose, facing);
+            let tip_v = arm.tip_jacobian_cartesian_at(&pose, facing) * Vector3::from(qd);
+            match self.contact(frame.as_ref(), i, tip, tip_v) {
                 None => self.anchors[i] = None,
                 Some(ct) => match self.anchors[i] {
                     None => self.anchors[i] = Some(q.inverse() * (tip - c)),
@@ -499,14 +598,15 @@ impl<const M: usize> Plant<M> {
 
     fn update_contacts(&mut self) {
         let l = Layout { m: M };
-        for i in 0..self.robot.arms {
+        let frame = self.object_frame(&self.x);
+        for (i, &(arm, facing)) in self.arms.iter().enumerate() {
             let (q, qd) = self.joints(&self.x, i);
-            let arm = self.robot.arm(i);
+            let pose = arm.pose(q);
             let c = self.contact(
-                &self.x,
+                frame.as_ref(),
                 i,
-                arm.tip_cartesian(q),
-                arm.tip_velocity_cartesian(q, qd),
+                arm.tip_cartesian_at(&pose, facing),
+                arm.tip_jacobian_cartesian_at(&pose, facing) * Vector3::from(qd),
             );
             let (n, t) = match c {
                 Some(ct) => (ct.normal, (ct.force - ct.normal * ct.direction).norm()),
@@ -518,6 +618,50 @@ impl<const M: usize> Plant<M> {
         if self.object_present {
             self.truth.object_position = Some(v3(&self.x, l.pos()));
             self.truth.object_axis = Some(rotation(&self.x, l.quat()) * Vector3::z());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::solve3;
+    use nalgebra::{Matrix3, Vector3};
+
+    /// solve3 gives nalgebra's LU solve bit for bit: on random matrices, on the plant's symmetric block form
+    /// [a 0 0; 0 b c; 0 c d], with zeros, ties and swaps, and on singular ones.
+    #[test]
+    fn solve3_gives_nalgebras_bits() {
+        let mut state = 0x1234_5678_9abc_def0_u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let picks = [0.0, 1.0, -1.0, 0.5];
+        for case in 0..200_000 {
+            let mut a = Matrix3::from_fn(|_, _| next());
+            match case % 4 {
+                1 => {
+                    a[(0, 1)] = 0.0;
+                    a[(0, 2)] = 0.0;
+                    a[(1, 0)] = 0.0;
+                    a[(2, 0)] = 0.0;
+                    a[(2, 1)] = a[(1, 2)];
+                }
+                2 => a
+                    .iter_mut()
+                    .for_each(|v| *v = picks[((*v + 1.0) * 2.0) as usize % 4]),
+                3 => {
+                    let r = a.row(0).into_owned();
+                    a.set_row(2, &(r * 2.0));
+                }
+                _ => {}
+            }
+            let b = Vector3::new(next(), next(), next());
+            let ours = solve3(&a, &b).map(|v| v.map(f64::to_bits));
+            let theirs = a.lu().solve(&b).map(|v| v.map(f64::to_bits));
+            assert_eq!(ours, theirs, "case {case}: {a} {b}");
         }
     }
 }

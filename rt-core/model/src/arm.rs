@@ -35,32 +35,49 @@ impl TipCoordinates {
     }
 }
 
+/// The sines and cosines that an arm's kinematics and dynamics share at one joint vector q.
+/// The plant evaluates the tip, the tip Jacobian and the link dynamics of every arm four times a substep, and the
+/// sines and cosines were most of their cost (docs/timing.md, "The simulated plant"): a `Pose` computes each once.
+/// Every function of a pose gives bit for bit what the same function of q gives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub(crate) s1: f64,
+    pub(crate) c1: f64,
+    pub(crate) s2: f64,
+    pub(crate) c2: f64,
+    pub(crate) s23: f64,
+    pub(crate) c23: f64,
+}
+
+/// sin ψ and cos ψ of an arm's azimuth ψ, for the Cartesian functions of a [`Pose`]: constant for an arm, so a
+/// caller that evaluates the same arm many times keeps it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Facing {
+    pub(crate) sin: f64,
+    pub(crate) cos: f64,
+}
+
 /// Intermediate quantities shared by the kinematics and its Jacobian.
 struct Planar {
     rho: f64,
     z: f64,
     a: f64,
     b: f64,
-    s1: f64,
-    c1: f64,
-    s2: f64,
-    c2: f64,
-    s23: f64,
-    c23: f64,
 }
 
 impl Arm {
-    fn planar(&self, q: [f64; 3]) -> Planar {
+    /// sin and cos of the arm's azimuth.
+    pub fn facing(&self) -> Facing {
+        let (sin, cos) = self.azimuth.sin_cos();
+        Facing { sin, cos }
+    }
+
+    /// The arm's sines and cosines at q.
+    pub fn pose(&self, q: [f64; 3]) -> Pose {
         let (s1, c1) = q[0].sin_cos();
         let (s2, c2) = q[1].sin_cos();
         let (s23, c23) = (q[1] + q[2]).sin_cos();
-        let rho = self.link1 * c2 + self.link2 * c23;
-        let z = self.base_height + self.link1 * s2 + self.link2 * s23;
-        Planar {
-            rho,
-            z,
-            a: self.base_radius - rho * c1,
-            b: -rho * s1,
+        Pose {
             s1,
             c1,
             s2,
@@ -70,13 +87,24 @@ impl Arm {
         }
     }
 
+    fn planar(&self, p: &Pose) -> Planar {
+        let rho = self.link1 * p.c2 + self.link2 * p.c23;
+        let z = self.base_height + self.link1 * p.s2 + self.link2 * p.s23;
+        Planar {
+            rho,
+            z,
+            a: self.base_radius - rho * p.c1,
+            b: -rho * p.s1,
+        }
+    }
+
     /// Forward kinematics: joint angles → (d, θ, z).
     ///
     /// ρ = L1 c2 + L2 c23, z = h0 + L1 s2 + L2 s23; in the arm's local horizontal frame the tip is at
     /// a = R_b − ρ cos q1 (towards the base), b = −ρ sin q1, so d = √(a² + b²) and θ = ψ + atan2(b, a).
     /// a > 0 in the workspace, so θ never wraps.
     pub fn tip(&self, q: [f64; 3]) -> TipCoordinates {
-        let p = self.planar(q);
+        let p = self.planar(&self.pose(q));
         TipCoordinates {
             d: p.a.hypot(p.b),
             theta: self.azimuth + p.b.atan2(p.a),
@@ -86,25 +114,31 @@ impl Arm {
 
     /// Tip position in Cartesian coordinates of the common frame (centre at the origin).
     pub fn tip_cartesian(&self, q: [f64; 3]) -> Vector3<f64> {
-        let p = self.planar(q);
-        let (sp, cp) = self.azimuth.sin_cos();
+        self.tip_cartesian_at(&self.pose(q), self.facing())
+    }
+
+    /// [`Arm::tip_cartesian`] at a pose.
+    pub fn tip_cartesian_at(&self, pose: &Pose, facing: Facing) -> Vector3<f64> {
+        let p = self.planar(pose);
+        let (sp, cp) = (facing.sin, facing.cos);
         // local radial axis e_r = (cos ψ, sin ψ), tangential e_t = (−sin ψ, cos ψ)
         Vector3::new(p.a * cp - p.b * sp, p.a * sp + p.b * cp, p.z)
     }
 
     /// Analytic Jacobian ∂(d, θ, z)/∂(q1, q2, q3) (docs/control.md §4, verified against finite differences in the tests).
     pub fn jacobian(&self, q: [f64; 3]) -> Matrix3<f64> {
-        let p = self.planar(q);
+        let t = self.pose(q);
+        let p = self.planar(&t);
         let d = p.a.hypot(p.b);
         let rb = self.base_radius;
-        let d_d_q1 = rb * p.rho * p.s1 / d;
-        let d_th_q1 = p.rho * (p.rho - rb * p.c1) / (d * d);
-        let d_d_rho = (p.rho - rb * p.c1) / d;
-        let d_th_rho = -rb * p.s1 / (d * d);
-        let rho_q2 = -self.link1 * p.s2 - self.link2 * p.s23;
-        let rho_q3 = -self.link2 * p.s23;
-        let z_q2 = self.link1 * p.c2 + self.link2 * p.c23;
-        let z_q3 = self.link2 * p.c23;
+        let d_d_q1 = rb * p.rho * t.s1 / d;
+        let d_th_q1 = p.rho * (p.rho - rb * t.c1) / (d * d);
+        let d_d_rho = (p.rho - rb * t.c1) / d;
+        let d_th_rho = -rb * t.s1 / (d * d);
+        let rho_q2 = -self.link1 * t.s2 - self.link2 * t.s23;
+        let rho_q3 = -self.link2 * t.s23;
+        let z_q2 = self.link1 * t.c2 + self.link2 * t.c23;
+        let z_q3 = self.link2 * t.c23;
         Matrix3::new(
             d_d_q1,
             d_d_rho * rho_q2,
@@ -124,7 +158,7 @@ impl Arm {
     /// (∂ρ/∂q2 ∂z/∂q3 − ∂ρ/∂q3 ∂z/∂q2)(∂d/∂q1 ∂θ/∂ρ − ∂θ/∂q1 ∂d/∂ρ) = (L1 L2 sin q3)(−ρ/d), so the sign differs.
     /// Only |det| enters the |det T| oracle, which holds either way.
     pub fn jacobian_determinant(&self, q: [f64; 3]) -> f64 {
-        let p = self.planar(q);
+        let p = self.planar(&self.pose(q));
         -(p.rho / p.a.hypot(p.b)) * self.link1 * self.link2 * q[2].sin()
     }
 }

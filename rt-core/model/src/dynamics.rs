@@ -9,7 +9,7 @@
 //! e1 e1ᵀ, and, since the dynamics of point masses is Σ m J_pᵀ (J_p q̈ + J̇_p q̇), C_q q̇ = Σ m J_pᵀ (J̇_p q̇): all
 //! in closed form, no finite differences.
 
-use super::arm::Arm;
+use super::arm::{Arm, Facing, Pose};
 use nalgebra::{Matrix3, Vector3};
 
 /// Masses of one arm (docs/control.md §3: link 1 0.3 kg, link 2 0.2 kg at their centres, 0.05 kg at the tip, base yaw
@@ -63,18 +63,23 @@ pub struct ArmDynamics {
 
 impl Arm {
     /// The arm's horizontal unit direction w(q1) and its derivative w'(q1), in the common frame.
-    fn horizontal(&self, q1: f64) -> (Vector3<f64>, Vector3<f64>) {
-        let (sp, cp) = self.azimuth.sin_cos();
+    fn horizontal(pose: &Pose, facing: Facing) -> (Vector3<f64>, Vector3<f64>) {
+        let (sp, cp) = (facing.sin, facing.cos);
         let (er, et) = (Vector3::new(cp, sp, 0.0), Vector3::new(-sp, cp, 0.0));
-        let (s1, c1) = q1.sin_cos();
+        let (s1, c1) = (pose.s1, pose.c1);
         (-c1 * er - s1 * et, s1 * er - c1 * et)
     }
 
     /// ∂p_tip/∂q in Cartesian coordinates of the common frame: joint torques from a tip force are J_cᵀ F.
     pub fn tip_jacobian_cartesian(&self, q: [f64; 3]) -> Matrix3<f64> {
-        let (w, wp) = self.horizontal(q[0]);
-        let (s2, c2) = q[1].sin_cos();
-        let (s23, c23) = (q[1] + q[2]).sin_cos();
+        self.tip_jacobian_cartesian_at(&self.pose(q), self.facing())
+    }
+
+    /// [`Arm::tip_jacobian_cartesian`] at a pose.
+    pub fn tip_jacobian_cartesian_at(&self, pose: &Pose, facing: Facing) -> Matrix3<f64> {
+        let (w, wp) = Self::horizontal(pose, facing);
+        let (s2, c2) = (pose.s2, pose.c2);
+        let (s23, c23) = (pose.s23, pose.c23);
         let rho = self.link1 * c2 + self.link2 * c23;
         let (r2, r3) = (-self.link1 * s2 - self.link2 * s23, -self.link2 * s23);
         let (z2, z3) = (self.link1 * c2 + self.link2 * c23, self.link2 * c23);
@@ -89,8 +94,13 @@ impl Arm {
 
     /// Mass matrix, velocity product and gravity of the links at (q, q̇).
     pub fn dynamics(&self, masses: &LinkMasses, q: [f64; 3], qd: [f64; 3]) -> ArmDynamics {
-        let (s2, c2) = q[1].sin_cos();
-        let (s23, c23) = (q[1] + q[2]).sin_cos();
+        self.dynamics_at(masses, &self.pose(q), qd)
+    }
+
+    /// [`Arm::dynamics`] at a pose.
+    pub fn dynamics_at(&self, masses: &LinkMasses, pose: &Pose, qd: [f64; 3]) -> ArmDynamics {
+        let (s2, c2) = (pose.s2, pose.c2);
+        let (s23, c23) = (pose.s23, pose.c23);
         let (w2, w23) = (qd[1], qd[1] + qd[2]);
         let mut mm = Matrix3::zeros();
         let mut cq = Vector3::zeros();

@@ -20,7 +20,7 @@ mod robot;
 mod transforms;
 pub mod urdf;
 
-pub use arm::{Arm, TipCoordinates};
+pub use arm::{Arm, Facing, Pose, TipCoordinates};
 pub use dynamics::{ArmDynamics, LinkMasses};
 pub use machine::{Axis, Machine};
 pub use robot::{ArmName, Robot, RobotError};
