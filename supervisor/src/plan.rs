@@ -139,6 +139,9 @@ pub struct StepLayers {
     pub lu: SparseLu,
     pub sigma_max: f64,
     pub sigma_min: f64,
+    /// ‖A⁻¹ e_j‖ for each row j of fT_a: with σ_max(B), a lower bound of ‖T⁻¹ e_j‖ that lets a substitution's
+    /// rank-safe test turn most rows down without a solve each ([`PlanBuilder::substitute_factored`]).
+    pub inverse_column_norms: Vec<f64>,
 }
 
 impl StepLayers {
@@ -175,12 +178,22 @@ impl StepLayers {
             }
         }
         let dec = svd(a);
+        let mut e = vec![0.0; m];
+        let inverse_column_norms = (0..m)
+            .map(|j| {
+                e[j] = 1.0;
+                let norm = lu.solve(&e).iter().map(|x| x * x).sum::<f64>().sqrt();
+                e[j] = 0.0;
+                norm
+            })
+            .collect();
         Ok(StepLayers {
             functions,
             forces,
             lu,
             sigma_max: dec.sigma_max(),
             sigma_min: dec.sigma_min(),
+            inverse_column_norms,
         })
     }
 }
@@ -917,11 +930,21 @@ impl PlanBuilder {
         new_rows.push(c_hat.clone());
         let mut in_force_estimate: Option<f64> = None;
         // ‖b_j‖ ≥ 1/σ_max(T): a coefficient below ε ‖t_PL‖ / σ_max fails the test whatever b_j is, and most rows
-        // fail it so (a limit on one arm leaves the other arms' rows at c_j = 0): no solve for them
+        // fail it so (a limit on one arm leaves the other arms' rows at c_j = 0): no solve for them.
         let floor = policy.tolerance * t_norm / plan.certificate.sigma_max;
+        // With no correction in force, b_j = B⁻¹ A⁻¹ e_j and ‖b_j‖ ≥ ‖A⁻¹ e_j‖ / σ_max(B), the step's own column
+        // norms: at 288 motors this turns down 47 of the 49 rows the floor lets through for an elbow limit (rows
+        // of other arms coupled to it through the grasp's centroid, |c_j| ≈ 5e-6), each a solve of ~4 µs. The
+        // margin keeps the bound below the true one through the rounding of the norms.
+        let column_floor =
+            |j: usize| match (in_force.is_empty(), layers.inverse_column_norms.get(j)) {
+                (true, Some(&n)) => (1.0 - 1e-9) * policy.tolerance * t_norm * n / blocks.sigma_max,
+                _ => 0.0,
+            };
         for &j in candidates {
             if in_force.iter().any(|s| s.row == j)
                 || !crate::exceptions::at_least(c[j].abs(), floor)
+                || !crate::exceptions::at_least(c[j].abs(), column_floor(j))
             {
                 continue;
             }

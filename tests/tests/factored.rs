@@ -450,3 +450,78 @@ fn an_in_place_substitution_is_the_built_plan() {
     }
     assert!(checked >= 3, "{checked} limits substituted");
 }
+
+/// The factored substitution displaces the row the dense form's rank-safe rule displaces (`exceptions::substitute`
+/// over T and T⁻¹), for every limit of the paper's role at 18 motors and for an elbow limit at 288, where the
+/// step's column norms of A⁻¹ turn most rows down without a solve (docs/plans.md): a bound above the true
+/// threshold would turn down the row the dense rule takes.
+#[test]
+fn a_factored_substitution_displaces_the_dense_rules_row() {
+    fn agree<const M: usize>(d: &PlanBuilder, f: &PlanBuilder) -> usize {
+        use supervisor::exceptions::{Policy, substitute};
+        let theta = pose(d);
+        let step = d.role().step(2).unwrap();
+        let refs = references(d, 2, &theta);
+        let req = PlanRequest {
+            step: 2,
+            theta0: &theta,
+            references: &refs,
+            version: 1,
+            linearised_tick: 0,
+            built_ns: 0,
+            substitutions: &[],
+        };
+        let mut dense = Plan::<M>::boxed_zeroed();
+        let (_, products) = d.build_with_products(&req, &mut dense).unwrap();
+        let mut factored = Plan::<M>::boxed_zeroed();
+        let (_, f_products) = f.build_with_products(&req, &mut factored).unwrap();
+        assert_eq!(factored.header.form, PLAN_FACTORED);
+        let t = DMatrix::from_fn(M, M, |i, j| dense.jacobian.get(i, j));
+        let mut candidates: Vec<usize> = (0..M).collect();
+        candidates.sort_by_key(|&j| std::cmp::Reverse(step.functions[j].priority));
+        let policy = Policy::default();
+        let mut compared = 0;
+        for (limit, l) in d.role().limits.iter().enumerate() {
+            let t_pl = l.variable.mode(&d.role().machine, &dense.theta0);
+            let dense_row = substitute(&policy, &t, &products.inverse, &t_pl, &candidates)
+                .ok()
+                .map(|(choice, _)| choice.row);
+            let mut out = Plan::<M>::boxed_zeroed();
+            let factored_row = f
+                .substitute_factored(
+                    &factored,
+                    limit,
+                    1.0,
+                    &candidates,
+                    &policy,
+                    &[],
+                    f_products.block_sigma,
+                    &mut out,
+                )
+                .ok()
+                .map(|(row, _, _)| row);
+            assert_eq!(factored_row, dense_row, "M = {M}, limit {}", l.name);
+            compared += usize::from(dense_row.is_some());
+        }
+        compared
+    }
+    let (d, f) = (
+        builder(3, FormChoice::Dense),
+        builder(3, FormChoice::Factored),
+    );
+    assert!(agree::<18>(&d, &f) >= 3);
+    let mut toml = paper_pattern_toml(48);
+    toml.push_str(
+        "[[limit]]\nname = \"elbow-A\"\nvariable = \"q(A,3)\"\nmax = -0.6\nhysteresis = 0.02\n",
+    );
+    let role = Role::from_toml(&toml, "48 arms with an elbow limit").unwrap();
+    let (d, f) = (
+        PlanBuilder::new(role.clone(), TS)
+            .unwrap()
+            .with_form(FormChoice::Dense),
+        PlanBuilder::new(role, TS)
+            .unwrap()
+            .with_form(FormChoice::Factored),
+    );
+    assert_eq!(agree::<288>(&d, &f), 1);
+}
