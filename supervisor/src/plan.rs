@@ -550,15 +550,38 @@ fn interleaved_rows(rows: &Rows) -> Vec<(usize, usize, f64)> {
     in_turns(&(0..rows.len()).map(|i| rows.get(i)).collect::<Vec<_>>())
 }
 
-/// Each turn visits only the rows with an entry left (after two turns, the paper's sum rows alone).
+/// Each turn visits only the rows with an entry left (after two turns, the paper's sum rows alone). The rows of
+/// more than two entries are taken in turns apart and spread evenly through the rest: taken in the same turns, the
+/// last turns of the paper's fT_a held its three centroid rows alone (at 72 motors twelve entries each, ten turns
+/// of three), and each turn waited on the one before it through memory. Every row's entries stay in their order,
+/// so each row's sum is the same.
 fn in_turns(rows: &[&[(usize, f64)]]) -> Vec<(usize, usize, f64)> {
-    let mut out = Vec::with_capacity(rows.iter().map(|r| r.len()).sum());
-    let mut live: Vec<usize> = (0..rows.len()).filter(|&i| !rows[i].is_empty()).collect();
-    let mut k = 0;
-    while !live.is_empty() {
-        out.extend(live.iter().map(|&i| (i, rows[i][k].0, rows[i][k].1)));
-        k += 1;
-        live.retain(|&i| rows[i].len() > k);
+    let turns = |long: bool| {
+        let mut out = Vec::new();
+        let mut live: Vec<usize> = (0..rows.len())
+            .filter(|&i| !rows[i].is_empty() && (rows[i].len() > 2) == long)
+            .collect();
+        let mut k = 0;
+        while !live.is_empty() {
+            out.extend(live.iter().map(|&i| (i, rows[i][k].0, rows[i][k].1)));
+            k += 1;
+            live.retain(|&i| rows[i].len() > k);
+        }
+        out
+    };
+    let (short, long) = (turns(false), turns(true));
+    let (a, b) = (short.len(), long.len());
+    let mut out = Vec::with_capacity(a + b);
+    let (mut i, mut j) = (0, 0);
+    while i < a || j < b {
+        // the next long entry when the long ones are no further along than the short ones (j / b ≤ i / a)
+        if j < b && (i == a || j * a <= i * b) {
+            out.push(long[j]);
+            j += 1;
+        } else {
+            out.push(short[i]);
+            i += 1;
+        }
     }
     out
 }

@@ -57,6 +57,60 @@ fn blocks_pair<const M: usize>(
     x1: &[f64; M],
     x2: &[f64; M],
 ) -> [[f64; 2]; M] {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        target_feature = "fma"
+    ))]
+    {
+        // SAFETY: the build enables AVX2 and FMA (cfg above); `blocks_pair_avx2` reads and writes only the arrays
+        // it is given, within their lengths.
+        unsafe { blocks_pair_avx2(blocks, x1, x2) }
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        target_feature = "avx2",
+        target_feature = "fma"
+    )))]
+    {
+        let mut y = [[0.0; 2]; M];
+        for (a, ((cols, p), q)) in blocks
+            .chunks_exact(ARM_BLOCK)
+            .zip(x1.chunks_exact(ARM_BLOCK))
+            .zip(x2.chunks_exact(ARM_BLOCK))
+            .enumerate()
+        {
+            let (mut s1, mut s2) = ([0.0; 8], [0.0; 8]);
+            for ((c, &u), &v) in cols.iter().zip(p).zip(q) {
+                for ((r1, r2), &b) in s1.iter_mut().zip(s2.iter_mut()).zip(&c.0) {
+                    *r1 = crate::linalg::mul_add(b, u, *r1);
+                    *r2 = crate::linalg::mul_add(b, v, *r2);
+                }
+            }
+            for (k, out) in y[ARM_BLOCK * a..ARM_BLOCK * (a + 1)].iter_mut().enumerate() {
+                *out = [s1[k], s2[k]];
+            }
+        }
+        y
+    }
+}
+
+/// [`blocks_pair`] in ymm registers: per block column two aligned loads, each times both vectors, the two sums
+/// kept apart and paired only at the end of the block. LLVM's own code paired them at every column ([b_k, b_k,
+/// b_k+1, b_k+1] by a shuffle per FMA), and the shuffles, not the FMAs, set the pass's speed. The same FMAs in the
+/// same order: the same bits.
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    target_feature = "fma"
+))]
+#[inline(always)]
+unsafe fn blocks_pair_avx2<const M: usize>(
+    blocks: &[BlockColumn; M],
+    x1: &[f64; M],
+    x2: &[f64; M],
+) -> [[f64; 2]; M] {
+    use std::arch::x86_64::*;
     let mut y = [[0.0; 2]; M];
     for (a, ((cols, p), q)) in blocks
         .chunks_exact(ARM_BLOCK)
@@ -64,15 +118,30 @@ fn blocks_pair<const M: usize>(
         .zip(x2.chunks_exact(ARM_BLOCK))
         .enumerate()
     {
-        let (mut s1, mut s2) = ([0.0; 8], [0.0; 8]);
-        for ((c, &u), &v) in cols.iter().zip(p).zip(q) {
-            for ((r1, r2), &b) in s1.iter_mut().zip(s2.iter_mut()).zip(&c.0) {
-                *r1 = crate::linalg::mul_add(b, u, *r1);
-                *r2 = crate::linalg::mul_add(b, v, *r2);
+        // SAFETY: a BlockColumn is 8 f64 aligned to 32 bytes (two aligned ymm loads); the stores write the six
+        // pairs (12 f64) of block a, within y.
+        unsafe {
+            let (mut lo1, mut hi1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+            let (mut lo2, mut hi2) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+            for ((c, &u), &v) in cols.iter().zip(p).zip(q) {
+                let lo = _mm256_load_pd(c.0.as_ptr());
+                let hi = _mm256_load_pd(c.0.as_ptr().add(4));
+                let (u, v) = (_mm256_set1_pd(u), _mm256_set1_pd(v));
+                lo1 = _mm256_fmadd_pd(lo, u, lo1);
+                hi1 = _mm256_fmadd_pd(hi, u, hi1);
+                lo2 = _mm256_fmadd_pd(lo, v, lo2);
+                hi2 = _mm256_fmadd_pd(hi, v, hi2);
             }
-        }
-        for (k, out) in y[ARM_BLOCK * a..ARM_BLOCK * (a + 1)].iter_mut().enumerate() {
-            *out = [s1[k], s2[k]];
+            // [r0 x1, r0 x2, r2 x1, r2 x2] and [r1 x1, r1 x2, r3 x1, r3 x2]; rows 4, 5 likewise in their low halves
+            let (even, odd) = (_mm256_unpacklo_pd(lo1, lo2), _mm256_unpackhi_pd(lo1, lo2));
+            let (r4, r5) = (_mm256_unpacklo_pd(hi1, hi2), _mm256_unpackhi_pd(hi1, hi2));
+            let out = y[ARM_BLOCK * a..ARM_BLOCK * (a + 1)]
+                .as_mut_ptr()
+                .cast::<f64>();
+            _mm256_storeu_pd(out, _mm256_permute2f128_pd(even, odd, 0x20));
+            _mm256_storeu_pd(out.add(4), _mm256_permute2f128_pd(even, odd, 0x31));
+            _mm_storeu_pd(out.add(8), _mm256_castpd256_pd128(r4));
+            _mm_storeu_pd(out.add(10), _mm256_castpd256_pd128(r5));
         }
     }
     y

@@ -298,7 +298,7 @@ pub fn plan_speeds<const M: usize>(plan: &Plan<M>, omega: &[f64; M]) -> [f64; M]
 #[inline(never)]
 fn force_and_laws<const M: usize>(plan: &Plan<M>, tel: &mut Telemetry<M>) {
     let (first, second) = linalg::mat_vec_parts(&plan.force_map.cols, &tel.tau_reac);
-    lanes::run::<M, _>(&mut Laws {
+    lanes::run::<M, _>(&mut Laws::<M, true> {
         plan,
         first: &first,
         second: &second,
@@ -316,7 +316,7 @@ fn gain_and_output<const M: usize>(
     new: &mut ObserverBank<M>,
 ) -> (bool, bool) {
     let (first, second) = linalg::mat_vec_parts(&plan.gain.cols, &tel.u_f);
-    let mut out = Output {
+    let mut out = Output::<M, true> {
         plan,
         first: &first,
         second: &second,
@@ -334,10 +334,10 @@ fn gain_and_output<const M: usize>(
 #[inline(never)]
 fn factored_force_and_laws<const M: usize>(plan: &Plan<M>, tel: &mut Telemetry<M>) {
     let f = factored::forces(plan, &tel.tau_reac);
-    lanes::run::<M, _>(&mut Laws {
+    lanes::run::<M, _>(&mut Laws::<M, false> {
         plan,
         first: &f,
-        second: &[0.0; M],
+        second: &f,
         tel,
     });
 }
@@ -351,10 +351,10 @@ fn factored_gain_and_output<const M: usize>(
     new: &mut ObserverBank<M>,
 ) -> (bool, bool) {
     let ku = factored::gain(plan, &tel.u_f);
-    let mut out = Output {
+    let mut out = Output::<M, false> {
         plan,
         first: &ku,
-        second: &[0.0; M],
+        second: &ku,
         cmd,
         tel,
         new,
@@ -431,7 +431,9 @@ impl<const M: usize> Pass for Observers<'_, M> {
 
 /// The function laws, a lane a function: u = a_ff + K_p (x_ref − x) + K_v (v_ref − ẋ) + K_f (f − f_ref), with the
 /// constant part folded into u_bias. The pass also completes f = F τ̂_reac from its partial sums and records it.
-struct Laws<'a, const M: usize> {
+/// `SPLIT`: f comes in two partial sums (the dense form's mat-vec), or whole in `first` (the factored form's, whose
+/// `second` is then not read: no array of zeros is cleared, loaded and added).
+struct Laws<'a, const M: usize, const SPLIT: bool> {
     plan: &'a Plan<M>,
     /// F τ̂_reac as [`linalg::mat_vec_parts`] returns it.
     first: &'a [f64; M],
@@ -439,7 +441,7 @@ struct Laws<'a, const M: usize> {
     tel: &'a mut Telemetry<M>,
 }
 
-impl<const M: usize> Pass for Laws<'_, M> {
+impl<const M: usize, const SPLIT: bool> Pass for Laws<'_, M, SPLIT> {
     #[inline(always)]
     unsafe fn at<L: Lane>(&mut self, i: usize) {
         let (f, t) = (&self.plan.functions, &mut *self.tel);
@@ -449,7 +451,11 @@ impl<const M: usize> Pass for Laws<'_, M> {
                 ld(&t.v_f, i),
                 ld::<L, M>(&f.kp, i).neg_mul_add(ld(&t.x_f, i), ld(&f.u_bias, i)),
             );
-            let ff = ld::<L, M>(self.first, i).add(ld(self.second, i));
+            let ff = if SPLIT {
+                ld::<L, M>(self.first, i).add(ld(self.second, i))
+            } else {
+                ld::<L, M>(self.first, i)
+            };
             st(ff, &mut t.f_f, i);
             let u = ld::<L, M>(&f.kf, i).mul_add(ff, pd);
             st(u, &mut t.u_f, i);
@@ -458,8 +464,8 @@ impl<const M: usize> Pass for Laws<'_, M> {
 }
 
 /// τ = K u + τ̂_dis (the DOB term scaled by the ablation switch), saturated at ±τ_max, into the command, the
-/// telemetry and the bank being written.
-struct Output<'a, const M: usize> {
+/// telemetry and the bank being written. `SPLIT` as for [`Laws`].
+struct Output<'a, const M: usize, const SPLIT: bool> {
     plan: &'a Plan<M>,
     /// K u as [`linalg::mat_vec_parts`] returns it.
     first: &'a [f64; M],
@@ -471,13 +477,17 @@ struct Output<'a, const M: usize> {
     non_finite: bool,
 }
 
-impl<const M: usize> Pass for Output<'_, M> {
+impl<const M: usize, const SPLIT: bool> Pass for Output<'_, M, SPLIT> {
     #[inline(always)]
     unsafe fn at<L: Lane>(&mut self, i: usize) {
         let p = self.plan;
         // SAFETY: as in `Observers::at`.
         unsafe {
-            let ku = ld::<L, M>(self.first, i).add(ld(self.second, i));
+            let ku = if SPLIT {
+                ld::<L, M>(self.first, i).add(ld(self.second, i))
+            } else {
+                ld::<L, M>(self.first, i)
+            };
             let t = L::splat(p.observer.dob_gain).mul_add(ld(&self.tel.tau_dis, i), ku);
             let limit: L = ld(&p.motors.tau_max, i);
             // The limit first: a NaN t passes through both (x86 min/max), so the test below still sees it.
