@@ -161,29 +161,40 @@ impl<const M: usize> Daemon<M> {
         }
     }
 
-    /// The status as JSON that fits one reply: the newest events, as many as fit (the counters count them all).
+    /// The status as JSON that fits one reply: the newest events, as many as fit (the counters count them all);
+    /// where even none do, the functions a limit displaces and not the others (at 288 motors the list of every
+    /// function alone is twice a reply, and a cut reply is not JSON: `supervisor status` and rt-launch's
+    /// summary lost the whole status).
     fn status_text(&self) -> String {
         let mut events = 64;
         loop {
-            let text = self.status(events).to_string();
-            if text.len() <= fbc_contract::REPLY_BYTES || events == 0 {
+            let text = self.status(events, true).to_string();
+            if text.len() <= fbc_contract::REPLY_BYTES {
                 return text;
+            }
+            if events == 0 {
+                return self.status(0, false).to_string();
             }
             events /= 2;
         }
     }
 
-    fn status(&self, max_events: usize) -> serde_json::Value {
+    /// `every_function`: list every function of the step, or only those displaced (and how many are left out).
+    fn status(&self, max_events: usize, every_function: bool) -> serde_json::Value {
         let role = self.builder.role();
         let now = monotonic_ns();
         let step = self.soft.as_ref().map(|s| s.step());
+        let subs = self.soft.as_ref().map(|s| s.substitutions()).unwrap_or(&[]);
+        let step_functions = step
+            .and_then(|id| role.step(id).ok())
+            .map(|s| s.functions.len());
         let functions = step
             .and_then(|id| role.step(id).ok())
             .map(|s| {
-                let subs = self.soft.as_ref().map(|s| s.substitutions()).unwrap_or(&[]);
                 s.functions
                     .iter()
                     .enumerate()
+                    .filter(|(i, _)| every_function || subs.iter().any(|sub| sub.row == *i))
                     .map(|(i, f)| {
                         let by = subs.iter().find(|sub| sub.row == i).map(|sub| {
                             let l = &role.limits[sub.limit];
@@ -301,6 +312,7 @@ impl<const M: usize> Daemon<M> {
             "steps": role.steps.iter().map(|s| s.id).collect::<Vec<_>>(),
             "step": step,
             "scheduled": self.scheduled.iter().map(|(at_s, step)| json!({"step": step, "at_s": at_s})).collect::<Vec<_>>(),
+            "functions_omitted": step_functions.unwrap_or(0) - functions.len(),
             "functions": functions,
             "plan": plan,
             "soft_loop": stats,
@@ -711,5 +723,51 @@ fn lockstep<const M: usize>(
                 .send();
         }
         action = next;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::role::{Role, paper_pattern_toml};
+
+    /// At 288 motors the status with every function does not fit one reply; the one sent is whole JSON, with
+    /// the soft loop's counters, and says how many functions it left out.
+    #[test]
+    fn a_288_motor_status_is_whole_json() {
+        const M: usize = 288;
+        let role =
+            Role::from_toml(&paper_pattern_toml(48), "the paper's role for 48 arms").unwrap();
+        let builder = PlanBuilder::new(role, 1e-4).unwrap();
+        let mut state = MotorState::<M>::zeroed();
+        state
+            .theta
+            .copy_from_slice(&builder.role().machine.nominal_motor_angles());
+        let soft = SoftLoop::<M>::start(builder.clone(), 1, &state, 0.0).unwrap();
+        let d = Daemon::<M> {
+            builder,
+            soft: Some(soft),
+            state: Some(state),
+            tel: None,
+            hal: None,
+            scheduled: Timeline::default(),
+            lockstep: false,
+            published_version: 0,
+            published_ns: 0,
+            publishes: 0,
+            refresh_failing: false,
+            ts: 1e-4,
+        };
+        assert!(d.status(0, true).to_string().len() > fbc_contract::REPLY_BYTES);
+        let text = d.status_text();
+        assert!(
+            text.len() <= fbc_contract::REPLY_BYTES,
+            "{} bytes",
+            text.len()
+        );
+        let v: serde_json::Value = serde_json::from_str(&text).expect("whole JSON");
+        assert_eq!(v["functions_omitted"], 288);
+        assert!(v["soft_loop"]["plans_built"].as_u64().unwrap() >= 1);
+        assert_eq!(v["plan"]["form"], "factored");
     }
 }

@@ -523,6 +523,12 @@ fn render_status(v: &serde_json::Value) -> String {
                 text(f, "coordinate")
             );
         }
+        if let Some(n) = v["functions_omitted"].as_u64().filter(|&n| n > 0) {
+            let _ = writeln!(
+                out,
+                "  … and {n} functions not displaced, left out to fit one reply (`supervisor role` lists them)"
+            );
+        }
     }
     let x = &v["exceptions"];
     if !x.is_null() {
