@@ -136,6 +136,16 @@ mod wall_clock {
 
         /// With extra arguments for `hal-sim run` and for rt-core.
         fn start_with(tag: &str, extra_hal: &[&str], extra_rt: &[&str]) -> Trio {
+            Self::start_full(tag, extra_hal, extra_rt, &[])
+        }
+
+        /// With extra arguments for `hal-sim run`, rt-core and `supervisor run`.
+        fn start_full(
+            tag: &str,
+            extra_hal: &[&str],
+            extra_rt: &[&str],
+            extra_sup: &[&str],
+        ) -> Trio {
             let name = instance_name(tag);
             let dir = scratch(tag);
             let mut hal = vec!["--instance", &name, "run", "--allow-degraded"];
@@ -151,13 +161,11 @@ mod wall_clock {
                 "0",
             ];
             rt.extend_from_slice(extra_rt);
+            let mut sup = vec!["--instance", &name, "run"];
+            sup.extend_from_slice(extra_sup);
             let procs = vec![
                 Proc::start("hal-sim", &hal, &dir.join("hal-sim.log")),
-                Proc::start(
-                    "supervisor",
-                    &["--instance", &name, "run"],
-                    &dir.join("supervisor.log"),
-                ),
+                Proc::start("supervisor", &sup, &dir.join("supervisor.log")),
                 Proc::start("rt-core", &rt, &dir.join("rt-core.log")),
             ];
             let t = Trio {
@@ -266,6 +274,52 @@ mod wall_clock {
         fn drop(&mut self) {
             self.shut_down();
         }
+    }
+
+    /// `rt-jitter attach` finds the motor count of the system it is pointed at: here the paper's role for 12 arms,
+    /// 72 motors (the services are typed by it, so an observer built for 18 opened none of them).
+    #[test]
+    fn rt_jitter_attaches_to_a_72_motor_system() {
+        let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+        let files = scratch("jitter72-files");
+        let (role, plant) = (files.join("role.toml"), files.join("plant.toml"));
+        std::fs::write(&role, supervisor::role::paper_pattern_toml(12)).unwrap();
+        std::fs::write(
+            &plant,
+            hal_sim::params::DEFAULT_PLANT_TOML.replacen("arms = 3", "arms = 12", 1),
+        )
+        .unwrap();
+        let (role, plant) = (role.display().to_string(), plant.display().to_string());
+        let trio = Trio::start_full(
+            "jitter72",
+            &["--plant", &plant],
+            &["--motors", "72"],
+            &["--role", &role],
+        );
+        let json = trio.dir.join("jitter.json");
+        let o = Command::new(env!("CARGO_BIN_EXE_rt-jitter"))
+            .args([
+                "attach",
+                "--instance",
+                trio.name(),
+                "--duration",
+                "1",
+                "--json",
+            ])
+            .arg(&json)
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "{out}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(out.contains("system: 72 motors"), "{out}");
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(r["system"]["motors"], 72);
+        assert!(r["system"]["ticks"].as_u64().unwrap() > 0, "{out}");
     }
 
     fn summary(dir: &Path) -> serde_json::Value {

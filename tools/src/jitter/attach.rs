@@ -5,7 +5,8 @@
 
 use super::stats::Recorder;
 use fbc_contract::{HalStatus, Telemetry};
-use fbc_process::ipc::{Instance, MOTORS, RECORD_BUFFER};
+use fbc_process::ipc::{Instance, MOTOR_COUNTS, RECORD_BUFFER};
+use iceoryx2::prelude::{Node, ipc};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -72,7 +73,7 @@ impl MissClassifier {
     pub const WINDOW: usize = 8192;
 
     /// Takes hal-sim's status record of a tick (records of every mode; misses are counted only while running).
-    pub fn hal(&mut self, h: &HalStatus<MOTORS>, period_ns: u64) {
+    pub fn hal<const M: usize>(&mut self, h: &HalStatus<M>, period_ns: u64) {
         if let Some(prev) = self.last_misses {
             let new = h.misses.saturating_sub(prev);
             self.counted += new;
@@ -157,6 +158,8 @@ impl MissClassifier {
 /// What [`attach`] measured.
 #[derive(Debug, Clone, Default)]
 pub struct AttachData {
+    /// Motors of the system attached to.
+    pub motors: usize,
     /// hal-sim's wake-up lateness against its absolute deadline, per tick.
     pub wake_late: Recorder,
     /// rt-core: state published → command published.
@@ -209,12 +212,12 @@ pub struct Progress {
 }
 
 /// Subscribes to the running system of `instance` for `duration` (or until `stop`) and measures it from the
-/// processes' own stamps.
+/// processes' own stamps, whichever of the motor counts it runs.
 pub fn attach(
     instance: &Instance,
     duration: Duration,
     stop: &AtomicBool,
-    mut progress: impl FnMut(&Progress),
+    progress: impl FnMut(&Progress),
 ) -> Result<AttachData, String> {
     for peer in ["hal-sim", "rt-core"] {
         if !instance.live_nodes().iter().any(|n| n == peer) {
@@ -228,27 +231,59 @@ pub fn attach(
         }
     }
     let node = instance.node("rt-jitter").map_err(|e| e.to_string())?;
+    // The services are typed by the motor count, so only the running system's own opens: try each the processes
+    // are built for (both hal-sim and rt-core run, so the service exists and none is created by the probe).
+    const _: () = assert!(
+        MOTOR_COUNTS.len() == 4
+            && MOTOR_COUNTS[0] == 6
+            && MOTOR_COUNTS[1] == 18
+            && MOTOR_COUNTS[2] == 72
+            && MOTOR_COUNTS[3] == 288
+    );
+    if instance.hal_status::<6>(&node).is_ok() {
+        attach_motors::<6>(instance, &node, duration, stop, progress)
+    } else if instance.hal_status::<72>(&node).is_ok() {
+        attach_motors::<72>(instance, &node, duration, stop, progress)
+    } else if instance.hal_status::<288>(&node).is_ok() {
+        attach_motors::<288>(instance, &node, duration, stop, progress)
+    } else {
+        // the paper's 18, and its error where nothing opens
+        attach_motors::<18>(instance, &node, duration, stop, progress)
+    }
+}
+
+/// [`attach`] to a system of M motors.
+fn attach_motors<const M: usize>(
+    instance: &Instance,
+    node: &Node<ipc::Service>,
+    duration: Duration,
+    stop: &AtomicBool,
+    mut progress: impl FnMut(&Progress),
+) -> Result<AttachData, String> {
     let hal_sub = instance
-        .hal_status::<MOTORS>(&node)
+        .hal_status::<M>(node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .buffer_size(RECORD_BUFFER)
         .create()
         .map_err(|e| format!("{e:?}"))?;
     let tel_sub = instance
-        .telemetry::<MOTORS>(&node)
+        .telemetry::<M>(node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .buffer_size(RECORD_BUFFER)
         .create()
         .map_err(|e| format!("{e:?}"))?;
-    let mut d = AttachData::default();
+    let mut d = AttachData {
+        motors: M,
+        ..AttachData::default()
+    };
     let mut causes = MissClassifier::default();
     let mut bursts = crate::realtime::MissBursts::default();
     // hal-sim's (tick, wake, publish) waiting for rt-core's telemetry of the same tick
     let mut published: VecDeque<(u64, u64, u64)> = VecDeque::new();
-    let mut first_hal: Option<HalStatus<MOTORS>> = None;
-    let mut last_hal: Option<HalStatus<MOTORS>> = None;
+    let mut first_hal: Option<HalStatus<M>> = None;
+    let mut last_hal: Option<HalStatus<M>> = None;
     let mut last_version: Option<u64> = None;
     let mut last_tel: Option<(u64, u64)> = None;
     // rt-core's response over the last second, for the progress line
@@ -260,7 +295,7 @@ pub fn attach(
         std::thread::sleep(Duration::from_millis(1));
         let mut got = false;
         while let Ok(Some(h)) = hal_sub.receive() {
-            let h: HalStatus<MOTORS> = *h;
+            let h: HalStatus<M> = *h;
             got = true;
             causes.hal(&h, d.period_ns);
             if h.mode != fbc_contract::HAL_RUNNING {
@@ -284,7 +319,7 @@ pub fn attach(
             last_hal = Some(h);
         }
         while let Ok(Some(t)) = tel_sub.receive() {
-            let t: Telemetry<MOTORS> = *t;
+            let t: Telemetry<M> = *t;
             got = true;
             // rt-core numbers its records: a gap in the numbers is records this observer lost (a gap in the ticks
             // alone is states rt-core did not answer)
@@ -385,7 +420,7 @@ mod tests {
             (5_000, 40_000, Some(2_000), false),
         ];
         for (k, &(late, work, answer, missed)) in ticks.iter().enumerate() {
-            let mut h = HalStatus::<MOTORS>::zeroed();
+            let mut h = HalStatus::<18>::zeroed();
             h.tick = 10 + k as u64;
             h.deadline_ns = 1_000_000 + k as u64 * T;
             h.wake_ns = h.deadline_ns + late;
@@ -400,7 +435,7 @@ mod tests {
                 misses += 1;
             }
         }
-        let mut h = HalStatus::<MOTORS>::zeroed();
+        let mut h = HalStatus::<18>::zeroed();
         h.tick = 10 + ticks.len() as u64;
         h.misses = misses;
         c.hal(&h, T);
@@ -422,7 +457,7 @@ mod tests {
         // a miss whose state record the observer lost
         let mut c = MissClassifier::default();
         for (tick, m) in [(1u64, 0u64), (3, 1)] {
-            let mut h = HalStatus::<MOTORS>::zeroed();
+            let mut h = HalStatus::<18>::zeroed();
             (h.tick, h.misses) = (tick, m);
             c.hal(&h, T);
         }
@@ -431,7 +466,7 @@ mod tests {
         // no answer seen to an in-time state, but the observer lost telemetry there: unknown, not "no answer"
         let mut c = MissClassifier::default();
         for (tick, m) in [(1u64, 0u64), (2, 1), (3, 1)] {
-            let mut h = HalStatus::<MOTORS>::zeroed();
+            let mut h = HalStatus::<18>::zeroed();
             (h.tick, h.misses) = (tick, m);
             (h.deadline_ns, h.wake_ns, h.stamp_ns) =
                 (tick * T, tick * T + 5_000, tick * T + 40_000);

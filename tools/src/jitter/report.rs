@@ -90,6 +90,9 @@ impl BaselineReport {
 /// The system's figures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SystemReport {
+    /// Motors of the system measured (absent from reports written before rt-jitter measured more than 18).
+    #[serde(default)]
+    pub motors: usize,
     pub hal_wake_late: Option<Stats>,
     pub rt_core_response: Option<Stats>,
     pub rt_core_compute: Option<Stats>,
@@ -113,6 +116,7 @@ pub struct SystemReport {
 impl SystemReport {
     pub fn of(d: &AttachData) -> SystemReport {
         SystemReport {
+            motors: d.motors,
             hal_wake_late: d.wake_late.stats(),
             rt_core_response: d.response.stats(),
             rt_core_compute: d.compute.stats(),
@@ -277,8 +281,9 @@ pub fn print_baseline(b: &Baseline) {
 /// Prints the system's figures.
 pub fn print_attach(d: &AttachData, granted: &Granted) {
     println!(
-        "system: {} ticks at {:.0} Hz, {} deadline misses{}, {} safe stops, {} simulator stalls ({:.1} ms: hal-sim \
-         itself late, the world stood still, not misses), {} plan swaps{}",
+        "system: {} motors, {} ticks at {:.0} Hz, {} deadline misses{}, {} safe stops, {} simulator stalls ({:.1} \
+         ms: hal-sim itself late, the world stood still, not misses), {} plan swaps{}",
+        d.motors,
         d.ticks,
         if d.period_ns > 0 {
             1e9 / d.period_ns as f64
