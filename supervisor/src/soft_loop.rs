@@ -921,22 +921,8 @@ impl<const M: usize> SoftLoop<M> {
                     | Refusal::NoSafeRow { row, .. } => Some(row),
                     _ => None,
                 };
-                if self.refused[l] {
-                    return false; // reported at the first attempt of this crossing
-                }
-                event.kind = EventKind::Refused;
                 event.displaced = row.map(|j| step.functions[j].name.clone());
-                event.reason = Some(refusal.to_string());
-                log::warn!(
-                    "limit \"{}\" ({} = {value:.6}, bound {}) crossed, substitution refused: {refusal}",
-                    limit.name,
-                    limit.variable_text,
-                    limit.bound_on(side)
-                );
-                self.refused[l] = true;
-                self.stats.refusals += 1;
-                self.trim_events();
-                self.events.push(event);
+                self.refuse(l, event, refusal.to_string());
                 false
             }
         }
@@ -1028,27 +1014,12 @@ impl<const M: usize> SoftLoop<M> {
                 });
                 event.plan_version = self.put_in_force(out)?;
                 self.stats.substitutions += 1;
-                self.trim_events();
-                self.events.push(event);
+                self.record(event);
                 Ok(true)
             }
             Err(e) => {
                 self.spare = Some(out);
-                if self.refused[l] {
-                    return Ok(false);
-                }
-                event.kind = EventKind::Refused;
-                event.reason = Some(e.to_string());
-                log::warn!(
-                    "limit \"{}\" ({} = {value:.6}, bound {}) crossed, substitution refused: {e}",
-                    limit.name,
-                    limit.variable_text,
-                    limit.bound_on(side)
-                );
-                self.refused[l] = true;
-                self.stats.refusals += 1;
-                self.trim_events();
-                self.events.push(event);
+                self.refuse(l, event, e.to_string());
                 Ok(false)
             }
         }
@@ -1156,12 +1127,19 @@ impl<const M: usize> SoftLoop<M> {
             plan_version: version,
             reason: None,
         };
-        self.trim_events();
-        self.events.push(event);
+        self.record(event);
         Ok(true)
     }
 
+    /// Keeps an event of a dense plan's update, to be checked against an SVD at the period's end
+    /// ([`SoftLoop::verify_updates`]).
     fn push_event(&mut self, event: ExceptionEvent) {
+        let k = self.record(event);
+        self.unverified.push(k);
+    }
+
+    /// Logs an event and keeps it; returns its index.
+    fn record(&mut self, event: ExceptionEvent) -> usize {
         log::info!(
             "t = {:.4} s: limit \"{}\" {:?}, function {}",
             event.t,
@@ -1170,7 +1148,28 @@ impl<const M: usize> SoftLoop<M> {
             event.displaced.as_deref().unwrap_or("-")
         );
         self.trim_events();
-        self.unverified.push(self.events.len());
+        self.events.push(event);
+        self.events.len() - 1
+    }
+
+    /// A substitution of limit `l` refused, either form: logged, counted and kept once per crossing (at its first
+    /// attempt; the later attempts of the same crossing are not reported again).
+    fn refuse(&mut self, l: usize, mut event: ExceptionEvent, reason: String) {
+        if self.refused[l] {
+            return;
+        }
+        log::warn!(
+            "limit \"{}\" ({} = {:.6}, bound {}) crossed, substitution refused: {reason}",
+            event.limit,
+            event.variable,
+            event.value,
+            event.bound
+        );
+        event.kind = EventKind::Refused;
+        event.reason = Some(reason);
+        self.refused[l] = true;
+        self.stats.refusals += 1;
+        self.trim_events();
         self.events.push(event);
     }
 
