@@ -575,7 +575,7 @@ impl<const M: usize> Plant<M> {
             let (qa, qd) = self.joints(&self.x, i);
             let pose = arm.pose(qa);
             let tip = arm.tip_cartesian_at(&pose, facing);
-            let tip_v = arm.tip_jacobian_cartesian_at(&pose, facing) * Vector3::from(qd);
+            let tip_v = arm.tip_velocity_cartesian_at(&pose, facing, qd);
             match self.contact(frame.as_ref(), i, tip, tip_v) {
                 None => self.anchors[i] = None,
                 Some(ct) => match self.anchors[i] {
@@ -606,7 +606,7 @@ impl<const M: usize> Plant<M> {
                 frame.as_ref(),
                 i,
                 arm.tip_cartesian_at(&pose, facing),
-                arm.tip_jacobian_cartesian_at(&pose, facing) * Vector3::from(qd),
+                arm.tip_velocity_cartesian_at(&pose, facing, qd),
             );
             let (n, t) = match c {
                 Some(ct) => (ct.normal, (ct.force - ct.normal * ct.direction).norm()),

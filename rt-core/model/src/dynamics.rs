@@ -87,9 +87,14 @@ impl Arm {
         Matrix3::from_columns(&[rho * wp, r2 * w + z2 * ez, r3 * w + z3 * ez])
     }
 
-    /// Tip velocity in Cartesian coordinates.
-    pub fn tip_velocity_cartesian(&self, q: [f64; 3], qd: [f64; 3]) -> Vector3<f64> {
-        self.tip_jacobian_cartesian(q) * Vector3::from(qd)
+    /// Tip velocity in Cartesian coordinates, at a pose.
+    pub fn tip_velocity_cartesian_at(
+        &self,
+        pose: &Pose,
+        facing: Facing,
+        qd: [f64; 3],
+    ) -> Vector3<f64> {
+        self.tip_jacobian_cartesian_at(pose, facing) * Vector3::from(qd)
     }
 
     /// Mass matrix, velocity product and gravity of the links at (q, q̇).
