@@ -14,6 +14,7 @@
 
 pub mod chain;
 pub mod hardware;
+mod lanes;
 pub mod operator;
 pub mod params;
 pub mod plant;

@@ -7,6 +7,7 @@
 //!   (J_m/2 · I + M_q/(4N²)) d̈ = τ_d − (f_1 − f_2)/2 + (1/2N)(J_cᵀ F_tip − C_q q̇ − g_q)
 //! with τ_s,d = (τ_1 ± τ_2)/2 and f_i the friction of motor i, which couples s and d through ω_i = (ṡ ± ḋ)/2.
 
+use crate::lanes::{ArmGroup, FrameLanes, LANES};
 use crate::params::{PlantParams, SensorParams};
 use fbc_contract::MotorState;
 use fbc_model::{Arm, Facing};
@@ -35,7 +36,21 @@ struct ObjectFrame {
     angular_velocity: Vector3<f64>,
 }
 
+impl ObjectFrame {
+    /// The frame in every lane of an arm group.
+    fn lanes(&self) -> FrameLanes {
+        FrameLanes::new(
+            &self.centre,
+            &self.axis,
+            &self.velocity,
+            &self.angular_velocity,
+            self.rotation.to_rotation_matrix().matrix(),
+        )
+    }
+}
+
 /// One tip touching the object.
+#[derive(Clone, Copy)]
 struct Contact {
     /// Force on the tip (normal plus tangential); the object feels its opposite.
     force: Vector3<f64>,
@@ -45,6 +60,9 @@ struct Contact {
     normal: f64,
     /// Outward normal of the object at the contact.
     direction: Vector3<f64>,
+    /// The tangential spring's stretch, where the contact computed it for the anchors' update (the arm groups);
+    /// `None` has `normalise_and_anchor` compute it, in the arithmetic the paper's runs have always had.
+    stretch: Option<Vector3<f64>>,
 }
 
 #[derive(Debug, Clone)]
@@ -161,6 +179,12 @@ pub struct Plant<const M: usize> {
     robot: fbc_model::Robot,
     /// Each arm and its azimuth's sine and cosine, which the kinematics would otherwise compute at every call.
     arms: Vec<(Arm, Facing)>,
+    /// The arms evaluated four at a time (docs/timing.md, "The simulated plant"): `arms[..groups.len() * LANES]`;
+    /// the rest one at a time. None for the paper's three arms, whose runs keep their bits.
+    groups: Vec<ArmGroup>,
+    /// Each tip and its contact at the last state looked at (normalise_and_anchor, update_contacts), kept to
+    /// allocate nothing in the step.
+    tips: Vec<(Vector3<f64>, Option<Contact>)>,
     dt: f64,
     x: Vec<f64>,
     object_present: bool,
@@ -259,17 +283,23 @@ impl<const M: usize> Plant<M> {
         x[layout.quat()] = 1.0;
         let arms = robot.arms;
         let n = layout.len();
-        let each_arm = (0..arms)
+        let each_arm: Vec<(Arm, Facing)> = (0..arms)
             .map(|i| {
                 let arm = robot.arm(i);
                 (arm, arm.facing())
             })
+            .collect();
+        let plain: Vec<Arm> = each_arm.iter().map(|(a, _)| *a).collect();
+        let groups = (0..arms / LANES)
+            .map(|g| ArmGroup::new(&plain, g * LANES, &params.masses))
             .collect();
         let params_seed = params.sensors.seed;
         let mut plant = Plant {
             params,
             robot,
             arms: each_arm,
+            groups,
+            tips: Vec::with_capacity(arms),
             dt,
             x,
             object_present: false,
@@ -301,6 +331,14 @@ impl<const M: usize> Plant<M> {
         s.theta.copy_from_slice(&self.x[l.theta()]);
         s.omega.copy_from_slice(&self.x[l.omega()]);
         sense(&self.params.sensors, &mut self.noise, s);
+    }
+
+    /// The same plant with every arm evaluated one at a time, in libm's arithmetic: what a plant of any number of arms
+    /// gives bit for bit on any run (the paper's three arms always are). 2–4× slower from 12 arms (`cargo bench -p
+    /// hal-sim --bench plant`).
+    pub fn one_arm_at_a_time(mut self) -> Self {
+        self.groups.clear();
+        self
     }
 
     pub fn params(&self) -> &PlantParams {
@@ -372,24 +410,24 @@ impl<const M: usize> Plant<M> {
     }
 
     fn rk4(&mut self, tau: &[f64; M], h: f64) {
-        let n = self.x.len();
         let mut s = std::mem::take(&mut self.scratch);
         let [k1, k2, k3, k4, tmp] = &mut s;
+        // zipped slices, not indices: the same operations without a bounds check each, so that they vectorise
+        let stage = |tmp: &mut [f64], x: &[f64], k: &[f64], c: f64| {
+            for ((t, x), k) in tmp.iter_mut().zip(x).zip(k) {
+                *t = x + c * k;
+            }
+        };
         self.derivative(&self.x, self.time, tau, k1);
-        for i in 0..n {
-            tmp[i] = self.x[i] + 0.5 * h * k1[i];
-        }
+        stage(tmp, &self.x, k1, 0.5 * h);
         self.derivative(tmp, self.time + 0.5 * h, tau, k2);
-        for i in 0..n {
-            tmp[i] = self.x[i] + 0.5 * h * k2[i];
-        }
+        stage(tmp, &self.x, k2, 0.5 * h);
         self.derivative(tmp, self.time + 0.5 * h, tau, k3);
-        for i in 0..n {
-            tmp[i] = self.x[i] + h * k3[i];
-        }
+        stage(tmp, &self.x, k3, h);
         self.derivative(tmp, self.time + h, tau, k4);
-        for i in 0..n {
-            self.x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        let sixth = h / 6.0;
+        for ((((x, a), b), c), d) in self.x.iter_mut().zip(&*k1).zip(&*k2).zip(&*k3).zip(&*k4) {
+            *x += sixth * (a + 2.0 * b + 2.0 * c + d);
         }
         self.scratch = s;
     }
@@ -468,6 +506,7 @@ impl<const M: usize> Plant<M> {
             point,
             normal,
             direction: n,
+            stretch: None,
         })
     }
 
@@ -493,7 +532,30 @@ impl<const M: usize> Plant<M> {
         let mut object_torque = Vector3::zeros();
         let c = v3(x, l.pos());
         let frame = self.object_frame(x);
-        for (i, (arm, facing)) in self.arms.iter().enumerate() {
+        let lanes_frame = frame.as_ref().map(ObjectFrame::lanes);
+        let two_gear = 2.0 * self.robot.gear_ratio;
+        let (theta, omega) = (&x[l.theta()], &x[l.omega()]);
+        for group in &self.groups {
+            let motors = M + 6 * group.first..M + 6 * (group.first + LANES);
+            let pushes = group.derivative(
+                &p.motors,
+                lanes_frame
+                    .as_ref()
+                    .map(|f| (&p.object, f, &self.anchors[..])),
+                &self.operator,
+                (theta, omega),
+                tau,
+                two_gear,
+                (&mut dx[motors]).try_into().expect("a group's 24 motors"),
+            );
+            // in arm order, as the arms one at a time add them
+            for (force, torque) in pushes.into_iter().flatten() {
+                object_force -= force;
+                object_torque -= torque;
+            }
+        }
+        let grouped = self.groups.len() * LANES;
+        for (i, (arm, facing)) in self.arms.iter().enumerate().skip(grouped) {
             let (q, qd) = self.joints(x, i);
             let pose = arm.pose(q);
             let jc = arm.tip_jacobian_cartesian_at(&pose, *facing);
@@ -548,9 +610,7 @@ impl<const M: usize> Plant<M> {
         ));
         let rm = rot.to_rotation_matrix();
         let i_world = rm.matrix() * i_body * rm.matrix().transpose();
-        let wd = i_world
-            .lu()
-            .solve(&(object_torque - w.cross(&(i_world * w))))
+        let wd = solve3(&i_world, &(object_torque - w.cross(&(i_world * w))))
             .unwrap_or_else(Vector3::zeros);
         let qd = 0.5 * Quaternion::from_parts(0.0, w) * rot.into_inner();
         dx[l.pos()..l.pos() + 3].copy_from_slice(v.as_slice());
@@ -570,20 +630,19 @@ impl<const M: usize> Plant<M> {
         self.x[l.quat()..l.quat() + 4].copy_from_slice(&[q.w, q.i, q.j, q.k]);
         let ob = self.params.object;
         let c = v3(&self.x, l.pos());
-        let frame = self.object_frame(&self.x);
-        for (i, &(arm, facing)) in self.arms.iter().enumerate() {
-            let (qa, qd) = self.joints(&self.x, i);
-            let pose = arm.pose(qa);
-            let tip = arm.tip_cartesian_at(&pose, facing);
-            let tip_v = arm.tip_velocity_cartesian_at(&pose, facing, qd);
-            match self.contact(frame.as_ref(), i, tip, tip_v) {
+        let mut tips = std::mem::take(&mut self.tips);
+        self.tip_contacts(&mut tips);
+        for (i, &(tip, contact)) in tips.iter().enumerate() {
+            match contact {
                 None => self.anchors[i] = None,
                 Some(ct) => match self.anchors[i] {
                     None => self.anchors[i] = Some(q.inverse() * (tip - c)),
                     Some(anchor) => {
                         let (n, normal) = (ct.direction, ct.normal);
-                        let e = tip - (c + q * anchor);
-                        let e_t = e - e.dot(&n) * n;
+                        let e_t = ct.stretch.unwrap_or_else(|| {
+                            let e = tip - (c + q * anchor);
+                            e - e.dot(&n) * n
+                        });
                         let spring = ob.tangential_stiffness * e_t.norm();
                         let cap = ob.friction * normal;
                         if spring > cap && spring > 0.0 {
@@ -594,20 +653,53 @@ impl<const M: usize> Plant<M> {
                 },
             }
         }
+        self.tips = tips;
+    }
+
+    /// Each tip and its contact in the current state, into `tips` (arm order): the grouped arms four at a time.
+    fn tip_contacts(&self, tips: &mut Vec<(Vector3<f64>, Option<Contact>)>) {
+        tips.clear();
+        let l = Layout { m: M };
+        let frame = self.object_frame(&self.x);
+        let two_gear = 2.0 * self.robot.gear_ratio;
+        if let Some(f) = frame.as_ref() {
+            let lanes_frame = f.lanes();
+            for group in &self.groups {
+                group.contacts(
+                    &self.params.object,
+                    &lanes_frame,
+                    &self.anchors,
+                    (&self.x[l.theta()], &self.x[l.omega()]),
+                    two_gear,
+                    |tip, c| {
+                        tips.push((
+                            tip,
+                            c.map(|c| Contact {
+                                force: c.force,
+                                point: c.point,
+                                normal: c.normal,
+                                direction: c.direction,
+                                stretch: c.stretch,
+                            }),
+                        ))
+                    },
+                );
+            }
+        }
+        for (i, &(arm, facing)) in self.arms.iter().enumerate().skip(tips.len()) {
+            let (q, qd) = self.joints(&self.x, i);
+            let pose = arm.pose(q);
+            let tip = arm.tip_cartesian_at(&pose, facing);
+            let tip_v = arm.tip_velocity_cartesian_at(&pose, facing, qd);
+            tips.push((tip, self.contact(frame.as_ref(), i, tip, tip_v)));
+        }
     }
 
     fn update_contacts(&mut self) {
         let l = Layout { m: M };
-        let frame = self.object_frame(&self.x);
-        for (i, &(arm, facing)) in self.arms.iter().enumerate() {
-            let (q, qd) = self.joints(&self.x, i);
-            let pose = arm.pose(q);
-            let c = self.contact(
-                frame.as_ref(),
-                i,
-                arm.tip_cartesian_at(&pose, facing),
-                arm.tip_velocity_cartesian_at(&pose, facing, qd),
-            );
+        let mut tips = std::mem::take(&mut self.tips);
+        self.tip_contacts(&mut tips);
+        for (i, &(_, c)) in tips.iter().enumerate() {
             let (n, t) = match c {
                 Some(ct) => (ct.normal, (ct.force - ct.normal * ct.direction).norm()),
                 None => (0.0, 0.0),
@@ -615,6 +707,7 @@ impl<const M: usize> Plant<M> {
             self.truth.normal_force[i] = n;
             self.truth.tangential_force[i] = t;
         }
+        self.tips = tips;
         if self.object_present {
             self.truth.object_position = Some(v3(&self.x, l.pos()));
             self.truth.object_axis = Some(rotation(&self.x, l.quat()) * Vector3::z());
@@ -663,5 +756,168 @@ mod tests {
             let theirs = a.lu().solve(&b).map(|v| v.map(f64::to_bits));
             assert_eq!(ours, theirs, "case {case}: {a} {b}");
         }
+    }
+}
+
+/// The arm groups (crate::lanes) against the arms one at a time.
+#[cfg(test)]
+mod lanes_tests {
+    use super::{Layout, Plant};
+    use crate::params::{DEFAULT_PLANT_TOML, PlantParams};
+    use nalgebra::Vector3;
+
+    const M: usize = 72;
+
+    fn plant() -> Plant<M> {
+        plant_of(DEFAULT_PLANT_TOML)
+    }
+
+    fn plant_of(toml: &str) -> Plant<M> {
+        let text = toml.replacen("arms = 3", "arms = 12", 1);
+        let params = PlantParams::from_toml(&text, "12 arms").expect("the paper's plant");
+        let mut p = Plant::<M>::new(params, 1e-4, 200.0);
+        p.insert_object(0.05);
+        p
+    }
+
+    /// A small deterministic stream in [-1, 1).
+    fn stream(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
+    /// `(with the groups, one arm at a time)` derivatives of plant `p` at its state.
+    fn both(p: &mut Plant<M>, tau: &[f64; M]) -> (Vec<f64>, Vec<f64>) {
+        let n = p.x.len();
+        let (mut grouped, mut single) = (vec![0.0; n], vec![0.0; n]);
+        p.derivative(&p.x, p.time, tau, &mut grouped);
+        let groups = std::mem::take(&mut p.groups);
+        p.derivative(&p.x, p.time, tau, &mut single);
+        p.groups = groups;
+        (grouped, single)
+    }
+
+    /// The largest difference in `range`, relative to the largest magnitude of `b` there.
+    fn relative(a: &[f64], b: &[f64], range: std::ops::Range<usize>) -> f64 {
+        let scale = b[range.clone()].iter().fold(0f64, |m, v| m.max(v.abs()));
+        let diff = a[range.clone()]
+            .iter()
+            .zip(&b[range])
+            .fold(0f64, |m, (x, y)| m.max((x - y).abs()));
+        diff / scale.max(f64::MIN_POSITIVE)
+    }
+
+    /// At states across every branch of the contact and the friction — tips touching and not, anchors set and
+    /// not, sticking and slipping, motors spinning and at rest — each group's motor accelerations and the
+    /// object's accelerations are the arms' one at a time within 1e-12 of their scale.
+    #[test]
+    fn arm_groups_give_the_derivative_of_the_arms_one_at_a_time() {
+        let mut p = plant();
+        let l = Layout { m: M };
+        for _ in 0..50 {
+            p.step(&[0.0; M]);
+        }
+        let (nominal_theta, nominal_omega) = (p.x[l.theta()].to_vec(), p.x[l.omega()].to_vec());
+        let mut next = stream(0x5eed);
+        let (mut touching, mut apart, mut anchored, mut slipping, mut resting) = (0, 0, 0, 0, 0);
+        let mut worst = (0f64, 0f64);
+        for case in 0..400 {
+            // joint offsets of a few mrad move tips in and out of the object; speeds from rest to 200 rad/s
+            for (i, th) in p.x[l.theta()].iter_mut().enumerate() {
+                *th = nominal_theta[i] + 0.3 * next();
+            }
+            for (i, w) in p.x[M..2 * M].iter_mut().enumerate() {
+                *w = match case % 3 {
+                    0 => nominal_omega[i] + 5.0 * next(),
+                    1 => 0.02 * next(),
+                    _ => 3.0 * next(),
+                };
+            }
+            for k in 0..3 {
+                p.x[l.vel() + k] = 0.05 * next();
+                p.x[l.angvel() + k] = 0.5 * next();
+            }
+            for a in p.anchors.iter_mut() {
+                *a = (next() > -0.3)
+                    .then(|| Vector3::new(0.05 * next(), 0.05 * next(), 0.02 * next()));
+            }
+            let tau: [f64; M] = std::array::from_fn(|_| 0.05 * next());
+            let (grouped, single) = both(&mut p, &tau);
+            worst.0 = worst.0.max(relative(&grouped, &single, l.omega()));
+            worst.1 = worst.1.max(relative(&grouped, &single, l.pos()..l.len()));
+            let frame = p.object_frame(&p.x);
+            for (i, &(arm, facing)) in p.arms.iter().enumerate() {
+                let (q, qd) = p.joints(&p.x, i);
+                let pose = arm.pose(q);
+                let tip = arm.tip_cartesian_at(&pose, facing);
+                let v = arm.tip_velocity_cartesian_at(&pose, facing, qd);
+                match p.contact(frame.as_ref(), i, tip, v) {
+                    None => apart += 1,
+                    Some(c) => {
+                        touching += 1;
+                        anchored += p.anchors[i].is_some() as usize;
+                        let tangential = c.force - c.force.dot(&c.direction) * c.direction;
+                        slipping += (tangential.norm()
+                            >= 0.999_999 * p.params.object.friction * c.normal)
+                            as usize;
+                    }
+                }
+            }
+            resting += p.x[M..2 * M].iter().filter(|w| w.abs() < 0.01).count();
+        }
+        assert!(
+            touching > 500 && apart > 500 && anchored > 200 && slipping > 50 && resting > 500,
+            "the states miss a branch: {touching} touching, {apart} apart, {anchored} anchored, {slipping} \
+             slipping, {resting} motors at rest"
+        );
+        assert!(
+            worst.0 <= 1e-12 && worst.1 <= 1e-12,
+            "motor accelerations {:.2e}, object {:.2e} of their scale",
+            worst.0,
+            worst.1
+        );
+    }
+
+    /// Over a second with the object held by the hand and every tip pushed into it (so the contacts stick and
+    /// slip; 10 000 periods, the torques a deterministic wobble), the grouped plant follows the arms one at a
+    /// time: rounding, not a different plant.
+    #[test]
+    fn arm_groups_follow_the_plant_of_the_arms_one_at_a_time() {
+        // without gravity, so that the tips stay on the object for the whole second
+        let weightless = DEFAULT_PLANT_TOML.replacen("gravity = 9.81", "gravity = 0.0", 1);
+        let held = || {
+            let mut p = plant_of(&weightless);
+            p.insert_object(100.0);
+            for (i, &(arm, _)) in p.arms.clone().iter().enumerate() {
+                let inward = -Vector3::new(arm.azimuth.cos(), arm.azimuth.sin(), 0.0);
+                p.set_operator_force(i, 3.0 * inward);
+            }
+            p
+        };
+        let (mut grouped, mut single) = (held(), held().one_arm_at_a_time());
+        for k in 0..10_000 {
+            let t = k as f64 * 1e-4;
+            let tau: [f64; M] = std::array::from_fn(|i| 0.002 * (7.0 * t + i as f64).sin());
+            grouped.step(&tau);
+            single.step(&tau);
+        }
+        let l = Layout { m: M };
+        let theta = relative(&grouped.x, &single.x, l.theta());
+        let object = relative(&grouped.x, &single.x, l.pos()..l.pos() + 3);
+        let touching = single
+            .truth()
+            .normal_force
+            .iter()
+            .filter(|n| **n > 0.0)
+            .count();
+        assert!(touching == 12, "only {touching} tips touch the object");
+        assert!(
+            theta <= 1e-12 && object <= 1e-12,
+            "motor angles {theta:.2e}, object position {object:.2e} apart"
+        );
     }
 }

@@ -41,15 +41,6 @@ impl LinkMasses {
     }
 }
 
-/// The point masses of an arm as (mass, a, b): ρ_p = a c2 + b c23, z_p = h0 + a s2 + b s23.
-fn points(arm: &Arm, m: &LinkMasses) -> [(f64, f64, f64); 3] {
-    [
-        (m.link1, arm.link1 / 2.0, 0.0),
-        (m.link2, arm.link1, arm.link2 / 2.0),
-        (m.tip, arm.link1, arm.link2),
-    ]
-}
-
 /// Everything the dynamics needs at one (q, q̇).
 #[derive(Debug, Clone, Copy)]
 pub struct ArmDynamics {
@@ -62,6 +53,15 @@ pub struct ArmDynamics {
 }
 
 impl Arm {
+    /// The arm's point masses as (mass, a, b): ρ_p = a c2 + b c23, z_p = h0 + a s2 + b s23.
+    pub fn point_masses(&self, m: &LinkMasses) -> [(f64, f64, f64); 3] {
+        [
+            (m.link1, self.link1 / 2.0, 0.0),
+            (m.link2, self.link1, self.link2 / 2.0),
+            (m.tip, self.link1, self.link2),
+        ]
+    }
+
     /// The arm's horizontal unit direction w(q1) and its derivative w'(q1), in the common frame.
     fn horizontal(pose: &Pose, facing: Facing) -> (Vector3<f64>, Vector3<f64>) {
         let (sp, cp) = (facing.sin, facing.cos);
@@ -111,7 +111,7 @@ impl Arm {
         let mut cq = Vector3::zeros();
         let mut g = Vector3::zeros();
         mm[(0, 0)] = masses.yaw_inertia;
-        for (m, a, b) in points(self, masses) {
+        for (m, a, b) in self.point_masses(masses) {
             let rho = a * c2 + b * c23;
             let (r2, r3) = (-a * s2 - b * s23, -b * s23);
             let (z2, z3) = (a * c2 + b * c23, b * c23);
@@ -151,7 +151,7 @@ mod tests {
     }
 
     fn potential(arm: &Arm, m: &LinkMasses, q: [f64; 3]) -> f64 {
-        points(arm, m)
+        arm.point_masses(m)
             .iter()
             .map(|&(mass, a, b)| {
                 mass * m.gravity * (arm.base_height + a * q[1].sin() + b * (q[1] + q[2]).sin())
