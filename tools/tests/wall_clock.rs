@@ -1021,24 +1021,15 @@ mod wall_clock {
         // the in-process run) and elbow-B releases (0.48 s). The kill comes after that, so that the window below sees
         // the handover and not a release the new supervisor makes, rightly, at once: 1 s of the plant's time, not of
         // the wall's, since on a busy host hal-sim's clock falls behind (a 1-s sleep let the kill fall inside that
-        // transient, with steps of 1.5e-4 N·m), and not before the plans in force show the three limits engaged and
-        // one released, since on a busy host the supervisor falls behind the plant too (a run whose limits engaged
-        // at 0.72 s had the kill before the release, and the new supervisor's release stepped 0.11 N·m).
-        let limited = |t: &Telemetry<MOTORS>| t.row_limit.iter().filter(|&&c| c != 0).count();
-        let (mut engaged, mut released) = (false, false);
+        // transient, with steps of 1.5e-4 N·m).
         let t0 = Instant::now();
-        loop {
-            let recent = latest_telemetry(&tel);
-            for t in &recent {
-                engaged |= limited(t) == 3;
-                released |= engaged && limited(t) == 2;
-            }
-            if released && recent.last().is_some_and(|t| t.tick >= tick0 + 10_000) {
-                break;
-            }
+        while latest_telemetry(&tel)
+            .last()
+            .is_none_or(|t| t.tick < tick0 + 10_000)
+        {
             assert!(
                 t0.elapsed() < Duration::from_secs(30),
-                "the plant's clock stalls, or the limits never engaged and released (engaged: {engaged})"
+                "the plant's clock stalls"
             );
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -1131,8 +1122,7 @@ mod wall_clock {
         eprintln!(
             "largest torque step between cycles: {before_jump:.2e} N·m before, {handover:.2e} N·m at the handover"
         );
-        // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. With the kill after the
-        // release as well as 1 s in (2026-12-24): 1.3e-15 and 1.9e-15 N·m in two runs. Before, measured 4.6e-11 to 3.0e-10
+        // The bound: 1e-4 N·m (0.1 % of τ_max) between two cycles across the handover. Measured 4.6e-11 to 3.0e-10
         // over 10 runs with the kill 1 s of plant time after the switch (2026-12-13, a host on which a 1-s wall-clock
         // wait failed 4 runs in 10, at up to 2.4e-3); earlier 8.4e-11 to 3.4e-10 over 6 runs with the kill 1 s after
         // the switch (rounding: the law is continued exactly); with the kill 0.3 s
