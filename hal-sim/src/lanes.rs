@@ -132,13 +132,19 @@ impl FrameLanes {
 /// The object as a group's contacts see it: its parameters, its frame in lanes, and every tip's anchor.
 pub(crate) type ObjectLanes<'a> = (&'a ObjectParams, &'a FrameLanes, &'a [Option<Vector3<f64>>]);
 
-/// One tip's contact from a group: force, point, normal force and direction, and the tangential spring's
-/// stretch e_t where the tip has an anchor.
-pub(crate) struct TipContact {
+/// One tip touching the object, from a group's lanes or from the plant's arm-at-a-time `contact`.
+#[derive(Clone, Copy)]
+pub(crate) struct Contact {
+    /// Force on the tip (normal plus tangential); the object feels its opposite.
     pub(crate) force: Vector3<f64>,
+    /// Point of the object's surface it acts through.
     pub(crate) point: Vector3<f64>,
+    /// Normal force magnitude N ≥ 0.
     pub(crate) normal: f64,
+    /// Outward normal of the object at the contact.
     pub(crate) direction: Vector3<f64>,
+    /// The tangential spring's stretch e_t, where a group computed it for an anchored tip; `None` has the plant's
+    /// `normalise_and_anchor` compute it, in the arithmetic the paper's runs have always had.
     pub(crate) stretch: Option<Vector3<f64>>,
 }
 
@@ -238,9 +244,9 @@ impl ArmGroup {
             .expect("a group's arms are the plant's")
     }
 
-    /// q_k = (θ_{2k} − θ_{2k+1}) / (2 n_gear) and the same of ω (fbc_model's `Robot::joint_angles`).
+    /// (q, q̇, ω of the six motors): q_k = (θ_{2k} − θ_{2k+1}) / (2 n_gear) and the same of ω (fbc_model's
+    /// `Robot::joint_angles`).
     #[inline(always)]
-    /// (q, q̇, ω of the six motors).
     fn joints(&self, theta: &[f64], omega: &[f64], two_gear: f64) -> ([L; 3], [L; 3], [L; 6]) {
         // a product by the reciprocal, not fbc_model's division: a divide costs as much as ten products
         let inv = L::splat(1.0 / two_gear);
@@ -389,7 +395,7 @@ impl ArmGroup {
         anchors: &[Option<Vector3<f64>>],
         (theta, omega): (&[f64], &[f64]),
         two_gear: f64,
-        mut each: impl FnMut(Vector3<f64>, Option<TipContact>),
+        mut each: impl FnMut(Vector3<f64>, Option<Contact>),
     ) {
         let k = self.kinematics(theta, omega, two_gear);
         let c = self.contact(ob, frame, anchors, k.tip, k.tip_velocity);
@@ -403,7 +409,7 @@ impl ArmGroup {
         let stretch = c.stretch.map(|e| e.lanes());
         let normal = c.normal.to_array();
         for l in 0..LANES {
-            let contact = (t & (1 << l) != 0).then(|| TipContact {
+            let contact = (t & (1 << l) != 0).then(|| Contact {
                 force: force[l],
                 point: point[l],
                 normal: normal[l],
@@ -523,8 +529,8 @@ impl ArmGroup {
 }
 
 /// sin x and cos x in lanes, for the joint angles (finite, far below 2^50). wide's `sin_cos` converts the quadrant
-/// to integers, which AVX2 cannot do for 64-bit lanes and wide does lane by lane: a sixth of the grouped plant's
-/// step. Here the quadrant stays a double: x = jπ/2 + r with |r| ≤ π/4, π/2 in three parts (Cody and Waite's
+/// to integers, which AVX2 cannot do for 64-bit lanes and wide does lane by lane (this one took 62 µs where wide's
+/// took 64.5 at 48 arms). Here the quadrant stays a double: x = jπ/2 + r with |r| ≤ π/4, π/2 in three parts (Cody and Waite's
 /// reduction), and sin r, cos r by Cephes' polynomials (the ones wide uses); within 1e-15 of libm (the test).
 #[inline(always)]
 // Cephes' coefficients as published; the compiler takes the nearest doubles

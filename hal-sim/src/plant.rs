@@ -7,7 +7,7 @@
 //!   (J_m/2 · I + M_q/(4N²)) d̈ = τ_d − (f_1 − f_2)/2 + (1/2N)(J_cᵀ F_tip − C_q q̇ − g_q)
 //! with τ_s,d = (τ_1 ± τ_2)/2 and f_i the friction of motor i, which couples s and d through ω_i = (ṡ ± ḋ)/2.
 
-use crate::lanes::{ArmGroup, FrameLanes, LANES};
+use crate::lanes::{ArmGroup, Contact, FrameLanes, LANES};
 use crate::params::{PlantParams, SensorParams};
 use fbc_contract::MotorState;
 use fbc_model::{Arm, Facing};
@@ -47,22 +47,6 @@ impl ObjectFrame {
             self.rotation.to_rotation_matrix().matrix(),
         )
     }
-}
-
-/// One tip touching the object.
-#[derive(Clone, Copy)]
-struct Contact {
-    /// Force on the tip (normal plus tangential); the object feels its opposite.
-    force: Vector3<f64>,
-    /// Point of the object's surface it acts through.
-    point: Vector3<f64>,
-    /// Normal force magnitude N ≥ 0.
-    normal: f64,
-    /// Outward normal of the object at the contact.
-    direction: Vector3<f64>,
-    /// The tangential spring's stretch, where the contact computed it for the anchors' update (the arm groups);
-    /// `None` has `normalise_and_anchor` compute it, in the arithmetic the paper's runs have always had.
-    stretch: Option<Vector3<f64>>,
 }
 
 #[derive(Debug, Clone)]
@@ -532,7 +516,10 @@ impl<const M: usize> Plant<M> {
         let mut object_torque = Vector3::zeros();
         let c = v3(x, l.pos());
         let frame = self.object_frame(x);
-        let lanes_frame = frame.as_ref().map(ObjectFrame::lanes);
+        let lanes_frame = frame
+            .as_ref()
+            .filter(|_| !self.groups.is_empty())
+            .map(ObjectFrame::lanes);
         let two_gear = 2.0 * self.robot.gear_ratio;
         let (theta, omega) = (&x[l.theta()], &x[l.omega()]);
         for group in &self.groups {
@@ -662,7 +649,7 @@ impl<const M: usize> Plant<M> {
         let l = Layout { m: M };
         let frame = self.object_frame(&self.x);
         let two_gear = 2.0 * self.robot.gear_ratio;
-        if let Some(f) = frame.as_ref() {
+        if let Some(f) = frame.as_ref().filter(|_| !self.groups.is_empty()) {
             let lanes_frame = f.lanes();
             for group in &self.groups {
                 group.contacts(
@@ -671,18 +658,7 @@ impl<const M: usize> Plant<M> {
                     &self.anchors,
                     (&self.x[l.theta()], &self.x[l.omega()]),
                     two_gear,
-                    |tip, c| {
-                        tips.push((
-                            tip,
-                            c.map(|c| Contact {
-                                force: c.force,
-                                point: c.point,
-                                normal: c.normal,
-                                direction: c.direction,
-                                stretch: c.stretch,
-                            }),
-                        ))
-                    },
+                    |tip, c| tips.push((tip, c)),
                 );
             }
         }
