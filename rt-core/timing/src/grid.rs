@@ -70,6 +70,10 @@ impl WallGrid {
                 until_ns: self.deadline_ns,
             };
         }
+        if late > half {
+            // The grid moves by the stall, so that `advance` does not count the same gap a second time.
+            self.deadline_ns = wake_ns;
+        }
         Wake::Judge
     }
 
@@ -142,6 +146,19 @@ mod tests {
         let mut g = WallGrid::start(0, T);
         assert_eq!(g.on_wake(T + 3_000_000, 15_000, true), Wake::Judge);
         assert_eq!((g.stalls(), g.longest_stall_ns()), (1, 3_000_000));
+    }
+
+    #[test]
+    fn a_late_wake_up_judged_and_stepped_is_one_stall() {
+        let mut g = WallGrid::start(0, T);
+        // woke 3 ms late, the command there: judged, stepped, published 70 µs later
+        let wake = T + 3_000_000;
+        assert_eq!(g.on_wake(wake, 15_000, true), Wake::Judge);
+        g.advance(wake + 70_000);
+        assert_eq!(g.stalls(), 1);
+        assert_eq!(g.stalled_ns(), 3_000_000);
+        // and the grid goes on a period after the wake-up
+        assert_eq!(g.deadline_ns(), wake + T);
     }
 
     #[test]
