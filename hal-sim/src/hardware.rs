@@ -567,7 +567,9 @@ impl<const M: usize> Machine<M> {
         for f in &self.ctl.sensor_faults {
             f.apply(&mut measured);
         }
-        let stamp = ports.publish_state(measured);
+        // The status is written into its sample before the state goes out and sent after it with the state's
+        // stamp: what hal-sim does between the state's publication and its sleep delays rt-core's answer on the
+        // CPU the two share (at 48 arms the status alone is 14 KB).
         let object_present = self
             .plant
             .arms()
@@ -577,7 +579,6 @@ impl<const M: usize> Machine<M> {
         st.tick = state.tick;
         st.deadline_ns = grid_ns;
         st.wake_ns = wake_ns;
-        st.stamp_ns = stamp;
         st.mode = match drives {
             Drives::Braked if self.clock == CLOCK_LOCKSTEP => HAL_RUNNING,
             d => mode_code(d),
@@ -606,8 +607,16 @@ impl<const M: usize> Machine<M> {
                 st.tip_contact[3 * i..3 * i + 3].copy_from_slice(w.as_slice());
             }
         }
-        if let Ok(s) = ports.status.loan_uninit() {
-            let _ = s.write_payload(*st).send();
+        let status = ports
+            .status
+            .loan_uninit()
+            .ok()
+            .map(|s| s.write_payload(*st));
+        let stamp = ports.publish_state(measured);
+        st.stamp_ns = stamp;
+        if let Some(mut s) = status {
+            s.payload_mut().stamp_ns = stamp;
+            let _ = s.send();
         }
         (state.tick, stamp)
     }
