@@ -127,6 +127,10 @@ pub struct HardwareSummary {
     /// Their total and longest length \[ns\].
     pub stalled_ns: u64,
     pub longest_stall_ns: u64,
+    /// The times hal-sim held its clock for the controller, and how long the world waited in all \[ns\]
+    /// ([`fbc_timing::WallGrid::holds`]).
+    pub holds: u64,
+    pub held_ns: u64,
     /// Mean and longest time from wake-up to the state's publication (the plant's step) \[ns\].
     pub work_mean_ns: u64,
     pub work_max_ns: u64,
@@ -428,6 +432,8 @@ impl<const M: usize> Control<M> {
                     "stop_after_ms": self.monitor.contract().stop_after_ns() as f64 / 1e6,
                     "simulator_stalls": s.stalls,
                     "simulator_stalled_ms": s.stalled_ns as f64 / 1e6,
+                    "controller_holds": s.holds,
+                    "controller_held_ms": s.held_ns as f64 / 1e6,
                     "object_present": s.object_present == 1,
                     "pushes_scheduled": self.pushes.len(),
                     "inserts_scheduled": self.inserts.len(),
@@ -547,7 +553,7 @@ impl<const M: usize> Machine<M> {
         ports: &Ports<M>,
         grid_ns: u64,
         wake_ns: u64,
-        stalls: (u64, u64),
+        stalls: (u64, u64, u64, u64),
     ) -> (u64, u64) {
         // what is due at this tick is in its state (requests served since the last publication included)
         self.insert_due(self.plant.state().tick);
@@ -588,7 +594,7 @@ impl<const M: usize> Machine<M> {
         st.safe_stops = monitor.safe_stops();
         st.stop_after_ns = monitor.contract().stop_after_ns();
         st.clock = self.clock;
-        (st.stalls, st.stalled_ns) = stalls;
+        (st.stalls, st.stalled_ns, st.holds, st.held_ns) = stalls;
         st.object_present = object_present as u64;
         st.time_s = now_s;
         st.theta = *state.theta;
@@ -789,20 +795,22 @@ pub fn run<const M: usize>(
         stalls: stalls.0,
         stalled_ns: stalls.1,
         longest_stall_ns: stalls.2,
+        holds: stalls.3,
+        held_ns: stalls.4,
         work_mean_ns: work_sum / iterations.max(1),
         work_max_ns: work_max,
     })
 }
 
-/// The realtime clock's loop; returns the iterations, the sum and maximum of their work, and the stalls (count,
-/// total, longest).
+/// The realtime clock's loop; returns the iterations, the sum and maximum of their work, the stalls (count,
+/// total, longest) and the holds (count, total).
 fn realtime<const M: usize>(
     m: &mut Machine<M>,
     ports: &Ports<M>,
     settings: &HardwareSettings,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
-) -> (u64, u64, u64, (u64, u64, u64)) {
+) -> (u64, u64, u64, (u64, u64, u64, u64, u64)) {
     let period_ns = m.ctl.period_ns;
     let mut grid = WallGrid::start(monotonic_ns(), period_ns);
     let mut published_tick = 0u64;
@@ -853,7 +861,12 @@ fn realtime<const M: usize>(
             ports,
             grid.deadline_ns(),
             wake,
-            (grid.stalls(), grid.stalled_ns()),
+            (
+                grid.stalls(),
+                grid.stalled_ns(),
+                grid.holds(),
+                grid.held_ns(),
+            ),
         );
         work_sum += published_ns - wake;
         work_max = work_max.max(published_ns - wake);
@@ -872,7 +885,13 @@ fn realtime<const M: usize>(
         iteration,
         work_sum,
         work_max,
-        (grid.stalls(), grid.stalled_ns(), grid.longest_stall_ns()),
+        (
+            grid.stalls(),
+            grid.stalled_ns(),
+            grid.longest_stall_ns(),
+            grid.holds(),
+            grid.held_ns(),
+        ),
     )
 }
 
@@ -896,7 +915,7 @@ fn lockstep<const M: usize>(
     pace: Option<f64>,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
-) -> (u64, u64, u64, (u64, u64, u64)) {
+) -> (u64, u64, u64, (u64, u64, u64, u64, u64)) {
     let period_ns = m.ctl.period_ns;
     let window = RecorderWindow::new(RECORDER_WINDOW);
     // checked in `run`
@@ -906,7 +925,7 @@ fn lockstep<const M: usize>(
     let mut iteration = 0u64;
     let (mut work_sum, mut work_max) = (0u64, 0u64);
     let now = monotonic_ns();
-    let (mut published_tick, _) = m.publish(ports, now, now, (0, 0));
+    let (mut published_tick, _) = m.publish(ports, now, now, (0, 0, 0, 0));
     m.serve(ports, on_event);
     'ticks: loop {
         // 1. The command answering the state published.
@@ -974,7 +993,7 @@ fn lockstep<const M: usize>(
         }
         let grid_ns = monotonic_ns();
         let stamp;
-        (published_tick, stamp) = m.publish(ports, grid_ns, wake, (0, 0));
+        (published_tick, stamp) = m.publish(ports, grid_ns, wake, (0, 0, 0, 0));
         work_sum += stamp - wake;
         work_max = work_max.max(stamp - wake);
         iteration += 1;
@@ -985,5 +1004,5 @@ fn lockstep<const M: usize>(
             break;
         }
     }
-    (iteration, work_sum, work_max, (0, 0, 0))
+    (iteration, work_sum, work_max, (0, 0, 0, 0, 0))
 }

@@ -243,6 +243,7 @@ mod tests {
             plan_period_s: 1e-3,
             duration_s: 13.0,
             wall_s: 1.0,
+            running_s: 1.0,
             ticks: 130_000,
             plan_forms: vec!["dense".into()],
             plan_build_us: None,

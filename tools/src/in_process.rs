@@ -146,7 +146,11 @@ pub struct RunOutput {
     pub limit_latency_ticks: Vec<u64>,
     /// Minimum |ω| over all motors after the first 0.2 s, at full rate ([`crate::metrics::counts_for_min_speed`]).
     pub min_motor_speed: f64,
+    /// Wall time of the whole run \[s\]: start-up (the processes, the first plan), the run and shutdown.
     pub wall_s: f64,
+    /// Wall time while the simulated world ran \[s\]: from its first tick to the end of the duration, so that
+    /// `duration / running_s` is the run's real-time factor.
+    pub running_s: f64,
 }
 
 /// What a caller adds to a run: the identification's excitation, and a look at every cycle (its state and
@@ -246,6 +250,7 @@ pub fn run_with<const M: usize>(
     let arms = machine.robots();
     let mut compute_ns: Vec<u32> = Vec::with_capacity(ticks as usize);
     let mut forms: Vec<String> = Vec::new();
+    let running = std::time::Instant::now();
     for k in 0..ticks {
         let t = k as f64 * ts;
         while let Some(release_s) = inserts.take_due(k, ts) {
@@ -305,6 +310,7 @@ pub fn run_with<const M: usize>(
         exceptions: soft.events().to_vec(),
         limit_latency_ticks: latency.latencies,
         min_motor_speed: min_speed,
+        running_s: running.elapsed().as_secs_f64(),
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

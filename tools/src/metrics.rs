@@ -39,7 +39,10 @@ pub struct Summary {
     pub rate_hz: f64,
     pub plan_period_s: f64,
     pub duration_s: f64,
+    /// The whole run's wall time, start-up and shutdown included \[s\].
     pub wall_s: f64,
+    /// Wall time while the simulated world ran \[s\] ([`crate::in_process::RunOutput::running_s`]).
+    pub running_s: f64,
     pub ticks: u64,
     pub plans_built: u64,
     pub plans_refused: u64,
@@ -266,6 +269,7 @@ pub fn summarise(
         plan_period_s: settings.plan_period_s,
         duration_s: duration,
         wall_s: out.wall_s,
+        running_s: out.running_s,
         ticks: out.ticks,
         plans_built: out.plans.plans_built,
         plans_refused: out.plans.plans_refused,

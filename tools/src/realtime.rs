@@ -328,6 +328,12 @@ pub struct RealtimeReport {
     pub simulator_stalls: u64,
     /// Their total length \[ms\].
     pub simulator_stalled_ms: f64,
+    /// Times hal-sim held its clock for rt-core (`HalStatus::holds`): the world waited for an answer rt-core had
+    /// had less than half a period for, hal-sim's own step having taken the rest. Neither misses nor stalls, but
+    /// the world runs slower than real time by their total.
+    pub controller_holds: u64,
+    /// Their total \[ms\].
+    pub controller_held_ms: f64,
     /// The most deadline misses in any window of [`BURST_WINDOW_S`] of simulated time: a host stall during a
     /// transient shows here even when the run's share of misses is small.
     pub worst_burst_misses: u64,
@@ -809,6 +815,9 @@ pub fn run_with<const M: usize>(
     // every tick before this one is paired (lockstep: all of them; real time: those that came)
     let mut paired_up_to = 0u64;
     let mut last_progress = 0.0;
+    // hal-sim's first status after its world moved (publication stamp, simulated time): the run's real-time
+    // factor is taken on hal-sim's clock, not on when this loop read the statuses
+    let mut moved: Option<(u64, f64)> = None;
     let mut last_activity = Instant::now();
     let record_every = settings.record_every.max(1);
     // lockstep runs as fast as it goes: poll often enough that hal-sim rarely waits for the recorder's window
@@ -848,6 +857,9 @@ pub fn run_with<const M: usize>(
                     _ => {}
                 }
                 last_mode = h.mode;
+            }
+            if h.time_s > 0.0 && moved.is_none() {
+                moved = Some((h.stamp_ns, h.time_s));
             }
             last_hal = Some(h);
         }
@@ -932,6 +944,8 @@ pub fn run_with<const M: usize>(
             report.safe_stops = h.safe_stops;
             report.simulator_stalls = h.stalls;
             report.simulator_stalled_ms = h.stalled_ns as f64 / 1e6;
+            report.controller_holds = h.holds;
+            report.controller_held_ms = h.held_ns as f64 / 1e6;
         }
         let done = if lockstep {
             paired_up_to >= ticks_total
@@ -1070,6 +1084,11 @@ pub fn run_with<const M: usize>(
         ticks,
         plans,
         min_motor_speed: min_speed,
+        // from hal-sim's first tick (the time before the first status seen counted as simulated) to its last
+        running_s: match (moved, last_hal) {
+            (Some((stamp, t)), Some(h)) => h.stamp_ns.saturating_sub(stamp) as f64 / 1e9 + t,
+            _ => 0.0,
+        },
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

@@ -43,9 +43,10 @@ fn launch_ok(args: &[&str], out: &Path) -> serde_json::Value {
 
 /// The keys of `summary.json` that say how a run ran rather than what it computed.
 /// What differs between the two runs by how they ran, not what they computed: the timings included.
-const HOW_IT_RAN: [&str; 7] = [
+const HOW_IT_RAN: [&str; 8] = [
     "mode",
     "wall_s",
+    "running_s",
     "deadline_misses",
     "lockstep",
     "realtime",

@@ -297,13 +297,17 @@ fn run(cli: Cli) -> Result<(), String> {
             let summary = summary.map_err(|e| e.to_string())?;
             log::info!(
                 "stopped at tick {}: {} deadline misses, {} safe stops, {} simulator stalls ({:.1} ms in all, \
-                 longest {:.1} ms: the world stood still, not misses); plant step mean {:.1} µs, max {:.1} µs",
+                 longest {:.1} ms: the world stood still, not misses); {} holds for the controller ({:.1} ms: \
+                 the world waited for an answer it had had less than half a period for); plant step mean {:.1} µs, \
+                 max {:.1} µs",
                 summary.ticks,
                 summary.misses,
                 summary.safe_stops,
                 summary.stalls,
                 summary.stalled_ns as f64 / 1e6,
                 summary.longest_stall_ns as f64 / 1e6,
+                summary.holds,
+                summary.held_ns as f64 / 1e6,
                 summary.work_mean_ns as f64 / 1e3,
                 summary.work_max_ns as f64 / 1e3
             );

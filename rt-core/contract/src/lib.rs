@@ -374,6 +374,12 @@ pub struct HalStatus<const M: usize> {
     pub stalls: u64,
     /// Their total length \[ns\].
     pub stalled_ns: u64,
+    /// Times hal-sim held its clock for the controller since start: the command was not there at the deadline,
+    /// and the controller had had less than half a period (hal-sim published the state late, its own plant step
+    /// taking the rest, or woke late); the world waited for the answer. Not misses and not stalls.
+    pub holds: u64,
+    /// How long the world waited for the controller in all \[ns\].
+    pub held_ns: u64,
     /// The fault contract: the time without a fresh command that stops the drives \[ns\].
     pub stop_after_ns: u64,
     /// [`CLOCK_REALTIME`] or [`CLOCK_LOCKSTEP`].
@@ -408,6 +414,8 @@ impl<const M: usize> HalStatus<M> {
             time_s: 0.0,
             stalls: 0,
             stalled_ns: 0,
+            holds: 0,
+            held_ns: 0,
             stop_after_ns: 0,
             clock: CLOCK_REALTIME,
             theta: [0.0; M],

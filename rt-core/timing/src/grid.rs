@@ -30,6 +30,8 @@ pub struct WallGrid {
     stalls: u64,
     stalled_ns: u64,
     longest_stall_ns: u64,
+    holds: u64,
+    held_ns: u64,
 }
 
 impl WallGrid {
@@ -41,6 +43,8 @@ impl WallGrid {
             stalls: 0,
             stalled_ns: 0,
             longest_stall_ns: 0,
+            holds: 0,
+            held_ns: 0,
         }
     }
 
@@ -65,7 +69,16 @@ impl WallGrid {
         }
         let window = wake_ns.saturating_sub(published_ns);
         if !answered && (late > half || window < half) {
-            self.deadline_ns = wake_ns.max(published_ns) + half;
+            let until = wake_ns.max(published_ns) + half;
+            self.holds += 1;
+            // beyond the stall, if there was one: the grid moves from the deadline by `until − deadline`
+            self.held_ns += until
+                - if late > half {
+                    wake_ns
+                } else {
+                    self.deadline_ns
+                };
+            self.deadline_ns = until;
             return Wake::Wait {
                 until_ns: self.deadline_ns,
             };
@@ -101,6 +114,18 @@ impl WallGrid {
     pub fn longest_stall_ns(&self) -> u64 {
         self.longest_stall_ns
     }
+
+    /// Holds since start: wake-ups that gave the controller more time ([`Wake::Wait`]). The world waited for the
+    /// controller, beyond any stall, for [`Self::held_ns`]: a run whose hal-sim takes most of the period itself
+    /// (its plant step, on the CPU it shares with rt-core) holds often and runs slower than real time.
+    pub fn holds(&self) -> u64 {
+        self.holds
+    }
+
+    /// Their total \[ns\]: how far the grid moved for the controller.
+    pub fn held_ns(&self) -> u64 {
+        self.held_ns
+    }
 }
 
 #[cfg(test)]
@@ -119,7 +144,7 @@ mod tests {
             assert_eq!(g.on_wake(k * T + 8_000, published, false), Wake::Judge);
             g.advance(k * T + 20_000);
         }
-        assert_eq!(g.stalls(), 0);
+        assert_eq!((g.stalls(), g.holds()), (0, 0));
     }
 
     #[test]
@@ -134,6 +159,8 @@ mod tests {
             }
         );
         assert_eq!((g.stalls(), g.stalled_ns()), (1, 5_000_000));
+        // the stall is the world standing still; the half period after it, a hold for the controller
+        assert_eq!((g.holds(), g.held_ns()), (1, T / 2));
         // on time at the new deadline: judged (a miss now is the controller's)
         assert_eq!(g.on_wake(wake + T / 2 + 3_000, 15_000, false), Wake::Judge);
         g.advance(wake + T / 2 + 10_000);
@@ -172,8 +199,9 @@ mod tests {
                 until_ns: T + 1_000 + T / 2
             }
         );
-        // the late publication itself is no stall: hal-sim woke on time
+        // the late publication itself is no stall: hal-sim woke on time; the grid held 51 µs for the controller
         assert_eq!(g.stalls(), 0);
+        assert_eq!((g.holds(), g.held_ns()), (1, 1_000 + T / 2));
         assert_eq!(g.on_wake(T + 1_000 + T / 2, published, false), Wake::Judge);
     }
 

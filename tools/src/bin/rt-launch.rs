@@ -554,13 +554,19 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     ];
     let started = std::time::Instant::now();
     let mut last = started;
+    // the rate is the simulated world's since it first moved, not since start-up
+    let mut moving: Option<(std::time::Instant, f64)> = None;
     // On a terminal one line is rewritten in place; into a log, a line every 2 s.
     let terminal = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let every = if terminal { 1.0 } else { 2.0 };
     let progress = |t: f64| {
+        if t <= 0.0 {
+            return;
+        }
+        let (since, t0) = *moving.get_or_insert_with(|| (std::time::Instant::now(), t));
         if last.elapsed().as_secs_f64() >= every {
             last = std::time::Instant::now();
-            let speed = t / started.elapsed().as_secs_f64();
+            let speed = (t - t0) / since.elapsed().as_secs_f64().max(1e-9);
             let line =
                 format!("rt-launch: {t:6.2} / {duration:.2} s simulated ({speed:.1}× real time)");
             if terminal {
@@ -881,13 +887,23 @@ fn interactive(
     Ok(Ending::Completed)
 }
 
+/// Below this real-time factor (on hal-sim's clock) a realtime run says that the world ran slow.
+const SLOW_WORLD: f64 = 0.95;
+
+/// Simulated time over the wall time it took, for the ticks the run made (a run stopped early included).
+fn real_time_factor(summary: &Summary, out: &RunOutput) -> f64 {
+    out.ticks as f64 / summary.rate_hz / out.running_s.max(1e-9)
+}
+
 /// The console report: the run's totals, every step's metrics, the exceptions, the timing, the claims.
 fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, duration: f64) {
     println!(
-        "{} s simulated in {:.2} s ({:.1}× real time), {} ticks, {} plans, rank ≥ {}, condition ≤ {:.3e}",
+        "{} s simulated in {:.2} s ({:.2}× real time; {:.2} s with start-up and shutdown), {} ticks, {} plans, \
+         rank ≥ {}, condition ≤ {:.3e}",
         duration,
+        out.running_s,
+        real_time_factor(summary, out),
         out.wall_s,
-        duration / out.wall_s,
         out.ticks,
         out.plans.plans_built,
         out.plans.rank_min,
@@ -969,7 +985,8 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         let f = |k: &str| rt[k].as_f64().unwrap_or(f64::NAN);
         println!(
             "realtime ({} wait): {} deadline misses{}, {} safe stops (contract: {} ms without a fresh command); \
-             {} simulator stalls ({:.1} ms: hal-sim itself late, the world stood still, not misses); hal-sim \
+             {} simulator stalls ({:.1} ms: hal-sim itself late, the world stood still, not misses); {} holds \
+             for rt-core ({:.1} ms: the world waited for answers rt-core had had less than half a period for); hal-sim \
              wake-up lateness p50 {:.1} µs p99 {:.1} µs; rt-core response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
              {} plans refused by rt-core; {} heap allocations in rt-core's loop",
             rt["wait"].as_str().unwrap_or("?"),
@@ -986,6 +1003,8 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
             f("stop_after_ms"),
             rt["simulator_stalls"],
             f("simulator_stalled_ms"),
+            rt["controller_holds"],
+            f("controller_held_ms"),
             f("hal_wake_late_p50_us"),
             f("hal_wake_late_p99_us"),
             f("response_p50_us"),
@@ -1019,6 +1038,20 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         }
         if let Some(left) = rt["leftover_files"].as_array().filter(|l| !l.is_empty()) {
             println!("warning: shared-memory files left behind: {left:?}");
+        }
+        let factor = real_time_factor(summary, out);
+        if factor < SLOW_WORLD {
+            println!(
+                "warning: the simulated world ran at {factor:.2}× real time on hal-sim's clock. It waited {:.0} ms \
+                 for rt-core in {} holds and stood still {:.0} ms in {} stalls. A hold comes when rt-core has not \
+                 answered at the deadline and had less than half a period, because hal-sim's own plant step took \
+                 the rest of it on the CPU the two share (docs/timing.md): the controller's figures are those of a \
+                 slower world.",
+                f("controller_held_ms"),
+                rt["controller_holds"],
+                f("simulator_stalled_ms"),
+                rt["simulator_stalls"],
+            );
         }
         if rt["stopped_by_user"].as_bool() == Some(true) {
             println!("stopped by the user: the outputs cover the run up to then");
