@@ -218,6 +218,15 @@ fn lockstep_at_pace_1_takes_real_time() {
         s["wall_s"].as_f64().unwrap() >= 1.5 && wall >= 1.5,
         "{wall} s"
     );
+    // The run's own span, on hal-sim's stamps: about the paced 1.5 s, and no more than the whole run's wall time.
+    // Not at least 1.5 s: the pace is held from hal-sim's start, so ticks that start-up delayed (the first command)
+    // are caught up at full speed, and the span from the first tick is shorter by that delay (1.4895 s seen).
+    let running = s["running_s"].as_f64().unwrap();
+    assert!(
+        running >= 1.4 && running <= s["wall_s"].as_f64().unwrap(),
+        "running {running} s, wall {} s",
+        s["wall_s"]
+    );
 }
 
 /// Options that do not fit the clock are refused with one line and exit 2, and nothing starts.

@@ -189,6 +189,13 @@ pub struct AttachData {
     /// not a miss), and their total length \[ns\].
     pub simulator_stalls: u64,
     pub simulator_stalled_ns: u64,
+    /// hal-sim's holds for rt-core while attached (the world waited for an answer rt-core had had less than half a
+    /// period for: `fbc_timing::WallGrid::holds`), and their total \[ns\].
+    pub controller_holds: u64,
+    pub controller_held_ns: u64,
+    /// hal-sim's simulated time over its wall time while attached, from its own stamps: below 1 the world ran
+    /// slower than real time.
+    pub real_time_factor: Option<f64>,
     /// Plan versions rt-core changed to while attached.
     pub plan_swaps: u64,
     /// Control period, from hal-sim's deadlines \[ns\].
@@ -390,6 +397,10 @@ fn attach_motors<const M: usize>(
         d.safe_stops = b.safe_stops.saturating_sub(a.safe_stops);
         d.simulator_stalls = b.stalls.saturating_sub(a.stalls);
         d.simulator_stalled_ns = b.stalled_ns.saturating_sub(a.stalled_ns);
+        d.controller_holds = b.holds.saturating_sub(a.holds);
+        d.controller_held_ns = b.held_ns.saturating_sub(a.held_ns);
+        let wall_s = b.stamp_ns.saturating_sub(a.stamp_ns) as f64 / 1e9;
+        d.real_time_factor = (wall_s > 0.0).then(|| (b.time_s - a.time_s) / wall_s);
     }
     d.miss_causes = causes.finish(d.period_ns);
     d.worst_burst_misses = bursts.worst();

@@ -108,6 +108,14 @@ pub struct SystemReport {
     pub safe_stops: u64,
     pub simulator_stalls: u64,
     pub simulator_stalled_ms: f64,
+    /// hal-sim's holds for rt-core and the world's real-time factor (reports written before they were counted
+    /// read 0 and none).
+    #[serde(default)]
+    pub controller_holds: u64,
+    #[serde(default)]
+    pub controller_held_ms: f64,
+    #[serde(default)]
+    pub real_time_factor: Option<f64>,
     pub plan_swaps: u64,
     pub telemetry_gaps: u64,
     pub rate_hz: Option<f64>,
@@ -132,6 +140,9 @@ impl SystemReport {
             safe_stops: d.safe_stops,
             simulator_stalls: d.simulator_stalls,
             simulator_stalled_ms: d.simulator_stalled_ns as f64 / 1e6,
+            controller_holds: d.controller_holds,
+            controller_held_ms: d.controller_held_ns as f64 / 1e6,
+            real_time_factor: d.real_time_factor,
             plan_swaps: d.plan_swaps,
             telemetry_gaps: d.telemetry_gaps,
             rate_hz: (d.period_ns > 0).then(|| 1e9 / d.period_ns as f64),
@@ -281,8 +292,9 @@ pub fn print_baseline(b: &Baseline) {
 /// Prints the system's figures.
 pub fn print_attach(d: &AttachData, granted: &Granted) {
     println!(
-        "system: {} motors, {} ticks at {:.0} Hz, {} deadline misses{}, {} safe stops, {} simulator stalls ({:.1} \
-         ms: hal-sim itself late, the world stood still, not misses), {} plan swaps{}",
+        "system: {} motors, {} ticks at {:.0} Hz{}, {} deadline misses{}, {} safe stops, {} simulator stalls ({:.1} \
+         ms: hal-sim itself late, the world stood still, not misses), {} holds for rt-core ({:.1} ms: the world \
+         waited for an answer rt-core had had less than half a period for), {} plan swaps{}",
         d.motors,
         d.ticks,
         if d.period_ns > 0 {
@@ -290,6 +302,8 @@ pub fn print_attach(d: &AttachData, granted: &Granted) {
         } else {
             f64::NAN
         },
+        d.real_time_factor
+            .map_or(String::new(), |f| format!(" ({f:.2}× real time)")),
         d.misses,
         match d.worst_burst_from_s {
             Some(from) => format!(
@@ -302,6 +316,8 @@ pub fn print_attach(d: &AttachData, granted: &Granted) {
         d.safe_stops,
         d.simulator_stalls,
         d.simulator_stalled_ns as f64 / 1e6,
+        d.controller_holds,
+        d.controller_held_ns as f64 / 1e6,
         d.plan_swaps,
         if d.telemetry_gaps > 0 {
             format!(
