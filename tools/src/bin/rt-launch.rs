@@ -1041,16 +1041,20 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         }
         let factor = real_time_factor(summary, out);
         if factor < SLOW_WORLD {
+            let (held, stalled) = (f("controller_held_ms"), f("simulator_stalled_ms"));
             println!(
-                "warning: the simulated world ran at {factor:.2}× real time on hal-sim's clock. It waited {:.0} ms \
-                 for rt-core in {} holds and stood still {:.0} ms in {} stalls. A hold comes when rt-core has not \
-                 answered at the deadline and had less than half a period, because hal-sim's own plant step took \
-                 the rest of it on the CPU the two share (docs/timing.md): the controller's figures are those of a \
-                 slower world.",
-                f("controller_held_ms"),
+                "warning: the simulated world ran at {factor:.2}× real time on hal-sim's clock: it waited {held:.0} \
+                 ms for rt-core in {} holds and stood still {stalled:.0} ms in {} stalls. {}",
                 rt["controller_holds"],
-                f("simulator_stalled_ms"),
                 rt["simulator_stalls"],
+                if held >= stalled {
+                    "Most of it is holds: at a deadline rt-core had not answered and had had less than half a \
+                     period, because hal-sim's own plant step took the rest of it on the CPU the two share \
+                     (docs/timing.md). The controller's figures are those of a slower world."
+                } else {
+                    "Most of it is stalls: the host took hal-sim's CPU, and the world stood still with it \
+                     (docs/faults.md)."
+                }
             );
         }
         if rt["stopped_by_user"].as_bool() == Some(true) {
