@@ -34,8 +34,8 @@ use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use fbc_timing::lockstep::Patience;
 use fbc_timing::{
-    DeadlineMonitor, Drives, FaultContract, Pace, RecorderWindow, StopAfter, Timeline, Verdict,
-    Wake, WallGrid,
+    DeadlineMonitor, Drives, FaultContract, GridCounts, Pace, RecorderWindow, StopAfter, Timeline,
+    Verdict, Wake, WallGrid,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -553,7 +553,7 @@ impl<const M: usize> Machine<M> {
         ports: &Ports<M>,
         grid_ns: u64,
         wake_ns: u64,
-        stalls: (u64, u64, u64, u64),
+        counts: GridCounts,
     ) -> (u64, u64) {
         // what is due at this tick is in its state (requests served since the last publication included)
         self.insert_due(self.plant.state().tick);
@@ -594,7 +594,10 @@ impl<const M: usize> Machine<M> {
         st.safe_stops = monitor.safe_stops();
         st.stop_after_ns = monitor.contract().stop_after_ns();
         st.clock = self.clock;
-        (st.stalls, st.stalled_ns, st.holds, st.held_ns) = stalls;
+        st.stalls = counts.stalls;
+        st.stalled_ns = counts.stalled_ns;
+        st.holds = counts.holds;
+        st.held_ns = counts.held_ns;
         st.object_present = object_present as u64;
         st.time_s = now_s;
         st.theta = *state.theta;
@@ -781,7 +784,7 @@ pub fn run<const M: usize>(
         damping: settings.damping,
         clock,
     };
-    let (iterations, work_sum, work_max, stalls) = match settings.clock {
+    let (iterations, work_sum, work_max, counts) = match settings.clock {
         Clock::Realtime => realtime(&mut machine, &ports, settings, stop, &mut on_event),
         Clock::Lockstep { pace, .. } => {
             lockstep(&mut machine, &ports, settings, pace, stop, &mut on_event)
@@ -792,25 +795,24 @@ pub fn run<const M: usize>(
         ticks: machine.ctl.status.tick,
         misses: monitor.misses(),
         safe_stops: monitor.safe_stops(),
-        stalls: stalls.0,
-        stalled_ns: stalls.1,
-        longest_stall_ns: stalls.2,
-        holds: stalls.3,
-        held_ns: stalls.4,
+        stalls: counts.stalls,
+        stalled_ns: counts.stalled_ns,
+        longest_stall_ns: counts.longest_stall_ns,
+        holds: counts.holds,
+        held_ns: counts.held_ns,
         work_mean_ns: work_sum / iterations.max(1),
         work_max_ns: work_max,
     })
 }
 
-/// The realtime clock's loop; returns the iterations, the sum and maximum of their work, the stalls (count,
-/// total, longest) and the holds (count, total).
+/// The realtime clock's loop; returns the iterations, the sum and maximum of their work, and the grid's counts.
 fn realtime<const M: usize>(
     m: &mut Machine<M>,
     ports: &Ports<M>,
     settings: &HardwareSettings,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
-) -> (u64, u64, u64, (u64, u64, u64, u64, u64)) {
+) -> (u64, u64, u64, GridCounts) {
     let period_ns = m.ctl.period_ns;
     let mut grid = WallGrid::start(monotonic_ns(), period_ns);
     let mut published_tick = 0u64;
@@ -857,17 +859,7 @@ fn realtime<const M: usize>(
         if advance {
             m.step(published_tick);
         }
-        (published_tick, published_ns) = m.publish(
-            ports,
-            grid.deadline_ns(),
-            wake,
-            (
-                grid.stalls(),
-                grid.stalled_ns(),
-                grid.holds(),
-                grid.held_ns(),
-            ),
-        );
+        (published_tick, published_ns) = m.publish(ports, grid.deadline_ns(), wake, grid.counts());
         work_sum += published_ns - wake;
         work_max = work_max.max(published_ns - wake);
         iteration += 1;
@@ -881,18 +873,7 @@ fn realtime<const M: usize>(
         grid.advance(monotonic_ns());
         report_stall(&grid, before, published_tick, on_event);
     }
-    (
-        iteration,
-        work_sum,
-        work_max,
-        (
-            grid.stalls(),
-            grid.stalled_ns(),
-            grid.longest_stall_ns(),
-            grid.holds(),
-            grid.held_ns(),
-        ),
-    )
+    (iteration, work_sum, work_max, grid.counts())
 }
 
 /// Reports the stall the last grid call found, if it lasted [`STALL_REPORTED_NS`] or more (`before`: the grid's
@@ -915,7 +896,7 @@ fn lockstep<const M: usize>(
     pace: Option<f64>,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
-) -> (u64, u64, u64, (u64, u64, u64, u64, u64)) {
+) -> (u64, u64, u64, GridCounts) {
     let period_ns = m.ctl.period_ns;
     let window = RecorderWindow::new(RECORDER_WINDOW);
     // checked in `run`
@@ -925,7 +906,7 @@ fn lockstep<const M: usize>(
     let mut iteration = 0u64;
     let (mut work_sum, mut work_max) = (0u64, 0u64);
     let now = monotonic_ns();
-    let (mut published_tick, _) = m.publish(ports, now, now, (0, 0, 0, 0));
+    let (mut published_tick, _) = m.publish(ports, now, now, GridCounts::default());
     m.serve(ports, on_event);
     'ticks: loop {
         // 1. The command answering the state published.
@@ -993,7 +974,7 @@ fn lockstep<const M: usize>(
         }
         let grid_ns = monotonic_ns();
         let stamp;
-        (published_tick, stamp) = m.publish(ports, grid_ns, wake, (0, 0, 0, 0));
+        (published_tick, stamp) = m.publish(ports, grid_ns, wake, GridCounts::default());
         work_sum += stamp - wake;
         work_max = work_max.max(stamp - wake);
         iteration += 1;
@@ -1004,5 +985,6 @@ fn lockstep<const M: usize>(
             break;
         }
     }
-    (iteration, work_sum, work_max, (0, 0, 0, 0, 0))
+    // lockstep has no grid: nothing stalls or holds
+    (iteration, work_sum, work_max, GridCounts::default())
 }

@@ -22,16 +22,26 @@ pub enum Wake {
     Wait { until_ns: u64 },
 }
 
+/// What a grid has counted since start: the simulator's stalls and its holds for the controller.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GridCounts {
+    /// Wake-ups later than half a period, and ticks that overran by more than one.
+    pub stalls: u64,
+    /// Their total and longest length \[ns\].
+    pub stalled_ns: u64,
+    pub longest_stall_ns: u64,
+    /// Wake-ups that gave the controller more time ([`Wake::Wait`]), and how far the grid moved for it beyond any
+    /// stall \[ns\].
+    pub holds: u64,
+    pub held_ns: u64,
+}
+
 /// The realtime grid of one hal-sim.
 #[derive(Debug, Clone, PartialEq)]
 pub struct WallGrid {
     period_ns: u64,
     deadline_ns: u64,
-    stalls: u64,
-    stalled_ns: u64,
-    longest_stall_ns: u64,
-    holds: u64,
-    held_ns: u64,
+    counts: GridCounts,
 }
 
 impl WallGrid {
@@ -40,11 +50,7 @@ impl WallGrid {
         WallGrid {
             period_ns,
             deadline_ns: now_ns + period_ns,
-            stalls: 0,
-            stalled_ns: 0,
-            longest_stall_ns: 0,
-            holds: 0,
-            held_ns: 0,
+            counts: GridCounts::default(),
         }
     }
 
@@ -54,9 +60,10 @@ impl WallGrid {
     }
 
     fn stall(&mut self, ns: u64) {
-        self.stalls += 1;
-        self.stalled_ns += ns;
-        self.longest_stall_ns = self.longest_stall_ns.max(ns);
+        let c = &mut self.counts;
+        c.stalls += 1;
+        c.stalled_ns += ns;
+        c.longest_stall_ns = c.longest_stall_ns.max(ns);
     }
 
     /// A wake-up at `wake_ns`, the last state having been published at `published_ns`; `answered` when the command
@@ -70,9 +77,9 @@ impl WallGrid {
         let window = wake_ns.saturating_sub(published_ns);
         if !answered && (late > half || window < half) {
             let until = wake_ns.max(published_ns) + half;
-            self.holds += 1;
+            self.counts.holds += 1;
             // beyond the stall, if there was one: the grid moves from the deadline by `until − deadline`
-            self.held_ns += until
+            self.counts.held_ns += until
                 - if late > half {
                     wake_ns
                 } else {
@@ -103,28 +110,33 @@ impl WallGrid {
 
     /// Simulator stalls since start: wake-ups later than half a period, and ticks that overran by more than one.
     pub fn stalls(&self) -> u64 {
-        self.stalls
+        self.counts.stalls
     }
 
     /// Their total and longest length \[ns\].
     pub fn stalled_ns(&self) -> u64 {
-        self.stalled_ns
+        self.counts.stalled_ns
     }
 
     pub fn longest_stall_ns(&self) -> u64 {
-        self.longest_stall_ns
+        self.counts.longest_stall_ns
     }
 
     /// Holds since start: wake-ups that gave the controller more time ([`Wake::Wait`]). The world waited for the
     /// controller, beyond any stall, for [`Self::held_ns`]: a run whose hal-sim takes most of the period itself
     /// (its plant step, on the CPU it shares with rt-core) holds often and runs slower than real time.
     pub fn holds(&self) -> u64 {
-        self.holds
+        self.counts.holds
     }
 
     /// Their total \[ns\]: how far the grid moved for the controller.
     pub fn held_ns(&self) -> u64 {
-        self.held_ns
+        self.counts.held_ns
+    }
+
+    /// Everything counted so far, as hal-sim's status and summary carry it.
+    pub fn counts(&self) -> GridCounts {
+        self.counts
     }
 }
 

@@ -22,7 +22,7 @@ pub mod schedule;
 pub mod state_watch;
 
 pub use deadline::{DeadlineMonitor, Drives, FaultContract, StopAfter, Verdict};
-pub use grid::{Wake, WallGrid};
+pub use grid::{GridCounts, Wake, WallGrid};
 pub use lockstep::{Pace, Patience, RecorderWindow, WordGate};
 pub use schedule::{PlanCadence, Timeline, due_tick, is_due};
 pub use state_watch::{Arrival, StateWatch};
