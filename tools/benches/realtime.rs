@@ -46,6 +46,7 @@ fn pong(instance: &str) {
         cpu: cpus().1,
         lock_memory: true,
         prefault_stack: 0,
+        hold_cpus_awake: true,
     });
     fbc_tools::jitter::baseline::pong(&inst, Duration::from_secs(120), &AtomicBool::new(false))
         .unwrap();
@@ -65,6 +66,7 @@ fn ping_pong(n: u64) -> (fbc_tools::jitter::Recorder, String) {
         cpu: cpus().0,
         lock_memory: true,
         prefault_stack: 0,
+        hold_cpus_awake: true,
     });
     let out = fbc_tools::jitter::baseline::ping(&inst, PERIOD_NS, n, 2000, &AtomicBool::new(false))
         .unwrap();
@@ -82,6 +84,7 @@ fn timer_baseline(n: u64) -> Vec<u64> {
         cpu: cpus().0,
         lock_memory: true,
         prefault_stack: 0,
+        hold_cpus_awake: true,
     });
     let mut out = Vec::with_capacity(n as usize);
     let mut deadline = monotonic_ns() + PERIOD_NS;

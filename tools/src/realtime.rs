@@ -93,6 +93,9 @@ pub struct RealtimeSettings {
     pub priorities: Option<(i32, i32)>,
     /// CPUs for hal-sim and rt-core.
     pub cpus: Option<(usize, usize)>,
+    /// At SCHED_FIFO, let the CPUs idle in their deep states instead of holding them polling
+    /// (`--let-cpus-idle` of hal-sim and rt-core; docs/timing.md, "Idle states").
+    pub let_cpus_idle: bool,
     /// Where the hal-sim, supervisor and rt-core binaries are; default: beside the running executable.
     pub bin_dir: Option<PathBuf>,
     /// Where the children's logs go.
@@ -118,6 +121,7 @@ impl Default for RealtimeSettings {
             clock: LaunchClock::Realtime,
             priorities: None,
             cpus: None,
+            let_cpus_idle: false,
             bin_dir: None,
             log_dir: PathBuf::from("out/logs"),
             instance: None,
@@ -526,6 +530,10 @@ fn child_args(
             if let Some((hp, rp)) = settings.priorities {
                 hal.extend(["--priority".into(), hp.to_string(), "--mlock".into()]);
                 rt.extend(["--priority".into(), rp.to_string()]);
+                if settings.let_cpus_idle {
+                    hal.push("--let-cpus-idle".into());
+                    rt.push("--let-cpus-idle".into());
+                }
             }
             if let Some((hc, rc)) = settings.cpus {
                 hal.extend(["--cpu".into(), hc.to_string()]);

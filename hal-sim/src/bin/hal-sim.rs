@@ -105,6 +105,10 @@ enum Command {
         /// Lock memory (mlockall).
         #[arg(long)]
         mlock: bool,
+        /// With --priority, let the CPUs idle in their deep states: by default the process asks the kernel to
+        /// keep them polling (/dev/cpu_dma_latency 0), which wakes the clock sooner and keeps idle CPUs busy.
+        #[arg(long)]
+        let_cpus_idle: bool,
         /// Run even if the priority, pinning or memory lock asked for was refused.
         #[arg(long)]
         allow_degraded: bool,
@@ -199,6 +203,7 @@ fn run(cli: Cli) -> Result<(), String> {
             priority,
             cpu,
             mlock,
+            let_cpus_idle,
             allow_degraded,
         } => {
             let params = match plant {
@@ -237,6 +242,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     cpu,
                     lock_memory: mlock,
                     prefault_stack: 0,
+                    hold_cpus_awake: priority.is_some() && !let_cpus_idle,
                 },
                 allow_degraded,
                 duration,

@@ -91,6 +91,9 @@ pub struct RealtimeRequest {
     /// Lock all current and future pages (`mlockall`), and prefault this much stack \[bytes\].
     pub lock_memory: bool,
     pub prefault_stack: usize,
+    /// Keep the CPUs out of idle states slower to leave than polling, for as long as the process lives
+    /// ([`hold_cpus_awake`]).
+    pub hold_cpus_awake: bool,
 }
 
 /// What the machine granted, item by item: `Err` carries the reason.
@@ -99,6 +102,9 @@ pub struct RealtimeGrant {
     pub priority: Option<Result<i32, String>>,
     pub cpu: Option<Result<usize, String>>,
     pub memory_locked: Option<Result<(), String>>,
+    /// The CPU latency request of [`hold_cpus_awake`]; `Err` carries the reason. Not a shortfall: the loop runs
+    /// without it, its timer wakes later (docs/timing.md, "Idle states").
+    pub cpus_awake: Option<Result<(), String>>,
     /// Timer slack of the thread after setting it to 1 ns \[ns\].
     pub timer_slack_ns: u64,
     /// `/proc/sys/kernel/sched_rt_runtime_us` (950000: a FIFO thread is stopped 50 ms in every second once it
@@ -141,11 +147,16 @@ impl RealtimeGrant {
             Some(Err(_)) => "memory NOT locked (refused)",
             None => "memory not locked",
         };
+        let awake = match &self.cpus_awake {
+            Some(Ok(())) => "CPUs held out of deep idle".to_string(),
+            Some(Err(e)) => format!("CPUs may idle deeply ({e})"),
+            None => "CPUs may idle deeply".to_string(),
+        };
         let rt = self
             .rt_runtime_us
             .map_or("unknown".to_string(), |v| v.to_string());
         format!(
-            "{prio}, {cpu}, {mem}, timer slack {} ns, sched_rt_runtime_us {rt}, kernel {}",
+            "{prio}, {cpu}, {mem}, {awake}, timer slack {} ns, sched_rt_runtime_us {rt}, kernel {}",
             self.timer_slack_ns, self.kernel
         )
     }
@@ -176,6 +187,7 @@ pub fn apply_realtime(req: &RealtimeRequest) -> RealtimeGrant {
             }
         }
     });
+    let cpus_awake = req.hold_cpus_awake.then(hold_cpus_awake);
     let priority = req.priority.map(|p| {
         let param = libc::sched_param { sched_priority: p };
         // SAFETY: `param` is a valid sched_param; 0 is the calling thread.
@@ -194,10 +206,36 @@ pub fn apply_realtime(req: &RealtimeRequest) -> RealtimeGrant {
         priority,
         cpu,
         memory_locked,
+        cpus_awake,
         timer_slack_ns: slack.max(0) as u64,
         rt_runtime_us: crate::procinfo::sched_rt_runtime_us(),
         kernel: kernel_release(),
     }
+}
+
+/// The process's CPU latency request, open for as long as the process lives.
+static CPU_LATENCY_REQUEST: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+/// Asks the kernel to keep every CPU's idle in states that take no time to leave (a CPU latency QoS request of
+/// 0 µs, `/dev/cpu_dma_latency`), for as long as the process lives: the kernel drops the request when the file
+/// closes, which it does however the process ends. A timer that fires on a halted CPU wakes it first: on the 2-vCPU
+/// KVM machines, whose guest halts are exits to the host, that is 15 µs more wake-up lateness at the median
+/// (cyclictest, docs/timing.md "Idle states"). cyclictest makes the same request unless told `--laptop`. The cost
+/// is that an idle CPU polls. Idempotent: the first request made stands.
+pub fn hold_cpus_awake() -> Result<(), String> {
+    use std::io::Write;
+    if CPU_LATENCY_REQUEST.get().is_some() {
+        return Ok(());
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+    // the kernel reads a binary s32 when given exactly four bytes
+    f.write_all(&0i32.to_ne_bytes())
+        .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+    let _ = CPU_LATENCY_REQUEST.set(f);
+    Ok(())
 }
 
 /// One malloc arena for the whole process, to be called before any thread starts. With `mlockall(MCL_FUTURE)`,
@@ -343,3 +381,38 @@ pub fn init_logging(process: &'static str) {
 }
 
 pub use crate::procinfo::{ProcessRealtime, process_realtime};
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The request stays open after the call: the kernel keeps it only while its file is open.
+    #[test]
+    fn the_cpu_latency_request_stays_open() {
+        let open_requests = || {
+            std::fs::read_dir("/proc/self/fd")
+                .expect("/proc/self/fd")
+                .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+                .filter(|p| p == std::path::Path::new("/dev/cpu_dma_latency"))
+                .count()
+        };
+        match hold_cpus_awake() {
+            Ok(()) => {
+                assert_eq!(open_requests(), 1);
+                // a second call makes no second request
+                assert_eq!(hold_cpus_awake(), Ok(()));
+                assert_eq!(open_requests(), 1);
+                let grant = apply_realtime(&RealtimeRequest {
+                    hold_cpus_awake: true,
+                    ..RealtimeRequest::default()
+                });
+                assert_eq!(grant.cpus_awake, Some(Ok(())));
+                assert!(grant.describe().contains("CPUs held out of deep idle"));
+            }
+            Err(e) => {
+                assert!(e.contains("/dev/cpu_dma_latency"), "{e}");
+                eprintln!("SKIPPED: this machine refuses a CPU latency request ({e})");
+            }
+        }
+    }
+}

@@ -67,6 +67,10 @@ struct Cli {
     /// Do not lock memory (mlockall); by default it is locked and the stack prefaulted.
     #[arg(long)]
     no_mlock: bool,
+    /// With --priority, let the CPUs idle in their deep states: by default the process asks the kernel to keep
+    /// them polling (/dev/cpu_dma_latency 0), which wakes the loop sooner and keeps idle CPUs busy.
+    #[arg(long)]
+    let_cpus_idle: bool,
     /// Run even if the priority, pinning or memory lock asked for was refused.
     #[arg(long)]
     allow_degraded: bool,
@@ -124,6 +128,7 @@ fn run(cli: Cli) -> Result<(), String> {
             cpu: cli.cpu,
             lock_memory: !cli.no_mlock,
             prefault_stack: if cli.no_mlock { 0 } else { 512 * 1024 },
+            hold_cpus_awake: cli.priority.is_some() && !cli.let_cpus_idle,
         },
         allow_degraded: cli.allow_degraded,
         max_cycles: cli.cycles,

@@ -306,6 +306,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 cpu,
                 lock_memory: priority.is_some(),
                 prefault_stack: 0,
+                hold_cpus_awake: priority.is_some(),
             });
             eprintln!("{}", g.describe());
             let inst = Instance::new(&instance).map_err(|e| e.to_string())?;

@@ -95,6 +95,11 @@ struct Cli {
     /// Realtime: run every process at normal priority, unpinned (no SCHED_FIFO, no pinning).
     #[arg(long)]
     normal_scheduling: bool,
+    /// Realtime: let the CPUs idle in their deep states. By default hal-sim and rt-core ask the kernel to keep
+    /// them polling while they run (/dev/cpu_dma_latency 0, as cyclictest does), which wakes their timers some
+    /// 15 µs sooner on a VM and keeps idle CPUs busy (docs/timing.md, "Idle states").
+    #[arg(long)]
+    let_cpus_idle: bool,
     /// Realtime: the fault contract, hal-sim's safe stop after this long without a fresh command [s]. Default
     /// 0.02 (20 ms, libfranka's), at any rate.
     #[arg(long, value_name = "S", conflicts_with = "max_misses")]
@@ -598,6 +603,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                     ClockArg::Lockstep => LaunchClock::Lockstep { pace: cli.pace },
                 },
                 priorities: (!cli.normal_scheduling).then_some(realtime::priorities(cli.priority)),
+                let_cpus_idle: cli.let_cpus_idle,
                 cpus: match &cli.cpus {
                     _ if cli.normal_scheduling => None,
                     Some(c) => Some((c[0], c[1])),

@@ -169,6 +169,7 @@ pub fn measure(s: &BaselineSettings, stop: &'static AtomicBool) -> Result<Baseli
         cpu: s.cpus.map(|c| c.0),
         lock_memory: s.priority.is_some(),
         prefault_stack: 0,
+        hold_cpus_awake: s.priority.is_some(),
     };
     if s.progress {
         eprintln!(
