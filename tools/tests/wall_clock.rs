@@ -1536,10 +1536,13 @@ mod wall_clock {
                 .ok()
         };
         if let Some((a, b)) = both_owed {
-            // The states from the last one answered (at most `a`) to the one it resumed with (at least `b`).
+            // The states from the one after the last answered to the one it resumed with (at least `b`). hal-sim
+            // sends its status record after the state, so a hal-sim stopped between the two had sent the state of
+            // tick a + 1, which rt-core may have answered (a CI run, 2026-12-24: `a` 27466, the report "ticks 27468
+            // to 28040").
             let reported = log.lines().any(|line| {
                 line.contains("states went by unanswered")
-                    && number_after(line, "(ticks ").is_some_and(|from| from <= a + 1)
+                    && number_after(line, "(ticks ").is_some_and(|from| from <= a + 2)
                     && number_after(line, " to ").is_some_and(|to| to + 1 >= b)
             });
             assert!(
