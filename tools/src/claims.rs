@@ -4,7 +4,8 @@
 //! position-held modes stay put while the compliant mode moves as its spring says and comes back, the grasped
 //! object holds still under a push, the grip holds its command, and velocity control keeps every motor turning.
 //! A row is made for each step of the scenario that has the figure; a step whose window reaches into a safe stop
-//! is *void*: the drives were stopped, so its figures are not the controller's.
+//! is *void*: the drives were stopped, so its figures are not the controller's. So is a step most of whose
+//! records the recorder lost (`metrics::MIN_RECORDS_KEPT`): its figures are of what was left.
 
 use crate::metrics::{StepMetrics, Summary};
 use serde::Serialize;
@@ -23,8 +24,11 @@ pub struct Claim {
     pub unit: &'static str,
     /// Whether the value meets the target; false for a void row.
     pub pass: bool,
-    /// The step's window reached into a safe stop: the figure is not the controller's.
+    /// The figure is not the controller's: the step's window reached into a safe stop, or its records were lost.
     pub void: bool,
+    /// Why the row is void ("safe stop", "records lost"); `None` when it is not.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub void_reason: Option<&'static str>,
 }
 
 /// Whether every claim holds.
@@ -65,19 +69,23 @@ impl Target {
 /// while the scenario ran.
 pub fn claims(role: &Role, summary: &Summary, void_from_s: Option<f64>) -> Vec<Claim> {
     let mut out = Vec::new();
-    let void = |s: &StepMetrics| void_from_s.is_some_and(|t| t < s.t_end);
-    let mut row =
-        |name: String, target: Target, unit: &'static str, value: Option<f64>, void: bool| {
-            let pass = !void && value.is_some_and(|v| v.is_finite() && target.holds(v));
-            out.push(Claim {
-                name,
-                target: target.text(unit),
-                value,
-                unit,
-                pass,
-                void,
-            });
-        };
+    let void = |s: &StepMetrics| s.void_reason(void_from_s);
+    let mut row = |name: String,
+                   target: Target,
+                   unit: &'static str,
+                   value: Option<f64>,
+                   void: Option<&'static str>| {
+        let pass = void.is_none() && value.is_some_and(|v| v.is_finite() && target.holds(v));
+        out.push(Claim {
+            name,
+            target: target.text(unit),
+            value,
+            unit,
+            pass,
+            void: void.is_some(),
+            void_reason: void,
+        });
+    };
     let step = |id: u32| summary.steps.iter().find(|s| s.step == id);
     for (id, limit) in [(1, 0.02), (3, 0.05), (4, 0.05)] {
         if let Some(s) = step(id).filter(|s| s.ccr.is_some()) {
@@ -149,7 +157,9 @@ pub fn claims(role: &Role, summary: &Summary, void_from_s: Option<f64>) -> Vec<C
     }
     // VC keeps every motor away from zero speed; 1 rad/s is well below where a motor passes through zero between
     // two samples at 10 kHz (|ω̇| would have to exceed 10⁴ rad/s², twice what the torque limit gives)
-    let run_void = void_from_s.is_some_and(|t| t < summary.duration_s);
+    let run_void = void_from_s
+        .is_some_and(|t| t < summary.duration_s)
+        .then_some("safe stop");
     row(
         "every motor turning (min |ω|)".into(),
         Target::AtLeast(1.0),
@@ -197,11 +207,11 @@ pub fn render(claims: &[Claim]) -> String {
             format!(" {}", c.unit)
         };
         let mark = if c.void {
-            "void (safe stop)"
+            format!("void ({})", c.void_reason.unwrap_or("safe stop"))
         } else if c.pass {
-            "✓"
+            "✓".into()
         } else {
-            "✗"
+            "✗".into()
         };
         let _ = writeln!(
             s,
@@ -232,6 +242,8 @@ mod tests {
             grasp_force_min_n: None,
             grasp_force_rfob_mean_n: None,
             operator_peak_n: None,
+            records_kept: 1.0,
+            longest_hole_s: 1e-3,
         }
     }
 
@@ -317,5 +329,33 @@ mod tests {
             table.contains("void (safe stop)") && table.contains('✓'),
             "{table}"
         );
+    }
+
+    #[test]
+    fn a_step_whose_records_were_lost_is_void_and_says_so() {
+        let role = Role::paper();
+        let mut s1 = step(1, 1.0, 4.0);
+        (s1.ccr, s1.records_kept) = (Some(0.001), 0.89);
+        let mut s2 = step(2, 4.0, 7.0);
+        (s2.hold_error_m, s2.longest_hole_s) = (Some(1e-4), 0.021);
+        let mut s3 = step(3, 7.0, 10.0);
+        (s3.ccr, s3.records_kept, s3.longest_hole_s) = (Some(0.001), 0.9, 0.02);
+        let c = claims(&role, &summary(vec![s1, s2, s3]), None);
+        let get = |n: &str| c.iter().find(|c| c.name == n).unwrap();
+        for name in ["Step 1 CCR", "Step 2 hold error"] {
+            let row = get(name);
+            assert!(
+                row.void && !row.pass && row.void_reason == Some("records lost"),
+                "{name}"
+            );
+        }
+        assert!(
+            get("Step 3 CCR").pass,
+            "90 % kept, no hole over 20 ms: enough"
+        );
+        assert!(!get("every motor turning (min |ω|)").void);
+        assert!(!all_pass(&c));
+        let table = render(&c);
+        assert!(table.contains("void (records lost)"), "{table}");
     }
 }

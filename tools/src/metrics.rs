@@ -29,6 +29,34 @@ pub struct StepMetrics {
     pub grasp_force_rfob_mean_n: Option<f64>,
     /// The peak operator force in the compliant mode's coordinate (eq. 4) \[N\].
     pub operator_peak_n: Option<f64>,
+    /// The share of the step's telemetry records that reached the recorder (1 in process).
+    pub records_kept: f64,
+    /// The longest stretch of the step's window without a record \[s\] (the record interval in process).
+    pub longest_hole_s: f64,
+}
+
+/// The least share of a step's records its figures are taken from.
+pub const MIN_RECORDS_KEPT: f64 = 0.9;
+
+/// The longest stretch of a step without records that its figures survive \[s\]. Records lost one by one (a
+/// starved recorder drops single samples) leave a push's peak and a grip's mean as they were; a hole of a tenth of
+/// a second can take a push's peak or the grip's minimum with it. A real-time run whose recorder was starved
+/// (rt-launch `--arms 48 --cpus 0,1` on the 2-vCPU VM, 2026-12-24) had holes of 0.5–0.9 s in Step 1 and failed or
+/// passed claims on what was left.
+pub const MAX_RECORD_HOLE_S: f64 = 0.02;
+
+impl StepMetrics {
+    /// Why the step's figures are not the controller's, if they are not: the drives stopped (`safe_stop_s`) before
+    /// its window ended, or too few of its records were kept.
+    pub fn void_reason(&self, safe_stop_s: Option<f64>) -> Option<&'static str> {
+        if safe_stop_s.is_some_and(|t| t < self.t_end) {
+            Some("safe stop")
+        } else if self.records_kept < MIN_RECORDS_KEPT || self.longest_hole_s > MAX_RECORD_HOLE_S {
+            Some("records lost")
+        } else {
+            None
+        }
+    }
 }
 
 /// `summary.json`.
@@ -75,7 +103,8 @@ pub struct Summary {
     pub lockstep: Option<serde_json::Value>,
     /// Simulated time of the first safe stop while the scenario ran; `null` when the drives never stopped.
     pub safe_stop_s: Option<f64>,
-    /// Steps whose figures are void: their window reached into the safe stop.
+    /// Steps whose figures are void: their window reached into the safe stop, or fewer than
+    /// [`MIN_RECORDS_KEPT`] of their records reached the recorder ([`StepMetrics::void_reason`]).
     pub void_steps: Vec<u32>,
     /// The claims, each with its target, the value measured and whether it holds: the paper's
     /// ([`crate::claims`]), or the bilateral system's ([`crate::bilateral::claims`]) for robots from URDF.
@@ -118,6 +147,27 @@ fn window(records: &[Record], t0: f64, t1: f64) -> impl Iterator<Item = &Record>
     records
         .iter()
         .filter(move |r| r.t >= t0 - 1e-9 && r.t < t1 - 1e-9)
+}
+
+/// The share of the records due in [t0, t1) (one every `record_every` ticks) that `records` holds, at most 1.
+fn records_kept(records: &[Record], t0: f64, t1: f64, settings: &RunSettings) -> f64 {
+    let every = settings.record_every.max(1) as f64;
+    let due = ((t1 - t0) * settings.rate_hz / every).round();
+    if due < 1.0 {
+        return 1.0;
+    }
+    (window(records, t0, t1).count() as f64 / due).min(1.0)
+}
+
+/// The longest stretch of [t0, t1) with no record in it, its ends included \[s\].
+fn longest_hole(records: &[Record], t0: f64, t1: f64) -> f64 {
+    let mut last = t0;
+    let mut longest = 0.0f64;
+    for r in window(records, t0, t1) {
+        longest = longest.max(r.t - last);
+        last = r.t;
+    }
+    longest.max(t1 - last)
 }
 
 /// max |x_i(t) − x_i(t_from)| over the records from `from` on, times `scale`.
@@ -254,12 +304,14 @@ pub fn summarise(
             grasp_force_min_n: gmin,
             grasp_force_rfob_mean_n: grfob,
             operator_peak_n: peak,
+            records_kept: records_kept(&out.records, t0, t1, settings),
+            longest_hole_s: longest_hole(&out.records, t0, t1),
         });
     }
     let safe_stop_s = out.safe_stop_s.filter(|&t| t < duration);
     let void_steps = steps
         .iter()
-        .filter(|s| safe_stop_s.is_some_and(|t| t < s.t_end))
+        .filter(|s| s.void_reason(safe_stop_s).is_some())
         .map(|s| s.step)
         .collect();
     let mut summary = Summary {
@@ -411,4 +463,50 @@ pub fn exception_latency(
         max_s,
         max_plan_periods: max_s / plan_period_s,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(t: f64) -> Record {
+        Record {
+            t,
+            step: 1,
+            plan_version: 0,
+            x_f: Vec::new(),
+            f_f: Vec::new(),
+            operator_f: Vec::new(),
+            u_f: Vec::new(),
+            tau: Vec::new(),
+            omega: Vec::new(),
+            normal: Vec::new(),
+            tips: Default::default(),
+            limits: Vec::new(),
+            active_limits: 0,
+        }
+    }
+
+    #[test]
+    fn records_kept_counts_the_records_due_in_the_window() {
+        let settings = RunSettings::default();
+        let every = settings.record_every as f64 / settings.rate_hz;
+        let all: Vec<Record> = (0..13_000).map(|k| at(k as f64 * every)).collect();
+        assert_eq!(records_kept(&all, 1.0, 4.0, &settings), 1.0);
+        // a hole of 0.5 s in [1, 4): 5/6 of the window kept
+        let holed: Vec<Record> = all
+            .iter()
+            .filter(|r| !(2.0..2.5).contains(&r.t))
+            .cloned()
+            .collect();
+        let kept = records_kept(&holed, 1.0, 4.0, &settings);
+        assert!((kept - 2.5 / 3.0).abs() < 1e-3, "{kept}");
+        assert_eq!(records_kept(&[], 1.0, 4.0, &settings), 0.0);
+        assert!((longest_hole(&all, 1.0, 4.0) - every).abs() < 1e-9);
+        assert!((longest_hole(&holed, 1.0, 4.0) - (0.5 + every)).abs() < 1e-9);
+        // records lost one by one leave no hole longer than two intervals
+        let sparse: Vec<Record> = all.iter().step_by(2).cloned().collect();
+        assert!((longest_hole(&sparse, 1.0, 4.0) - 2.0 * every).abs() < 1e-9);
+        assert_eq!(longest_hole(&[], 1.0, 4.0), 3.0);
+    }
 }

@@ -1102,12 +1102,42 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         },
         summary.claims.len(),
         if void > 0 {
-            format!(", {void} void (the drives were in their safe stop)")
+            format!(", {void} void (each row says why)")
         } else {
             String::new()
         }
     );
     print!("{}", fbc_tools::claims::render(&summary.claims));
+    let holed: Vec<String> = summary
+        .steps
+        .iter()
+        .filter(|s| s.void_reason(summary.safe_stop_s) == Some("records lost"))
+        .map(|s| {
+            format!(
+                "step {} kept {:.0} %, its longest hole {:.0} ms",
+                s.step,
+                100.0 * s.records_kept,
+                1e3 * s.longest_hole_s
+            )
+        })
+        .collect();
+    if !holed.is_empty() {
+        let lost = summary
+            .realtime
+            .as_ref()
+            .and_then(|r| r["ticks_without_telemetry"].as_u64())
+            .map_or(String::new(), |n| {
+                format!(" ({n} of {} ticks had no telemetry)", summary.ticks)
+            });
+        println!(
+            "warning: the recorder lost rt-core's telemetry{lost}: {}; a step's figures need {:.0} % of its records \
+             and no hole over {:.0} ms, so those rows are void. The recorder runs at normal priority and is starved \
+             when the real-time processes leave it too little CPU (docs/timing.md).",
+            holed.join(", "),
+            100.0 * fbc_tools::metrics::MIN_RECORDS_KEPT,
+            1e3 * fbc_tools::metrics::MAX_RECORD_HOLE_S
+        );
+    }
 }
 
 /// The figures' modes: the d modes, z modes and grasping function of the initial step, by their coordinates.
