@@ -213,7 +213,7 @@ pub fn claims(summary: &BilateralSummary, void_from_s: Option<f64>) -> Vec<Claim
             unit,
             pass: !void && value.is_some_and(|v| v.is_finite() && pass(v)),
             void,
-            void_reason: void.then_some("safe stop"),
+            void_reason: void.then_some(crate::metrics::VoidReason::SafeStop),
         });
     };
     let void = |s: &BilateralStep| void_from_s.is_some_and(|t| t < s.t_end);

@@ -4,10 +4,10 @@
 //! position-held modes stay put while the compliant mode moves as its spring says and comes back, the grasped
 //! object holds still under a push, the grip holds its command, and velocity control keeps every motor turning.
 //! A row is made for each step of the scenario that has the figure; a step whose window reaches into a safe stop
-//! is *void*: the drives were stopped, so its figures are not the controller's. So is a step most of whose
-//! records the recorder lost (`metrics::MIN_RECORDS_KEPT`): its figures are of what was left.
+//! is *void*: the drives were stopped, so its figures are not the controller's. So is a step whose records the
+//! recorder lost ([`VoidReason::RecordsLost`]): its figures would be of what was left.
 
-use crate::metrics::{StepMetrics, Summary};
+use crate::metrics::{StepMetrics, Summary, VoidReason};
 use serde::Serialize;
 use supervisor::role::Role;
 
@@ -26,9 +26,10 @@ pub struct Claim {
     pub pass: bool,
     /// The figure is not the controller's: the step's window reached into a safe stop, or its records were lost.
     pub void: bool,
-    /// Why the row is void ("safe stop", "records lost"); `None` when it is not.
+    /// Why the row is void ("safe stop", "records lost" in `summary.json`); `None` when it is not. `void` is
+    /// kept beside it because `summary.json` readers already use it.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub void_reason: Option<&'static str>,
+    pub void_reason: Option<VoidReason>,
 }
 
 /// Whether every claim holds.
@@ -74,7 +75,7 @@ pub fn claims(role: &Role, summary: &Summary, void_from_s: Option<f64>) -> Vec<C
                    target: Target,
                    unit: &'static str,
                    value: Option<f64>,
-                   void: Option<&'static str>| {
+                   void: Option<VoidReason>| {
         let pass = void.is_none() && value.is_some_and(|v| v.is_finite() && target.holds(v));
         out.push(Claim {
             name,
@@ -159,7 +160,7 @@ pub fn claims(role: &Role, summary: &Summary, void_from_s: Option<f64>) -> Vec<C
     // two samples at 10 kHz (|ω̇| would have to exceed 10⁴ rad/s², twice what the torque limit gives)
     let run_void = void_from_s
         .is_some_and(|t| t < summary.duration_s)
-        .then_some("safe stop");
+        .then_some(VoidReason::SafeStop);
     row(
         "every motor turning (min |ω|)".into(),
         Target::AtLeast(1.0),
@@ -206,12 +207,10 @@ pub fn render(claims: &[Claim]) -> String {
         } else {
             format!(" {}", c.unit)
         };
-        let mark = if c.void {
-            format!("void ({})", c.void_reason.unwrap_or("safe stop"))
-        } else if c.pass {
-            "✓".into()
-        } else {
-            "✗".into()
+        let mark = match (c.void_reason, c.pass) {
+            (Some(why), _) => format!("void ({why})"),
+            (None, true) => "✓".into(),
+            (None, false) => "✗".into(),
         };
         let _ = writeln!(
             s,
@@ -345,7 +344,7 @@ mod tests {
         for name in ["Step 1 CCR", "Step 2 hold error"] {
             let row = get(name);
             assert!(
-                row.void && !row.pass && row.void_reason == Some("records lost"),
+                row.void && !row.pass && row.void_reason == Some(VoidReason::RecordsLost),
                 "{name}"
             );
         }
@@ -355,6 +354,9 @@ mod tests {
         );
         assert!(!get("every motor turning (min |ω|)").void);
         assert!(!all_pass(&c));
+        let json = serde_json::to_value(get("Step 1 CCR")).unwrap();
+        assert_eq!(json["void"], true);
+        assert_eq!(json["void_reason"], "records lost");
         let table = render(&c);
         assert!(table.contains("void (records lost)"), "{table}");
     }

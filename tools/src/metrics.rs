@@ -38,21 +38,42 @@ pub struct StepMetrics {
 /// The least share of a step's records its figures are taken from.
 pub const MIN_RECORDS_KEPT: f64 = 0.9;
 
-/// The longest stretch of a step without records that its figures survive \[s\]. Records lost one by one (a
-/// starved recorder drops single samples) leave a push's peak and a grip's mean as they were; a hole of a tenth of
+/// The longest stretch of a step without records that its figures survive \[s\]. Records lost one by one (as the
+/// one-CPU runs at 48 arms lose them) leave a push's peak and a grip's mean as they were; a hole of a tenth of
 /// a second can take a push's peak or the grip's minimum with it. A real-time run whose recorder was starved
 /// (rt-launch `--arms 48 --cpus 0,1` on the 2-vCPU VM, 2026-12-24) had holes of 0.5–0.9 s in Step 1 and failed or
 /// passed claims on what was left.
 pub const MAX_RECORD_HOLE_S: f64 = 0.02;
 
+/// Why a step's figures, and so its claims, are void.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum VoidReason {
+    /// The drives were in their safe stop before the step's window ended: the robot was stopped, not controlled.
+    #[serde(rename = "safe stop")]
+    SafeStop,
+    /// The recorder kept under [`MIN_RECORDS_KEPT`] of the step's records, or left a hole over
+    /// [`MAX_RECORD_HOLE_S`]: the figures would be of what was left.
+    #[serde(rename = "records lost")]
+    RecordsLost,
+}
+
+impl std::fmt::Display for VoidReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            VoidReason::SafeStop => "safe stop",
+            VoidReason::RecordsLost => "records lost",
+        })
+    }
+}
+
 impl StepMetrics {
     /// Why the step's figures are not the controller's, if they are not: the drives stopped (`safe_stop_s`) before
     /// its window ended, or too few of its records were kept.
-    pub fn void_reason(&self, safe_stop_s: Option<f64>) -> Option<&'static str> {
+    pub fn void_reason(&self, safe_stop_s: Option<f64>) -> Option<VoidReason> {
         if safe_stop_s.is_some_and(|t| t < self.t_end) {
-            Some("safe stop")
+            Some(VoidReason::SafeStop)
         } else if self.records_kept < MIN_RECORDS_KEPT || self.longest_hole_s > MAX_RECORD_HOLE_S {
-            Some("records lost")
+            Some(VoidReason::RecordsLost)
         } else {
             None
         }
@@ -103,8 +124,8 @@ pub struct Summary {
     pub lockstep: Option<serde_json::Value>,
     /// Simulated time of the first safe stop while the scenario ran; `null` when the drives never stopped.
     pub safe_stop_s: Option<f64>,
-    /// Steps whose figures are void: their window reached into the safe stop, or fewer than
-    /// [`MIN_RECORDS_KEPT`] of their records reached the recorder ([`StepMetrics::void_reason`]).
+    /// Steps whose figures are void: their window reached into the safe stop, or their records were lost
+    /// ([`StepMetrics::void_reason`]).
     pub void_steps: Vec<u32>,
     /// The claims, each with its target, the value measured and whether it holds: the paper's
     /// ([`crate::claims`]), or the bilateral system's ([`crate::bilateral::claims`]) for robots from URDF.

@@ -1111,7 +1111,9 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
     let holed: Vec<String> = summary
         .steps
         .iter()
-        .filter(|s| s.void_reason(summary.safe_stop_s) == Some("records lost"))
+        .filter(|s| {
+            s.void_reason(summary.safe_stop_s) == Some(fbc_tools::metrics::VoidReason::RecordsLost)
+        })
         .map(|s| {
             format!(
                 "step {} kept {:.0} %, its longest hole {:.0} ms",
@@ -1131,8 +1133,8 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
             });
         println!(
             "warning: the recorder lost rt-core's telemetry{lost}: {}; a step's figures need {:.0} % of its records \
-             and no hole over {:.0} ms, so those rows are void. The recorder runs at normal priority and is starved \
-             when the real-time processes leave it too little CPU (docs/timing.md).",
+             and no hole over {:.0} ms, so those rows are void (docs/timing.md, \
+             \"Where hal-sim and rt-core run\").",
             holed.join(", "),
             100.0 * fbc_tools::metrics::MIN_RECORDS_KEPT,
             1e3 * fbc_tools::metrics::MAX_RECORD_HOLE_S
