@@ -16,13 +16,22 @@ fn main() {
     divan::main();
 }
 
-const FORMS: &[&str] = &["grouped", "one_at_a_time"];
+const FORMS: &[&str] = &["grouped", "one_at_a_time", "grouped_dopri5"];
 
 fn plant<const M: usize>(form: &str) -> Plant<M> {
     let arms = M / 6;
     let text = DEFAULT_PLANT_TOML
         .replacen("arms = 3", &format!("arms = {arms}"), 1)
-        .replacen("gravity = 9.81", "gravity = 0.0", 1);
+        .replacen("gravity = 9.81", "gravity = 0.0", 1)
+        .replacen(
+            "substeps = 5 ",
+            if form == "grouped_dopri5" {
+                "method = \"dopri5\" "
+            } else {
+                "substeps = 5 "
+            },
+            1,
+        );
     let params = PlantParams::from_toml(&text, "the bench's plant").expect("the paper's plant");
     // the sum motors turn at the paper's velocity-control reference, as in its experiment
     let mut p = Plant::<M>::new(params, 1e-4, 200.0);

@@ -9,6 +9,23 @@ use serde::Deserialize;
 /// The default plant file.
 pub const DEFAULT_PLANT_TOML: &str = include_str!("../../plants/paper.toml");
 
+/// The paper's plant file with `n` arms, as `rt-launch --arms N` runs it: integrated by Dormand–Prince 5(4) where the
+/// paper's plant takes five RK4 steps a period. At 48 arms the five steps took half the period on a 2-vCPU machine,
+/// and with hal-sim and rt-core on one CPU the run fell to 0.6–0.85× real time; the error-controlled steps keep the
+/// claims' figures to four digits (docs/timing.md, "The simulated plant").
+pub fn paper_toml_for_arms(n: usize) -> String {
+    DEFAULT_PLANT_TOML
+        .replacen("arms = 3", &format!("arms = {n}"), 1)
+        .replacen(
+            PAPER_INTEGRATOR_LINE,
+            "method = \"dopri5\"        # error-controlled steps (rt-launch --arms: docs/timing.md)",
+            1,
+        )
+}
+
+/// The paper's `[integrator]` line in plants/paper.toml.
+const PAPER_INTEGRATOR_LINE: &str = "substeps = 5             # RK4 steps per control period";
+
 /// Why a plant file cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlantError {
@@ -167,15 +184,48 @@ impl SensorParams {
     }
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct IntegratorSection {
-    substeps: usize,
+#[derive(Deserialize, Default, Clone, Copy, PartialEq)]
+#[serde(rename_all = "lowercase")]
+enum Method {
+    #[default]
+    Rk4,
+    Dopri5,
 }
 
-impl Default for IntegratorSection {
-    fn default() -> Self {
-        IntegratorSection { substeps: 5 }
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct IntegratorSection {
+    method: Method,
+    substeps: Option<usize>,
+    tolerance: Option<f64>,
+}
+
+/// How the plant integrates a control period, the torques held (docs/control.md §1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Integrator {
+    /// `substeps` classical RK4 steps a period: the paper's plant (5), and the robots from URDF.
+    Rk4 { substeps: usize },
+    /// Dormand–Prince 5(4) with step-size control: as few steps a period as keep every step's error estimate within
+    /// `tolerance` · (1 + |x_i|) in every state component x_i. The paper's arms only (docs/timing.md, "The
+    /// simulated plant": what it does to the 48-arm plant's step and to its trajectories).
+    Dopri5 { tolerance: f64 },
+}
+
+impl Integrator {
+    /// The paper's plant's: 5 RK4 steps a period.
+    pub const PAPER: Integrator = Integrator::Rk4 { substeps: 5 };
+    /// The step-size control's default tolerance.
+    pub const DOPRI5_TOLERANCE: f64 = 1e-9;
+}
+
+impl std::fmt::Display for Integrator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Integrator::Rk4 { substeps } => write!(f, "RK4, {substeps} steps a period"),
+            Integrator::Dopri5 { tolerance } => {
+                write!(f, "Dormand–Prince 5(4), tolerance {tolerance:e}")
+            }
+        }
     }
 }
 
@@ -208,8 +258,8 @@ pub struct PlantParams {
     pub motors: MotorParams,
     pub object: ObjectParams,
     pub sensors: SensorParams,
-    /// RK4 substeps per control period (docs/control.md §1: T_s/5 to T_s/10).
-    pub substeps: usize,
+    /// How a control period is integrated (`[integrator]`).
+    pub integrator: Integrator,
 }
 
 impl PlantParams {
@@ -346,15 +396,7 @@ impl PlantParams {
                 expected: "must be 0 (exact) or 16 to 2^32 counts per revolution",
             });
         }
-        let substeps = file.integrator.substeps;
-        if !(1..=100).contains(&substeps) {
-            return Err(PlantError::Value {
-                origin: o(),
-                field: "integrator.substeps",
-                value: substeps as f64,
-                expected: "must be 1 to 100",
-            });
-        }
+        let integrator = integrator(&file.integrator, machine.arms().is_some(), origin)?;
         Ok(PlantParams {
             machine,
             walls,
@@ -362,14 +404,126 @@ impl PlantParams {
             motors: file.motors,
             object: file.object,
             sensors: file.sensors,
-            substeps,
+            integrator,
         })
+    }
+}
+
+/// `[integrator]`, checked: each key for its method, within range.
+fn integrator(
+    section: &IntegratorSection,
+    paper_arms: bool,
+    origin: &str,
+) -> Result<Integrator, PlantError> {
+    let entry = |reason: &str| PlantError::Entry {
+        origin: origin.to_string(),
+        what: "[integrator]".into(),
+        reason: reason.into(),
+    };
+    match section.method {
+        Method::Rk4 => {
+            if section.tolerance.is_some() {
+                return Err(entry(
+                    "tolerance is for method = \"dopri5\"; RK4 takes substeps",
+                ));
+            }
+            let substeps = section.substeps.unwrap_or(5);
+            if !(1..=100).contains(&substeps) {
+                return Err(PlantError::Value {
+                    origin: origin.to_string(),
+                    field: "integrator.substeps",
+                    value: substeps as f64,
+                    expected: "must be 1 to 100",
+                });
+            }
+            Ok(Integrator::Rk4 { substeps })
+        }
+        Method::Dopri5 => {
+            if section.substeps.is_some() {
+                return Err(entry(
+                    "substeps is for method = \"rk4\"; dopri5 chooses its steps to meet its tolerance",
+                ));
+            }
+            if !paper_arms {
+                return Err(entry(
+                    "method = \"dopri5\" is for the paper's arms; robots from URDF integrate with RK4",
+                ));
+            }
+            let tolerance = section.tolerance.unwrap_or(Integrator::DOPRI5_TOLERANCE);
+            if !(tolerance.is_finite() && (1e-14..=1e-3).contains(&tolerance)) {
+                return Err(PlantError::Value {
+                    origin: origin.to_string(),
+                    field: "integrator.tolerance",
+                    value: tolerance,
+                    expected: "must be 1e-14 to 1e-3",
+                });
+            }
+            Ok(Integrator::Dopri5 { tolerance })
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::MotorParams;
+    use super::{DEFAULT_PLANT_TOML, Integrator, MotorParams, PlantParams};
+
+    #[test]
+    fn the_plant_for_n_arms_is_the_papers_with_n_arms_and_dopri5() {
+        assert_eq!(PlantParams::paper().integrator, Integrator::PAPER);
+        for n in [3, 12, 48] {
+            let text = super::paper_toml_for_arms(n);
+            let p = PlantParams::from_toml(&text, "n arms").expect("valid");
+            assert_eq!(p.machine.robots(), n);
+            assert_eq!(
+                p.integrator,
+                Integrator::Dopri5 {
+                    tolerance: Integrator::DOPRI5_TOLERANCE
+                }
+            );
+            // nothing else differs from the paper's plant
+            let paper = PlantParams::paper();
+            assert_eq!(
+                (p.motors, p.object, p.masses),
+                (paper.motors, paper.object, paper.masses)
+            );
+        }
+    }
+
+    /// Each `[integrator]` key belongs to one method; a value out of range or a method from nowhere is refused and
+    /// named.
+    #[test]
+    fn integrator_keys_are_checked() {
+        let with =
+            |section: &str| DEFAULT_PLANT_TOML.replacen(super::PAPER_INTEGRATOR_LINE, section, 1);
+        for (section, needle) in [
+            ("substeps = 0", "integrator.substeps"),
+            ("tolerance = 1e-9", "tolerance is for method = \"dopri5\""),
+            (
+                "method = \"dopri5\"\nsubsteps = 5",
+                "substeps is for method = \"rk4\"",
+            ),
+            (
+                "method = \"dopri5\"\ntolerance = 0.1",
+                "integrator.tolerance",
+            ),
+            (
+                "method = \"dopri5\"\ntolerance = nan",
+                "integrator.tolerance",
+            ),
+            ("method = \"euler\"", "unknown variant `euler`"),
+        ] {
+            let e = PlantParams::from_toml(&with(section), "p.toml")
+                .expect_err(section)
+                .to_string();
+            assert!(e.contains(needle), "{section}: {e}");
+        }
+        let ok = PlantParams::from_toml(&with("method = \"dopri5\"\ntolerance = 1e-11"), "p.toml")
+            .expect("valid");
+        assert_eq!(ok.integrator, Integrator::Dopri5 { tolerance: 1e-11 });
+        let rk = PlantParams::from_toml(&with("method = \"rk4\"\nsubsteps = 8"), "p.toml")
+            .expect("valid");
+        assert_eq!(rk.integrator, Integrator::Rk4 { substeps: 8 });
+    }
 
     /// The friction's shortcuts give the bits of the whole formula, at the thresholds, across them and far beyond
     /// (the paper's runs repeat byte for byte on them: docs/timing.md, "The simulated plant").

@@ -1,6 +1,7 @@
 //! The simulated machine (docs/control.md §3–4): N arms with twin-drive joints, the cylinder as a rigid body held by contact
-//! forces at the tips, and an operator pushing one tip. Integrated with RK4 over `substeps` steps per control
-//! period, the motor torques held over the period (zero-order hold, as a drive applies a command).
+//! forces at the tips, and an operator pushing one tip. Integrated over each control period with the motor torques
+//! held (zero-order hold, as a drive applies a command): by RK4 in `substeps` steps (the paper's plant), or by
+//! Dormand–Prince 5(4) in as few steps as its tolerance allows ([`Integrator`]).
 //!
 //! Per arm, in virtual coordinates (s, d) with θ_1,2 = (s ± d)/2, q = d/(2N):
 //!   (J_m/2) s̈ = τ_s − (f_1 + f_2)/2
@@ -8,7 +9,7 @@
 //! with τ_s,d = (τ_1 ± τ_2)/2 and f_i the friction of motor i, which couples s and d through ω_i = (ṡ ± ḋ)/2.
 
 use crate::lanes::{ArmGroup, Contact, FrameLanes, LANES};
-use crate::params::{PlantParams, SensorParams};
+use crate::params::{Integrator, PlantParams, SensorParams};
 use fbc_contract::MotorState;
 use fbc_model::{Arm, Facing};
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
@@ -156,6 +157,15 @@ fn solve3(a: &Matrix3<f64>, b: &Vector3<f64>) -> Option<Vector3<f64>> {
     Some(Vector3::new(x0, x1, x2))
 }
 
+/// What the integrator has done since the plant was made: steps kept, steps refused by the step-size control, and
+/// steps kept at the shortest step although over the tolerance.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct IntegratorSteps {
+    pub accepted: u64,
+    pub rejected: u64,
+    pub forced: u64,
+}
+
 /// The plant of M motors.
 pub struct Plant<const M: usize> {
     params: PlantParams,
@@ -179,7 +189,11 @@ pub struct Plant<const M: usize> {
     time: f64,
     tick: u64,
     truth: Truth,
-    scratch: [Vec<f64>; 5],
+    /// RK4's four slopes and stage (the first five), Dormand–Prince's seven slopes, stage and candidate.
+    scratch: [Vec<f64>; 9],
+    /// Dormand–Prince: the step the control proposes next, carried from period to period.
+    next_step: f64,
+    steps: IntegratorSteps,
     /// What the drives report of the current state: the truth through the sensors (`[sensors]`).
     measured: MotorState<M>,
     noise: Noise,
@@ -299,6 +313,8 @@ impl<const M: usize> Plant<M> {
                 object_axis: None,
             },
             scratch: std::array::from_fn(|_| vec![0.0; n]),
+            next_step: dt,
+            steps: IntegratorSteps::default(),
             measured: MotorState::<M>::zeroed(),
             noise: Noise::new(params_seed),
         };
@@ -382,11 +398,17 @@ impl<const M: usize> Plant<M> {
                 0.0
             };
         }
-        let h = self.dt / self.params.substeps as f64;
-        for _ in 0..self.params.substeps {
-            self.rk4(&t, h);
-            self.time += h;
-            self.normalise_and_anchor();
+        match self.params.integrator {
+            Integrator::Rk4 { substeps } => {
+                let h = self.dt / substeps as f64;
+                for _ in 0..substeps {
+                    self.rk4(&t, h);
+                    self.time += h;
+                    self.normalise_and_anchor();
+                }
+                self.steps.accepted += substeps as u64;
+            }
+            Integrator::Dopri5 { tolerance } => self.dopri5(&t, tolerance),
         }
         self.tick += 1;
         self.update_contacts();
@@ -395,7 +417,7 @@ impl<const M: usize> Plant<M> {
 
     fn rk4(&mut self, tau: &[f64; M], h: f64) {
         let mut s = std::mem::take(&mut self.scratch);
-        let [k1, k2, k3, k4, tmp] = &mut s;
+        let [k1, k2, k3, k4, tmp, ..] = &mut s;
         // zipped slices, not indices: the same operations without a bounds check each, so that they vectorise
         let stage = |tmp: &mut [f64], x: &[f64], k: &[f64], c: f64| {
             for ((t, x), k) in tmp.iter_mut().zip(x).zip(k) {
@@ -414,6 +436,143 @@ impl<const M: usize> Plant<M> {
             *x += sixth * (a + 2.0 * b + 2.0 * c + d);
         }
         self.scratch = s;
+    }
+
+    /// One control period by Dormand–Prince 5(4) (Hairer, Nørsett and Wanner, *Solving ODEs I*, II.4 and II.5):
+    /// each step's fifth-order solution is kept when the embedded fourth-order one is within `tolerance` · (1 + |x_i|)
+    /// of it in every component, and the next step is 0.9 err^(−1/5) times this one (within ×0.2 and ×5). The
+    /// anchors move after each accepted step, as after each RK4 step. A step the control would make shorter than
+    /// [`Self::SHORTEST_STEP`] of the period is taken anyway and counted (`forced`), so a period costs at most
+    /// a bounded number of evaluations.
+    fn dopri5(&mut self, tau: &[f64; M], tolerance: f64) {
+        // the tableau's nodes, its rows a_ij, its fifth-order weights (the last row) and the weights' difference
+        // from the fourth-order ones
+        const C: [f64; 6] = [1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0];
+        const A2: [f64; 1] = [1.0 / 5.0];
+        const A3: [f64; 2] = [3.0 / 40.0, 9.0 / 40.0];
+        const A4: [f64; 3] = [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0];
+        const A5: [f64; 4] = [
+            19372.0 / 6561.0,
+            -25360.0 / 2187.0,
+            64448.0 / 6561.0,
+            -212.0 / 729.0,
+        ];
+        const A6: [f64; 5] = [
+            9017.0 / 3168.0,
+            -355.0 / 33.0,
+            46732.0 / 5247.0,
+            49.0 / 176.0,
+            -5103.0 / 18656.0,
+        ];
+        const B: [f64; 6] = [
+            35.0 / 384.0,
+            0.0,
+            500.0 / 1113.0,
+            125.0 / 192.0,
+            -2187.0 / 6784.0,
+            11.0 / 84.0,
+        ];
+        const E: [f64; 7] = [
+            71.0 / 57600.0,
+            0.0,
+            -71.0 / 16695.0,
+            71.0 / 1920.0,
+            -17253.0 / 339200.0,
+            22.0 / 525.0,
+            -1.0 / 40.0,
+        ];
+        /// `out = x + h Σ a_j k_j`.
+        fn stage(out: &mut [f64], x: &[f64], h: f64, a: &[f64], k: &[&[f64]]) {
+            out.copy_from_slice(x);
+            for (&a, k) in a.iter().zip(k) {
+                if a != 0.0 {
+                    let ha = h * a;
+                    for (o, k) in out.iter_mut().zip(k.iter()) {
+                        *o += ha * k;
+                    }
+                }
+            }
+        }
+        let mut s = std::mem::take(&mut self.scratch);
+        let [k1, k2, k3, k4, k5, k6, k7, tmp, xn] = &mut s;
+        let start = self.time;
+        let shortest = self.dt * Self::SHORTEST_STEP;
+        let mut done = 0.0;
+        while done < self.dt {
+            let left = self.dt - done;
+            let mut h = self.next_step.clamp(shortest, self.dt);
+            // a sliver left over would cost a step of its own: stretch this one over it
+            let last = h >= left * (1.0 - 1e-9) || left - h < shortest;
+            if last {
+                h = left;
+            }
+            let t = start + done;
+            self.derivative(&self.x, t, tau, k1);
+            stage(tmp, &self.x, h, &A2, &[k1]);
+            self.derivative(tmp, t + C[0] * h, tau, k2);
+            stage(tmp, &self.x, h, &A3, &[k1, k2]);
+            self.derivative(tmp, t + C[1] * h, tau, k3);
+            stage(tmp, &self.x, h, &A4, &[k1, k2, k3]);
+            self.derivative(tmp, t + C[2] * h, tau, k4);
+            stage(tmp, &self.x, h, &A5, &[k1, k2, k3, k4]);
+            self.derivative(tmp, t + C[3] * h, tau, k5);
+            stage(tmp, &self.x, h, &A6, &[k1, k2, k3, k4, k5]);
+            self.derivative(tmp, t + C[4] * h, tau, k6);
+            stage(xn, &self.x, h, &B, &[k1, k2, k3, k4, k5, k6]);
+            self.derivative(xn, t + C[5] * h, tau, k7);
+            // the error estimate h Σ e_j k_j against the tolerance, component by component (max norm); a
+            // non-finite component refuses the step
+            let mut err = 0f64;
+            let mut finite = true;
+            for i in 0..xn.len() {
+                let e = h
+                    * (E[0] * k1[i]
+                        + E[2] * k3[i]
+                        + E[3] * k4[i]
+                        + E[4] * k5[i]
+                        + E[5] * k6[i]
+                        + E[6] * k7[i]);
+                finite &= e.is_finite() && xn[i].is_finite();
+                err = err.max((e / (tolerance * (1.0 + self.x[i].abs().max(xn[i].abs())))).abs());
+            }
+            if !finite {
+                err = f64::INFINITY;
+            }
+            let factor = if err == 0.0 {
+                5.0
+            } else {
+                (0.9 * err.powf(-0.2)).clamp(0.2, 5.0)
+            };
+            let forced = h <= shortest * (1.0 + 1e-9) && err > 1.0;
+            if err <= 1.0 || forced {
+                std::mem::swap(&mut self.x, xn);
+                done = if last { self.dt } else { done + h };
+                self.time = start + done;
+                self.normalise_and_anchor();
+                self.steps.accepted += 1;
+                self.steps.forced += u64::from(forced);
+                // a step cut short by the period's end says little about the next one: keep the longer proposal
+                let proposal = h * factor.min(if err <= 1.0 { 5.0 } else { 1.0 });
+                self.next_step = if last {
+                    self.next_step.max(proposal)
+                } else {
+                    proposal
+                };
+            } else {
+                self.steps.rejected += 1;
+                self.next_step = h * factor.min(1.0);
+            }
+        }
+        self.time = start + self.dt;
+        self.scratch = s;
+    }
+
+    /// Dormand–Prince's shortest step, as a fraction of the period.
+    const SHORTEST_STEP: f64 = 1.0 / 256.0;
+
+    /// The steps the integrator has taken since the plant was made.
+    pub fn integrator_steps(&self) -> IntegratorSteps {
+        self.steps
     }
 
     /// Joint angles and speeds of arm `i` from a state vector.
@@ -894,6 +1053,96 @@ mod lanes_tests {
         assert!(
             theta <= 1e-12 && object <= 1e-12,
             "motor angles {theta:.2e}, object position {object:.2e} apart"
+        );
+    }
+}
+
+/// Dormand–Prince against RK4 in many small steps (the reference) and the paper's five.
+#[cfg(test)]
+mod integrator_tests {
+    use super::{Layout, Plant};
+    use crate::params::{DEFAULT_PLANT_TOML, PlantParams};
+
+    const M: usize = 72;
+
+    fn plant(integrator: &str, object: bool) -> Plant<M> {
+        let text = DEFAULT_PLANT_TOML
+            .replacen("arms = 3", "arms = 12", 1)
+            .replacen("substeps = 5 ", integrator, 1);
+        let params = PlantParams::from_toml(&text, integrator).expect("valid");
+        let mut p = Plant::<M>::new(params, 1e-4, 200.0);
+        if object {
+            p.insert_object(0.02);
+        }
+        p
+    }
+
+    /// The state after `periods` under torques that change every period (a fixed stream), the steps taken.
+    fn run(integrator: &str, object: bool, periods: usize) -> (Vec<f64>, super::IntegratorSteps) {
+        let mut p = plant(integrator, object);
+        let mut state = 0x1234_5678u64;
+        for _ in 0..periods {
+            let tau: [f64; M] = std::array::from_fn(|k| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0;
+                // the sum motors pushed apart, the arms held against gravity, and a little noise
+                0.02 * u + if k % 2 == 0 { 0.01 } else { -0.01 }
+            });
+            p.step(&tau);
+        }
+        (p.x.clone(), p.integrator_steps())
+    }
+
+    /// Largest difference over `range`, relative to the reference's largest magnitude there.
+    fn relative(a: &[f64], reference: &[f64], range: std::ops::Range<usize>) -> f64 {
+        let scale = reference[range.clone()]
+            .iter()
+            .fold(0f64, |m, v| m.max(v.abs()));
+        a[range.clone()]
+            .iter()
+            .zip(&reference[range])
+            .fold(0f64, |m, (x, y)| m.max((x - y).abs()))
+            / scale
+    }
+
+    /// Free arms (no object): one Dormand–Prince step a period, and the state of 100 RK4 steps a period to rounding.
+    /// With the object, its contacts and their anchors: the anchors move after each step (stick or slip), so the
+    /// trajectory depends on the steps taken, not only on the tolerance. 50 ms from the insertion, through the tips'
+    /// first contact: RK4 in 5 steps measured 8.8e-9 (θ), 2.3e-7 (ω) and 2.4e-4 (object) of each part's scale from
+    /// the reference, Dormand–Prince 4.6e-8, 1.2e-6 and 1.3e-3 at 1e-9, and no closer at 1e-13 (4.2e-8, 9.0e-7,
+    /// 9.0e-4). The bounds hold those figures with room; docs/timing.md has what it does to the experiment.
+    #[test]
+    fn dopri5_follows_rk4_in_small_steps() {
+        let l = Layout { m: M };
+        let periods = 500;
+        let (reference, _) = run("substeps = 100 ", false, periods);
+        let (d5, steps) = run("method = \"dopri5\" ", false, periods);
+        assert_eq!(
+            (steps.accepted, steps.rejected, steps.forced),
+            (periods as u64, 0, 0)
+        );
+        for r in [l.theta(), l.omega()] {
+            let e = relative(&d5, &reference, r);
+            assert!(e <= 1e-12, "free arms: {e:e} from the reference");
+        }
+        let (reference, _) = run("substeps = 100 ", true, periods);
+        let (d5, steps) = run("method = \"dopri5\" ", true, periods);
+        for (name, r, bound) in [
+            ("θ", l.theta(), 2e-7),
+            ("ω", l.omega(), 5e-6),
+            ("the object", l.pos()..l.len(), 5e-3),
+        ] {
+            let e = relative(&d5, &reference, r);
+            assert!(
+                e <= bound,
+                "with the object, {name}: {e:e} from the reference"
+            );
+        }
+        assert!(
+            steps.accepted <= periods as u64 * 11 / 10 && steps.rejected <= periods as u64 / 10,
+            "{steps:?} over {periods} periods"
         );
     }
 }

@@ -4,7 +4,7 @@
 
 use crate::chain::ChainPlant;
 use crate::operator::Hand;
-use crate::params::PlantParams;
+use crate::params::{Integrator, PlantParams};
 use crate::plant::{Noise, Plant, sense};
 use fbc_contract::MotorState;
 use fbc_model::Machine;
@@ -69,7 +69,15 @@ impl<const M: usize> World<M> {
                 fbc_model::machine::URDF_GRAVITY,
                 Vec::new(),
                 &r.start,
-                params.substeps,
+                match params.integrator {
+                    Integrator::Rk4 { substeps } => substeps,
+                    // refused for URDF robots when a plant file is read; here for plants built in code
+                    Integrator::Dopri5 { .. } => {
+                        return Err(WorldError::Chain(
+                            "robots from URDF integrate with RK4, not dopri5".into(),
+                        ));
+                    }
+                },
             )
             .map_err(|e| WorldError::Chain(e.to_string()))?;
             offsets.push(next);
@@ -183,6 +191,15 @@ impl<const M: usize> World<M> {
     pub fn insert_object(&mut self, release_s: f64) {
         if let World::Arms(p) = self {
             p.insert_object(release_s);
+        }
+    }
+
+    /// The steps the paper's arms' integrator has taken so far (`None` for robots from URDF, which take RK4's
+    /// fixed steps).
+    pub fn integrator_steps(&self) -> Option<crate::plant::IntegratorSteps> {
+        match self {
+            World::Arms(p) => Some(p.integrator_steps()),
+            World::Chains(_) => None,
         }
     }
 

@@ -435,9 +435,9 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
     Ok(Ending::Completed)
 }
 
-/// The paper's plant file with `n` arms.
+/// The paper's plant file with `n` arms (`hal_sim::params::paper_toml_for_arms`).
 fn paper_plant_toml(n: usize) -> String {
-    hal_sim::params::DEFAULT_PLANT_TOML.replacen("arms = 3", &format!("arms = {n}"), 1)
+    hal_sim::params::paper_toml_for_arms(n)
 }
 
 /// `--arms N`: the paper's role for N arms and the paper's plant with N arms.
@@ -554,7 +554,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
     )?;
     let sources = [
         role.origin.clone(),
-        plant_origin(&cli),
+        plant_origin(&cli, &plant),
         scenario.origin.clone(),
     ];
     let started = std::time::Instant::now();
@@ -1273,10 +1273,12 @@ fn grasp_command(
     pts
 }
 
-fn plant_origin(cli: &Cli) -> String {
-    cli.plant
-        .as_ref()
-        .map_or("plants/paper.toml (compiled in)".to_string(), |p| {
-            p.display().to_string()
-        })
+/// Where the plant came from and how it is integrated, for summary.json's `plant`.
+fn plant_origin(cli: &Cli, plant: &PlantParams) -> String {
+    let file = match (cli.arms, &cli.plant) {
+        (Some(n), _) => format!("plants/paper.toml with {n} arms"),
+        (None, Some(p)) => p.display().to_string(),
+        (None, None) => "plants/paper.toml (compiled in)".to_string(),
+    };
+    format!("{file}; {}", plant.integrator)
 }
