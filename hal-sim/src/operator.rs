@@ -73,6 +73,11 @@ pub fn force_on<'a>(
     arm: usize,
     t: f64,
 ) -> Vector3<f64> {
+    // most arms have no push at most ticks: no frame to compute for them (48 sines and cosines a tick at 48 arms)
+    let mut pushes = pushes.into_iter().filter(|p| p.arm == arm).peekable();
+    if pushes.peek().is_none() {
+        return Vector3::zeros();
+    }
     let (er, et, ez) = match machine.arms() {
         Some(robot) => {
             let psi = robot.arm(arm).azimuth;
@@ -85,13 +90,10 @@ pub fn force_on<'a>(
         }
         None => (Vector3::x(), Vector3::y(), Vector3::z()),
     };
-    pushes
-        .into_iter()
-        .filter(|p| p.arm == arm)
-        .fold(Vector3::zeros(), |acc, p| {
-            let [r, th, z] = p.direction;
-            acc + p.magnitude(t) * (r * er + th * et + z * ez)
-        })
+    pushes.fold(Vector3::zeros(), |acc, p| {
+        let [r, th, z] = p.direction;
+        acc + p.magnitude(t) * (r * er + th * et + z * ez)
+    })
 }
 
 /// A hand on one robot's tip: a spring–damper from the tip to a point that moves along a path, as an operator's
