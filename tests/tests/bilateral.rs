@@ -138,7 +138,7 @@ fn the_bilateral_run_meets_its_targets_and_beats_unilateral_control() {
         scenario.duration,
         ["role", "plant", "scenario"],
     );
-    add_bilateral(&mut summary, &role, &scenario, &out, &walls);
+    add_bilateral(&mut summary, &role, &scenario, &settings, &out, &walls);
     let b = summary.bilateral.as_ref().expect("a bilateral summary");
     let (bi, uni) = (&b.steps[0], &b.steps[1]);
     assert_eq!((bi.kind, uni.kind), ("bilateral", "unilateral"));

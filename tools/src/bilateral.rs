@@ -16,7 +16,8 @@
 //! of the action–reaction law — and *unilateral* otherwise.
 
 use crate::claims::Claim;
-use crate::in_process::Record;
+use crate::in_process::{Record, RunSettings};
+use crate::metrics::VoidReason;
 use crate::scenario::Scenario;
 use fbc_contract::Law;
 use fbc_model::Machine;
@@ -46,6 +47,23 @@ pub struct BilateralStep {
     /// `action_reaction_rms_n` as a percentage of `peak_contact_force_n`.
     pub action_reaction_percent: Option<f64>,
     pub felt_stiffness_n_per_m: Option<f64>,
+    /// The share of the window's records the recorder kept, and the longest stretch without one \[s\], as the
+    /// paper's steps have them ([`crate::metrics::StepMetrics`]).
+    pub records_kept: f64,
+    pub longest_hole_s: f64,
+}
+
+impl BilateralStep {
+    /// Why the step's figures are void, if they are: a safe stop before its window ended, or records lost (the
+    /// paper's steps' rule, [`crate::metrics::MIN_RECORDS_KEPT`] and [`crate::metrics::MAX_RECORD_HOLE_S`]).
+    pub fn void_reason(&self, safe_stop_s: Option<f64>) -> Option<VoidReason> {
+        crate::metrics::void_reason(
+            self.t_end,
+            self.records_kept,
+            self.longest_hole_s,
+            safe_stop_s,
+        )
+    }
 }
 
 /// `summary.json`'s `bilateral`.
@@ -99,6 +117,7 @@ fn slope(points: &[(f64, f64)]) -> Option<f64> {
 pub fn summarise(
     role: &Role,
     scenario: &Scenario,
+    settings: &RunSettings,
     records: &[Record],
     duration: f64,
     walls: &[(Vector3<f64>, f64)],
@@ -167,6 +186,8 @@ pub fn summarise(
             action_reaction_rms_n: ar_rms,
             action_reaction_percent: ar_rms.filter(|_| peak > 0.0).map(|a| 100.0 * a / peak),
             felt_stiffness_n_per_m: slope(&felt),
+            records_kept: crate::metrics::records_kept(records, t0, t1, settings),
+            longest_hole_s: crate::metrics::longest_hole(records, t0, t1),
         });
     }
     let wall_stiffness = pressed_normal.and_then(|n| {
@@ -197,35 +218,35 @@ pub fn summarise(
 /// The bilateral system's claims (issue "Any robot", docs/robots.md): on the bilateral step, position error
 /// ≤ 1 mm RMS in free motion, action–reaction error ≤ 5 % of the peak force in contact, felt stiffness within ±20 %
 /// of the wall's; and the unilateral step's action–reaction error at least 5 times the bilateral's. A step whose
-/// window reaches into a safe stop is void.
-pub fn claims(summary: &BilateralSummary, void_from_s: Option<f64>) -> Vec<Claim> {
+/// window reaches into a safe stop (`safe_stop_s`), or whose records were lost, is void, and so is the ratio when
+/// either of its steps is.
+pub fn claims(summary: &BilateralSummary, safe_stop_s: Option<f64>) -> Vec<Claim> {
     let mut out = Vec::new();
     let mut row = |name: String,
                    target: String,
                    unit: &'static str,
                    value: Option<f64>,
                    pass: fn(f64) -> bool,
-                   void: bool| {
+                   void: Option<VoidReason>| {
         out.push(Claim {
             name,
             target,
             value,
             unit,
-            pass: !void && value.is_some_and(|v| v.is_finite() && pass(v)),
-            void,
-            void_reason: void.then_some(crate::metrics::VoidReason::SafeStop),
+            pass: void.is_none() && value.is_some_and(|v| v.is_finite() && pass(v)),
+            void: void.is_some(),
+            void_reason: void,
         });
     };
-    let void = |s: &BilateralStep| void_from_s.is_some_and(|t| t < s.t_end);
-    let mut any_void = false;
+    let mut bilateral_void = None;
     for s in summary
         .steps
         .iter()
         .filter(|s| s.kind == "bilateral")
         .take(1)
     {
-        let v = void(s);
-        any_void |= v;
+        let v = s.void_reason(safe_stop_s);
+        bilateral_void = v;
         row(
             format!("Step {} free-motion error RMS", s.step),
             "≤ 1 mm".into(),
@@ -257,19 +278,108 @@ pub fn claims(summary: &BilateralSummary, void_from_s: Option<f64>) -> Vec<Claim
         );
     }
     if summary.steps.iter().any(|s| s.kind == "unilateral") {
-        let v = any_void
-            || summary
-                .steps
-                .iter()
-                .any(|s| s.kind == "unilateral" && void(s));
+        // the ratio is of the first step of each kind (`action_reaction_improvement`)
+        let unilateral_void = summary
+            .steps
+            .iter()
+            .find(|s| s.kind == "unilateral")
+            .and_then(|s| s.void_reason(safe_stop_s));
         row(
             "unilateral / bilateral action–reaction".into(),
             "≥ 5".into(),
             "×",
             summary.action_reaction_improvement,
             |x| x >= 5.0,
-            v,
+            bilateral_void.or(unilateral_void),
         );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{BilateralStep, BilateralSummary, claims};
+    use crate::metrics::VoidReason;
+
+    fn step(step: u32, kind: &'static str, t: (f64, f64)) -> BilateralStep {
+        BilateralStep {
+            step,
+            t_start: t.0,
+            t_end: t.1,
+            kind,
+            free_error_rms_mm: Some(0.1),
+            free_error_max_mm: Some(0.2),
+            contact_error_rms_mm: Some(0.3),
+            contact_error_max_mm: Some(0.4),
+            contact_s: 1.0,
+            peak_contact_force_n: Some(10.0),
+            action_reaction_rms_n: Some(0.1),
+            action_reaction_percent: Some(1.0),
+            felt_stiffness_n_per_m: Some(1000.0),
+            records_kept: 1.0,
+            longest_hole_s: 1e-3,
+        }
+    }
+
+    fn summary(steps: Vec<BilateralStep>) -> BilateralSummary {
+        BilateralSummary {
+            master: "m".into(),
+            slave: "s".into(),
+            wall_stiffness_n_per_m: Some(1000.0),
+            steps,
+            action_reaction_improvement: Some(10.0),
+        }
+    }
+
+    /// The paper's steps' rule holds for the bilateral system's: a step that kept too few records, or has a hole,
+    /// is void and says so, and so is the ratio of the two steps; a safe stop before a step's end voids it too.
+    #[test]
+    fn lost_records_and_safe_stops_void_the_bilateral_claims() {
+        let all = claims(
+            &summary(vec![
+                step(1, "bilateral", (0.0, 4.0)),
+                step(2, "unilateral", (4.0, 8.0)),
+            ]),
+            None,
+        );
+        assert_eq!(all.len(), 4);
+        assert!(all.iter().all(|c| c.pass && !c.void), "{all:?}");
+
+        let mut unilateral = step(2, "unilateral", (4.0, 8.0));
+        unilateral.longest_hole_s = 0.021;
+        let c = claims(
+            &summary(vec![step(1, "bilateral", (0.0, 4.0)), unilateral]),
+            None,
+        );
+        assert!(c[..3].iter().all(|c| c.pass && !c.void), "{c:?}");
+        assert_eq!(
+            (c[3].pass, c[3].void, c[3].void_reason),
+            (false, true, Some(VoidReason::RecordsLost))
+        );
+
+        let mut bilateral = step(1, "bilateral", (0.0, 4.0));
+        bilateral.records_kept = 0.89;
+        let c = claims(
+            &summary(vec![bilateral, step(2, "unilateral", (4.0, 8.0))]),
+            None,
+        );
+        assert!(
+            c.iter()
+                .all(|c| !c.pass && c.void_reason == Some(VoidReason::RecordsLost)),
+            "{c:?}"
+        );
+        let json = serde_json::to_value(&c[0]).unwrap();
+        assert_eq!(json["void_reason"], "records lost");
+
+        // a safe stop during the unilateral step voids it (and the ratio), not the bilateral step before it
+        let c = claims(
+            &summary(vec![
+                step(1, "bilateral", (0.0, 4.0)),
+                step(2, "unilateral", (4.0, 8.0)),
+            ]),
+            Some(5.0),
+        );
+        assert!(c[..3].iter().all(|c| c.pass && !c.void), "{c:?}");
+        assert_eq!(c[3].void_reason, Some(VoidReason::SafeStop));
+    }
 }

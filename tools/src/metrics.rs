@@ -70,13 +70,29 @@ impl StepMetrics {
     /// Why the step's figures are not the controller's, if they are not: the drives stopped (`safe_stop_s`) before
     /// its window ended, or too few of its records were kept.
     pub fn void_reason(&self, safe_stop_s: Option<f64>) -> Option<VoidReason> {
-        if safe_stop_s.is_some_and(|t| t < self.t_end) {
-            Some(VoidReason::SafeStop)
-        } else if self.records_kept < MIN_RECORDS_KEPT || self.longest_hole_s > MAX_RECORD_HOLE_S {
-            Some(VoidReason::RecordsLost)
-        } else {
-            None
-        }
+        void_reason(
+            self.t_end,
+            self.records_kept,
+            self.longest_hole_s,
+            safe_stop_s,
+        )
+    }
+}
+
+/// Why the figures of a step window ending at `t_end` are void, if they are: the paper's steps and the bilateral
+/// system's alike.
+pub(crate) fn void_reason(
+    t_end: f64,
+    records_kept: f64,
+    longest_hole_s: f64,
+    safe_stop_s: Option<f64>,
+) -> Option<VoidReason> {
+    if safe_stop_s.is_some_and(|t| t < t_end) {
+        Some(VoidReason::SafeStop)
+    } else if records_kept < MIN_RECORDS_KEPT || longest_hole_s > MAX_RECORD_HOLE_S {
+        Some(VoidReason::RecordsLost)
+    } else {
+        None
     }
 }
 
@@ -171,7 +187,7 @@ fn window(records: &[Record], t0: f64, t1: f64) -> impl Iterator<Item = &Record>
 }
 
 /// The share of the records due in [t0, t1) (one every `record_every` ticks) that `records` holds, at most 1.
-fn records_kept(records: &[Record], t0: f64, t1: f64, settings: &RunSettings) -> f64 {
+pub(crate) fn records_kept(records: &[Record], t0: f64, t1: f64, settings: &RunSettings) -> f64 {
     let every = settings.record_every.max(1) as f64;
     let due = ((t1 - t0) * settings.rate_hz / every).round();
     if due < 1.0 {
@@ -181,7 +197,7 @@ fn records_kept(records: &[Record], t0: f64, t1: f64, settings: &RunSettings) ->
 }
 
 /// The longest stretch of [t0, t1) with no record in it, its ends included \[s\].
-fn longest_hole(records: &[Record], t0: f64, t1: f64) -> f64 {
+pub(crate) fn longest_hole(records: &[Record], t0: f64, t1: f64) -> f64 {
     let mut last = t0;
     let mut longest = 0.0f64;
     for r in window(records, t0, t1) {
@@ -387,18 +403,24 @@ pub fn add_bilateral(
     summary: &mut Summary,
     role: &Role,
     scenario: &Scenario,
+    settings: &RunSettings,
     out: &RunOutput,
     walls: &[(nalgebra::Vector3<f64>, f64)],
 ) {
-    let Some(b) =
-        crate::bilateral::summarise(role, scenario, &out.records, summary.duration_s, walls)
-    else {
+    let Some(b) = crate::bilateral::summarise(
+        role,
+        scenario,
+        settings,
+        &out.records,
+        summary.duration_s,
+        walls,
+    ) else {
         return;
     };
     summary.void_steps = b
         .steps
         .iter()
-        .filter(|s| summary.safe_stop_s.is_some_and(|t| t < s.t_end))
+        .filter(|s| s.void_reason(summary.safe_stop_s).is_some())
         .map(|s| s.step)
         .collect();
     summary.claims = crate::bilateral::claims(&b, summary.safe_stop_s);

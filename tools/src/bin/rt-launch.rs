@@ -717,7 +717,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
         duration,
         [&sources[0], &sources[1], &sources[2]],
     );
-    fbc_tools::metrics::add_bilateral(&mut summary, &role, &scenario, &out, &walls);
+    fbc_tools::metrics::add_bilateral(&mut summary, &role, &scenario, &settings, &out, &walls);
     let names: Vec<String> = role
         .step(scenario.initial_step)
         .map(|s| s.functions.iter().map(|f| f.name.clone()).collect())
@@ -1108,18 +1108,31 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         }
     );
     print!("{}", fbc_tools::claims::render(&summary.claims));
-    let holed: Vec<String> = summary
-        .steps
-        .iter()
-        .filter(|s| {
-            s.void_reason(summary.safe_stop_s) == Some(fbc_tools::metrics::VoidReason::RecordsLost)
-        })
-        .map(|s| {
+    let lost = Some(fbc_tools::metrics::VoidReason::RecordsLost);
+    let paper = summary.steps.iter().map(|s| {
+        (
+            s.step,
+            s.records_kept,
+            s.longest_hole_s,
+            s.void_reason(summary.safe_stop_s),
+        )
+    });
+    let bilateral = summary.bilateral.iter().flat_map(|b| &b.steps).map(|s| {
+        (
+            s.step,
+            s.records_kept,
+            s.longest_hole_s,
+            s.void_reason(summary.safe_stop_s),
+        )
+    });
+    let holed: Vec<String> = paper
+        .chain(bilateral)
+        .filter(|s| s.3 == lost)
+        .map(|(step, kept, hole, _)| {
             format!(
-                "step {} kept {:.0} %, its longest hole {:.0} ms",
-                s.step,
-                100.0 * s.records_kept,
-                1e3 * s.longest_hole_s
+                "step {step} kept {:.0} %, its longest hole {:.0} ms",
+                100.0 * kept,
+                1e3 * hole
             )
         })
         .collect();
