@@ -223,6 +223,7 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             let stop_after =
                 StopAfter::from_options(stop_after, max_misses).map_err(|e| e.to_string())?;
+            let integrator = params.integrator;
             platform::terminate_with_parent(None);
             let stop = platform::install_stop_flag();
             let settings = HardwareSettings {
@@ -255,7 +256,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     period_ns,
                 } => log::info!(
                     "instance {}, {rate_hz} Hz, {} clock, safe stop after {} without a fresh command; brakes \
-                         on until the first command; {}",
+                         on until the first command; plant integrated by {integrator}; {}",
                     instance.name(),
                     settings.clock.name(),
                     contract.describe(period_ns),
