@@ -520,6 +520,17 @@ mod tests {
         let ok = PlantParams::from_toml(&with("method = \"dopri5\"\ntolerance = 1e-11"), "p.toml")
             .expect("valid");
         assert_eq!(ok.integrator, Integrator::Dopri5 { tolerance: 1e-11 });
+        // robots from URDF take RK4's fixed steps
+        let bilateral = concat!(env!("CARGO_MANIFEST_DIR"), "/../plants/bilateral.toml");
+        let text = std::fs::read_to_string(bilateral).expect("the shipped bilateral plant");
+        assert!(PlantParams::from_toml(&text, bilateral).is_ok());
+        let e = PlantParams::from_toml(
+            &text.replacen("substeps = 2", "method = \"dopri5\"", 1),
+            bilateral,
+        )
+        .expect_err("dopri5 for URDF robots")
+        .to_string();
+        assert!(e.contains("is for the paper's arms"), "{e}");
         let rk = PlantParams::from_toml(&with("method = \"rk4\"\nsubsteps = 8"), "p.toml")
             .expect("valid");
         assert_eq!(rk.integrator, Integrator::Rk4 { substeps: 8 });
