@@ -118,8 +118,10 @@ struct Cli {
     #[arg(long, value_name = "FILE")]
     plant: Option<PathBuf>,
     /// The paper's experiment for N arms (3, 12 or 48: 6N motors): the paper's role generalised to N arms
-    /// (as `supervisor role --paper-arms N`), the paper's plant with N arms, and the paper's scenario
-    /// (docs/plans.md). In real time and lockstep the role and plant are written to the run's folder.
+    /// (as `supervisor role --paper-arms N`), the paper's plant with N arms integrated by Dormand–Prince 5(4)
+    /// instead of five RK4 steps a period (docs/timing.md, "The simulated plant"), and the paper's scenario
+    /// (docs/plans.md). In real time and lockstep the role and plant are written to the run's folder; run them
+    /// again, changed, with --role and --plant.
     #[arg(long, value_name = "N", conflicts_with_all = ["role", "plant"])]
     arms: Option<u16>,
     /// Scenario file (TOML). Default: the paper's experiment (scenarios/paper.toml), compiled in.
