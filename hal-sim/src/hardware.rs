@@ -134,8 +134,7 @@ pub struct HardwareSummary {
     /// Mean and longest time from wake-up to the state's publication (the plant's step) \[ns\].
     pub work_mean_ns: u64,
     pub work_max_ns: u64,
-    /// How the plant integrated, and the steps it took (the paper's arms).
-    pub integrator: crate::params::Integrator,
+    /// The steps the plant's integrator took (the paper's arms).
     pub integrator_steps: Option<crate::plant::IntegratorSteps>,
 }
 
@@ -805,7 +804,6 @@ pub fn run<const M: usize>(
         held_ns: counts.held_ns,
         work_mean_ns: work_sum / iterations.max(1),
         work_max_ns: work_max,
-        integrator: machine.plant.params().integrator,
         integrator_steps: machine.plant.integrator_steps(),
     })
 }

@@ -552,15 +552,16 @@ impl<const M: usize> Plant<M> {
                 self.steps.accepted += 1;
                 self.steps.forced += u64::from(forced);
                 // a step cut short by the period's end says little about the next one: keep the longer proposal
-                let proposal = h * factor.min(if err <= 1.0 { 5.0 } else { 1.0 });
+                let proposal = h * factor;
                 self.next_step = if last {
                     self.next_step.max(proposal)
                 } else {
                     proposal
                 };
             } else {
+                // err > 1, so the factor is under 0.9: the step shrinks
                 self.steps.rejected += 1;
-                self.next_step = h * factor.min(1.0);
+                self.next_step = h * factor;
             }
         }
         self.time = start + self.dt;

@@ -228,15 +228,7 @@ pub fn claims(summary: &BilateralSummary, safe_stop_s: Option<f64>) -> Vec<Claim
                    value: Option<f64>,
                    pass: fn(f64) -> bool,
                    void: Option<VoidReason>| {
-        out.push(Claim {
-            name,
-            target,
-            value,
-            unit,
-            pass: void.is_none() && value.is_some_and(|v| v.is_finite() && pass(v)),
-            void: void.is_some(),
-            void_reason: void,
-        });
+        out.push(Claim::judged(name, target, unit, value, pass, void));
     };
     let mut bilateral_void = None;
     for s in summary

@@ -32,6 +32,29 @@ pub struct Claim {
     pub void_reason: Option<VoidReason>,
 }
 
+impl Claim {
+    /// The row for `value` against its target (`holds`), the paper's claims and the bilateral system's alike: it
+    /// passes only when it is not void and the value is there, finite and within the target.
+    pub fn judged(
+        name: String,
+        target: String,
+        unit: &'static str,
+        value: Option<f64>,
+        holds: impl Fn(f64) -> bool,
+        void: Option<VoidReason>,
+    ) -> Claim {
+        Claim {
+            name,
+            target,
+            value,
+            unit,
+            pass: void.is_none() && value.is_some_and(|v| v.is_finite() && holds(v)),
+            void: void.is_some(),
+            void_reason: void,
+        }
+    }
+}
+
 /// Whether every claim holds.
 pub fn all_pass(claims: &[Claim]) -> bool {
     claims.iter().all(|c| c.pass)
@@ -76,16 +99,14 @@ pub fn claims(role: &Role, summary: &Summary, void_from_s: Option<f64>) -> Vec<C
                    unit: &'static str,
                    value: Option<f64>,
                    void: Option<VoidReason>| {
-        let pass = void.is_none() && value.is_some_and(|v| v.is_finite() && target.holds(v));
-        out.push(Claim {
+        out.push(Claim::judged(
             name,
-            target: target.text(unit),
-            value,
+            target.text(unit),
             unit,
-            pass,
-            void: void.is_some(),
-            void_reason: void,
-        });
+            value,
+            |v| target.holds(v),
+            void,
+        ));
     };
     let step = |id: u32| summary.steps.iter().find(|s| s.step == id);
     for (id, limit) in [(1, 0.02), (3, 0.05), (4, 0.05)] {

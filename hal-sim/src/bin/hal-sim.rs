@@ -306,7 +306,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 "stopped at tick {}: {} deadline misses, {} safe stops, {} simulator stalls ({:.1} ms in all, \
                  longest {:.1} ms: the world stood still, not misses); {} holds for the controller ({:.1} ms: \
                  the world waited for an answer it had had less than half a period for); plant step mean {:.1} µs, \
-                 max {:.1} µs; integrator {}{}",
+                 max {:.1} µs; integrator {integrator}{}",
                 summary.ticks,
                 summary.misses,
                 summary.safe_stops,
@@ -317,7 +317,6 @@ fn run(cli: Cli) -> Result<(), String> {
                 summary.held_ns as f64 / 1e6,
                 summary.work_mean_ns as f64 / 1e3,
                 summary.work_max_ns as f64 / 1e3,
-                summary.integrator,
                 summary.integrator_steps.map_or(String::new(), |s| format!(
                     ": {:.2} steps a period, {} refused, {} forced at the shortest step",
                     s.accepted as f64 / summary.ticks.max(1) as f64,

@@ -437,11 +437,6 @@ fn identify(a: &IdentifyArgs) -> Result<Ending, String> {
     Ok(Ending::Completed)
 }
 
-/// The paper's plant file with `n` arms (`hal_sim::params::paper_toml_for_arms`).
-fn paper_plant_toml(n: usize) -> String {
-    hal_sim::params::paper_toml_for_arms(n)
-}
-
 /// `--arms N`: the paper's role for N arms and the paper's plant with N arms.
 fn paper_for_arms(n: usize) -> Result<(Role, PlantParams), String> {
     if ![3, 12, 48].contains(&n) {
@@ -455,7 +450,7 @@ fn paper_for_arms(n: usize) -> Result<(Role, PlantParams), String> {
     )
     .map_err(|e| e.to_string())?;
     let plant = PlantParams::from_toml(
-        &paper_plant_toml(n),
+        &hal_sim::params::paper_toml_for_arms(n),
         &format!("plants/paper.toml with {n} arms"),
     )
     .map_err(|e| e.to_string())?;
@@ -626,7 +621,7 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                 let (role_file, plant_file) = (out_dir.join("role.toml"), out_dir.join("plant.toml"));
                 for (path, text) in [
                     (&role_file, supervisor::role::paper_pattern_toml(n as usize)),
-                    (&plant_file, paper_plant_toml(n as usize)),
+                    (&plant_file, hal_sim::params::paper_toml_for_arms(n as usize)),
                 ] {
                     std::fs::write(path, text)
                         .map_err(|e| format!("{}: cannot write: {e}", path.display()))?;
