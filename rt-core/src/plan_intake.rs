@@ -66,10 +66,10 @@ impl<const M: usize> PlanWriter<'_, M> {
     pub fn offer(&mut self, plan: &Plan<M>) -> Result<u64, PlanError> {
         let last = self.version;
         let version = self.writer.write(|slot| {
-            // A plan is up to 2 MiB: copied in place, not through a temporary on the stack.
-            // SAFETY: `slot` is a valid, exclusive &mut Plan; `plan` a valid Plan; they do not overlap (the slot
-            // is the writer's own allocation).
-            unsafe { std::ptr::copy_nonoverlapping(plan, slot as *mut Plan<M>, 1) };
+            // A plan is up to 2.2 MB, but only its form's fields are copied: a factored plan's dense matrices
+            // carry nothing (nothing reads or hashes them), and copying them whole at the soft loop's 1 kHz was a
+            // sixth of a CPU at 48 arms, on the CPU the soft side has to itself (docs/timing.md).
+            slot.assign_active(plan);
             slot.validate_successor(last).map(|()| slot.header.version)
         })?;
         self.version = Some(version);

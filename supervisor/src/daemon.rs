@@ -26,7 +26,11 @@ use fbc_process::platform::{self, monotonic_ns};
 use fbc_timing::lockstep::Patience;
 use fbc_timing::{PlanCadence, Timeline};
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use iceoryx2::service::ipc;
 use serde_json::json;
+use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How the daemon runs.
@@ -91,6 +95,8 @@ struct Daemon<const M: usize> {
     scheduled: Timeline<u32>,
     lockstep: bool,
     published_version: u64,
+    /// The plan samples this publisher has written whole, where the next plan needs only its active form.
+    written: WrittenChunks,
     published_ns: u64,
     publishes: u64,
     refresh_failing: bool,
@@ -430,7 +436,7 @@ impl<const M: usize> Daemon<M> {
         let plan = soft.plan();
         if plan.header.version != self.published_version {
             if let Ok(s) = ports.plan.loan_uninit()
-                && s.write_payload(*plan).send().is_ok()
+                && self.written.write(s, plan).send().is_ok()
             {
                 self.published_version = plan.header.version;
                 self.published_ns = monotonic_ns();
@@ -442,6 +448,48 @@ impl<const M: usize> Daemon<M> {
         } else {
             let _ = ports.plan.update_connections();
         }
+    }
+}
+
+/// The shared-memory samples of the plan service this publisher has written a whole plan into, by address.
+///
+/// A `Plan<288>` is 2.2 MB, of which a factored plan uses about 250 KB (its dense matrices carry nothing:
+/// [`Plan::assign_active`]). Written whole at the soft loop's 1 kHz, the copy was a quarter of the supervisor's CPU
+/// time at 48 arms, on a machine whose other CPU runs the hard loop (docs/timing.md). iceoryx2 hands out a sample's
+/// memory as uninitialised, as it must for a first use; a sample this publisher has written a whole plan into
+/// before holds one still (subscribers only read), so the next plan need only replace its active fields.
+#[derive(Debug, Default)]
+struct WrittenChunks {
+    addresses: Vec<usize>,
+}
+
+impl WrittenChunks {
+    /// Beyond this many samples (the service has a few: its history, buffers and loans), plans are written whole.
+    const LIMIT: usize = 64;
+
+    /// `plan` written into `sample`: its active fields where the sample holds a whole plan already, else the whole
+    /// plan.
+    fn write<const M: usize>(
+        &mut self,
+        mut sample: SampleMutUninit<ipc::Service, MaybeUninit<Plan<M>>, ()>,
+        plan: &Plan<M>,
+    ) -> SampleMut<ipc::Service, Plan<M>, ()> {
+        let address = sample.payload().as_ptr() as usize;
+        if self.addresses.contains(&address) {
+            // SAFETY: this publisher wrote a whole `Plan<M>` into this sample before (below), and since then only
+            // this publisher has written to it (subscribers only read): it holds a valid plan.
+            let mut sample = unsafe { sample.assume_init() };
+            sample.payload_mut().assign_active(plan);
+            return sample;
+        }
+        // SAFETY: `plan` is a valid plan and the sample's memory is its own, as large and aligned as a plan: copied
+        // in place, not through a 2-MB temporary on the stack.
+        unsafe { std::ptr::copy_nonoverlapping(plan, sample.payload_mut().as_mut_ptr(), 1) };
+        if self.addresses.len() < Self::LIMIT {
+            self.addresses.push(address);
+        }
+        // SAFETY: written whole just above.
+        unsafe { sample.assume_init() }
     }
 }
 
@@ -529,6 +577,7 @@ pub fn run<const M: usize>(
         scheduled: Timeline::new(),
         lockstep: settings.lockstep,
         published_version: 0,
+        written: WrittenChunks::default(),
         published_ns: 0,
         publishes: 0,
         refresh_failing: false,
@@ -731,6 +780,53 @@ mod tests {
     use super::*;
     use crate::role::{Role, paper_pattern_toml};
 
+    /// Plans of both forms, in turns, through the plan service's few samples: each arrives whole (it validates
+    /// and hashes as sent), though after a sample's first plan only the active form is written into it.
+    #[test]
+    fn plans_written_by_their_active_form_arrive_whole() {
+        const M: usize = 72;
+        let role =
+            Role::from_toml(&paper_pattern_toml(12), "the paper's role for 12 arms").unwrap();
+        let builder = PlanBuilder::new(role, 1e-4).unwrap();
+        let plans = [
+            crate::plan::FormChoice::Dense,
+            crate::plan::FormChoice::Factored,
+        ]
+        .map(|f| builder.clone().with_form(f).build_nominal::<M>(1).unwrap());
+        assert_eq!(plans[0].header.form, fbc_contract::PLAN_DENSE);
+        assert_eq!(plans[1].header.form, fbc_contract::PLAN_FACTORED);
+        let instance = Instance::new(&format!("t{}-written", std::process::id())).unwrap();
+        let node = instance.node("test").unwrap();
+        let service = instance.plan::<M>(&node).unwrap();
+        let publisher = service.publisher_builder().create().unwrap();
+        let subscriber = service.subscriber_builder().create().unwrap();
+        let mut written = WrittenChunks::default();
+        // dense, factored, factored, dense, ...: every sample sees both forms in turn, each over the other
+        for version in 1..=24u64 {
+            let mut plan = plans[(version % 4 / 2) as usize].clone();
+            plan.header.version = version;
+            plan.seal();
+            let sample = publisher.loan_uninit().unwrap();
+            written.write(sample, &plan).send().unwrap();
+            let got = subscriber.receive().unwrap().expect("the plan sent");
+            assert_eq!(got.validate(), Ok(()), "version {version}");
+            assert_eq!(
+                got.header.checksum, plan.header.checksum,
+                "version {version}"
+            );
+            assert_eq!(got.compute_checksum(), plan.compute_checksum());
+        }
+        let reused = written.addresses.len() < 24;
+        drop((subscriber, publisher, service, node));
+        instance.remove_management_segment();
+        assert!(
+            reused,
+            "samples are reused: {} seen",
+            written.addresses.len()
+        );
+        assert_eq!(instance.leftover_files(), Vec::<std::path::PathBuf>::new());
+    }
+
     /// At 288 motors the status with every function does not fit one reply; the one sent is whole JSON, with
     /// the soft loop's counters, and says how many functions it left out.
     #[test]
@@ -753,6 +849,7 @@ mod tests {
             scheduled: Timeline::default(),
             lockstep: false,
             published_version: 0,
+            written: WrittenChunks::default(),
             published_ns: 0,
             publishes: 0,
             refresh_failing: false,

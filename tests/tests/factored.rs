@@ -180,6 +180,50 @@ fn the_factored_cycle_is_the_dense_cycle_for_3_and_12_arms() {
     same_cycles(&dense, &factored, &theta);
 }
 
+/// rt-core's plan intake copies only a plan's own form into its slots (`Plan::assign_active`), so a slot keeps
+/// the other form's fields of whatever plan it held before. Plans of both forms in turns through the three slots:
+/// each one the loop takes validates, and its cycle is the offered plan's to the bit.
+#[test]
+fn the_intake_hands_over_either_form_over_the_other() {
+    use rt_core::plan_intake::PlanSlots;
+    const M: usize = 72;
+    let theta = pose(&builder(12, FormChoice::Dense));
+    let plans = [FormChoice::Dense, FormChoice::Factored]
+        .map(|f| build::<M>(&builder(12, f), 2, &theta, &[]).unwrap());
+    let mut slots = PlanSlots::<M>::new();
+    let (mut writer, mut reader) = slots.split();
+    let mut s = MotorState::<M>::zeroed();
+    for (j, t) in s.theta.iter_mut().enumerate() {
+        *t = theta[j] + 1e-3 * (j as f64).sin();
+    }
+    for version in 1..=12u64 {
+        let mut offered = plans[(version % 4 / 2) as usize].clone();
+        offered.header.version = version;
+        offered.seal();
+        writer.offer(&offered).unwrap();
+        assert!(reader.take_newest());
+        let taken = reader.plan();
+        assert_eq!(taken.validate(), Ok(()), "version {version}");
+        assert_eq!(taken.header.form, offered.header.form);
+        let run = |p: &Plan<M>| {
+            let (mut o, mut c) = (ObserverState::<M>::new(), TorqueCommand::<M>::zeroed());
+            let mut t = Box::new(Telemetry::<M>::zeroed());
+            cycle(&s, p, &mut o, &mut c, &mut t);
+            (c.tau.0, t.x_f.0, t.f_f.0)
+        };
+        let (a, b) = (run(taken), run(&offered));
+        assert!(
+            a.0.iter().chain(&a.1).chain(&a.2).map(|v| v.to_bits()).eq(b
+                .0
+                .iter()
+                .chain(&b.1)
+                .chain(&b.2)
+                .map(|v| v.to_bits())),
+            "version {version}: the plan taken runs as the plan offered"
+        );
+    }
+}
+
 /// Substitutions of every kind of limit in the paper's role (joint, motor speed, tip height), one and three at
 /// a time, each row one the dense build accepts.
 #[test]
