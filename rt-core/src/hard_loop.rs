@@ -72,6 +72,10 @@ pub struct HardLoopSettings {
     pub allow_degraded: bool,
     /// Stop after this many cycles (tests and benchmarks); `None` runs until told to stop.
     pub max_cycles: Option<u64>,
+    /// Hybrid wait: run the cycle once on copies 3 µs before each state is due (`WARM_LEAD_NS`). Off where
+    /// hal-sim shares the loop's CPU: its step runs between the dry run and the state, evicting what the dry run
+    /// brought in, or the state is there when the dry run starts and the dry run delays the answer.
+    pub dry_run: bool,
 }
 
 impl Default for HardLoopSettings {
@@ -85,6 +89,7 @@ impl Default for HardLoopSettings {
             realtime: RealtimeRequest::default(),
             allow_degraded: false,
             max_cycles: None,
+            dry_run: true,
         }
     }
 }
@@ -554,7 +559,8 @@ fn hard_loop<const M: usize>(
         let stale = watch.is_lost();
         let due = last.map_or(0, |l| l.stamp_ns + period_ns + delay.earliest());
         let warm_at = due.saturating_sub(WARM_LEAD_NS);
-        let mut warmed = settings.wait == WaitStrategy::Event || stale || settings.lockstep;
+        let mut warmed =
+            !settings.dry_run || settings.wait == WaitStrategy::Event || stale || settings.lockstep;
         if settings.wait == WaitStrategy::Hybrid && !stale && !settings.lockstep {
             // Wake `margin` before the state is due.
             let wake = due.saturating_sub(settings.spin_margin_ns);
@@ -585,6 +591,11 @@ fn hard_loop<const M: usize>(
             // The dry run works on copies: nothing it computes goes anywhere.
             if !warmed && now >= warm_at {
                 warmed = true;
+                // Looked for first: on a CPU shared with hal-sim this thread is preempted in the spin above by
+                // hal-sim's step, and resumes with the state there; a dry run then would only delay the answer.
+                if let Some(s) = new_state(&state_sub, &watch) {
+                    break Some(s);
+                }
                 if let Some(prev) = &last {
                     let (mut o, mut c, mut t) = (obs, cmd, tel);
                     cycle(prev, plans.plan(), &mut o, &mut c, &mut t);

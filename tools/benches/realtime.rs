@@ -159,8 +159,9 @@ fn system(wait: &str, seconds: f64, step_trials: usize) {
         "0".into(),
     ];
     if let (Some(h), Some(r)) = (hc, rc) {
-        hal.extend(["--cpu".into(), h.to_string()]);
-        rt.extend(["--cpu".into(), r.to_string()]);
+        let (h, r) = fbc_tools::realtime::placement_args(h, r);
+        hal.extend(h);
+        rt.extend(r);
     }
     let node = inst.node("bench").unwrap();
     let tel = inst

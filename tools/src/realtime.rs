@@ -536,8 +536,9 @@ fn child_args(
                 }
             }
             if let Some((hc, rc)) = settings.cpus {
-                hal.extend(["--cpu".into(), hc.to_string()]);
-                rt.extend(["--cpu".into(), rc.to_string()]);
+                let (h, r) = placement_args(hc, rc);
+                hal.extend(h);
+                rt.extend(r);
             }
         }
         // Normal scheduling, unpinned: the processes take turns and yield to each other while they wait; at
@@ -555,6 +556,17 @@ fn child_args(
         }
     }
     [hal, rt, sup]
+}
+
+/// hal-sim's and rt-core's arguments for a placement on CPUs `hal` and `rt`. On one CPU rt-core runs without its
+/// dry run: hal-sim's step would run between the dry run and the state (docs/timing.md, "Where hal-sim and
+/// rt-core run").
+pub fn placement_args(hal: usize, rt: usize) -> (Vec<String>, Vec<String>) {
+    let mut r = vec!["--cpu".to_string(), rt.to_string()];
+    if hal == rt {
+        r.push("--no-dry-run".into());
+    }
+    (vec!["--cpu".to_string(), hal.to_string()], r)
 }
 
 /// How long a lockstep run may make no progress before the launcher gives up on it (a dead process is reported

@@ -71,6 +71,11 @@ struct Cli {
     /// them polling (/dev/cpu_dma_latency 0), which wakes the loop sooner and keeps idle CPUs busy.
     #[arg(long)]
     let_cpus_idle: bool,
+    /// Hybrid wait: do not run the cycle once on copies shortly before each state is due. The dry run brings the
+    /// plan and the code back into the caches after the sleep; on a CPU shared with hal-sim, hal-sim's step runs
+    /// between it and the state, and it only delays the answer (rt-launch passes this flag there).
+    #[arg(long)]
+    no_dry_run: bool,
     /// Run even if the priority, pinning or memory lock asked for was refused.
     #[arg(long)]
     allow_degraded: bool,
@@ -132,6 +137,7 @@ fn run(cli: Cli) -> Result<(), String> {
         },
         allow_degraded: cli.allow_degraded,
         max_cycles: cli.cycles,
+        dry_run: !cli.no_dry_run,
     };
     let shared = LoopShared::default();
     let mut rings = EventRings::default();
