@@ -319,6 +319,8 @@ pub fn fresh_instance_name() -> String {
 pub struct RealtimeReport {
     pub instance: String,
     pub wait: String,
+    /// Where hal-sim and rt-core ran ([`placement_text`]).
+    pub placement: String,
     pub deadline_misses: u64,
     pub safe_stops: u64,
     /// Simulated time of the first safe stop, as the status records seen around it tell \[s\].
@@ -569,6 +571,26 @@ pub fn placement_args(hal: usize, rt: usize) -> (Vec<String>, Vec<String>) {
     (vec!["--cpu".to_string(), hal.to_string()], r)
 }
 
+/// Where hal-sim and rt-core run, in words, for the console and `summary.json`: their CPUs and priorities, or that
+/// nothing was pinned (a launcher restricted to one CPU, as by `taskset -c 0`, runs every process there).
+pub fn placement_text(cpus: Option<(usize, usize)>, priorities: Option<(i32, i32)>) -> String {
+    let place = match cpus {
+        Some((h, r)) if h == r => format!("hal-sim and rt-core on CPU {h}"),
+        Some((h, r)) => format!("hal-sim on CPU {h}, rt-core on CPU {r}"),
+        None => {
+            let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+            format!(
+                "unpinned, {n} CPU{} available to the launcher",
+                if n == 1 { "" } else { "s" }
+            )
+        }
+    };
+    match priorities {
+        Some((h, r)) => format!("{place}, SCHED_FIFO {h}/{r}"),
+        None => format!("{place}, normal scheduling"),
+    }
+}
+
 /// How long a lockstep run may make no progress before the launcher gives up on it (a dead process is reported
 /// at once; this is for one that hangs).
 const LOCKSTEP_STALL: Duration = Duration::from_secs(5);
@@ -813,6 +835,7 @@ pub fn run_with<const M: usize>(
     let mut report = RealtimeReport {
         instance: name.clone(),
         wait: settings.wait.clone(),
+        placement: placement_text(settings.cpus, settings.priorities),
         stop_after_ms: contract.stop_after_ns() as f64 / 1e6,
         stop_after_periods: contract.periods(period_ns),
         ..RealtimeReport::default()
@@ -1122,7 +1145,24 @@ fn with_dead(sys: &mut System, error: String) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::MissBursts;
+    use super::{MissBursts, placement_text};
+
+    #[test]
+    fn the_placement_says_where_the_loops_ran() {
+        assert_eq!(
+            placement_text(Some((1, 1)), Some((85, 80))),
+            "hal-sim and rt-core on CPU 1, SCHED_FIFO 85/80"
+        );
+        assert_eq!(
+            placement_text(Some((0, 1)), None),
+            "hal-sim on CPU 0, rt-core on CPU 1, normal scheduling"
+        );
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert!(
+            placement_text(None, Some((85, 80))).starts_with(&format!("unpinned, {n} CPU")),
+            "nothing pinned: says how many CPUs the launcher had"
+        );
+    }
 
     #[test]
     fn the_densest_window_of_misses_is_found_with_its_start() {

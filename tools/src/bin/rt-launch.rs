@@ -987,12 +987,13 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
     if let Some(rt) = &out.realtime {
         let f = |k: &str| rt[k].as_f64().unwrap_or(f64::NAN);
         println!(
-            "realtime ({} wait): {} deadline misses{}, {} safe stops (contract: {} ms without a fresh command); \
+            "realtime ({} wait; {}): {} deadline misses{}, {} safe stops (contract: {} ms without a fresh command); \
              {} simulator stalls ({:.1} ms: hal-sim itself late, the world stood still, not misses); {} holds \
              for rt-core ({:.1} ms: the world waited for answers rt-core had had less than half a period for); hal-sim \
              wake-up lateness p50 {:.1} µs p99 {:.1} µs; rt-core response p50 {:.2} µs p99 {:.2} µs max {:.1} µs; \
              {} plans refused by rt-core; {} heap allocations in rt-core's loop",
             rt["wait"].as_str().unwrap_or("?"),
+            rt["placement"].as_str().unwrap_or("?"),
             rt["deadline_misses"],
             match rt["worst_burst_from_s"].as_f64() {
                 Some(from) => format!(
