@@ -26,11 +26,8 @@ use fbc_process::platform::{self, monotonic_ns};
 use fbc_timing::lockstep::Patience;
 use fbc_timing::{PlanCadence, Timeline};
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::sample_mut::SampleMut;
-use iceoryx2::sample_mut_uninit::SampleMutUninit;
-use iceoryx2::service::ipc;
 use serde_json::json;
-use std::mem::MaybeUninit;
+use std::cell::RefCell;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How the daemon runs.
@@ -95,8 +92,6 @@ struct Daemon<const M: usize> {
     scheduled: Timeline<u32>,
     lockstep: bool,
     published_version: u64,
-    /// The plan samples this publisher has written whole, where the next plan needs only its active form.
-    written: WrittenChunks,
     published_ns: u64,
     publishes: u64,
     refresh_failing: bool,
@@ -351,7 +346,7 @@ struct Ports<const M: usize> {
     state: Subscriber<MotorState<M>>,
     tel: Subscriber<Telemetry<M>>,
     hal: Subscriber<HalStatus<M>>,
-    plan: Publisher<Plan<M>>,
+    plan: PlanPublisher<M>,
     plan_event: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
     server: Server<CliRequest>,
     word: Option<Publisher<LockstepWord>>,
@@ -435,9 +430,7 @@ impl<const M: usize> Daemon<M> {
         };
         let plan = soft.plan();
         if plan.header.version != self.published_version {
-            if let Ok(s) = ports.plan.loan_uninit()
-                && self.written.write(s, plan).send().is_ok()
-            {
+            if ports.plan.send(plan) {
                 self.published_version = plan.header.version;
                 self.published_ns = monotonic_ns();
                 self.publishes += 1;
@@ -446,50 +439,60 @@ impl<const M: usize> Daemon<M> {
                 let _ = ports.plan_event.notify();
             }
         } else {
-            let _ = ports.plan.update_connections();
+            let _ = ports.plan.publisher.update_connections();
         }
     }
 }
 
-/// The shared-memory samples of the plan service this publisher has written a whole plan into, by address.
+/// The plan publisher, with the shared-memory samples it has written a whole plan into (by address).
 ///
 /// A `Plan<288>` is 2.2 MB, of which a factored plan uses about 250 KB (its dense matrices carry nothing:
 /// [`Plan::assign_active`]). Written whole at the soft loop's 1 kHz, the copy was a quarter of the supervisor's CPU
 /// time at 48 arms, on a machine whose other CPU runs the hard loop (docs/timing.md). iceoryx2 hands out a sample's
 /// memory as uninitialised, as it must for a first use; a sample this publisher has written a whole plan into
-/// before holds one still (subscribers only read), so the next plan need only replace its active fields.
-#[derive(Debug, Default)]
-struct WrittenChunks {
-    addresses: Vec<usize>,
+/// before holds one still (subscribers only read), so the next plan need only replace its active fields. The
+/// addresses are this publisher's samples, so they live beside it.
+struct PlanPublisher<const M: usize> {
+    publisher: Publisher<Plan<M>>,
+    written: RefCell<Vec<usize>>,
 }
 
-impl WrittenChunks {
+impl<const M: usize> PlanPublisher<M> {
     /// Beyond this many samples (the service has a few: its history, buffers and loans), plans are written whole.
     const LIMIT: usize = 64;
 
-    /// `plan` written into `sample`: its active fields where the sample holds a whole plan already, else the whole
-    /// plan.
-    fn write<const M: usize>(
-        &mut self,
-        mut sample: SampleMutUninit<ipc::Service, MaybeUninit<Plan<M>>, ()>,
-        plan: &Plan<M>,
-    ) -> SampleMut<ipc::Service, Plan<M>, ()> {
+    fn new(publisher: Publisher<Plan<M>>) -> Self {
+        PlanPublisher {
+            publisher,
+            written: RefCell::new(Vec::new()),
+        }
+    }
+
+    /// Sends `plan`: its active fields into a sample that holds a whole plan already, else the whole plan. False
+    /// if no sample could be loaned or the send failed.
+    fn send(&self, plan: &Plan<M>) -> bool {
+        let Ok(mut sample) = self.publisher.loan_uninit() else {
+            return false;
+        };
         let address = sample.payload().as_ptr() as usize;
-        if self.addresses.contains(&address) {
+        let mut written = self.written.borrow_mut();
+        let sample = if written.contains(&address) {
             // SAFETY: this publisher wrote a whole `Plan<M>` into this sample before (below), and since then only
             // this publisher has written to it (subscribers only read): it holds a valid plan.
             let mut sample = unsafe { sample.assume_init() };
             sample.payload_mut().assign_active(plan);
-            return sample;
-        }
-        // SAFETY: `plan` is a valid plan and the sample's memory is its own, as large and aligned as a plan: copied
-        // in place, not through a 2-MB temporary on the stack.
-        unsafe { std::ptr::copy_nonoverlapping(plan, sample.payload_mut().as_mut_ptr(), 1) };
-        if self.addresses.len() < Self::LIMIT {
-            self.addresses.push(address);
-        }
-        // SAFETY: written whole just above.
-        unsafe { sample.assume_init() }
+            sample
+        } else {
+            // SAFETY: `plan` is a valid plan and the sample's memory is its own, as large and aligned as a plan:
+            // copied in place, not through a 2-MB temporary on the stack.
+            unsafe { std::ptr::copy_nonoverlapping(plan, sample.payload_mut().as_mut_ptr(), 1) };
+            if written.len() < Self::LIMIT {
+                written.push(address);
+            }
+            // SAFETY: written whole just above.
+            unsafe { sample.assume_init() }
+        };
+        sample.send().is_ok()
     }
 }
 
@@ -540,11 +543,13 @@ pub fn run<const M: usize>(
             .buffer_size(1)
             .create()
             .map_err(|e| instance.port_error("hal-status subscriber", e))?,
-        plan: instance
-            .plan::<M>(&node)?
-            .publisher_builder()
-            .create()
-            .map_err(|e| instance.port_error("plan publisher", e))?,
+        plan: PlanPublisher::new(
+            instance
+                .plan::<M>(&node)?
+                .publisher_builder()
+                .create()
+                .map_err(|e| instance.port_error("plan publisher", e))?,
+        ),
         plan_event: instance
             .plan_event(&node)?
             .notifier_builder()
@@ -577,7 +582,6 @@ pub fn run<const M: usize>(
         scheduled: Timeline::new(),
         lockstep: settings.lockstep,
         published_version: 0,
-        written: WrittenChunks::default(),
         published_ns: 0,
         publishes: 0,
         refresh_failing: false,
@@ -732,7 +736,7 @@ fn lockstep<const M: usize>(
                     return Ok(());
                 }
                 // the plan and the word to an rt-core that joined since (history 1, docs/design.md, "iceoryx2")
-                let _ = ports.plan.update_connections();
+                let _ = ports.plan.publisher.update_connections();
                 if let Some(w) = &ports.word {
                     let _ = w.update_connections();
                 }
@@ -780,14 +784,19 @@ mod tests {
     use super::*;
     use crate::role::{Role, paper_pattern_toml};
 
+    /// The plan builder of the paper's role for `arms` arms, at 10 kHz.
+    fn paper_builder(arms: usize) -> PlanBuilder {
+        let role =
+            Role::from_toml(&paper_pattern_toml(arms), "the paper's role for N arms").unwrap();
+        PlanBuilder::new(role, 1e-4).unwrap()
+    }
+
     /// Plans of both forms, in turns, through the plan service's few samples: each arrives whole (it validates
     /// and hashes as sent), though after a sample's first plan only the active form is written into it.
     #[test]
     fn plans_written_by_their_active_form_arrive_whole() {
         const M: usize = 72;
-        let role =
-            Role::from_toml(&paper_pattern_toml(12), "the paper's role for 12 arms").unwrap();
-        let builder = PlanBuilder::new(role, 1e-4).unwrap();
+        let builder = paper_builder(12);
         let plans = [
             crate::plan::FormChoice::Dense,
             crate::plan::FormChoice::Factored,
@@ -798,16 +807,14 @@ mod tests {
         let instance = Instance::new(&format!("t{}-written", std::process::id())).unwrap();
         let node = instance.node("test").unwrap();
         let service = instance.plan::<M>(&node).unwrap();
-        let publisher = service.publisher_builder().create().unwrap();
+        let publisher = PlanPublisher::new(service.publisher_builder().create().unwrap());
         let subscriber = service.subscriber_builder().create().unwrap();
-        let mut written = WrittenChunks::default();
         // dense, factored, factored, dense, ...: every sample sees both forms in turn, each over the other
         for version in 1..=24u64 {
             let mut plan = plans[(version % 4 / 2) as usize].clone();
             plan.header.version = version;
             plan.seal();
-            let sample = publisher.loan_uninit().unwrap();
-            written.write(sample, &plan).send().unwrap();
+            assert!(publisher.send(&plan), "version {version} sent");
             let got = subscriber.receive().unwrap().expect("the plan sent");
             assert_eq!(got.validate(), Ok(()), "version {version}");
             assert_eq!(
@@ -816,14 +823,10 @@ mod tests {
             );
             assert_eq!(got.compute_checksum(), plan.compute_checksum());
         }
-        let reused = written.addresses.len() < 24;
+        let seen = publisher.written.borrow().len();
         drop((subscriber, publisher, service, node));
         instance.remove_management_segment();
-        assert!(
-            reused,
-            "samples are reused: {} seen",
-            written.addresses.len()
-        );
+        assert!(seen < 24, "samples are reused: {seen} seen");
         assert_eq!(instance.leftover_files(), Vec::<std::path::PathBuf>::new());
     }
 
@@ -832,9 +835,7 @@ mod tests {
     #[test]
     fn a_288_motor_status_is_whole_json() {
         const M: usize = 288;
-        let role =
-            Role::from_toml(&paper_pattern_toml(48), "the paper's role for 48 arms").unwrap();
-        let builder = PlanBuilder::new(role, 1e-4).unwrap();
+        let builder = paper_builder(48);
         let mut state = MotorState::<M>::zeroed();
         state
             .theta
@@ -849,7 +850,6 @@ mod tests {
             scheduled: Timeline::default(),
             lockstep: false,
             published_version: 0,
-            written: WrittenChunks::default(),
             published_ns: 0,
             publishes: 0,
             refresh_failing: false,
