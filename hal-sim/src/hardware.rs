@@ -3,7 +3,8 @@
 //! - **Realtime** ([`Clock::Realtime`]): an absolute-time clock (`clock_nanosleep`, `TIMER_ABSTIME`) ticks at the
 //!   control rate, as a drive's sampling clock does ([`fbc_timing::WallGrid`]). At tick k+1 it takes the command
 //!   that answers the state of tick k, advances the plant one period under it, and publishes the state of tick k+1
-//!   with its time stamp.
+//!   with its time stamp. With the step ahead ([`HardwareSettings::step_ahead`], where rt-core shares the CPU) the
+//!   advance comes as soon as the command does, and tick k+1 only publishes.
 //! - **Lockstep** ([`Clock::Lockstep`], PX4 SITL's model, `fbc_timing::lockstep`): hal-sim publishes state k and
 //!   steps the plant only once the command answering it has arrived. Nothing can miss, and the run is the
 //!   in-process runner's, tick for tick.
@@ -34,8 +35,8 @@ use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use fbc_timing::lockstep::Patience;
 use fbc_timing::{
-    DeadlineMonitor, Drives, FaultContract, GridCounts, Pace, RecorderWindow, StopAfter, Timeline,
-    Verdict, Wake, WallGrid,
+    DeadlineMonitor, Drives, FaultContract, GridCounts, Pace, RecorderWindow, StepAhead, StopAfter,
+    Timeline, Verdict, Wake, WallGrid,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -85,6 +86,11 @@ pub struct HardwareSettings {
     pub duration: Option<f64>,
     /// Serve control requests every this many ticks.
     pub control_every: u64,
+    /// Realtime: step the plant as soon as the command answering the last state comes, waiting for it at this
+    /// SCHED_FIFO priority, below rt-core's on the CPU the two share, and publish the next state at its tick
+    /// ([`StepAhead`]). rt-core must block between states (hybrid or event wait): a spinning rt-core above the
+    /// wait would starve hal-sim. `None`, or without SCHED_FIFO for hal-sim: the plant steps at the tick.
+    pub step_ahead: Option<i32>,
 }
 
 impl Default for HardwareSettings {
@@ -99,6 +105,7 @@ impl Default for HardwareSettings {
             allow_degraded: false,
             duration: None,
             control_every: 10,
+            step_ahead: None,
         }
     }
 }
@@ -131,9 +138,12 @@ pub struct HardwareSummary {
     /// ([`fbc_timing::WallGrid::holds`]).
     pub holds: u64,
     pub held_ns: u64,
-    /// Mean and longest time from wake-up to the state's publication (the plant's step) \[ns\].
+    /// Mean and longest time of the plant's step \[ns\] (realtime; in lockstep, from the command's arrival to the
+    /// next state's publication).
     pub work_mean_ns: u64,
     pub work_max_ns: u64,
+    /// Ticks whose plant stepped as soon as their command came, before the tick ([`HardwareSettings::step_ahead`]).
+    pub steps_ahead: u64,
     /// The steps the plant's integrator took (the paper's arms).
     pub integrator_steps: Option<crate::plant::IntegratorSteps>,
 }
@@ -526,6 +536,39 @@ impl<const M: usize> Machine<M> {
         }
     }
 
+    /// Acts on the verdict on the command answering the state of `tick` (`on_time`: that command, if it came);
+    /// returns whether the plant steps.
+    fn take(
+        &mut self,
+        verdict: Verdict,
+        on_time: Option<TorqueCommand<M>>,
+        tick: u64,
+        on_event: &mut impl FnMut(HardwareEvent),
+    ) -> bool {
+        match (verdict, on_time) {
+            (Verdict::Braked, _) => return false,
+            (Verdict::Engaged, Some(c)) => {
+                self.tau = *c.tau;
+                self.ctl.status.command_tick = tick;
+                on_event(HardwareEvent::Engaged { tick });
+            }
+            (Verdict::Apply, Some(c)) => {
+                self.tau = *c.tau;
+                self.ctl.status.command_tick = tick;
+            }
+            (Verdict::SafeStop { without_ns }, _) => on_event(HardwareEvent::SafeStop {
+                tick,
+                without_ns,
+                misses: self.ctl.monitor.consecutive(),
+            }),
+            // held, stopped, or (never: the monitor engages and applies only a fresh command) a verdict without
+            // its command: the torque in force stays
+            _ => {}
+        }
+        self.drive_torque();
+        true
+    }
+
     /// Carries out the insertions due at `tick` (the mid-period rule). Called when the state of `tick` is about
     /// to be published, so that its status shows the object as the in-process runner's record of that tick does,
     /// and again before the step from it, for a request served after that publication.
@@ -754,6 +797,11 @@ pub fn run<const M: usize>(
     let plant = World::<M>::new(params, ts, settings.sum_speed)
         .map_err(|e| HardwareError::Settings(e.to_string()))?;
     let grant = platform::apply_realtime(&settings.realtime);
+    // The step ahead needs hal-sim at SCHED_FIFO, above the priority it waits at.
+    let ahead_at = match (settings.step_ahead, &grant.priority) {
+        (Some(wait), Some(Ok(own))) if wait < *own => Some(AheadPriorities { own: *own, wait }),
+        _ => None,
+    };
     let shortfalls = grant.shortfalls();
     if !shortfalls.is_empty() && !settings.allow_degraded {
         return Err(HardwareError::Degraded(shortfalls.join("; ")));
@@ -786,8 +834,21 @@ pub fn run<const M: usize>(
         damping: settings.damping,
         clock,
     };
-    let (iterations, work_sum, work_max, counts) = match settings.clock {
-        Clock::Realtime => realtime(&mut machine, &ports, settings, stop, &mut on_event),
+    let LoopCounts {
+        iterations,
+        work_sum,
+        work_max,
+        grid: counts,
+        steps_ahead,
+    } = match settings.clock {
+        Clock::Realtime => realtime(
+            &mut machine,
+            &ports,
+            settings,
+            ahead_at,
+            stop,
+            &mut on_event,
+        ),
         Clock::Lockstep { pace, .. } => {
             lockstep(&mut machine, &ports, settings, pace, stop, &mut on_event)
         }
@@ -804,71 +865,121 @@ pub fn run<const M: usize>(
         held_ns: counts.held_ns,
         work_mean_ns: work_sum / iterations.max(1),
         work_max_ns: work_max,
+        steps_ahead,
         integrator_steps: machine.plant.integrator_steps(),
     })
 }
 
-/// The realtime clock's loop; returns the iterations, the sum and maximum of their work, and the grid's counts.
+/// What a loop counted: its iterations, the sum and maximum of the plant's steps, the grid's counts, and the ticks
+/// stepped ahead.
+struct LoopCounts {
+    iterations: u64,
+    work_sum: u64,
+    work_max: u64,
+    grid: GridCounts,
+    steps_ahead: u64,
+}
+
+/// The priorities of the step ahead ([`HardwareSettings::step_ahead`]): hal-sim's own, and the one it waits for the
+/// command at.
+#[derive(Debug, Clone, Copy)]
+struct AheadPriorities {
+    own: i32,
+    wait: i32,
+}
+
+/// The realtime clock's loop.
+///
+/// With the step ahead ([`HardwareSettings::step_ahead`]), hal-sim waits for the command answering the state it
+/// has just published below rt-core's priority, so that rt-core, above it on the CPU they share, answers first;
+/// with the command there it goes back to its own priority, steps the plant, and sleeps until the tick, where the
+/// next state is ready. Without a command by [`StepAhead`]'s time, or with the drives not running, the tick does as
+/// it always did: it judges the command at the wake-up, steps, and publishes. Either way the plant steps the same
+/// (k, k+1] under the torque the contract gives, and a command counts only if it came by the deadline.
 fn realtime<const M: usize>(
     m: &mut Machine<M>,
     ports: &Ports<M>,
     settings: &HardwareSettings,
+    ahead_at: Option<AheadPriorities>,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
-) -> (u64, u64, u64, GridCounts) {
+) -> LoopCounts {
     let period_ns = m.ctl.period_ns;
     let mut grid = WallGrid::start(monotonic_ns(), period_ns);
+    let ahead = StepAhead::for_period(period_ns);
     let mut published_tick = 0u64;
     let mut published_ns = 0u64;
-    let mut iteration = 0u64;
+    let (mut iteration, mut steps_ahead) = (0u64, 0u64);
     let (mut work_sum, mut work_max) = (0u64, 0u64);
+    let mut timed_step = |m: &mut Machine<M>, tick: u64| {
+        let t0 = monotonic_ns();
+        m.step(tick);
+        let ns = monotonic_ns() - t0;
+        work_sum += ns;
+        work_max = work_max.max(ns);
+    };
     loop {
-        platform::sleep_until_ns(grid.deadline_ns());
-        let wake = monotonic_ns();
-        let command = ports.newest_command();
-        let on_time = command.filter(|c| c.tick == published_tick);
-        // Only a running drive judges a command; braked or stopped, there is nothing to wait for.
-        let judged = m.ctl.monitor.mode() != Drives::Running || on_time.is_some();
-        let before = grid.stalled_ns();
-        let wake_verdict = grid.on_wake(wake, published_ns, judged);
-        report_stall(&grid, before, published_tick, on_event);
-        if let Wake::Wait { .. } = wake_verdict {
-            continue;
-        }
-        // the instant the command is applied at, on the simulated world's clock
-        let now_ns = (published_tick + 1) * period_ns;
-        let mut advance = true;
-        match m.ctl.monitor.judge(now_ns, on_time.is_some()) {
-            Verdict::Braked => advance = false,
-            Verdict::Engaged => {
-                m.tau = *on_time.expect("judged fresh").tau;
-                m.ctl.status.command_tick = published_tick;
-                on_event(HardwareEvent::Engaged {
-                    tick: published_tick,
-                });
+        let mut stepped = false;
+        if let Some(p) = ahead_at
+            && m.ctl.monitor.mode() == Drives::Running
+        {
+            platform::set_fifo_priority(p.wait);
+            let command = loop {
+                if let Some(c) = ports.newest_command().filter(|c| c.tick == published_tick) {
+                    break Some((c, monotonic_ns()));
+                }
+                if !ahead.keep_waiting(monotonic_ns(), grid.deadline_ns()) {
+                    break None;
+                }
+                std::hint::spin_loop();
+            };
+            // the step at hal-sim's own priority: rt-core, waking for the next state, must not preempt it
+            platform::set_fifo_priority(p.own);
+            if let Some((c, seen_ns)) = command {
+                // Below rt-core, hal-sim sees the command as soon as rt-core leaves the CPU, which it does right
+                // after sending: one seen after the deadline came after the drive's sampling instant, and is a
+                // miss, stricter than at the wake-up (which comes after the deadline by hal-sim's own lateness).
+                let fresh = seen_ns <= grid.deadline_ns();
+                // judged at the instant the drives apply it, as at the tick
+                let verdict = m.ctl.monitor.judge((published_tick + 1) * period_ns, fresh);
+                if m.take(verdict, fresh.then_some(c), published_tick, on_event) {
+                    timed_step(m, published_tick);
+                }
+                stepped = true;
+                steps_ahead += 1;
             }
-            Verdict::Apply => {
-                m.tau = *on_time.expect("judged fresh").tau;
-                m.ctl.status.command_tick = published_tick;
-            }
-            Verdict::Hold { .. } | Verdict::Stopped => {}
-            Verdict::SafeStop { without_ns } => on_event(HardwareEvent::SafeStop {
-                tick: published_tick,
-                without_ns,
-                misses: m.ctl.monitor.consecutive(),
-            }),
         }
-        m.drive_torque();
-        if advance {
-            m.step(published_tick);
-        }
-        (published_tick, published_ns) = m.publish(ports, grid.deadline_ns(), wake, grid.counts());
-        work_sum += published_ns - wake;
-        work_max = work_max.max(published_ns - wake);
-        iteration += 1;
+        // Requests are served after the step ahead, off the answer's path: one served here acts from the next
+        // step, as one served just after the publication did before the step ahead.
         if iteration.is_multiple_of(settings.control_every.max(1)) {
             m.serve(ports, on_event);
         }
+        platform::sleep_until_ns(grid.deadline_ns());
+        let wake = monotonic_ns();
+        let before = grid.stalled_ns();
+        if stepped {
+            // judged already: the grid only counts a stall
+            grid.on_wake(wake, published_ns, true);
+            report_stall(&grid, before, published_tick, on_event);
+        } else {
+            let command = ports.newest_command();
+            let on_time = command.filter(|c| c.tick == published_tick);
+            // Only a running drive judges a command; braked or stopped, there is nothing to wait for.
+            let judged = m.ctl.monitor.mode() != Drives::Running || on_time.is_some();
+            let wake_verdict = grid.on_wake(wake, published_ns, judged);
+            report_stall(&grid, before, published_tick, on_event);
+            if let Wake::Wait { .. } = wake_verdict {
+                continue;
+            }
+            // the instant the command is applied at, on the simulated world's clock
+            let now_ns = (published_tick + 1) * period_ns;
+            let verdict = m.ctl.monitor.judge(now_ns, on_time.is_some());
+            if m.take(verdict, on_time, published_tick, on_event) {
+                timed_step(m, published_tick);
+            }
+        }
+        (published_tick, published_ns) = m.publish(ports, grid.deadline_ns(), wake, grid.counts());
+        iteration += 1;
         if stop.load(Ordering::Relaxed) || m.ctl.shutdown || m.over(settings.duration) {
             break;
         }
@@ -876,7 +987,13 @@ fn realtime<const M: usize>(
         grid.advance(monotonic_ns());
         report_stall(&grid, before, published_tick, on_event);
     }
-    (iteration, work_sum, work_max, grid.counts())
+    LoopCounts {
+        iterations: iteration,
+        work_sum,
+        work_max,
+        grid: grid.counts(),
+        steps_ahead,
+    }
 }
 
 /// Reports the stall the last grid call found, if it lasted [`STALL_REPORTED_NS`] or more (`before`: the grid's
@@ -899,7 +1016,7 @@ fn lockstep<const M: usize>(
     pace: Option<f64>,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
-) -> (u64, u64, u64, GridCounts) {
+) -> LoopCounts {
     let period_ns = m.ctl.period_ns;
     let window = RecorderWindow::new(RECORDER_WINDOW);
     // checked in `run`
@@ -988,6 +1105,12 @@ fn lockstep<const M: usize>(
             break;
         }
     }
-    // lockstep has no grid: nothing stalls or holds
-    (iteration, work_sum, work_max, GridCounts::default())
+    // lockstep has no grid: nothing stalls or holds, and nothing steps ahead of a tick it waits for anyway
+    LoopCounts {
+        iterations: iteration,
+        work_sum,
+        work_max,
+        grid: GridCounts::default(),
+        steps_ahead: 0,
+    }
 }

@@ -159,7 +159,7 @@ fn system(wait: &str, seconds: f64, step_trials: usize) {
         "0".into(),
     ];
     if let (Some(h), Some(r)) = (hc, rc) {
-        let (h, r) = fbc_tools::realtime::placement_args(h, r);
+        let (h, r) = fbc_tools::realtime::placement_args(h, r, Some((85, 80)), wait);
         hal.extend(h);
         rt.extend(r);
     }

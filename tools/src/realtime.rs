@@ -84,7 +84,7 @@ pub struct RealtimeSettings {
     pub dob: bool,
     /// Record every this many ticks.
     pub record_every: u64,
-    /// rt-core's wait strategy (`spin`, `hybrid`, `event`).
+    /// rt-core's wait strategy (`spin`, `hybrid`, `event`; [`default_wait`] where the user did not say).
     pub wait: String,
     /// hal-sim's fault contract.
     pub stop_after: StopAfter,
@@ -538,7 +538,7 @@ fn child_args(
                 }
             }
             if let Some((hc, rc)) = settings.cpus {
-                let (h, r) = placement_args(hc, rc);
+                let (h, r) = placement_args(hc, rc, settings.priorities, &settings.wait);
                 hal.extend(h);
                 rt.extend(r);
             }
@@ -560,15 +560,46 @@ fn child_args(
     [hal, rt, sup]
 }
 
-/// hal-sim's and rt-core's arguments for a placement on CPUs `hal` and `rt`. On one CPU rt-core runs without its
-/// dry run: hal-sim's step would run between the dry run and the state (docs/timing.md, "Where hal-sim and
-/// rt-core run").
-pub fn placement_args(hal: usize, rt: usize) -> (Vec<String>, Vec<String>) {
+/// hal-sim's and rt-core's arguments for a placement on CPUs `hal` and `rt`, the loops at SCHED_FIFO `priorities`
+/// (hal-sim's, rt-core's) if any, rt-core waiting by `wait`. On one CPU:
+/// - rt-core runs without its dry run: hal-sim's step would run between the dry run and the state;
+/// - with event wait, hal-sim steps the plant ahead (`hal-sim run --step-ahead-at`), waiting for the command just
+///   below rt-core's priority. That needs an rt-core that blocks between states: a spinning one would starve the
+///   wait, and a hybrid one spins from shortly before each state.
+///
+/// docs/timing.md, "Where hal-sim and rt-core run" and "The plant steps ahead".
+pub fn placement_args(
+    hal: usize,
+    rt: usize,
+    priorities: Option<(i32, i32)>,
+    wait: &str,
+) -> (Vec<String>, Vec<String>) {
+    let mut h = vec!["--cpu".to_string(), hal.to_string()];
     let mut r = vec!["--cpu".to_string(), rt.to_string()];
     if hal == rt {
         r.push("--no-dry-run".into());
+        if let Some((hp, rp)) = priorities
+            && wait == "event"
+            && rp > 1
+            && rp < hp
+        {
+            h.extend(["--step-ahead-at".to_string(), (rp - 1).to_string()]);
+        }
     }
-    (vec!["--cpu".to_string(), hal.to_string()], r)
+    (h, r)
+}
+
+/// How rt-core waits for each state where `--wait` does not say: `event` where it shares hal-sim's CPU at
+/// SCHED_FIFO, so that hal-sim can step the plant ahead below it ([`placement_args`]), `hybrid` otherwise.
+///
+/// On hal-sim's CPU the plant's step sat between the tick and the state, taken out of rt-core's period: at 48 arms
+/// 21–35 µs of it. Stepped ahead, it runs after rt-core's answer, and the answer's room is 3 arms' again.
+/// docs/timing.md, "The plant steps ahead", has the runs.
+pub fn default_wait(cpus: Option<(usize, usize)>, priorities: Option<(i32, i32)>) -> &'static str {
+    match (cpus, priorities) {
+        (Some((h, r)), Some(_)) if h == r => "event",
+        _ => "hybrid",
+    }
 }
 
 /// Where hal-sim and rt-core run, in words, for the console and `summary.json`: their CPUs and priorities, or that
@@ -1145,7 +1176,36 @@ fn with_dead(sys: &mut System, error: String) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::{MissBursts, placement_text};
+    use super::{MissBursts, default_wait, placement_args, placement_text};
+
+    #[test]
+    fn on_one_cpu_hal_sim_steps_ahead_below_a_blocking_rt_core() {
+        let fifo = Some((85, 80));
+        let (h, r) = placement_args(1, 1, fifo, "event");
+        assert_eq!(h, ["--cpu", "1", "--step-ahead-at", "79"]);
+        assert_eq!(r, ["--cpu", "1", "--no-dry-run"]);
+        // a spinning rt-core never leaves the CPU to a wait below it, and a hybrid one spins before each state
+        assert_eq!(placement_args(1, 1, fifo, "spin").0, ["--cpu", "1"]);
+        assert_eq!(placement_args(1, 1, fifo, "hybrid").0, ["--cpu", "1"]);
+        // apart, or without SCHED_FIFO, nothing to hand over
+        assert_eq!(
+            placement_args(0, 1, fifo, "hybrid"),
+            (
+                vec!["--cpu".to_string(), "0".into()],
+                vec!["--cpu".to_string(), "1".into()]
+            )
+        );
+        assert_eq!(placement_args(1, 1, None, "event").0, ["--cpu", "1"]);
+    }
+
+    #[test]
+    fn rt_core_waits_on_events_by_default_only_on_hal_sim_s_cpu_at_fifo() {
+        let fifo = Some((85, 80));
+        assert_eq!(default_wait(Some((1, 1)), fifo), "event");
+        assert_eq!(default_wait(Some((0, 1)), fifo), "hybrid");
+        assert_eq!(default_wait(Some((1, 1)), None), "hybrid");
+        assert_eq!(default_wait(None, fifo), "hybrid");
+    }
 
     #[test]
     fn the_placement_says_where_the_loops_ran() {

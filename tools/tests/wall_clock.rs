@@ -1371,6 +1371,21 @@ mod wall_clock {
                 hal_log.contains("SAFE STOP") && hal_log.contains("no fresh command for 20.0 ms"),
                 "{hal_log}"
             );
+            // The default placement shares a CPU, where hal-sim steps the plant ahead of the tick (rt-core on
+            // events): the safe stop above was judged on that path, which took the ticks before it.
+            if fbc_tools::realtime::default_cpus().is_some() {
+                assert!(
+                    printed.contains("event wait; hal-sim and rt-core on CPU"),
+                    "{printed}"
+                );
+                let ahead: u64 = hal_log
+                    .split(" ticks stepped ahead")
+                    .next()
+                    .and_then(|head| head.rsplit(' ').next())
+                    .and_then(|n| n.parse().ok())
+                    .unwrap_or_else(|| panic!("no steps ahead counted: {hal_log}"));
+                assert!(ahead > 0, "{hal_log}");
+            }
         }
     }
 

@@ -112,6 +112,13 @@ enum Command {
         /// Run even if the priority, pinning or memory lock asked for was refused.
         #[arg(long)]
         allow_degraded: bool,
+        /// Realtime, with --priority: step the plant as soon as rt-core's command comes, waiting for it at
+        /// SCHED_FIFO priority W (below rt-core's, on the CPU the two share), and publish the next state at its
+        /// tick, so that the step is not taken out of rt-core's period (docs/timing.md, "The plant steps ahead").
+        /// rt-core must block between states (--wait hybrid or event): one spinning above W would starve hal-sim.
+        /// rt-launch passes it where the two share a CPU.
+        #[arg(long, value_name = "W", value_parser = clap::value_parser!(i32).range(1..=98))]
+        step_ahead_at: Option<i32>,
     },
     /// Push on an arm's tip (or a URDF robot's).
     Push {
@@ -205,6 +212,7 @@ fn run(cli: Cli) -> Result<(), String> {
             mlock,
             let_cpus_idle,
             allow_degraded,
+            step_ahead_at,
         } => {
             let params = match plant {
                 Some(p) => PlantParams::load(&p).map_err(|e| e.to_string())?,
@@ -220,6 +228,24 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             if clock == ClockArg::Realtime && (pace.is_some() || wait_for_recorder) {
                 return Err("--pace and --wait-for-recorder are for --clock lockstep".into());
+            }
+            if let Some(w) = step_ahead_at {
+                if clock == ClockArg::Lockstep {
+                    return Err("--step-ahead-at is for --clock realtime (lockstep steps when the command comes)".into());
+                }
+                match priority {
+                    Some(p) if w < p => {}
+                    Some(p) => {
+                        return Err(format!(
+                            "--step-ahead-at {w}: must be below hal-sim's --priority {p} (and rt-core's above it)"
+                        ));
+                    }
+                    None => {
+                        return Err(
+                            "--step-ahead-at needs --priority (hal-sim at SCHED_FIFO)".into()
+                        );
+                    }
+                }
             }
             let stop_after =
                 StopAfter::from_options(stop_after, max_misses).map_err(|e| e.to_string())?;
@@ -247,6 +273,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 },
                 allow_degraded,
                 duration,
+                step_ahead: step_ahead_at,
                 ..HardwareSettings::default()
             };
             let on_event = |event: HardwareEvent| match event {
@@ -306,7 +333,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 "stopped at tick {}: {} deadline misses, {} safe stops, {} simulator stalls ({:.1} ms in all, \
                  longest {:.1} ms: the world stood still, not misses); {} holds for the controller ({:.1} ms: \
                  the world waited for an answer it had had less than half a period for); plant step mean {:.1} µs, \
-                 max {:.1} µs; integrator {integrator}{}",
+                 max {:.1} µs, {} ticks stepped ahead of their tick; integrator {integrator}{}",
                 summary.ticks,
                 summary.misses,
                 summary.safe_stops,
@@ -317,6 +344,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 summary.held_ns as f64 / 1e6,
                 summary.work_mean_ns as f64 / 1e3,
                 summary.work_max_ns as f64 / 1e3,
+                summary.steps_ahead,
                 summary.integrator_steps.map_or(String::new(), |s| format!(
                     ": {:.2} steps a period, {} refused, {} forced at the shortest step",
                     s.accepted as f64 / summary.ticks.max(1) as f64,

@@ -81,6 +81,16 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// Sets the calling thread's SCHED_FIFO priority (1–99); whether the kernel took it. A thread already at SCHED_FIFO
+/// may always lower its priority, and raise it again up to what it was granted (`RLIMIT_RTPRIO` or root).
+pub fn set_fifo_priority(priority: i32) -> bool {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+}
+
 /// What a real-time process asks of the machine.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RealtimeRequest {

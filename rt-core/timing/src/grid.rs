@@ -140,6 +140,35 @@ impl WallGrid {
     }
 }
 
+/// How long hal-sim waits for the command to step the plant ahead of the tick (docs/timing.md, "The plant steps
+/// ahead").
+///
+/// A drive applies a command on arrival, and its sampling clock is never late. A simulator that steps the plant at
+/// the tick puts the whole step between the tick and the state, and on a CPU it shares with rt-core that step is
+/// taken out of rt-core's period. Stepped as soon as the command is there, the step runs while rt-core waits for
+/// the next state, and the state goes out at its tick. The world is the same: the step integrates the same torque
+/// over the same (k, k+1] from the same state; only when the CPU does the work changes.
+///
+/// hal-sim waits until a tenth of a period before the deadline; after that, the wake-up at the deadline takes the
+/// command as it would without the step ahead, so that a command that comes late is judged on the same rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StepAhead {
+    margin_ns: u64,
+}
+
+impl StepAhead {
+    pub fn for_period(period_ns: u64) -> StepAhead {
+        StepAhead {
+            margin_ns: period_ns / 10,
+        }
+    }
+
+    /// Whether to go on waiting for the command at `now_ns`, the next deadline being `deadline_ns`.
+    pub fn keep_waiting(&self, now_ns: u64, deadline_ns: u64) -> bool {
+        now_ns + self.margin_ns < deadline_ns
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,5 +254,15 @@ mod tests {
         g.advance(T + 3_000_000);
         assert_eq!(g.deadline_ns(), T + 3_000_000 + T);
         assert_eq!(g.stalls(), 1);
+    }
+
+    #[test]
+    fn the_step_ahead_waits_until_a_tenth_of_a_period_before_the_deadline() {
+        let a = StepAhead::for_period(T);
+        assert!(a.keep_waiting(5_000, T));
+        assert!(a.keep_waiting(T - T / 10 - 1, T));
+        // from there the deadline's wake-up takes the command, on time or not
+        assert!(!a.keep_waiting(T - T / 10, T));
+        assert!(!a.keep_waiting(T + 3_000, T));
     }
 }

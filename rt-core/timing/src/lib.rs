@@ -7,8 +7,8 @@
 //!
 //! - [`schedule`]: when a timed event acts (the mid-period rule), timelines of such events, the soft loop's cadence.
 //! - [`deadline`]: the fault contract of the drives — a fresh command, a held torque, the safe stop, the resume.
-//! - [`grid`]: hal-sim's realtime clock — absolute deadlines, and the simulator's own stalls told apart from the
-//!   controller's misses.
+//! - [`grid`]: hal-sim's realtime clock — absolute deadlines, the simulator's own stalls told apart from the
+//!   controller's misses, and how long to wait for a command to step the plant ahead.
 //! - [`state_watch`]: rt-core's view of the state stream — new, skipped, silent, restarted, re-primed.
 //! - [`lockstep`]: the lockstep protocol — which ticks wait for whom.
 //!
@@ -22,7 +22,7 @@ pub mod schedule;
 pub mod state_watch;
 
 pub use deadline::{DeadlineMonitor, Drives, FaultContract, StopAfter, Verdict};
-pub use grid::{GridCounts, Wake, WallGrid};
+pub use grid::{GridCounts, StepAhead, Wake, WallGrid};
 pub use lockstep::{Pace, Patience, RecorderWindow, WordGate};
 pub use schedule::{PlanCadence, Timeline, due_tick, is_due};
 pub use state_watch::{Arrival, StateWatch};

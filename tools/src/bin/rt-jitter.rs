@@ -147,9 +147,11 @@ struct Rate {
 struct SystemArgs {
     #[command(flatten)]
     rate: Rate,
-    /// How rt-core waits for each state.
-    #[arg(long, default_value = "hybrid", value_parser = ["spin", "hybrid", "event"])]
-    wait: String,
+    /// How rt-core waits for each state. Default: event where rt-core shares hal-sim's CPU at SCHED_FIFO (hal-sim
+    /// then steps the plant ahead below it), hybrid otherwise, as rt-launch chooses (docs/timing.md, "The plant
+    /// steps ahead").
+    #[arg(long, value_parser = ["spin", "hybrid", "event"])]
+    wait: Option<String>,
     /// SCHED_FIFO priority of rt-core; hal-sim's clock and the baseline timer run 5 above it.
     #[arg(long, value_name = "P", default_value_t = fbc_tools::realtime::DEFAULT_PRIORITY)]
     priority: i32,
@@ -240,11 +242,15 @@ fn system_settings(sys: &SystemArgs, default_stop: StopAfter) -> Result<SystemSe
     stop_after
         .contract(fbc_timing::period_ns(sys.rate.rate_hz))
         .map_err(|e| e.to_string())?;
+    let priorities =
+        (!sys.normal_scheduling).then_some(fbc_tools::realtime::priorities(sys.priority));
     Ok(SystemSettings {
         rate_hz: sys.rate.rate_hz,
-        wait: sys.wait.clone(),
-        priorities: (!sys.normal_scheduling)
-            .then_some(fbc_tools::realtime::priorities(sys.priority)),
+        wait: sys
+            .wait
+            .clone()
+            .unwrap_or_else(|| fbc_tools::realtime::default_wait(cpus, priorities).to_string()),
+        priorities,
         cpus,
         stop_after,
         bin_dir: sys.bin_dir.clone(),

@@ -81,9 +81,12 @@ struct Cli {
     /// Realtime: instance name (default: a fresh one per run; `fbc` is what the CLIs talk to by default).
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Realtime: how rt-core waits for each motor state.
-    #[arg(long, value_enum, default_value = "hybrid")]
-    wait: Wait,
+    /// Realtime: how rt-core waits for each motor state. Default: event where rt-core shares hal-sim's CPU at
+    /// SCHED_FIFO (the default placement), so that hal-sim steps the plant as soon as the command comes, below
+    /// rt-core, instead of between the tick and the state; hybrid otherwise (docs/timing.md, "The plant steps
+    /// ahead").
+    #[arg(long, value_enum)]
+    wait: Option<Wait>,
     /// Realtime: SCHED_FIFO priority of rt-core; hal-sim's clock runs 5 above it. Where FIFO is not permitted the
     /// processes run degraded and their logs say so.
     #[arg(long, default_value_t = realtime::DEFAULT_PRIORITY, value_name = "P", value_parser = clap::value_parser!(i32).range(1..=94))]
@@ -589,23 +592,29 @@ fn launch(cli: Cli) -> Result<Ending, String> {
                 ));
             }
             let stop = fbc_process::platform::install_stop_flag();
+            let priorities =
+                (!cli.normal_scheduling).then_some(realtime::priorities(cli.priority));
+            let cpus = match &cli.cpus {
+                _ if cli.normal_scheduling => None,
+                Some(c) => Some((c[0], c[1])),
+                None => realtime::default_cpus(),
+            };
             let rt = RealtimeSettings {
                 rate_hz: cli.rate_hz,
                 plan_period_s: cli.plan_period,
                 dob: !cli.no_dob,
-                wait: format!("{:?}", cli.wait).to_lowercase(),
+                wait: match cli.wait {
+                    Some(w) => format!("{w:?}").to_lowercase(),
+                    None => realtime::default_wait(cpus, priorities).to_string(),
+                },
                 stop_after,
                 clock: match cli.clock {
                     ClockArg::Realtime => LaunchClock::Realtime,
                     ClockArg::Lockstep => LaunchClock::Lockstep { pace: cli.pace },
                 },
-                priorities: (!cli.normal_scheduling).then_some(realtime::priorities(cli.priority)),
+                priorities,
                 let_cpus_idle: cli.let_cpus_idle,
-                cpus: match &cli.cpus {
-                    _ if cli.normal_scheduling => None,
-                    Some(c) => Some((c[0], c[1])),
-                    None => realtime::default_cpus(),
-                },
+                cpus,
                 bin_dir: cli.bin_dir.clone(),
                 log_dir: out_dir.join("logs"),
                 instance: cli.instance.clone(),
@@ -807,7 +816,11 @@ fn subtitle(cli: &Cli, summary: &Summary, mode: &str) -> String {
     if mode == "realtime" {
         s += &format!(
             ", {} wait, safe stop after {}",
-            format!("{:?}", cli.wait).to_lowercase(),
+            summary
+                .realtime
+                .as_ref()
+                .and_then(|r| r["wait"].as_str())
+                .unwrap_or("?"),
             stop_after_text(
                 &StopAfter::from_options(cli.stop_after, cli.max_misses).unwrap_or_default(),
                 cli.rate_hz
