@@ -88,8 +88,9 @@ pub struct HardwareSettings {
     pub control_every: u64,
     /// Realtime: step the plant as soon as the command answering the last state comes, waiting for it at this
     /// SCHED_FIFO priority, below rt-core's on the CPU the two share, and publish the next state at its tick
-    /// ([`StepAhead`]). rt-core must block between states (hybrid or event wait): a spinning rt-core above the
-    /// wait would starve hal-sim. `None`, or without SCHED_FIFO for hal-sim: the plant steps at the tick.
+    /// ([`StepAhead`]). rt-core must block between states (event wait): one that spins above the wait, as the
+    /// spin and hybrid waits do, would starve hal-sim. `None`, or without SCHED_FIFO for hal-sim: the plant steps at
+    /// the tick.
     pub step_ahead: Option<i32>,
 }
 

@@ -593,8 +593,8 @@ pub fn placement_args(
 /// SCHED_FIFO, so that hal-sim can step the plant ahead below it ([`placement_args`]), `hybrid` otherwise.
 ///
 /// On hal-sim's CPU the plant's step sat between the tick and the state, taken out of rt-core's period: at 48 arms
-/// 21–35 µs of it. Stepped ahead, it runs after rt-core's answer, and the answer's room is 3 arms' again.
-/// docs/timing.md, "The plant steps ahead", has the runs.
+/// 21–35 µs of it. Stepped ahead, it runs after rt-core's answer. docs/timing.md, "The plant steps ahead", has the
+/// runs.
 pub fn default_wait(cpus: Option<(usize, usize)>, priorities: Option<(i32, i32)>) -> &'static str {
     match (cpus, priorities) {
         (Some((h, r)), Some(_)) if h == r => "event",

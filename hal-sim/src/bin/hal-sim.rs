@@ -115,7 +115,8 @@ enum Command {
         /// Realtime, with --priority: step the plant as soon as rt-core's command comes, waiting for it at
         /// SCHED_FIFO priority W (below rt-core's, on the CPU the two share), and publish the next state at its
         /// tick, so that the step is not taken out of rt-core's period (docs/timing.md, "The plant steps ahead").
-        /// rt-core must block between states (--wait hybrid or event): one spinning above W would starve hal-sim.
+        /// rt-core must block between states (--wait event): one spinning above W, as the spin and hybrid waits
+        /// do, would starve hal-sim.
         /// rt-launch passes it where the two share a CPU.
         #[arg(long, value_name = "W", value_parser = clap::value_parser!(i32).range(1..=98))]
         step_ahead_at: Option<i32>,
