@@ -212,7 +212,16 @@ mod tests {
             .spawn()
             .unwrap();
         let me = std::process::id() as i32;
-        let found = children_named(me, "sleep");
+        // The child has its name once it has exec'd `sleep`, which can come after `spawn` returns: until then its
+        // `comm` is this test binary's.
+        let t0 = std::time::Instant::now();
+        let found = loop {
+            let found = children_named(me, "sleep");
+            if !found.is_empty() || t0.elapsed() > std::time::Duration::from_secs(2) {
+                break found;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        };
         let _ = child.kill();
         let _ = child.wait();
         assert_eq!(found, vec![child.id() as i32]);
