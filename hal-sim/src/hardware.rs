@@ -955,7 +955,16 @@ fn realtime<const M: usize>(
         if iteration.is_multiple_of(settings.control_every.max(1)) {
             m.serve(ports, on_event);
         }
-        platform::sleep_until_ns(grid.deadline_ns());
+        if stepped {
+            // The next state is ready: wake a little before the tick and publish at it, so that hal-sim's own
+            // timer lateness is not taken out of rt-core's period either.
+            platform::sleep_until_ns(grid.deadline_ns().saturating_sub(ahead.lead_ns()));
+            while monotonic_ns() < grid.deadline_ns() {
+                std::hint::spin_loop();
+            }
+        } else {
+            platform::sleep_until_ns(grid.deadline_ns());
+        }
         let wake = monotonic_ns();
         let before = grid.stalled_ns();
         if stepped {

@@ -163,6 +163,13 @@ impl StepAhead {
         }
     }
 
+    /// How long before the tick hal-sim wakes once it has stepped ahead, to publish at the tick itself: its timer
+    /// wakes 16–29 µs late at the median on the 2-vCPU EPYC VM. A quarter of the period, at most 30 µs (25 µs at
+    /// 10 kHz).
+    pub fn lead_ns(&self) -> u64 {
+        (self.margin_ns * 10 / 4).min(30_000)
+    }
+
     /// Whether to go on waiting for the command at `now_ns`, the next deadline being `deadline_ns`.
     pub fn keep_waiting(&self, now_ns: u64, deadline_ns: u64) -> bool {
         now_ns + self.margin_ns < deadline_ns
@@ -264,5 +271,12 @@ mod tests {
         // from there the deadline's wake-up takes the command, on time or not
         assert!(!a.keep_waiting(T - T / 10, T));
         assert!(!a.keep_waiting(T + 3_000, T));
+    }
+
+    #[test]
+    fn a_plant_stepped_ahead_wakes_a_quarter_period_before_the_tick_at_most_30_us() {
+        assert_eq!(StepAhead::for_period(T).lead_ns(), 25_000);
+        assert_eq!(StepAhead::for_period(1_000_000).lead_ns(), 30_000);
+        assert_eq!(StepAhead::for_period(50_000).lead_ns(), 12_500);
     }
 }
