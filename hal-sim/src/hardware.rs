@@ -31,7 +31,7 @@ use fbc_contract::{
     HAL_WAITING, HalRequest, HalStatus, MotorState, SIGNAL_ANGLE, SIGNAL_SPEED, TextReply,
     TorqueCommand,
 };
-use fbc_process::ipc::{Instance, IpcError, Publisher, Server, Subscriber};
+use fbc_process::ipc::{Instance, IpcError, Publisher, SampleMut, Server, Subscriber};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
 use fbc_timing::lockstep::Patience;
 use fbc_timing::{
@@ -594,12 +594,19 @@ impl<const M: usize> Machine<M> {
 
     /// The state of the current tick as published (sampled at `stamp_ns` on the grid) and hal-sim's status beside
     /// it; returns the state's tick and its publication stamp.
+    ///
+    /// `below_rt_core`: hal-sim runs below rt-core on the CPU they share (the step ahead), so the state's notify
+    /// hands the CPU to rt-core at once and what follows it is off the answer's path; the state then goes out
+    /// first and the status is built after it. Otherwise whatever hal-sim does between the state's publication
+    /// and its sleep delays rt-core's answer on a shared CPU, so the status (14 KB at 48 arms) is written into its
+    /// sample before the state goes out and only sent after it.
     fn publish(
         &mut self,
         ports: &Ports<M>,
         grid_ns: u64,
         wake_ns: u64,
         counts: GridCounts,
+        below_rt_core: bool,
     ) -> (u64, u64) {
         // what is due at this tick is in its state (requests served since the last publication included)
         self.insert_due(self.plant.state().tick);
@@ -619,13 +626,38 @@ impl<const M: usize> Machine<M> {
         for f in &self.ctl.sensor_faults {
             f.apply(&mut measured);
         }
-        // The status is written into its sample before the state goes out and sent after it with the state's
-        // stamp: what hal-sim does between the state's publication and its sleep delays rt-core's answer on the
-        // CPU the two share (at 48 arms the status alone is 14 KB).
+        let status = match below_rt_core {
+            true => None,
+            false => self.status_sample(ports, &state, grid_ns, wake_ns, counts),
+        };
+        let stamp = ports.publish_state(measured);
+        let status = match below_rt_core {
+            true => self.status_sample(ports, &state, grid_ns, wake_ns, counts),
+            false => status,
+        };
+        self.ctl.status.stamp_ns = stamp;
+        if let Some(mut s) = status {
+            s.payload_mut().stamp_ns = stamp;
+            let _ = s.send();
+        }
+        (state.tick, stamp)
+    }
+
+    /// hal-sim's status at the state `state` (the true one, before any sensor fault), written into a loaned
+    /// sample; `None` if no sample could be loaned.
+    fn status_sample(
+        &mut self,
+        ports: &Ports<M>,
+        state: &MotorState<M>,
+        grid_ns: u64,
+        wake_ns: u64,
+        counts: GridCounts,
+    ) -> Option<SampleMut<HalStatus<M>>> {
         let object_present = self
             .plant
             .arms()
             .is_some_and(|p| p.truth().object_position.is_some());
+        let drives = self.ctl.monitor.mode();
         let monitor = &self.ctl.monitor;
         let st = &mut self.ctl.status;
         st.tick = state.tick;
@@ -645,7 +677,7 @@ impl<const M: usize> Machine<M> {
         st.holds = counts.holds;
         st.held_ns = counts.held_ns;
         st.object_present = object_present as u64;
-        st.time_s = now_s;
+        st.time_s = state.tick as f64 * self.ts;
         st.theta = *state.theta;
         st.omega = *state.omega;
         st.tau_applied = self.tau;
@@ -662,18 +694,11 @@ impl<const M: usize> Machine<M> {
                 st.tip_contact[3 * i..3 * i + 3].copy_from_slice(w.as_slice());
             }
         }
-        let status = ports
+        ports
             .status
             .loan_uninit()
             .ok()
-            .map(|s| s.write_payload(*st));
-        let stamp = ports.publish_state(measured);
-        st.stamp_ns = stamp;
-        if let Some(mut s) = status {
-            s.payload_mut().stamp_ns = stamp;
-            let _ = s.send();
-        }
-        (state.tick, stamp)
+            .map(|s| s.write_payload(*st))
     }
 
     /// Serves the control requests waiting.
@@ -911,6 +936,8 @@ fn realtime<const M: usize>(
     let mut published_tick = 0u64;
     let mut published_ns = 0u64;
     let (mut iteration, mut steps_ahead) = (0u64, 0u64);
+    // whether hal-sim runs at the step ahead's wait priority, below rt-core
+    let mut below = false;
     let (mut work_sum, mut work_max) = (0u64, 0u64);
     let mut timed_step = |m: &mut Machine<M>, tick: u64| {
         let t0 = monotonic_ns();
@@ -924,7 +951,10 @@ fn realtime<const M: usize>(
         if let Some(p) = ahead_at
             && m.ctl.monitor.mode() == Drives::Running
         {
-            platform::set_fifo_priority(p.wait);
+            // normally hal-sim came to the tick below rt-core already (below)
+            if !below {
+                platform::set_fifo_priority(p.wait);
+            }
             let command = loop {
                 if let Some(c) = ports.newest_command().filter(|c| c.tick == published_tick) {
                     break Some((c, monotonic_ns()));
@@ -936,6 +966,7 @@ fn realtime<const M: usize>(
             };
             // the step at hal-sim's own priority: rt-core, waking for the next state, must not preempt it
             platform::set_fifo_priority(p.own);
+            below = false;
             if let Some((c, seen_ns)) = command {
                 // Below rt-core, hal-sim sees the command as soon as rt-core leaves the CPU, which it does right
                 // after sending: one seen after the deadline came after the drive's sampling instant, and is a
@@ -955,9 +986,15 @@ fn realtime<const M: usize>(
         if iteration.is_multiple_of(settings.control_every.max(1)) {
             m.serve(ports, on_event);
         }
-        if stepped {
-            // The next state is ready: wake a little before the tick and publish at it, so that hal-sim's own
-            // timer lateness is not taken out of rt-core's period either.
+        if let Some(p) = ahead_at
+            && stepped
+        {
+            // The next state is ready, and rt-core blocks until it comes: hal-sim can wait for the tick below
+            // rt-core already, so that the state's notify hands the CPU straight to rt-core, and no priority
+            // change lies between the tick and the answer. It wakes a little before the tick and publishes at it,
+            // so that its own timer lateness is not taken out of rt-core's period either.
+            platform::set_fifo_priority(p.wait);
+            below = true;
             platform::sleep_until_ns(grid.deadline_ns().saturating_sub(ahead.lead_ns()));
             while monotonic_ns() < grid.deadline_ns() {
                 std::hint::spin_loop();
@@ -988,7 +1025,8 @@ fn realtime<const M: usize>(
                 timed_step(m, published_tick);
             }
         }
-        (published_tick, published_ns) = m.publish(ports, grid.deadline_ns(), wake, grid.counts());
+        (published_tick, published_ns) =
+            m.publish(ports, grid.deadline_ns(), wake, grid.counts(), below);
         iteration += 1;
         if stop.load(Ordering::Relaxed) || m.ctl.shutdown || m.over(settings.duration) {
             break;
@@ -1036,7 +1074,7 @@ fn lockstep<const M: usize>(
     let mut iteration = 0u64;
     let (mut work_sum, mut work_max) = (0u64, 0u64);
     let now = monotonic_ns();
-    let (mut published_tick, _) = m.publish(ports, now, now, GridCounts::default());
+    let (mut published_tick, _) = m.publish(ports, now, now, GridCounts::default(), false);
     m.serve(ports, on_event);
     'ticks: loop {
         // 1. The command answering the state published.
@@ -1104,7 +1142,7 @@ fn lockstep<const M: usize>(
         }
         let grid_ns = monotonic_ns();
         let stamp;
-        (published_tick, stamp) = m.publish(ports, grid_ns, wake, GridCounts::default());
+        (published_tick, stamp) = m.publish(ports, grid_ns, wake, GridCounts::default(), false);
         work_sum += stamp - wake;
         work_max = work_max.max(stamp - wake);
         iteration += 1;
