@@ -968,10 +968,12 @@ fn realtime<const M: usize>(
             platform::set_fifo_priority(p.own);
             below = false;
             if let Some((c, seen_ns)) = command {
-                // Below rt-core, hal-sim sees the command as soon as rt-core leaves the CPU, which it does right
-                // after sending: one seen after the deadline came after the drive's sampling instant, and is a
-                // miss, stricter than at the wake-up (which comes after the deadline by hal-sim's own lateness).
-                let fresh = seen_ns <= grid.deadline_ns();
+                // Below rt-core, hal-sim sees the command only once rt-core leaves the CPU, after its telemetry;
+                // the drive samples at the deadline, so the command's own send stamp decides. One sent after the
+                // deadline is a miss, stricter than at the wake-up (which comes after the deadline by hal-sim's
+                // own lateness).
+                let fresh =
+                    StepAhead::on_time(c.sent_ns, seen_ns, published_ns, grid.deadline_ns());
                 // judged at the instant the drives apply it, as at the tick
                 let verdict = m.ctl.monitor.judge((published_tick + 1) * period_ns, fresh);
                 if m.take(verdict, fresh.then_some(c), published_tick, on_event) {

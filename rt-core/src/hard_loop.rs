@@ -729,6 +729,7 @@ fn hard_loop<const M: usize>(
             Ok(mut s) => {
                 *s.payload_mut() = cmd;
                 published = monotonic_ns();
+                s.payload_mut().sent_ns = published;
                 if s.send().is_err() {
                     counters.publish_errors.fetch_add(1, Ordering::Relaxed);
                 }

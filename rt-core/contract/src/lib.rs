@@ -202,8 +202,10 @@ pub struct TorqueCommand<const M: usize> {
     pub plan_version: u64,
     /// `STATUS_*` bits.
     pub status: u64,
-    /// Zero: makes the header 32 bytes.
-    pub reserved: u64,
+    /// When the sender issued its send \[ns, `CLOCK_MONOTONIC`\], read just before it as hal-sim stamps its
+    /// state; 0 if the sender does not say. A drive samples the command at its deadline, so what counts is whether
+    /// the command was out by then, not when a simulator sharing the sender's CPU got to look (docs/faults.md).
+    pub sent_ns: u64,
     /// Reference torque per real motor [N·m], already saturated.
     pub tau: Column<M>,
 }
@@ -215,7 +217,7 @@ impl<const M: usize> TorqueCommand<M> {
             tick: 0,
             plan_version: 0,
             status: 0,
-            reserved: 0,
+            sent_ns: 0,
             tau: Column([0.0; M]),
         }
     }

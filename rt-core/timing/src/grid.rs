@@ -174,6 +174,20 @@ impl StepAhead {
     pub fn keep_waiting(&self, now_ns: u64, deadline_ns: u64) -> bool {
         now_ns + self.margin_ns < deadline_ns
     }
+
+    /// Whether a command answering the state published at `published_ns` came by `deadline_ns`: the instant its
+    /// sender says it sent it (`sent_ns`), if that lies between the state's publication and `seen_ns`, when
+    /// hal-sim found it; otherwise (a sender that does not stamp, or a stamp that cannot be true) `seen_ns`.
+    ///
+    /// Below rt-core on the CPU they share, hal-sim finds the command only once rt-core blocks, after its
+    /// telemetry and its next loan; a drive would have sampled it at the deadline if it was out by then.
+    pub fn on_time(sent_ns: u64, seen_ns: u64, published_ns: u64, deadline_ns: u64) -> bool {
+        let sent = match (published_ns..=seen_ns).contains(&sent_ns) {
+            true => sent_ns,
+            false => seen_ns,
+        };
+        sent <= deadline_ns
+    }
 }
 
 #[cfg(test)]
@@ -271,6 +285,42 @@ mod tests {
         // from there the deadline's wake-up takes the command, on time or not
         assert!(!a.keep_waiting(T - T / 10, T));
         assert!(!a.keep_waiting(T + 3_000, T));
+    }
+
+    #[test]
+    fn a_command_counts_by_when_it_was_sent_if_the_stamp_can_be_true() {
+        let (published, deadline) = (5_000, T);
+        // sent before the deadline, found after it (rt-core's telemetry came first): on time
+        assert!(StepAhead::on_time(
+            T - 2_000,
+            T + 4_000,
+            published,
+            deadline
+        ));
+        assert!(StepAhead::on_time(T, T + 4_000, published, deadline));
+        // sent after it: late, however soon it was found
+        assert!(!StepAhead::on_time(T + 1, T + 2, published, deadline));
+        // no stamp, or one before the state it answers or after it was found: the finding counts
+        assert!(!StepAhead::on_time(0, T + 4_000, published, deadline));
+        assert!(StepAhead::on_time(0, T - 1_000, published, deadline));
+        assert!(!StepAhead::on_time(
+            published - 1,
+            T + 4_000,
+            published,
+            deadline
+        ));
+        assert!(!StepAhead::on_time(
+            T + 9_000,
+            T + 4_000,
+            published,
+            deadline
+        ));
+        assert!(StepAhead::on_time(
+            T + 9_000,
+            T - 4_000,
+            published,
+            deadline
+        ));
     }
 
     #[test]
