@@ -181,6 +181,12 @@ pub enum HardwareEvent {
     Resumed {
         tick: u64,
     },
+    /// The kernel refused to move hal-sim below rt-core (`priority`): the step ahead is off from `tick` on, and
+    /// every tick steps and judges at its wake-up, as without it.
+    StepAheadOff {
+        tick: u64,
+        priority: i32,
+    },
     /// A control request was carried out or refused.
     Request {
         ok: bool,
@@ -926,7 +932,7 @@ fn realtime<const M: usize>(
     m: &mut Machine<M>,
     ports: &Ports<M>,
     settings: &HardwareSettings,
-    ahead_at: Option<AheadPriorities>,
+    mut ahead_at: Option<AheadPriorities>,
     stop: &AtomicBool,
     on_event: &mut impl FnMut(HardwareEvent),
 ) -> LoopCounts {
@@ -952,8 +958,8 @@ fn realtime<const M: usize>(
             && m.ctl.monitor.mode() == Drives::Running
         {
             // normally hal-sim came to the tick below rt-core already (below)
-            if !below {
-                platform::set_fifo_priority(p.wait);
+            if !below && !lower(p, published_tick, &mut ahead_at, on_event) {
+                continue;
             }
             let command = loop {
                 if let Some(c) = ports.newest_command().filter(|c| c.tick == published_tick) {
@@ -995,8 +1001,7 @@ fn realtime<const M: usize>(
             // rt-core already, so that the state's notify hands the CPU straight to rt-core, and no priority
             // change lies between the tick and the answer. It wakes a little before the tick and publishes at it,
             // so that its own timer lateness is not taken out of rt-core's period either.
-            platform::set_fifo_priority(p.wait);
-            below = true;
+            below = lower(p, published_tick + 1, &mut ahead_at, on_event);
             platform::sleep_until_ns(grid.deadline_ns().saturating_sub(ahead.lead_ns()));
             while monotonic_ns() < grid.deadline_ns() {
                 std::hint::spin_loop();
@@ -1044,6 +1049,25 @@ fn realtime<const M: usize>(
         grid: grid.counts(),
         steps_ahead,
     }
+}
+
+/// Moves hal-sim below rt-core for the step ahead; whether the kernel took it. If it did not, the step ahead is
+/// off for good (`ahead_at` emptied): above a blocked-out rt-core, hal-sim's poll would take the answer's time.
+fn lower(
+    p: AheadPriorities,
+    tick: u64,
+    ahead_at: &mut Option<AheadPriorities>,
+    on_event: &mut impl FnMut(HardwareEvent),
+) -> bool {
+    if platform::set_fifo_priority(p.wait) {
+        return true;
+    }
+    *ahead_at = None;
+    on_event(HardwareEvent::StepAheadOff {
+        tick,
+        priority: p.wait,
+    });
+    false
 }
 
 /// Reports the stall the last grid call found, if it lasted [`STALL_REPORTED_NS`] or more (`before`: the grid's

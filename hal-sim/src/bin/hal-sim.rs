@@ -312,6 +312,10 @@ fn run(cli: Cli) -> Result<(), String> {
                     "lockstep: {peer} has not answered state {tick} for a second; is it running?"
                 ),
                 HardwareEvent::Resumed { tick } => log::info!("resumed at tick {tick}"),
+                HardwareEvent::StepAheadOff { tick, priority } => log::warn!(
+                    "the kernel refused SCHED_FIFO {priority} below rt-core at tick {tick}: the plant no \
+                     longer steps ahead, and rt-core's answers wait for the step at each tick"
+                ),
                 HardwareEvent::Request { ok: true, text } => log::info!("{text}"),
                 HardwareEvent::Request { ok: false, text } => {
                     log::warn!("request refused: {text}")
