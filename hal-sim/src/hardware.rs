@@ -925,9 +925,11 @@ struct AheadPriorities {
 /// With the step ahead ([`HardwareSettings::step_ahead`]), hal-sim waits for the command answering the state it
 /// has just published below rt-core's priority, so that rt-core, above it on the CPU they share, answers first;
 /// with the command there it goes back to its own priority, steps the plant, and sleeps until the tick, where the
-/// next state is ready. Without a command by [`StepAhead`]'s time, or with the drives not running, the tick does as
-/// it always did: it judges the command at the wake-up, steps, and publishes. Either way the plant steps the same
-/// (k, k+1] under the torque the contract gives, and a command counts only if it came by the deadline.
+/// next state is ready. Without a command by [`StepAhead`]'s time, with the drives not running, or for a state
+/// published less than half a period before its deadline ([`StepAhead::may_wait`]), the tick does as it always did:
+/// it judges the command at the wake-up (holding for the controller if it must), steps, and publishes. Either way
+/// the plant steps the same (k, k+1] under the torque the contract gives, and a command counts only if it came by
+/// the deadline.
 fn realtime<const M: usize>(
     m: &mut Machine<M>,
     ports: &Ports<M>,
@@ -956,6 +958,7 @@ fn realtime<const M: usize>(
         let mut stepped = false;
         if let Some(p) = ahead_at
             && m.ctl.monitor.mode() == Drives::Running
+            && ahead.may_wait(published_ns, grid.deadline_ns())
         {
             // normally hal-sim came to the tick below rt-core already (below)
             if !below && !lower(p, published_tick, &mut ahead_at, on_event) {

@@ -153,14 +153,24 @@ impl WallGrid {
 /// command as it would without the step ahead, so that a command that comes late is judged on the same rule.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StepAhead {
+    period_ns: u64,
     margin_ns: u64,
 }
 
 impl StepAhead {
     pub fn for_period(period_ns: u64) -> StepAhead {
         StepAhead {
+            period_ns,
             margin_ns: period_ns / 10,
         }
+    }
+
+    /// Whether to wait for the command answering the state published at `published_ns` ahead of the deadline
+    /// `deadline_ns`: only if that state came at least half a period before it. A state published later (the
+    /// first after the brakes come off, stepped at its tick; a stall of hal-sim's own) is judged at the
+    /// wake-up, where [`WallGrid::on_wake`] gives the controller its half period, as without the step ahead.
+    pub fn may_wait(&self, published_ns: u64, deadline_ns: u64) -> bool {
+        published_ns + self.period_ns / 2 <= deadline_ns
     }
 
     /// How long before the tick hal-sim wakes once it has stepped ahead, to publish at the tick itself: its timer
@@ -285,6 +295,23 @@ mod tests {
         // from there the deadline's wake-up takes the command, on time or not
         assert!(!a.keep_waiting(T - T / 10, T));
         assert!(!a.keep_waiting(T + 3_000, T));
+    }
+
+    #[test]
+    fn a_state_published_less_than_half_a_period_before_the_deadline_is_judged_at_the_tick() {
+        let a = StepAhead::for_period(T);
+        assert!(a.may_wait(0, T));
+        assert!(a.may_wait(T / 2, T));
+        assert!(!a.may_wait(T / 2 + 1, T));
+        // the grid then holds for it, if the command is not there at the wake-up
+        let mut g = WallGrid::start(0, T);
+        let published = T - 20_000;
+        assert_eq!(
+            g.on_wake(T + 1_000, published, false),
+            Wake::Wait {
+                until_ns: T + 1_000 + T / 2
+            }
+        );
     }
 
     #[test]
