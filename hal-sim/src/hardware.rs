@@ -1130,16 +1130,12 @@ fn lockstep<const M: usize>(
             std::thread::yield_now();
         };
         let wake = monotonic_ns();
-        let now_ns = (published_tick + 1) * period_ns;
-        if m.ctl.monitor.judge(now_ns, true) == Verdict::Engaged {
-            on_event(HardwareEvent::Engaged {
-                tick: published_tick,
-            });
+        // Always fresh: the world waited for it. So the drives engage or apply it, and never brake (a braked
+        // drive engages on a fresh command); in a safe stop they keep damping, as in real time.
+        let verdict = m.ctl.monitor.judge((published_tick + 1) * period_ns, true);
+        if m.take(verdict, Some(command), published_tick, on_event) {
+            m.step(published_tick);
         }
-        m.tau = *command.tau;
-        m.ctl.status.command_tick = published_tick;
-        m.drive_torque();
-        m.step(published_tick);
         // 2. The pace, and the recorder's window, before the next state goes out.
         let next = published_tick + 1;
         if let Some(at) = pace.not_before_ns(next) {
