@@ -51,6 +51,7 @@ pub struct BilateralStep {
     /// paper's steps have them ([`crate::metrics::StepMetrics`]).
     pub records_kept: f64,
     pub longest_hole_s: f64,
+    pub longest_hole_from_s: f64,
 }
 
 impl BilateralStep {
@@ -168,6 +169,7 @@ pub fn summarise(
             }
         }
         let ar_rms = rms(&ar);
+        let hole = crate::metrics::longest_hole(records, t0, t1);
         steps.push(BilateralStep {
             step: id,
             t_start: t0,
@@ -187,7 +189,8 @@ pub fn summarise(
             action_reaction_percent: ar_rms.filter(|_| peak > 0.0).map(|a| 100.0 * a / peak),
             felt_stiffness_n_per_m: slope(&felt),
             records_kept: crate::metrics::records_kept(records, t0, t1, settings),
-            longest_hole_s: crate::metrics::longest_hole(records, t0, t1),
+            longest_hole_s: hole.0,
+            longest_hole_from_s: hole.1,
         });
     }
     let wall_stiffness = pressed_normal.and_then(|n| {
@@ -310,6 +313,7 @@ mod tests {
             felt_stiffness_n_per_m: Some(1000.0),
             records_kept: 1.0,
             longest_hole_s: 1e-3,
+            longest_hole_from_s: 0.0,
         }
     }
 

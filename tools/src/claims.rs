@@ -264,6 +264,7 @@ mod tests {
             operator_peak_n: None,
             records_kept: 1.0,
             longest_hole_s: 1e-3,
+            longest_hole_from_s: 0.0,
         }
     }
 

@@ -31,8 +31,10 @@ pub struct StepMetrics {
     pub operator_peak_n: Option<f64>,
     /// The share of the step's telemetry records that reached the recorder (1 in process).
     pub records_kept: f64,
-    /// The longest stretch of the step's window without a record \[s\] (the record interval in process).
+    /// The longest stretch of the step's window without a record \[s\] (the record interval in process), and
+    /// where it began (the last record before it, or the window's start) \[s\].
     pub longest_hole_s: f64,
+    pub longest_hole_from_s: f64,
 }
 
 /// The least share of a step's records its figures are taken from.
@@ -196,15 +198,18 @@ pub(crate) fn records_kept(records: &[Record], t0: f64, t1: f64, settings: &RunS
     (window(records, t0, t1).count() as f64 / due).min(1.0)
 }
 
-/// The longest stretch of [t0, t1) with no record in it, its ends included \[s\].
-pub(crate) fn longest_hole(records: &[Record], t0: f64, t1: f64) -> f64 {
+/// The longest stretch of [t0, t1) with no record in it, its ends included, and where it began \[s\]: the first
+/// of the longest, if several are as long.
+pub(crate) fn longest_hole(records: &[Record], t0: f64, t1: f64) -> (f64, f64) {
     let mut last = t0;
-    let mut longest = 0.0f64;
-    for r in window(records, t0, t1) {
-        longest = longest.max(r.t - last);
-        last = r.t;
+    let mut longest = (0.0f64, t0);
+    for t in window(records, t0, t1).map(|r| r.t).chain([t1]) {
+        if t - last > longest.0 {
+            longest = (t - last, last);
+        }
+        last = t;
     }
-    longest.max(t1 - last)
+    longest
 }
 
 /// max |x_i(t) − x_i(t_from)| over the records from `from` on, times `scale`.
@@ -324,6 +329,7 @@ pub fn summarise(
         } else {
             (None, None, None)
         };
+        let hole = longest_hole(&out.records, t0, t1);
         steps.push(StepMetrics {
             step: id,
             t_start: t0,
@@ -342,7 +348,8 @@ pub fn summarise(
             grasp_force_rfob_mean_n: grfob,
             operator_peak_n: peak,
             records_kept: records_kept(&out.records, t0, t1, settings),
-            longest_hole_s: longest_hole(&out.records, t0, t1),
+            longest_hole_s: hole.0,
+            longest_hole_from_s: hole.1,
         });
     }
     let safe_stop_s = out.safe_stop_s.filter(|&t| t < duration);
@@ -545,11 +552,21 @@ mod tests {
         let kept = records_kept(&holed, 1.0, 4.0, &settings);
         assert!((kept - 2.5 / 3.0).abs() < 1e-3, "{kept}");
         assert_eq!(records_kept(&[], 1.0, 4.0, &settings), 0.0);
-        assert!((longest_hole(&all, 1.0, 4.0) - every).abs() < 1e-9);
-        assert!((longest_hole(&holed, 1.0, 4.0) - (0.5 + every)).abs() < 1e-9);
+        assert!((longest_hole(&all, 1.0, 4.0).0 - every).abs() < 1e-9);
+        let (hole, from) = longest_hole(&holed, 1.0, 4.0);
+        assert!((hole - (0.5 + every)).abs() < 1e-9);
+        // from the last record before the hole
+        assert!((from - (2.0 - every)).abs() < 1e-9, "{from}");
         // records lost one by one leave no hole longer than two intervals
         let sparse: Vec<Record> = all.iter().step_by(2).cloned().collect();
-        assert!((longest_hole(&sparse, 1.0, 4.0) - 2.0 * every).abs() < 1e-9);
-        assert_eq!(longest_hole(&[], 1.0, 4.0), 3.0);
+        assert!((longest_hole(&sparse, 1.0, 4.0).0 - 2.0 * every).abs() < 1e-9);
+        assert_eq!(longest_hole(&[], 1.0, 4.0), (3.0, 1.0));
+        // a hole at the window's end runs to it
+        let early: Vec<Record> = all.iter().filter(|r| r.t < 1.5).cloned().collect();
+        let (hole, from) = longest_hole(&early, 1.0, 4.0);
+        assert!(
+            (hole + from - 4.0).abs() < 1e-9 && from < 1.5,
+            "{hole} from {from}"
+        );
     }
 }

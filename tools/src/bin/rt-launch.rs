@@ -1124,7 +1124,7 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         (
             s.step,
             s.records_kept,
-            s.longest_hole_s,
+            (s.longest_hole_s, s.longest_hole_from_s),
             s.void_reason(summary.safe_stop_s),
         )
     });
@@ -1132,16 +1132,16 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         (
             s.step,
             s.records_kept,
-            s.longest_hole_s,
+            (s.longest_hole_s, s.longest_hole_from_s),
             s.void_reason(summary.safe_stop_s),
         )
     });
     let holed: Vec<String> = paper
         .chain(bilateral)
         .filter(|s| s.3 == lost)
-        .map(|(step, kept, hole, _)| {
+        .map(|(step, kept, (hole, from), _)| {
             format!(
-                "step {step} kept {:.0} %, its longest hole {:.0} ms",
+                "step {step} kept {:.0} %, its longest hole {:.0} ms from t = {from:.3} s",
                 100.0 * kept,
                 1e3 * hole
             )
