@@ -64,7 +64,7 @@ impl Clock {
     }
 }
 
-/// How far hal-sim may run ahead of a recorder in lockstep: half the recorder's buffer (`ipc::RECORD_BUFFER`), so
+/// How far hal-sim may run ahead of a recorder in lockstep: half the smallest recorder buffer (`ipc::RECORD_BUFFER`), so
 /// that it never drops a sample.
 pub const RECORDER_WINDOW: u64 = (fbc_process::ipc::RECORD_BUFFER / 2) as u64;
 

@@ -13,7 +13,7 @@
 //! CPU, hal-sim 85 on the one before, the ping-pong likewise) and the figures say what was granted.
 
 use fbc_contract::{CLI_OP_STEP, CliRequest, HalStatus, Telemetry};
-use fbc_process::ipc::{self, Instance, MOTORS, RECORD_BUFFER};
+use fbc_process::ipc::{self, Instance, MOTORS};
 use fbc_process::platform::{self, RealtimeRequest, monotonic_ns};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -168,14 +168,14 @@ fn system(wait: &str, seconds: f64, step_trials: usize) {
         .telemetry::<MOTORS>(&node)
         .unwrap()
         .subscriber_builder()
-        .buffer_size(RECORD_BUFFER)
+        .buffer_size(ipc::record_buffer::<Telemetry<MOTORS>>())
         .create()
         .unwrap();
     let hs = inst
         .hal_status::<MOTORS>(&node)
         .unwrap()
         .subscriber_builder()
-        .buffer_size(RECORD_BUFFER)
+        .buffer_size(ipc::record_buffer::<HalStatus<MOTORS>>())
         .create()
         .unwrap();
     let sup_ctl = inst.supervisor_cli(&node).unwrap();

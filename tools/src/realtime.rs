@@ -726,14 +726,14 @@ pub fn run_with<const M: usize>(
         .telemetry::<M>(&node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
-        .buffer_size(ipc::RECORD_BUFFER)
+        .buffer_size(ipc::record_buffer::<Telemetry<M>>())
         .create()
         .map_err(|e| instance.port_error("telemetry subscriber", e).to_string())?;
     let hal_sub = instance
         .hal_status::<M>(&node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
-        .buffer_size(ipc::RECORD_BUFFER)
+        .buffer_size(ipc::record_buffer::<HalStatus<M>>())
         .create()
         .map_err(|e| instance.port_error("hal-status subscriber", e).to_string())?;
     let mark_pub = match lockstep && !settings.interactive {

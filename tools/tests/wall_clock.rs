@@ -181,24 +181,24 @@ mod wall_clock {
             self.instance.name()
         }
 
-        /// A subscriber of `node` (the test's own) to rt-core's telemetry, buffering 0.1 s at 10 kHz.
+        /// A subscriber of `node` (the test's own) to rt-core's telemetry, buffering as a recorder does.
         fn telemetry_sub(&self, node: &Node<ipc::Service>) -> Subscriber<Telemetry<MOTORS>> {
             self.instance
                 .telemetry::<MOTORS>(node)
                 .unwrap()
                 .subscriber_builder()
-                .buffer_size(fbc_process::ipc::RECORD_BUFFER)
+                .buffer_size(fbc_process::ipc::record_buffer::<Telemetry<MOTORS>>())
                 .create()
                 .unwrap()
         }
 
-        /// A subscriber of `node` to hal-sim's per-tick status, buffering 0.1 s at 10 kHz.
+        /// A subscriber of `node` to hal-sim's per-tick status, buffering as a recorder does.
         fn hal_status_sub(&self, node: &Node<ipc::Service>) -> Subscriber<HalStatus<MOTORS>> {
             self.instance
                 .hal_status::<MOTORS>(node)
                 .unwrap()
                 .subscriber_builder()
-                .buffer_size(fbc_process::ipc::RECORD_BUFFER)
+                .buffer_size(fbc_process::ipc::record_buffer::<HalStatus<MOTORS>>())
                 .create()
                 .unwrap()
         }

@@ -5,7 +5,7 @@
 
 use super::stats::Recorder;
 use fbc_contract::{HalStatus, Telemetry};
-use fbc_process::ipc::{Instance, MOTOR_COUNTS, RECORD_BUFFER};
+use fbc_process::ipc::{Instance, MOTOR_COUNTS, record_buffer};
 use iceoryx2::prelude::{Node, ipc};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -271,14 +271,14 @@ fn attach_motors<const M: usize>(
         .hal_status::<M>(node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
-        .buffer_size(RECORD_BUFFER)
+        .buffer_size(record_buffer::<HalStatus<M>>())
         .create()
         .map_err(|e| format!("{e:?}"))?;
     let tel_sub = instance
         .telemetry::<M>(node)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
-        .buffer_size(RECORD_BUFFER)
+        .buffer_size(record_buffer::<Telemetry<M>>())
         .create()
         .map_err(|e| format!("{e:?}"))?;
     let mut d = AttachData {
