@@ -10,7 +10,7 @@
 //! | `fbc/motor_state` | [`MotorState`] | hal-sim → rt-core, supervisor | history 1, buffer 1: only the latest matters |
 //! | `fbc/motor_state_event` | event | hal-sim → rt-core (`--wait event`) | one notification per tick |
 //! | `fbc/torque` | [`TorqueCommand`] | rt-core → hal-sim | buffer 1, safe overflow: never blocks rt-core |
-//! | `fbc/telemetry` | [`Telemetry`] | rt-core → supervisor, launcher, rt-jitter | buffer [`record_buffer`] (8 MiB of records, 1024–16384): recorders read in batches |
+//! | `fbc/telemetry` | [`Telemetry`] | rt-core → supervisor, launcher, rt-jitter | buffer [`record_buffer`] (2 MiB of records, 1024–16384): recorders read in batches |
 //! | `fbc/plan` | [`Plan`] | supervisor → rt-core | history 1, buffer 1: latest wins; a late rt-core gets it at once |
 //! | `hal/status` | [`HalStatus`] | hal-sim → launcher, supervisor, rt-jitter | like telemetry |
 //! | `fbc/lockstep_word` | [`LockstepWord`] | supervisor → rt-core | lockstep only: history 1, latest wins |
@@ -55,13 +55,15 @@ pub const RECORD_BUFFER_MAX: usize = 16 * 1024;
 
 /// What one recorder's buffer of one record stream may hold \[bytes\]. A recorder that the host keeps from its CPU
 /// for longer than its buffer loses records: the bilateral system's run in CI lost a 62-ms stretch with 1024
-/// records (0.1 s) of buffer, on a host that stalled hal-sim for 775 ms in 16 s. Small records get more of them;
-/// the publisher's segment is sized for six subscribers' buffers, so 8 MiB each keeps it under 50 MiB.
-pub const RECORD_BUFFER_BYTES: usize = 8 << 20;
+/// records (0.1 s) of buffer, on a host that stalled hal-sim for 775 ms in 16 s. Small records get more of them.
+/// The publisher's segment is sized for six subscribers' buffers, and hal-sim and rt-core lock their memory, so
+/// every MiB here is six faulted in at start-up: 8 MiB made the paper's lockstep run start about 100 ms later
+/// (`lockstep_at_pace_1_takes_real_time`); 2 MiB keeps each segment near 12 MiB.
+pub const RECORD_BUFFER_BYTES: usize = 2 << 20;
 
 /// How many records of type `T` a recorder's subscriber buffers: [`RECORD_BUFFER_BYTES`] of them, at least
-/// [`RECORD_BUFFER`] and at most [`RECORD_BUFFER_MAX`]: 16384 statuses and 13797 telemetry records at the bilateral
-/// system's 6 motors (1.6 and 1.4 s at 10 kHz), 8388 and 6241 at the paper's 18, 1024 of each at 288.
+/// [`RECORD_BUFFER`] and at most [`RECORD_BUFFER_MAX`]: 4946 statuses and 3449 telemetry records at the bilateral
+/// system's 6 motors (0.49 and 0.34 s at 10 kHz), 2097 and 1560 at the paper's 18, 1024 of each at 288.
 pub const fn record_buffer<T>() -> usize {
     let size = std::mem::size_of::<T>();
     let n = RECORD_BUFFER_BYTES / if size == 0 { 1 } else { size };
@@ -542,18 +544,20 @@ mod record_buffer_tests {
     use super::*;
 
     #[test]
-    fn a_recorder_buffers_8_mib_of_records_within_its_bounds() {
-        assert_eq!(record_buffer::<HalStatus<6>>(), RECORD_BUFFER_MAX);
-        // 1.4 s of the bilateral system's telemetry at 10 kHz
-        assert!(record_buffer::<Telemetry<6>>() > 13_000);
-        let at_72 = record_buffer::<HalStatus<72>>();
+    fn a_recorder_buffers_2_mib_of_records_within_its_bounds() {
+        // a third of a second of the bilateral system's telemetry at 10 kHz, half a second of its statuses
+        assert!(record_buffer::<HalStatus<6>>() > 4_900);
+        assert!(record_buffer::<Telemetry<6>>() > 3_400);
+        let at_18 = record_buffer::<HalStatus<18>>();
         assert_eq!(
-            at_72,
-            RECORD_BUFFER_BYTES / std::mem::size_of::<HalStatus<72>>()
+            at_18,
+            RECORD_BUFFER_BYTES / std::mem::size_of::<HalStatus<18>>()
         );
-        assert!((RECORD_BUFFER..RECORD_BUFFER_MAX).contains(&at_72));
+        assert!((RECORD_BUFFER..RECORD_BUFFER_MAX).contains(&at_18));
+        assert_eq!(record_buffer::<HalStatus<72>>(), RECORD_BUFFER);
         assert_eq!(record_buffer::<HalStatus<288>>(), RECORD_BUFFER);
         assert_eq!(record_buffer::<Telemetry<288>>(), RECORD_BUFFER);
         assert_eq!(record_buffer::<()>(), RECORD_BUFFER_MAX);
+        assert_eq!(record_buffer::<[u8; 64]>(), RECORD_BUFFER_MAX);
     }
 }
