@@ -154,15 +154,11 @@ impl WallGrid {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StepAhead {
     period_ns: u64,
-    margin_ns: u64,
 }
 
 impl StepAhead {
     pub fn for_period(period_ns: u64) -> StepAhead {
-        StepAhead {
-            period_ns,
-            margin_ns: period_ns / 10,
-        }
+        StepAhead { period_ns }
     }
 
     /// Whether to wait for the command answering the state published at `published_ns` ahead of the deadline
@@ -177,12 +173,12 @@ impl StepAhead {
     /// wakes 16–29 µs late at the median on the 2-vCPU EPYC VM. A quarter of the period, at most 30 µs (25 µs at
     /// 10 kHz).
     pub fn lead_ns(&self) -> u64 {
-        (self.margin_ns * 10 / 4).min(30_000)
+        (self.period_ns / 4).min(30_000)
     }
 
     /// Whether to go on waiting for the command at `now_ns`, the next deadline being `deadline_ns`.
     pub fn keep_waiting(&self, now_ns: u64, deadline_ns: u64) -> bool {
-        now_ns + self.margin_ns < deadline_ns
+        now_ns + self.period_ns / 10 < deadline_ns
     }
 
     /// Whether a command answering the state published at `published_ns` came by `deadline_ns`: the instant its
@@ -303,15 +299,14 @@ mod tests {
         assert!(a.may_wait(0, T));
         assert!(a.may_wait(T / 2, T));
         assert!(!a.may_wait(T / 2 + 1, T));
-        // the grid then holds for it, if the command is not there at the wake-up
-        let mut g = WallGrid::start(0, T);
-        let published = T - 20_000;
-        assert_eq!(
-            g.on_wake(T + 1_000, published, false),
-            Wake::Wait {
-                until_ns: T + 1_000 + T / 2
-            }
-        );
+        // The same boundary as the grid's hold: a state it waits for ahead would not have been held for at an
+        // on-time wake-up, and one it leaves to the wake-up would be (`a_state_published_late_gets_half_a_period…`).
+        for (published, waits) in [(T / 2, true), (T / 2 + 1, false)] {
+            assert_eq!(a.may_wait(published, T), waits);
+            let mut g = WallGrid::start(0, T);
+            let holds = matches!(g.on_wake(T, published, false), Wake::Wait { .. });
+            assert_eq!(holds, !waits, "published at {published}");
+        }
     }
 
     #[test]
