@@ -18,7 +18,7 @@
 
 use crate::plan_intake::{PlanReader, PlanSlots, PlanWriter};
 use crate::rt_alloc;
-use fbc_contract::{MotorState, PlanError, Telemetry, TorqueCommand};
+use fbc_contract::{MotorState, Plan, PlanError, Telemetry, TorqueCommand};
 use fbc_kernel::{ObserverState, cycle};
 use fbc_process::ipc::{Instance, IpcError};
 use fbc_process::platform::{self, RealtimeGrant, RealtimeRequest, monotonic_ns};
@@ -278,6 +278,21 @@ impl PublishDelay {
 /// enough that nothing evicts them again, early enough that the state rarely arrives while the dry run is still
 /// going (it lasts a cycle).
 const WARM_LEAD_NS: u64 = 3_000;
+
+/// The cycle on copies of the loop's state, its results thrown away: it brings the plan and the cycle's code into
+/// this CPU's caches, and changes nothing the next cycle sees.
+#[inline(always)]
+fn dry_cycle<const M: usize>(
+    state: &MotorState<M>,
+    plan: &Plan<M>,
+    obs: &ObserverState<M>,
+    cmd: &TorqueCommand<M>,
+    tel: &Telemetry<M>,
+) {
+    let (mut o, mut c, mut t) = (*obs, *cmd, *tel);
+    cycle(state, plan, &mut o, &mut c, &mut t);
+    std::hint::black_box((&o, &c, &t));
+}
 
 /// A command sample loaned and written with a zeroed command, ready for the next cycle's torques.
 fn fresh_command<const M: usize>(
@@ -597,9 +612,7 @@ fn hard_loop<const M: usize>(
                     break Some(s);
                 }
                 if let Some(prev) = &last {
-                    let (mut o, mut c, mut t) = (obs, cmd, tel);
-                    cycle(prev, plans.plan(), &mut o, &mut c, &mut t);
-                    std::hint::black_box((&o, &c, &t));
+                    dry_cycle(prev, plans.plan(), &obs, &cmd, &tel);
                 }
             }
             if watch.silent_too_long(now) {
@@ -769,6 +782,13 @@ fn hard_loop<const M: usize>(
                 .plan_version
                 .store(plans.plan().header.version, Ordering::Relaxed);
             intake_ns = (monotonic_ns() - intake_start).max(1);
+            // The new plan was written and validated on the intake thread's CPU, so the first cycle through it
+            // would pull every line it reads from there, on the response path. At 48 arms the supervisor's plan
+            // every millisecond made one cycle in ten take 11.5 µs instead of 3.7 (p50, cycles after a swap
+            // against the others, one run). A dry run on copies pulls those lines now, after the command is out.
+            if let Some(prev) = &last {
+                dry_cycle(prev, plans.plan(), &obs, &cmd, &tel);
+            }
         }
 
         // The next command's sample, off the response path.
