@@ -622,6 +622,31 @@ pub fn placement_text(cpus: Option<(usize, usize)>, priorities: Option<(i32, i32
     }
 }
 
+/// Where the launcher and the supervisor run, as a tail for [`placement_text`]: off the real-time CPUs when that
+/// left them any, or why not. Empty where nothing is pinned.
+fn soft_placement_text(
+    cpus: Option<(usize, usize)>,
+    avoided: &Result<Option<fbc_process::platform::CpusAvoided>, String>,
+) -> String {
+    match (cpus, avoided) {
+        (None, _) => String::new(),
+        (Some(_), Ok(Some(a))) => match a.left() {
+            [c] => format!("; launcher and supervisor on CPU {c}"),
+            left => format!(
+                "; launcher and supervisor on CPUs {}",
+                left.iter()
+                    .map(|c| c.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            ),
+        },
+        (Some(_), Ok(None)) => {
+            "; launcher and supervisor not moved (no other CPU, or off these already)".into()
+        }
+        (Some(_), Err(e)) => format!("; launcher and supervisor unpinned ({e})"),
+    }
+}
+
 /// How long a lockstep run may make no progress before the launcher gives up on it (a dead process is reported
 /// at once; this is for one that hangs).
 const LOCKSTEP_STALL: Duration = Duration::from_secs(5);
@@ -720,6 +745,15 @@ pub fn run_with<const M: usize>(
     };
     let [hal_args, rt_args, sup_args] = child_args(&name, sources, scenario, settings, M);
 
+    // The soft side keeps off the real-time CPU: this loop, whose recorder drains 10 000 records a second from
+    // buffers of 0.1 s at 48 arms, and the supervisor, which inherits the set. Left to the scheduler, the loop
+    // ran on hal-sim's and rt-core's CPU 1 in 322 of 383 samples of one 48-arm run, with the few per cent of it
+    // the two leave, and the recorder lost holes of up to 0.8 s. hal-sim and rt-core pin themselves.
+    let soft_cpus = match (settings.clock, settings.cpus) {
+        (LaunchClock::Realtime, Some((h, r))) => fbc_process::platform::avoid_cpus(&[h, r]),
+        _ => Ok(None),
+    };
+    let soft_place = soft_placement_text(settings.cpus, &soft_cpus);
     // The launcher's own ports exist before the children, so no record is lost at the start.
     let node = instance.node("rt-launch").map_err(|e| e.to_string())?;
     let tel_sub = instance
@@ -866,7 +900,10 @@ pub fn run_with<const M: usize>(
     let mut report = RealtimeReport {
         instance: name.clone(),
         wait: settings.wait.clone(),
-        placement: placement_text(settings.cpus, settings.priorities),
+        placement: format!(
+            "{}{soft_place}",
+            placement_text(settings.cpus, settings.priorities)
+        ),
         stop_after_ms: contract.stop_after_ns() as f64 / 1e6,
         stop_after_periods: contract.periods(period_ns),
         ..RealtimeReport::default()

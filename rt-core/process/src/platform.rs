@@ -264,25 +264,86 @@ pub fn single_malloc_arena() {
 /// Takes `cpu` out of the calling thread's CPU set, if that leaves any: for the helper threads of a process whose
 /// hard loop is pinned there.
 pub fn avoid_cpu(cpu: usize) -> Result<(), String> {
+    match cpu_set_without(&[cpu])? {
+        Without::Unchanged | Without::Applied { .. } => Ok(()),
+        Without::NoneLeft => Err(format!("CPU {cpu} is the only one it may use")),
+    }
+}
+
+/// The calling thread kept off `cpus` until this is dropped, which gives the thread its CPU set back
+/// ([`avoid_cpus`]).
+#[derive(Debug)]
+pub struct CpusAvoided {
+    previous: libc::cpu_set_t,
+    left: Vec<usize>,
+}
+
+impl CpusAvoided {
+    /// The CPUs the thread may use now.
+    pub fn left(&self) -> &[usize] {
+        &self.left
+    }
+}
+
+impl Drop for CpusAvoided {
+    fn drop(&mut self) {
+        // SAFETY: `previous` is the cpu_set_t the kernel filled for this thread, passed back with its size.
+        unsafe {
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &self.previous);
+        }
+    }
+}
+
+/// Takes `cpus` out of the calling thread's CPU set, if that leaves any CPU, until the guard is dropped; threads
+/// and processes started from the thread meanwhile inherit the smaller set. `None` if it would leave none, or
+/// if the thread was already off them (its set is then unchanged).
+pub fn avoid_cpus(cpus: &[usize]) -> Result<Option<CpusAvoided>, String> {
+    Ok(match cpu_set_without(cpus)? {
+        Without::Applied { previous, left } => Some(CpusAvoided { previous, left }),
+        Without::Unchanged | Without::NoneLeft => None,
+    })
+}
+
+enum Without {
+    /// None of the CPUs was in the set.
+    Unchanged,
+    /// They would have left no CPU: the set is as it was.
+    NoneLeft,
+    Applied {
+        previous: libc::cpu_set_t,
+        left: Vec<usize>,
+    },
+}
+
+fn cpu_set_without(cpus: &[usize]) -> Result<Without, String> {
     // SAFETY: `set` is a zeroed cpu_set_t filled by the kernel and passed back with its size; CPU_ISSET and
-    // CPU_CLR stay within it for cpu < CPU_SETSIZE, which the check ensures.
+    // CPU_CLR stay within it for a CPU below CPU_SETSIZE, which the filter ensures.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
             return Err(std::io::Error::last_os_error().to_string());
         }
-        if cpu >= libc::CPU_SETSIZE as usize || !libc::CPU_ISSET(cpu, &set) {
-            return Ok(());
+        let previous = set;
+        let size = libc::CPU_SETSIZE as usize;
+        let mut changed = false;
+        for &c in cpus.iter().filter(|&&c| c < size) {
+            if libc::CPU_ISSET(c, &set) {
+                libc::CPU_CLR(c, &mut set);
+                changed = true;
+            }
         }
-        if libc::CPU_COUNT(&set) < 2 {
-            return Err(format!("CPU {cpu} is the only one it may use"));
+        if !changed {
+            return Ok(Without::Unchanged);
         }
-        libc::CPU_CLR(cpu, &mut set);
+        if libc::CPU_COUNT(&set) == 0 {
+            return Ok(Without::NoneLeft);
+        }
         if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
             return Err(std::io::Error::last_os_error().to_string());
         }
+        let left = (0..size).filter(|&c| libc::CPU_ISSET(c, &set)).collect();
+        Ok(Without::Applied { previous, left })
     }
-    Ok(())
 }
 
 /// Touches `bytes` of stack below the caller, so that the hard loop's deepest frames are resident (and, after
@@ -424,5 +485,58 @@ mod tests {
                 eprintln!("SKIPPED: this machine refuses a CPU latency request ({e})");
             }
         }
+    }
+
+    fn own_cpus() -> Vec<usize> {
+        // SAFETY: as in `cpu_set_without`.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            assert_eq!(
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set),
+                0
+            );
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    /// The launcher keeps its soft side off the real-time CPUs this way (docs/timing.md, "Where hal-sim and
+    /// rt-core run"): the set shrinks for the thread and what it starts, and comes back when the guard goes.
+    #[test]
+    fn a_thread_kept_off_cpus_passes_the_set_on_and_gets_its_own_back() {
+        // its own thread: the test harness's threads keep their sets
+        std::thread::spawn(|| {
+            let all = own_cpus();
+            if all.len() < 2 {
+                eprintln!("SKIPPED: this test needs two CPUs, it may use {all:?}");
+                return;
+            }
+            let last = *all.last().unwrap();
+            let guard = avoid_cpus(&[last]).unwrap().expect("applied");
+            let left: Vec<usize> = all.iter().copied().filter(|&c| c != last).collect();
+            assert_eq!(guard.left(), &left[..]);
+            assert_eq!(own_cpus(), left);
+            // a thread started now inherits the smaller set
+            assert_eq!(std::thread::spawn(own_cpus).join().unwrap(), left);
+            // off them already: nothing to do, and nothing to give back
+            assert!(avoid_cpus(&[last]).unwrap().is_none());
+            // all of them would leave none: the set stays
+            assert!(avoid_cpus(&all).unwrap().is_none());
+            assert_eq!(own_cpus(), left);
+            drop(guard);
+            assert_eq!(own_cpus(), all);
+            // the helper threads' form says why it cannot
+            let only = std::thread::spawn(move || {
+                let _g = avoid_cpus(&left).unwrap().expect("applied");
+                avoid_cpu(last)
+            });
+            assert_eq!(
+                only.join().unwrap(),
+                Err(format!("CPU {last} is the only one it may use"))
+            );
+        })
+        .join()
+        .unwrap();
     }
 }
