@@ -489,7 +489,9 @@ struct Ports<const M: usize> {
     state: Publisher<MotorState<M>>,
     status: Publisher<HalStatus<M>>,
     torque: Subscriber<TorqueCommand<M>>,
-    notifier: iceoryx2::port::notifier::Notifier<iceoryx2::service::ipc::Service>,
+    /// The state's wake-up for rt-core (fbc_process::wake), on a node of its own service type.
+    notifier: iceoryx2::port::notifier::Notifier<fbc_process::wake::Service>,
+    _wake_node: iceoryx2::node::Node<fbc_process::wake::Service>,
     server: Server<HalRequest>,
     recorder: Option<Subscriber<fbc_contract::RecorderMark>>,
 }
@@ -786,6 +788,7 @@ pub fn run<const M: usize>(
     }
     let ts = 1.0 / settings.rate_hz;
     let node = instance.node("hal-sim")?;
+    let wake_node = instance.wake_node("hal-sim-wake")?;
     let recorder = match settings.clock {
         Clock::Lockstep { recorder: true, .. } => Some(
             instance
@@ -813,10 +816,11 @@ pub fn run<const M: usize>(
             .create()
             .map_err(|e| instance.port_error("torque subscriber", e))?,
         notifier: instance
-            .state_event(&node)?
+            .state_wake(&wake_node)?
             .notifier_builder()
             .create()
-            .map_err(|e| instance.port_error("state-event notifier", e))?,
+            .map_err(|e| instance.port_error("state-wake notifier", e))?,
+        _wake_node: wake_node,
         server: instance
             .hal_control(&node)?
             .server_builder()

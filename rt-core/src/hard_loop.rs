@@ -279,6 +279,43 @@ impl PublishDelay {
 /// going (it lasts a cycle).
 const WARM_LEAD_NS: u64 = 3_000;
 
+/// When the plan-intake thread wakes the loop blocked on the state's wake-up: once a millisecond while the loop
+/// answers no state (hal-sim silent, or not started), and while the loop is to stop. A loop that answers states
+/// is left alone.
+struct NudgeWatch {
+    since_ns: u64,
+    cycles: u64,
+}
+
+impl NudgeWatch {
+    /// How long the loop may answer nothing before it is woken: the timeout its wait had before.
+    const AFTER_NS: u64 = 1_000_000;
+
+    fn new(now_ns: u64) -> NudgeWatch {
+        NudgeWatch {
+            since_ns: now_ns,
+            cycles: u64::MAX,
+        }
+    }
+
+    /// Whether to wake the loop now, at `now_ns`, the loop having answered `cycles` states so far.
+    fn due(&mut self, now_ns: u64, cycles: u64, stopping: bool) -> bool {
+        if stopping {
+            return true;
+        }
+        if cycles != self.cycles {
+            self.cycles = cycles;
+            self.since_ns = now_ns;
+            return false;
+        }
+        if now_ns.saturating_sub(self.since_ns) >= Self::AFTER_NS {
+            self.since_ns = now_ns;
+            return true;
+        }
+        false
+    }
+}
+
 /// The cycle on copies of the loop's state, its results thrown away: it brings the plan and the cycle's code into
 /// this CPU's caches, and changes nothing the next cycle sees.
 #[inline(always)]
@@ -357,6 +394,9 @@ pub fn run<const M: usize>(
         let (opened_tx, opened) = std::sync::mpsc::channel();
         let intake_stop = &intake_stop;
         let avoid_cpu = settings.realtime.cpu;
+        // The loop blocks on the state's wake-up without a timeout: the intake thread wakes it when no state came
+        // for a millisecond, or to stop (fbc_process::wake).
+        let nudge = (settings.wait == WaitStrategy::Event && !settings.lockstep).then_some(stop);
         std::thread::Builder::new()
             .name("rt-core-plans".into())
             .spawn_scoped(scope, move || {
@@ -366,7 +406,7 @@ pub fn run<const M: usize>(
                     shared,
                     intake_events,
                     intake_stop,
-                    avoid_cpu,
+                    IntakeSettings { nudge, avoid_cpu },
                     opened_tx,
                 )
             })
@@ -391,6 +431,14 @@ pub fn run<const M: usize>(
     })
 }
 
+/// Where the plan-intake thread runs, and whether it wakes the loop.
+struct IntakeSettings<'a> {
+    /// The loop's stop flag, if the loop blocks on the state's wake-up without a timeout ([`NudgeWatch`]).
+    nudge: Option<&'a AtomicBool>,
+    /// The hard loop's CPU, to keep off.
+    avoid_cpu: Option<usize>,
+}
+
 /// The plan-intake thread: receives the supervisor's plans, validates each (a copy, in the writer's slot) and hands
 /// the valid ones to the loop; counts and reports the refused. An ordinary thread, kept off the hard loop's CPU when
 /// that one is pinned, so that neither its work nor its timer interrupts land there.
@@ -400,7 +448,7 @@ fn intake<const M: usize>(
     shared: &LoopShared,
     mut events: Producer<'_, LoopEvent, EVENT_RING>,
     stop: &AtomicBool,
-    avoid_cpu: Option<usize>,
+    IntakeSettings { nudge, avoid_cpu }: IntakeSettings<'_>,
     opened: std::sync::mpsc::Sender<Result<(), IpcError>>,
 ) {
     if let Some(cpu) = avoid_cpu
@@ -419,9 +467,21 @@ fn intake<const M: usize>(
             .listener_builder()
             .create()
             .map_err(|e| instance.port_error("plan-event listener", e))?;
-        Ok((node, sub, listener))
+        let waker = match nudge {
+            Some(_) => {
+                let node = instance.wake_node("rt-core-nudge")?;
+                let notifier = instance
+                    .state_wake(&node)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| instance.port_error("state-wake notifier", e))?;
+                Some((notifier, node))
+            }
+            None => None,
+        };
+        Ok((node, sub, listener, waker))
     });
-    let (_node, plan_sub, listener) = match ports {
+    let (_node, plan_sub, listener, waker) = match ports {
         Ok(p) => {
             let _ = opened.send(Ok(()));
             p
@@ -433,7 +493,17 @@ fn intake<const M: usize>(
     };
     let counters = &shared.counters;
     let mut receive_failed = false;
+    let mut watch = NudgeWatch::new(monotonic_ns());
     while !stop.load(Ordering::Relaxed) {
+        if let (Some((notifier, _)), Some(loop_stop)) = (&waker, nudge)
+            && watch.due(
+                monotonic_ns(),
+                counters.cycles.load(Ordering::Relaxed),
+                loop_stop.load(Ordering::Relaxed),
+            )
+        {
+            let _ = notifier.notify();
+        }
         match plan_sub.receive() {
             Ok(Some(p)) => match writer.offer(&p) {
                 Ok(_) => {
@@ -497,15 +567,19 @@ fn hard_loop<const M: usize>(
         .max_loaned_samples(1)
         .create()
         .map_err(|e| instance.port_error("telemetry publisher", e))?;
-    let listener = match settings.wait {
-        WaitStrategy::Event => Some(
+    let wake_node = match settings.wait {
+        WaitStrategy::Event if !settings.lockstep => Some(instance.wake_node("rt-core")?),
+        _ => None,
+    };
+    let listener = match &wake_node {
+        Some(n) => Some(
             instance
-                .state_event(&node)?
+                .state_wake(n)?
                 .listener_builder()
                 .create()
-                .map_err(|e| instance.port_error("state-event listener", e))?,
+                .map_err(|e| instance.port_error("state-wake listener", e))?,
         ),
-        _ => None,
+        None => None,
     };
     let word_sub = match settings.lockstep {
         true => Some(
@@ -591,7 +665,9 @@ fn hard_loop<const M: usize>(
                 // the other processes of the lockstep share our CPUs: give them this one
                 std::thread::yield_now();
             } else if let Some(l) = &listener {
-                let _ = l.timed_wait(|_| {}, Duration::from_millis(1));
+                // No timeout: a timer per period costs more than the wait itself on the KVM machines
+                // (fbc_process::wake); the intake thread wakes the loop when hal-sim falls silent.
+                let _ = l.blocking_wait(|_| {});
             } else if watch.is_lost() {
                 // Nobody to answer: do not burn the CPU at real-time priority.
                 platform::sleep_until_ns(monotonic_ns() + 200_000);
@@ -816,4 +892,33 @@ fn hard_loop<const M: usize>(
         plans_refused: counters.plans_refused.load(Ordering::Relaxed),
         heap_allocs: counters.heap_allocs.load(Ordering::Relaxed),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::NudgeWatch;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn the_loop_is_woken_once_a_millisecond_while_it_answers_nothing_and_always_to_stop() {
+        let mut w = NudgeWatch::new(0);
+        // the first look takes the count in: no wake
+        assert!(!w.due(100_000, 0, false));
+        // answering states: never woken, however long
+        for k in 1..100u64 {
+            assert!(!w.due(k * MS, k * 10, false));
+        }
+        // silent from 99 ms: woken a millisecond later, then once a millisecond
+        assert!(!w.due(99 * MS + MS / 2, 990, false));
+        assert!(w.due(100 * MS, 990, false));
+        assert!(!w.due(100 * MS + MS / 2, 990, false));
+        assert!(w.due(101 * MS, 990, false));
+        // states again: left alone
+        assert!(!w.due(101 * MS + 1, 991, false));
+        assert!(!w.due(102 * MS, 1000, false));
+        // to stop: at every look
+        assert!(w.due(102 * MS + 1, 1001, true));
+        assert!(w.due(102 * MS + 2, 1002, true));
+    }
 }

@@ -52,8 +52,8 @@ impl LaunchClock {
     }
 }
 
-/// Where hal-sim and rt-core run by default: both on the last CPU, the supervisor free on the others; `None` on a
-/// machine of one CPU (nothing is pinned there).
+/// Where hal-sim and rt-core run by default: both on the last CPU, the launcher and the supervisor kept off it
+/// ([`run_with`]); `None` on a machine of one CPU (nothing is pinned there).
 ///
 /// hal-sim is the machine's stand-in, and sharing rt-core's CPU puts the two in one clock domain. A hypervisor that
 /// takes that CPU stops the simulated world with its controller, and hal-sim reports a simulator stall, not a missed

@@ -8,7 +8,7 @@
 //! | service | payload | from → to | QoS, and why |
 //! | --- | --- | --- | --- |
 //! | `fbc/motor_state` | [`MotorState`] | hal-sim → rt-core, supervisor | history 1, buffer 1: only the latest matters |
-//! | `fbc/motor_state_event` | event | hal-sim → rt-core (`--wait event`) | one notification per tick |
+//! | `fbc/motor_state_wake` | event ([`crate::wake`]) | hal-sim → rt-core (`--wait event`) | one notification per tick |
 //! | `fbc/torque` | [`TorqueCommand`] | rt-core → hal-sim | buffer 1, safe overflow: never blocks rt-core |
 //! | `fbc/telemetry` | [`Telemetry`] | rt-core → supervisor, launcher, rt-jitter | buffer [`record_buffer`] (2 MiB of records, 1024–16384): recorders read in batches |
 //! | `fbc/plan` | [`Plan`] | supervisor → rt-core | history 1, buffer 1: latest wins; a late rt-core gets it at once |
@@ -18,6 +18,7 @@
 //! | `hal/control` | [`HalRequest`] → [`TextReply`] | CLI, launcher → hal-sim | request-response |
 //! | `supervisor/cli` | [`CliRequest`] → [`TextReply`] | CLI, launcher → supervisor | request-response |
 
+use crate::wake;
 use fbc_contract::{
     CliRequest, HalRequest, HalStatus, LockstepWord, MotorState, Plan, RecorderMark, Telemetry,
     TextReply, TorqueCommand,
@@ -166,6 +167,15 @@ impl Instance {
     /// A node of this instance. Signal handling stays with the process (the binaries turn SIGINT/SIGTERM into an
     /// orderly stop), and creating it removes what dead nodes of the instance left behind.
     pub fn node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        self.node_of::<ipc::Service>(name)
+    }
+
+    /// A node of this instance for the state's wake-up ([`crate::wake`]), as [`Instance::node`] makes one.
+    pub fn wake_node(&self, name: &str) -> Result<Node<wake::Service>, IpcError> {
+        self.node_of::<wake::Service>(name)
+    }
+
+    fn node_of<S: iceoryx2::service::Service>(&self, name: &str) -> Result<Node<S>, IpcError> {
         let err = |reason: String| IpcError::Node {
             instance: self.name.clone(),
             reason,
@@ -175,7 +185,7 @@ impl Instance {
             .name(&node_name)
             .config(&self.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
+            .create::<S>()
             .map_err(|e| self.access_error().unwrap_or_else(|| err(format!("{e:?}"))))?;
         self.remove_dead_nodes();
         self.restrict_permissions();
@@ -204,8 +214,12 @@ impl Instance {
 
     /// Removes the resources of nodes of this instance whose process died; returns how many were removed.
     pub fn remove_dead_nodes(&self) -> usize {
+        self.remove_dead_nodes_of::<ipc::Service>() + self.remove_dead_nodes_of::<wake::Service>()
+    }
+
+    fn remove_dead_nodes_of<S: iceoryx2::service::Service>(&self) -> usize {
         let mut dead = Vec::new();
-        let _ = Node::<ipc::Service>::list(&self.config, |state| {
+        let _ = Node::<S>::list(&self.config, |state| {
             if let NodeState::Dead(view) = state {
                 dead.push(view);
             }
@@ -410,12 +424,13 @@ impl Instance {
         self.latest(node, "fbc/recorder_mark", 1)
     }
 
-    /// `fbc/motor_state_event`: hal-sim notifies after each state, for `rt-core --wait event`.
-    pub fn state_event(
+    /// `fbc/motor_state_wake`: hal-sim notifies after each state, for `rt-core --wait event`; rt-core's
+    /// plan-intake thread notifies when no state came for a millisecond ([`crate::wake`]).
+    pub fn state_wake(
         &self,
-        node: &Node<ipc::Service>,
-    ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
-        self.event(node, "fbc/motor_state_event", 2, 4)
+        node: &Node<wake::Service>,
+    ) -> Result<event::PortFactory<wake::Service>, IpcError> {
+        self.event(node, "fbc/motor_state_wake", 4, 2)
     }
 
     /// `fbc/plan_event`: the supervisor notifies after each plan it publishes, so that rt-core's plan-intake thread
@@ -427,13 +442,13 @@ impl Instance {
         self.event(node, "fbc/plan_event", 4, 2)
     }
 
-    fn event(
+    fn event<S: iceoryx2::service::Service>(
         &self,
-        node: &Node<ipc::Service>,
+        node: &Node<S>,
         service: &'static str,
         notifiers: usize,
         listeners: usize,
-    ) -> Result<event::PortFactory<ipc::Service>, IpcError> {
+    ) -> Result<event::PortFactory<S>, IpcError> {
         let name: ServiceName = service
             .try_into()
             .map_err(|e| self.service_error(service, e))?;

@@ -9,3 +9,4 @@
 pub mod ipc;
 pub mod platform;
 pub mod procinfo;
+pub mod wake;
