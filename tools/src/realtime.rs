@@ -357,6 +357,10 @@ pub struct RealtimeReport {
     pub compute_p50_us: f64,
     pub plans_refused_by_rt_core: u64,
     pub rt_core_heap_allocs: u64,
+    /// hal-sim's statuses the recorder never received (gaps in their ticks): the records of those ticks are
+    /// lost whatever the telemetry.
+    pub statuses_lost: u64,
+    /// Ticks whose status came and whose telemetry did not.
     pub ticks_without_telemetry: u64,
     pub leftover_files: Vec<String>,
     pub stopped_by_user: bool,
@@ -619,6 +623,25 @@ pub fn placement_text(cpus: Option<(usize, usize)>, priorities: Option<(i32, i32
     match priorities {
         Some((h, r)) => format!("{place}, SCHED_FIFO {h}/{r}"),
         None => format!("{place}, normal scheduling"),
+    }
+}
+
+/// hal-sim's statuses that never reached the recorder, counted from the gaps in their ticks: hal-sim publishes one
+/// every tick. A tick lower than the last (a restarted hal-sim counts from 0 again) starts over.
+#[derive(Debug, Default)]
+struct StatusGaps {
+    last: Option<u64>,
+    lost: u64,
+}
+
+impl StatusGaps {
+    fn observe(&mut self, tick: u64) {
+        if let Some(last) = self.last
+            && tick > last + 1
+        {
+            self.lost += tick - last - 1;
+        }
+        self.last = Some(tick);
     }
 }
 
@@ -923,6 +946,7 @@ pub fn run_with<const M: usize>(
     let mut last_hal: Option<HalStatus<M>> = None;
     let mut last_mode = HAL_WAITING;
     let mut last_tel_tick = 0u64;
+    let mut status_gaps = StatusGaps::default();
     // every tick before this one is paired (lockstep: all of them; real time: those that came)
     let mut paired_up_to = 0u64;
     let mut last_progress = 0.0;
@@ -944,6 +968,8 @@ pub fn run_with<const M: usize>(
             let h = *h;
             got = true;
             if h.mode != HAL_WAITING {
+                status_gaps.observe(h.tick);
+                report.statuses_lost = status_gaps.lost;
                 if keep && !lockstep {
                     wake_late.push(h.wake_ns.saturating_sub(h.deadline_ns));
                     hal_publish.push_back((h.tick, h.stamp_ns));
@@ -1213,7 +1239,7 @@ fn with_dead(sys: &mut System, error: String) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::{MissBursts, default_wait, placement_args, placement_text};
+    use super::{MissBursts, StatusGaps, default_wait, placement_args, placement_text};
 
     #[test]
     fn on_one_cpu_hal_sim_steps_ahead_below_a_blocking_rt_core() {
@@ -1276,6 +1302,20 @@ mod tests {
         assert_eq!(b.worst, 30);
         let from = b.worst_from_s.unwrap();
         assert!((0.929..1.0).contains(&from), "{from}");
+    }
+
+    #[test]
+    fn statuses_lost_are_the_gaps_in_their_ticks() {
+        let mut g = StatusGaps::default();
+        for k in [5, 6, 7, 10, 11, 30] {
+            g.observe(k);
+        }
+        assert_eq!(g.lost, 2 + 18);
+        // a restarted hal-sim: no gap counted back to 0, then its own gaps
+        for k in [0, 1, 3] {
+            g.observe(k);
+        }
+        assert_eq!(g.lost, 21);
     }
 
     #[test]

@@ -1148,15 +1148,16 @@ fn print_report(cli: &Cli, role: &Role, summary: &Summary, out: &RunOutput, dura
         })
         .collect();
     if !holed.is_empty() {
-        let lost = summary
-            .realtime
-            .as_ref()
-            .and_then(|r| r["ticks_without_telemetry"].as_u64())
-            .map_or(String::new(), |n| {
-                format!(" ({n} of {} ticks had no telemetry)", summary.ticks)
-            });
+        let count = |key: &str| summary.realtime.as_ref().and_then(|r| r[key].as_u64());
+        let lost = match (count("statuses_lost"), count("ticks_without_telemetry")) {
+            (Some(s), Some(t)) => format!(
+                " (of {} ticks, {s} without hal-sim's status and {t} more without rt-core's telemetry)",
+                summary.ticks
+            ),
+            _ => String::new(),
+        };
         println!(
-            "warning: the recorder lost rt-core's telemetry{lost}: {}; a step's figures need {:.0} % of its records \
+            "warning: the recorder lost records{lost}: {}; a step's figures need {:.0} % of its records \
              and no hole over {:.0} ms, so those rows are void (docs/timing.md, \
              \"Where hal-sim and rt-core run\").",
             holed.join(", "),
