@@ -1043,7 +1043,15 @@ fn build_step(
 /// arm k", VC on every sum motor, the laws of Table I (SC on the grasping mode in Step 1, GR from Step 2, SC on the
 /// pitching mode z2 in Step 3 and on the up-down mode z1 in Step 4), priorities ordered as in Table I
 /// (d modes, then z modes from the last, then θ modes from the last, then the sums). For three arms it states the
-/// same role as `roles/paper.toml`. This is how the 12- and 48-arm systems (72 and 288 motors) are built.
+/// same functions as `roles/paper.toml`, its Step 3 compensation included, but not its performance limits, which
+/// are the paper's three arms' own. This is how the 12- and 48-arm systems (72 and 288 motors) are built.
+///
+/// The compensation: in Step 3 the tips stick to the object, and with three arms the pitching mode z2 = z(A) − z(B),
+/// the other z modes held, is a rigid tilt of the object (three points make a plane). The grip tilts with it, and
+/// eq. (4)'s force on z2 gains a negative stiffness K_f F_g/(3 r₀) = 8 · 9 / (3 · 0.05) = 480, which the role adds
+/// to the spring (docs/control.md §8). With more arms the other N − 1 tips, held level with each other, fix the
+/// object's plane: z2 moves B's tip alone, no tilt, and there is nothing to compensate. Without it, `rt-launch
+/// --arms 3` missed the Step 3 return claim (4.34 mm against ≤ 1 mm, in process) that the paper's role meets.
 pub fn paper_pattern_toml(arms: usize) -> String {
     use fbc_model::ArmName;
     use std::fmt::Write;
@@ -1071,8 +1079,17 @@ pub fn paper_pattern_toml(arms: usize) -> String {
     }
     let mut s = String::new();
     let _ = writeln!(s, "name = \"paper-{n}-arms\"\n\n[robot]\narms = {n}\n");
-    for step in 1..=4u32 {
-        let _ = writeln!(s, "[[step]]\nstep = {step}\nfunctions = [");
+    let names = [
+        "Open and close in the grasping mode only",
+        "Grasp the object; hold its position and attitude",
+        "Tilt the object in the pitching mode while grasping it",
+        "Move the object up and down while grasping it",
+    ];
+    for (step, title) in (1..=4u32).zip(names) {
+        let _ = writeln!(
+            s,
+            "[[step]]\nstep = {step}\nname = \"{title}\"\nfunctions = ["
+        );
         for (fname, coord, prio) in &coords {
             let law = match (step, fname.as_str()) {
                 (1, "d1") => "SC",
@@ -1080,9 +1097,14 @@ pub fn paper_pattern_toml(arms: usize) -> String {
                 (3, "z2") | (4, "z1") => "SC",
                 _ => "RC",
             };
+            // the paper's three arms' pitch (above): K_f F_g / (3 r₀) with Table II's K_f and the scenario's grip
+            let compensation = match (step, fname.as_str(), n) {
+                (3, "z2", 3) => ", compensation = 480.0",
+                _ => "",
+            };
             let _ = writeln!(
                 s,
-                "  {{ name = \"{fname}\", coordinate = \"{coord}\", law = \"{law}\", priority = {prio} }},"
+                "  {{ name = \"{fname}\", coordinate = \"{coord}\", law = \"{law}\", priority = {prio}{compensation} }},"
             );
         }
         for i in 0..n {

@@ -223,18 +223,31 @@ fn shipped_file_equals_compiled_in_copy() {
     );
 }
 
-/// The generalised paper role states Table I for three arms, and builds rank-M roles for 12 and 48 arms.
+/// The generalised paper role states Table I for three arms, with the paper's step names and gains (the Step 3
+/// compensation included), and builds rank-M roles for 12 and 48 arms, whose z2 has no compensation.
 #[test]
 fn paper_pattern_scales_to_many_arms() {
     use supervisor::role::paper_pattern_toml;
     let three = load(&paper_pattern_toml(3)).unwrap();
     let paper = Role::paper();
+    assert_eq!(three.steps.len(), paper.steps.len());
     for (a, b) in three.steps.iter().zip(&paper.steps) {
         assert_eq!(a.function_matrix, b.function_matrix, "step {}", a.id);
+        assert_eq!(a.name, b.name, "step {}", a.id);
         let strip = |s: &supervisor::role::Step| {
             s.functions
                 .iter()
-                .map(|f| (f.name.clone(), f.law, f.priority))
+                .map(|f| {
+                    (
+                        f.name.clone(),
+                        f.law,
+                        f.priority,
+                        f.kp,
+                        f.spring,
+                        f.kv,
+                        f.kf,
+                    )
+                })
                 .collect::<Vec<_>>()
         };
         assert_eq!(strip(a), strip(b), "step {}", a.id);
@@ -244,6 +257,15 @@ fn paper_pattern_scales_to_many_arms() {
         assert_eq!(role.motors(), 6 * arms);
         for s in &role.steps {
             assert_eq!(s.nominal.rank, 6 * arms, "{arms} arms, step {}", s.id);
+            for f in s.functions.iter().filter(|f| f.spring.is_some()) {
+                assert_eq!(
+                    Some(f.kp),
+                    f.spring,
+                    "{arms} arms, step {}, {}",
+                    s.id,
+                    f.name
+                );
+            }
         }
     }
 }
