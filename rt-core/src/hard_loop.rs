@@ -38,7 +38,8 @@ pub enum WaitStrategy {
     /// Sleep (`clock_nanosleep`, absolute) until shortly before the next state is due, then poll: the latency of
     /// spinning for a fraction of the CPU.
     Hybrid,
-    /// Block on hal-sim's per-tick event: least CPU, tens of µs of wake-up latency and several syscalls a cycle.
+    /// Block on hal-sim's per-tick event (a futex: `fbc_process::wake`): least CPU; where the two share a CPU, the
+    /// handoff costs rt-core's response a context switch (4.8–6.4 µs p50 at 3 arms on the 2-vCPU KVM machines).
     Event,
 }
 

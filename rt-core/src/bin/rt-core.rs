@@ -34,7 +34,7 @@ enum Wait {
     Spin,
     /// Sleep until shortly before the next state is due, then poll.
     Hybrid,
-    /// Block on hal-sim's per-tick event (least CPU, most latency).
+    /// Block on hal-sim's per-tick event, a futex (least CPU; a context switch of latency).
     Event,
 }
 
