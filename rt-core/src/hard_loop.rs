@@ -79,6 +79,18 @@ pub struct HardLoopSettings {
     pub dry_run: bool,
 }
 
+impl HardLoopSettings {
+    /// Whether the loop blocks on the state's wake-up (`fbc_process::wake`), which the intake thread then wakes.
+    fn waits_on_wake(&self) -> bool {
+        self.wait == WaitStrategy::Event && !self.lockstep
+    }
+
+    /// Whether the loop runs its dry run before each state (the hybrid and spin waits in real time).
+    fn dry_runs_each_cycle(&self) -> bool {
+        self.dry_run && self.wait != WaitStrategy::Event && !self.lockstep
+    }
+}
+
 impl Default for HardLoopSettings {
     fn default() -> Self {
         HardLoopSettings {
@@ -397,7 +409,7 @@ pub fn run<const M: usize>(
         let avoid_cpu = settings.realtime.cpu;
         // The loop blocks on the state's wake-up without a timeout: the intake thread wakes it when no state came
         // for a millisecond, or to stop (fbc_process::wake).
-        let nudge = (settings.wait == WaitStrategy::Event && !settings.lockstep).then_some(stop);
+        let nudge = settings.waits_on_wake().then_some(stop);
         std::thread::Builder::new()
             .name("rt-core-plans".into())
             .spawn_scoped(scope, move || {
@@ -568,9 +580,9 @@ fn hard_loop<const M: usize>(
         .max_loaned_samples(1)
         .create()
         .map_err(|e| instance.port_error("telemetry publisher", e))?;
-    let wake_node = match settings.wait {
-        WaitStrategy::Event if !settings.lockstep => Some(instance.wake_node("rt-core")?),
-        _ => None,
+    let wake_node = match settings.waits_on_wake() {
+        true => Some(instance.wake_node("rt-core")?),
+        false => None,
     };
     let listener = match &wake_node {
         Some(n) => Some(
@@ -649,8 +661,7 @@ fn hard_loop<const M: usize>(
         let stale = watch.is_lost();
         let due = last.map_or(0, |l| l.stamp_ns + period_ns + delay.earliest());
         let warm_at = due.saturating_sub(WARM_LEAD_NS);
-        let mut warmed =
-            !settings.dry_run || settings.wait == WaitStrategy::Event || stale || settings.lockstep;
+        let mut warmed = !settings.dry_runs_each_cycle() || stale;
         if settings.wait == WaitStrategy::Hybrid && !stale && !settings.lockstep {
             // Wake `margin` before the state is due.
             let wake = due.saturating_sub(settings.spin_margin_ns);
@@ -863,7 +874,11 @@ fn hard_loop<const M: usize>(
             // would pull every line it reads from there, on the response path. At 48 arms the supervisor's plan
             // every millisecond made one cycle in ten take 11.5 µs instead of 3.7 (p50, cycles after a swap
             // against the others, one run). A dry run on copies pulls those lines now, after the command is out.
-            if let Some(prev) = &last {
+            // (The hybrid wait's dry run before each state does this already; lockstep has no deadline.)
+            if let Some(prev) = &last
+                && !settings.dry_runs_each_cycle()
+                && !settings.lockstep
+            {
                 dry_cycle(prev, plans.plan(), &obs, &cmd, &tel);
             }
         }

@@ -74,8 +74,9 @@ impl WallGrid {
         if late > half {
             self.stall(late);
         }
-        let window = wake_ns.saturating_sub(published_ns);
-        if !answered && (late > half || window < half) {
+        if !answered
+            && (late > half || !leaves_half_a_period(published_ns, wake_ns, self.period_ns))
+        {
             let until = wake_ns.max(published_ns) + half;
             self.counts.holds += 1;
             // beyond the stall, if there was one: the grid moves from the deadline by `until − deadline`
@@ -140,6 +141,12 @@ impl WallGrid {
     }
 }
 
+/// Whether a state published at `published_ns` had half a period for its answer by `at_ns`: the one rule by which
+/// both the grid holds for the controller and the step ahead waits.
+fn leaves_half_a_period(published_ns: u64, at_ns: u64, period_ns: u64) -> bool {
+    at_ns.saturating_sub(published_ns) >= period_ns / 2
+}
+
 /// How long hal-sim waits for the command to step the plant ahead of the tick (docs/timing.md, "The plant steps
 /// ahead").
 ///
@@ -166,7 +173,7 @@ impl StepAhead {
     /// first after the brakes come off, stepped at its tick; a stall of hal-sim's own) is judged at the
     /// wake-up, where [`WallGrid::on_wake`] gives the controller its half period, as without the step ahead.
     pub fn may_wait(&self, published_ns: u64, deadline_ns: u64) -> bool {
-        published_ns + self.period_ns / 2 <= deadline_ns
+        leaves_half_a_period(published_ns, deadline_ns, self.period_ns)
     }
 
     /// How long before the tick hal-sim wakes once it has stepped ahead, to publish at the tick itself: its timer
